@@ -1,0 +1,229 @@
+"""Thin adapter around pymavlink's generated MAVLink 2 dialect.
+
+This is the one module of the project that imports pymavlink. Everything else
+goes through:
+
+* :class:`Parser` -- ``feed(bytes) -> list[Message]`` (stream) and
+  ``feed_datagram(bytes)`` (UDP: a datagram never continues into the next),
+  counting bad CRCs, garbage bytes and unknown message ids instead of raising;
+* :class:`Encoder` -- one per (sysid, compid) and per link, because the MAVLink
+  sequence number belongs to a link; ``encode(msg) -> bytes``;
+* :func:`build` -- construct a message object by its MAVLink name;
+* :data:`mav` -- the dialect module, used only as a namespace of MAVLink
+  constants (``mav.MAV_CMD_NAV_TAKEOFF``, ``mav.MAV_RESULT_ACCEPTED``...).
+
+The dialect is ``ardupilotmega``, which includes ``common``: PX4 speaks common,
+and MAVProxy or ArduPilot ground stations send a few ArduPilot-only messages
+(e.g. ``REQUEST_DATA_STREAM`` handling differs) that would otherwise be counted
+as unknown. mavutil (process globals, dialect chosen through ``os.environ``) is
+never used.
+
+No I/O happens here.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as _dialect
+
+__all__ = [
+    "mav",
+    "Message",
+    "EncodeError",
+    "UnknownMessageError",
+    "ParserStats",
+    "Parser",
+    "Encoder",
+    "build",
+    "message_id",
+    "message_class",
+    "crc_extra",
+    "decode_one",
+]
+
+#: Namespace of MAVLink constants (enums and message ids) of the dialect.
+mav = _dialect
+
+#: Base class of decoded / built messages; fields are attributes named as in
+#: the MAVLink XML (``msg.lat``), ``msg.get_type()`` gives the name,
+#: ``msg.get_srcSystem()`` / ``msg.get_srcComponent()`` the sender.
+Message = _dialect.MAVLink_message
+
+_BAD_DATA = _dialect.MAVLink_bad_data
+
+# name ("HEARTBEAT") -> message class
+_CLASS_BY_NAME: dict[str, type] = {
+    cls.msgname: cls for cls in _dialect.mavlink_map.values()  # type: ignore[attr-defined]
+}
+
+
+class EncodeError(ValueError):
+    """A message could not be encoded (a field out of its wire type's range)."""
+
+    def __init__(self, msg_name: str, reason: str) -> None:
+        super().__init__(f"cannot encode {msg_name}: {reason}")
+        self.msg_name = msg_name
+        self.reason = reason
+
+
+class UnknownMessageError(KeyError):
+    """No message of that name in the dialect."""
+
+    def __init__(self, name: str) -> None:
+        super().__init__(f"no MAVLink message named {name!r} in the ardupilotmega dialect")
+        self.name = name
+
+
+def message_class(name: str) -> type:
+    """The generated class for MAVLink message ``name`` (e.g. ``"HEARTBEAT"``)."""
+    try:
+        return _CLASS_BY_NAME[name]
+    except KeyError:
+        raise UnknownMessageError(name) from None
+
+
+def message_id(name: str) -> int:
+    """The numeric id of MAVLink message ``name``."""
+    return int(message_class(name).id)
+
+
+def message_name(msgid: int) -> str | None:
+    """The name of the message with numeric id ``msgid``, or None if unknown."""
+    cls = _dialect.mavlink_map.get(msgid)
+    return None if cls is None else cls.msgname
+
+
+def crc_extra(name: str) -> int:
+    """The CRC_EXTRA seed byte of message ``name`` (computed from its XML definition)."""
+    return int(message_class(name).crc_extra)
+
+
+def build(name: str, **fields: Any) -> Message:
+    """Construct message ``name`` from keyword fields (extension fields default to 0)."""
+    cls = message_class(name)
+    try:
+        return cls(**fields)
+    except TypeError as exc:
+        raise EncodeError(name, str(exc)) from None
+
+
+@dataclass
+class ParserStats:
+    """Counters of one parser. Mutable on purpose: it is a tally."""
+
+    bytes_in: int = 0
+    packets_ok: int = 0
+    bad_crc: int = 0
+    unknown_msgid: int = 0
+    garbage_bytes: int = 0
+    truncated_bytes: int = 0
+    other_errors: int = 0
+
+    @property
+    def errors(self) -> int:
+        return self.bad_crc + self.unknown_msgid + self.other_errors + (
+            1 if self.garbage_bytes or self.truncated_bytes else 0
+        )
+
+
+class Parser:
+    """MAVLink 1/2 parser that never raises on bad input.
+
+    ``feed`` treats its input as a byte stream (a packet may span calls);
+    ``feed_datagram`` treats it as one UDP datagram: bytes left over at its end
+    (a truncated packet) are dropped and counted, so they cannot corrupt the
+    next datagram.
+    """
+
+    def __init__(self) -> None:
+        self._mav = _dialect.MAVLink(None)
+        self._mav.robust_parsing = True
+        self.stats = ParserStats()
+        self.last_errors: list[str] = []
+
+    def feed(self, data: bytes) -> list[Message]:
+        self.stats.bytes_in += len(data)
+        self.last_errors = []
+        try:
+            parsed = self._mav.parse_buffer(data) or []
+        except Exception as exc:  # pymavlink raising despite robust_parsing
+            self.stats.other_errors += 1
+            self.last_errors.append(f"parser error: {exc}")
+            self._reset()
+            return []
+        out: list[Message] = []
+        for m in parsed:
+            if isinstance(m, _BAD_DATA):
+                reason = str(m.reason)
+                if "CRC" in reason:
+                    self.stats.bad_crc += 1
+                elif "unknown MAVLink message ID" in reason:
+                    self.stats.unknown_msgid += 1
+                elif reason == "Bad prefix":
+                    self.stats.garbage_bytes += len(m.data)
+                else:
+                    self.stats.other_errors += 1
+                self.last_errors.append(reason)
+            else:
+                self.stats.packets_ok += 1
+                out.append(m)
+        return out
+
+    def feed_datagram(self, data: bytes) -> list[Message]:
+        out = self.feed(data)
+        left = self._mav.buf_len()
+        if left:
+            self.stats.truncated_bytes += left
+            self.last_errors.append(f"{left} trailing bytes of a truncated packet")
+            self._reset()
+        return out
+
+    def _reset(self) -> None:
+        m = self._mav
+        m.buf = bytearray()
+        m.buf_index = 0
+        m.expected_length = _dialect.HEADER_LEN_V1 + 2
+        m.have_prefix_error = False
+
+
+class Encoder:
+    """Encodes messages as MAVLink 2 from one (sysid, compid), numbering them."""
+
+    def __init__(self, sysid: int, compid: int) -> None:
+        if not 1 <= sysid <= 255:
+            raise ValueError(f"sysid must be in 1..255, got {sysid}")
+        if not 0 <= compid <= 255:
+            raise ValueError(f"compid must be in 0..255, got {compid}")
+        self.sysid = sysid
+        self.compid = compid
+        self._mav = _dialect.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.packets_out = 0
+
+    @property
+    def seq(self) -> int:
+        return self._mav.seq
+
+    def encode(self, msg: Message) -> bytes:
+        try:
+            buf = msg.pack(self._mav)
+        except (struct.error, TypeError, ValueError) as exc:
+            raise EncodeError(msg.get_type(), str(exc)) from None
+        self._mav.seq = (self._mav.seq + 1) & 0xFF
+        self.packets_out += 1
+        return bytes(buf)
+
+    def message(self, name: str, **fields: Any) -> bytes:
+        """Build and encode message ``name`` in one go."""
+        return self.encode(build(name, **fields))
+
+
+def decode_one(data: bytes) -> Message:
+    """Decode exactly one well-formed packet (for tests and tools); raises ValueError."""
+    p = Parser()
+    msgs = p.feed_datagram(data)
+    if len(msgs) != 1 or p.last_errors:
+        raise ValueError(f"expected one valid packet, got {len(msgs)} ({p.last_errors})")
+    return msgs[0]
