@@ -214,6 +214,12 @@ class VehicleLimits:
         for name in positive:
             if getattr(self, name) <= 0.0:
                 raise ValueError(f"{name}: must be > 0, got {getattr(self, name)!r}")
+        for name in ("pos_gain_1_s", "vel_gain_1_s", "heading_gain_1_s", "speed_gain_1_s", "alt_gain_1_s"):
+            if getattr(self, name) * PHYSICS_DT_S >= 1.0:
+                raise ValueError(
+                    f"{name}: must be < {PHYSICS_RATE_HZ} 1/s for the {PHYSICS_RATE_HZ} Hz "
+                    f"integration to stay stable, got {getattr(self, name)!r}"
+                )
         if vt is VehicleType.MULTIROTOR:
             if self.min_speed_mps != 0.0:
                 raise ValueError(
@@ -848,7 +854,12 @@ def _substep_multirotor(
     else:
         cx, cy = _limit_norm_2d(cx, cy, min(L.max_accel_mps2, L.max_lateral_accel_mps2))
     cz = _clamp(cz, -a_v, a_v)
-    m.ax, m.ay, m.az = ax0 + cx * h, ay0 + cy * h, az0 + cz * h
+    # The new ground velocity, held inside the speed limits (the velocity loop alone
+    # could exceed them by a second-order sliver while turning at full speed).
+    nx, ny = _limit_norm_2d(gx + cx * h, gy + cy * h, L.max_speed_mps)
+    nz = _clamp(gz + cz * h, -L.max_climb_mps, L.max_descent_mps)
+    cx, cy, cz = (nx - gx) / h, (ny - gy) / h, (nz - gz) / h
+    m.ax, m.ay, m.az = nx - Wx, ny - Wy, nz - Wz
     m.accx, m.accy, m.accz = cx, cy, cz
     # Yaw -----------------------------------------------------------------------
     if cmd.yaw_rad is not None and kind is cmd.kind:
@@ -944,15 +955,20 @@ def _substep_fixed_wing(
     dv = _clamp(L.speed_gain_1_s * (s_des - V), -L.max_accel_mps2, L.max_accel_mps2)
     V2 = _clamp(V + dv * h, vmin, vmax)
     # Heading: rate bounded by the turn-rate and lateral-acceleration limits ---
-    om_max = min(L.max_turn_rate_rad_s, L.max_lateral_accel_mps2 / V2)
+    # (max(V, V2): the lateral acceleration stays bounded also over the chord of a
+    # decelerating period.)
+    om_max = min(L.max_turn_rate_rad_s, L.max_lateral_accel_mps2 / max(V, V2))
     om = _clamp(L.heading_gain_1_s * _wrap_pi(chi - psi) + omega_ff, -om_max, om_max)
     psi2 = _wrap_pi(psi + om * h)
     # Vertical ------------------------------------------------------------------
     vz_d = _clamp(vz_d, -L.max_climb_mps, L.max_descent_mps)
     azc = _clamp(L.vel_gain_1_s * ((vz_d - Wz) - az0), -a_v, a_v)
     az2 = az0 + azc * h
-    m.ax, m.ay, m.az = V2 * math.cos(psi2), V2 * math.sin(psi2), az2
-    m.accx, m.accy, m.accz = (m.ax - ax0) / h, (m.ay - ay0) / h, azc
+    c2, s2 = math.cos(psi2), math.sin(psi2)
+    m.ax, m.ay, m.az = V2 * c2, V2 * s2, az2
+    # applied acceleration: along-track dV/dt plus lateral V*omega (exact, not a chord)
+    a_al, a_lat = (V2 - V) / h, V2 * om
+    m.accx, m.accy, m.accz = a_al * c2 - a_lat * s2, a_al * s2 + a_lat * c2, azc
     m.yaw = psi2
     m.roll = math.atan2(V2 * om, GRAVITY_MPS2)
     m.pitch = math.atan2(-az2, V2)
