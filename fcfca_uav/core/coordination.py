@@ -1,0 +1,225 @@
+"""Collision coordination: transition targets (26), their exact check, group cost (27)–(29).
+
+A transition vector Δc_i moves v_i's target to c_i' = c_i + Δc_i, so every pair's
+relative target becomes the transition target c'_ij = c'_j − c'_i (eq. 26 and
+Fig. 3; a pair whose two vehicles carry the same Δc keeps c'_ij = c_ij). The
+formation first flies toward the transition targets, then is *restored* to c.
+
+Restoration is one formation-wide switch (a decision of this project): all vehicles
+change from c' to c at the same moment, when every pair whose relative target
+moved (c'_ij ≠ c_ij) is within k_c σ_ij of c'_ij. Because model (9) shrinks every
+pair's error by the same factor m^t, that moment is a single fraction
+λ_r = min_ij k_c σ_ij / ‖c'_ij − q_ij‖ of the initial errors, and every relative
+path stays piecewise straight: from q_ij to R_ij = c'_ij − λ_r (c'_ij − q_ij), then
+from R_ij to c_ij. A per-vehicle switch would bend the relative paths of pairs
+whose vehicles switch at different times, and the check would no longer describe
+what is flown.
+
+Check modes:
+
+``"safe"`` (default)
+    Exact: both legs of every pair, [q_ij, R_ij] and [R_ij, c_ij], must stay more
+    than d_sij from the origin. A leg that starts inside d_s and only opens the
+    distance is accepted (the breach exists already; the leg does not deepen it).
+
+``"paper"``
+    Eq. (26) as the paper means it: no Theorem-1 collision on the transition leg
+    q_ij → c'_ij nor on the restoration leg, the latter taken to start at the
+    transition target c'_ij itself (not at the point actually reached) — the
+    paper's Fig. 3. See :func:`constraints_26_literal` for the conjunction exactly
+    as printed and why it cannot be used as a constraint.
+
+Group cost of one pair: g_f = g_t + g_r with g_t = ‖c'_ij − q_ij‖ (28) and
+g_r = ‖c_ij − c'_ij‖ (29). The group cost of a plan is the sum over the pairs that
+were coordinated (the forecast collision and every cascaded one).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+
+from .forecast import pairwise, theorem1_paper
+from .geometry import opening, segment_min_distance
+from .params import FormationParams
+
+#: Two relative targets closer than this (metres) are the same target.
+SAME_TARGET_TOL_M = 1e-9
+
+
+class CheckMode(str, Enum):
+    """Transition check; see the module docstring."""
+
+    SAFE = "safe"
+    PAPER = "paper"
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """Exact check of one or a batch of plans.
+
+    Arrays have shape (B, n, n) for a batch of B plans (B omitted for one plan).
+    ``ok[b, i, j]`` says the pair passes the selected check; ``transition_clearance_m``
+    and ``restoration_clearance_m`` are always the *exact* minimum distances of the
+    two legs (so a paper-mode plan can be judged by what will really be flown);
+    ``restoration_fraction`` is λ_r per plan.
+    """
+
+    ok: np.ndarray
+    transition_clearance_m: np.ndarray
+    restoration_clearance_m: np.ndarray
+    restoration_fraction: np.ndarray
+    reached_m: np.ndarray
+
+    @property
+    def clearance_m(self) -> np.ndarray:
+        """Minimum of both legs, per pair."""
+        return np.minimum(self.transition_clearance_m, self.restoration_clearance_m)
+
+    @property
+    def all_ok(self) -> np.ndarray:
+        """Per plan: every pair passes."""
+        return self.ok.all(axis=(-1, -2))
+
+
+def evaluate(positions_m: np.ndarray, targets_m: np.ndarray, deltas_m: np.ndarray,
+             params: FormationParams, mode: CheckMode | str = CheckMode.SAFE) -> Evaluation:
+    """Check transition plans for every pair.
+
+    ``positions_m`` and ``targets_m`` are (n, 2) [north, east] metres in the shared
+    frame; ``deltas_m`` is (n, 2) for one plan or (B, n, 2) for a batch.
+    """
+    mode = CheckMode(mode)
+    deltas = np.asarray(deltas_m, dtype=float)
+    single = deltas.ndim == 2
+    if single:
+        deltas = deltas[None]
+    targets = np.asarray(targets_m, dtype=float)
+    n = targets.shape[0]
+    q = pairwise(positions_m)[None]                     # (1, n, n, 2)
+    c = pairwise(targets)[None]
+    cp = pairwise_batch(targets[None] + deltas)         # (B, n, n, 2)
+    r = params.formed_radius_m
+    lam_r = pair_restoration_fraction(q, c, cp, r).min(axis=(-1, -2))   # (B,)
+    ok, trans, rest, reached = check_legs(q, c, cp, lam_r[:, None, None], r,
+                                          params.d_s_ij_m, mode)
+    eye = np.eye(n, dtype=bool)
+    ok = ok | eye
+    trans = np.where(eye, np.inf, trans)
+    rest = np.where(eye, np.inf, rest)
+    if single:
+        return Evaluation(ok[0], trans[0], rest[0], lam_r[0], reached[0])
+    return Evaluation(ok, trans, rest, lam_r, reached)
+
+
+def pair_restoration_fraction(q, c, cp, formed_r) -> np.ndarray:
+    """Per pair, the fraction λ_ij = k_cσ_ij / ‖c'_ij − q_ij‖ (≤ 1) of the initial error
+    left when the pair reaches its transition target; 1 for pairs whose target did
+    not move. The formation restores at λ_r, the minimum over pairs."""
+    moved = np.linalg.norm(cp - c, axis=-1) > SAME_TARGET_TOL_M
+    e = np.linalg.norm(cp - q, axis=-1)
+    lam = np.where(e > formed_r, formed_r / np.where(e > 0, e, 1.0), 1.0)
+    return np.where(moved, lam, 1.0)
+
+
+def check_legs(q, c, cp, lam_r, formed_r, d_s, mode: CheckMode):
+    """Both legs of pairs (broadcasting): returns (ok, transition clearance,
+    restoration clearance, reached point R = c' − λ_r (c' − q))."""
+    reached = cp - lam_r[..., None] * (cp - q)
+    trans = segment_min_distance(q, reached)
+    rest = segment_min_distance(reached, c)
+    if mode is CheckMode.SAFE:
+        ok = ((trans > d_s) | opening(q, reached)) & ((rest > d_s) | opening(reached, c))
+    else:
+        moved = np.linalg.norm(cp - c, axis=-1) > SAME_TARGET_TOL_M
+        direct = ~theorem1_paper(q, c, formed_r, d_s)
+        legs = ~theorem1_paper(q, cp, formed_r, d_s) & ~theorem1_paper(cp, c, formed_r, d_s)
+        ok = np.where(moved, legs, direct)
+    return ok, trans, rest, reached
+
+
+def check_pair(positions_m, targets_m, base_deltas_m, mover: int, new_deltas_m: np.ndarray,
+               pair: tuple[int, int], params: FormationParams, mode: CheckMode) -> np.ndarray:
+    """The check of one pair for a batch of plans that differ only in Δc of ``mover``.
+
+    Same result as ``evaluate(...).ok[:, k, l]`` on those plans, in O(n) per plan
+    instead of O(n²): only pairs that involve the mover change λ_r.
+    """
+    pos = np.asarray(positions_m, float)
+    tgt = np.asarray(targets_m, float)
+    base = np.asarray(base_deltas_m, float)
+    new = np.asarray(new_deltas_m, float)                           # (B, 2)
+    n = tgt.shape[0]
+    r = params.formed_radius_m
+    others = np.array([x for x in range(n) if x != mover])
+    q = pairwise(pos)
+    c = pairwise(tgt)
+    cp0 = pairwise(tgt + base)
+    lam0 = pair_restoration_fraction(q, c, cp0, r)
+    keep = np.ones((n, n), dtype=bool)
+    keep[mover, :] = keep[:, mover] = False
+    lam_fixed = float(np.where(keep, lam0, 1.0).min())
+    # pairs (mover, x): c'_mx = (c_x + Δc_x) − (c_m + Δc_m)
+    cp_m = (tgt[others] + base[others])[None] - (tgt[mover] + new)[:, None, :]   # (B, n-1, 2)
+    lam_m = pair_restoration_fraction(q[mover, others][None], c[mover, others][None], cp_m,
+                                      r[mover, others][None]).min(axis=-1)
+    lam_r = np.minimum(lam_fixed, lam_m)                                          # (B,)
+    k, l = pair
+    ck = tgt[k] + (new if k == mover else base[k][None])
+    cl = tgt[l] + (new if l == mover else base[l][None])
+    ok, _, _, _ = check_legs(q[k, l][None], c[k, l][None], cl - ck, lam_r, r[k, l],
+                             params.d_s_ij_m[k, l], mode)
+    return ok
+
+
+def pairwise_batch(x: np.ndarray) -> np.ndarray:
+    """Batched :func:`pairwise`: ``out[b, i, j] = x[b, j] − x[b, i]``."""
+    return x[:, None, :, :] - x[:, :, None, :]
+
+
+def pair_cost(q_ij: np.ndarray, c_ij: np.ndarray, cp_ij: np.ndarray) -> np.ndarray:
+    """Group cost of one pair, g_f = ‖c'_ij − q_ij‖ + ‖c_ij − c'_ij‖ (eqs. 27–29)."""
+    return np.linalg.norm(cp_ij - q_ij, axis=-1) + np.linalg.norm(c_ij - cp_ij, axis=-1)
+
+
+def constraints_26_literal(q_ij, c_ij, cp_ij, formed_r: float, d_s: float) -> bool:
+    """Constraints (26) exactly as printed, with the typo in (26)(b) fixed.
+
+    Printed (26)(b) divides by ‖c_i'j − c_i'j‖, which is always zero; the evident
+    intent, used here, is ‖c_ij − c_i'j‖. Every other term is as printed, including
+    (26)(a)'s second inequality with c_ij (not c_i'j) in the numerator.
+
+    As printed, (26) asks the four conditions of Theorem 1 to hold with (d)
+    reversed: it requires each leg to be in Condition (III) *and* to clear d_s. A
+    purely lateral transition vector makes c_ij·(c_ij − c_i'j) = 0, so (26)(b)'s
+    second inequality fails for both of the paper's own published plans (Δc_1 =
+    (0, 50) in the outfield swap, Δc_2 = (0, 1719.1) in the six-missile swap). That
+    is why :data:`CheckMode.PAPER` uses "no Theorem-1 collision on either leg"
+    instead; this function is kept for comparison and tests.
+    """
+    q = np.asarray(q_ij, float)
+    c = np.asarray(c_ij, float)
+    cp = np.asarray(cp_ij, float)
+
+    def legs(start, target, numer_target):
+        e = target - start
+        ne = float(np.linalg.norm(e))
+        ns2 = float(start @ start)
+        if ne == 0.0 or ns2 == 0.0:
+            return False
+        return (float(np.linalg.norm(c - start)) > formed_r
+                and float(numer_target @ e) / ne > formed_r
+                and float(target @ start) / ns2 < 1.0
+                and float(target @ target) - float(target @ e) ** 2 / ne ** 2 > d_s ** 2)
+
+    a = legs(q, cp, c)
+    # (26)(b): restoration from c'_ij to c_ij; first term ‖c_ij − c'_ij‖ > k_c σ.
+    e = c - cp
+    ne = float(np.linalg.norm(e))
+    ncp2 = float(cp @ cp)
+    b = (ne > formed_r and ncp2 > 0 and float(c @ e) / ne > formed_r
+         and float(c @ cp) / ncp2 < 1.0
+         and float(c @ c) - float(c @ e) ** 2 / ne ** 2 > d_s ** 2)
+    return bool(a and b)

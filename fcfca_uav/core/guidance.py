@@ -1,0 +1,357 @@
+"""The guidance step: formation configuration control with FCFCA, and the baseline.
+
+One pure function, :func:`step`, serves the companion daemon, the in-process
+simulation and replay. Time is passed in; nothing here reads a clock.
+
+Frames and units. Positions are [north, east] metres in the formation's shared
+horizontal frame. The formation reference point moves at the constant cruise
+velocity ``ref_velocity_mps`` (a fixed-wing formation cannot stop): at time t it is
+``ref_origin_m + ref_velocity_mps * (t − ref_t_s)``. Slot targets c_i are relative to
+that point, and x_i = q_i − r(t) is a vehicle's position relative to it.
+
+Control law (the paper's model (9) made a command): vehicle i is commanded the
+horizontal velocity
+
+    v_i = v_ref + β · k_qp · (a_i − x_i)
+
+with a_i its active target (c_i + Δc_i during transition, c_i otherwise) and β ∈ [0, 1]
+**one common scale for the whole formation**. A common β keeps every relative
+velocity parallel to c'_ij − q_ij, so every relative path is the straight line that
+the forecast and the transition check reasoned about ("what is checked is what is
+flown"). Saturating vehicles one by one bends the relative paths (a vehicle far
+from its slot and one near it then fly at the same speed); that literal form is
+kept as ``scaling="independent"`` for comparison only.
+
+β is the largest value that keeps every vehicle inside its speed envelope
+[v_min, v_max], keeps the natural deceleration of the exponential approach
+(β² k_qp ‖w_i‖) within its acceleration limit, and rises no faster than the
+acceleration limit allows. During transition it also follows a braking envelope so
+that the formation arrives at the restoration point (λ = λ_r) with the relative
+motion nearly stopped; the targets then switch and β rises again from zero. That is
+the velocity trough the paper's Fig. 12(b) shows at the restoration command, and it
+keeps the corner of each relative path where the check put it.
+
+Phases (one per formation; every vehicle reports it): FORMED → FORECAST →
+TRANSITION → RESTORATION → FORMED, as a table (:data:`PHASE_TRANSITIONS`); a new
+target configuration may arrive in any phase and re-enters FORECAST.
+
+Baseline (the paper's "traditional" control): v_i = v_ref + sat_i(k_qp (c_i − x_i))
+plus Reynolds separation k_sep (d_s − d_ij) (x_i − x_j)/d_ij for every neighbour
+inside d_s, each vehicle saturated on its own.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from enum import Enum
+
+import numpy as np
+
+from .errors import FcfcaError, ParameterError
+from .forecast import pairwise
+from .params import FormationParams
+from .solver import Plan, PlanStatus, SolverKind, plan as make_plan
+from .coordination import CheckMode, SAME_TARGET_TOL_M
+
+
+class Phase(str, Enum):
+    FORMED = "formed"
+    FORECAST = "forecast"
+    TRANSITION = "transition"
+    RESTORATION = "restoration"
+
+
+#: The only allowed phase changes; anything else is a bug and raises.
+PHASE_TRANSITIONS: dict[Phase, frozenset[Phase]] = {
+    Phase.FORMED: frozenset({Phase.FORECAST}),
+    Phase.FORECAST: frozenset({Phase.TRANSITION, Phase.RESTORATION, Phase.FORMED}),
+    Phase.TRANSITION: frozenset({Phase.RESTORATION, Phase.FORECAST}),
+    Phase.RESTORATION: frozenset({Phase.FORMED, Phase.FORECAST}),
+}
+
+
+class PhaseError(FcfcaError):
+    """An impossible phase change was requested."""
+
+
+def _advance(current: Phase, new: Phase) -> Phase:
+    if new not in PHASE_TRANSITIONS[current]:
+        raise PhaseError(f"phase change {current.value} -> {new.value} is not allowed")
+    return new
+
+
+class Algorithm(str, Enum):
+    FCFCA = "fcfca"
+    BASELINE = "baseline"
+
+
+class Scaling(str, Enum):
+    COMMON = "common"
+    INDEPENDENT = "independent"
+
+
+@dataclass(frozen=True)
+class GuidanceConfig:
+    """Everything the guidance step needs besides the state (frozen, validated).
+
+    Per-vehicle limits are sequences of length n (speeds in m/s over ground,
+    accelerations in m/s²). ``ref_velocity_mps`` is the formation cruise velocity
+    [north, east]; its speed must lie inside every vehicle's envelope.
+    """
+
+    params: FormationParams
+    max_speed_mps: tuple[float, ...]
+    min_speed_mps: tuple[float, ...]
+    max_accel_mps2: tuple[float, ...]
+    ref_velocity_mps: tuple[float, float] = (0.0, 0.0)
+    ref_origin_m: tuple[float, float] = (0.0, 0.0)
+    ref_t_s: float = 0.0
+    algorithm: Algorithm = Algorithm.FCFCA
+    scaling: Scaling = Scaling.COMMON
+    mode: CheckMode = CheckMode.SAFE
+    solver: SolverKind = SolverKind.DEFAULT
+    separation_gain: float = 1.0
+    creep_scale: float = 0.05
+
+    def __post_init__(self) -> None:
+        n = self.params.n
+        for key in ("max_speed_mps", "min_speed_mps", "max_accel_mps2"):
+            v = tuple(float(x) for x in getattr(self, key))
+            if len(v) != n:
+                raise ParameterError(key, f"needs {n} values (one per vehicle), got {len(v)}")
+            if not all(math.isfinite(x) and x >= 0 for x in v):
+                raise ParameterError(key, "every value must be finite and >= 0")
+            object.__setattr__(self, key, v)
+        for i in range(n):
+            if self.max_speed_mps[i] <= self.min_speed_mps[i]:
+                raise ParameterError(f"vehicle[{i}].max_speed_mps", "must exceed min_speed_mps")
+            if self.max_accel_mps2[i] <= 0:
+                raise ParameterError(f"vehicle[{i}].max_accel_mps2", "must be > 0")
+        ref = np.asarray(self.ref_velocity_mps, float)
+        if ref.shape != (2,) or not np.all(np.isfinite(ref)):
+            raise ParameterError("ref_velocity_mps", "must be two finite numbers [north, east]")
+        speed = float(np.linalg.norm(ref))
+        for i in range(n):
+            if not self.min_speed_mps[i] <= speed <= self.max_speed_mps[i]:
+                raise ParameterError(
+                    f"vehicle[{i}].max_speed_mps",
+                    f"formation cruise speed {speed:.3g} m/s is outside the vehicle's envelope "
+                    f"[{self.min_speed_mps[i]}, {self.max_speed_mps[i]}] m/s")
+        object.__setattr__(self, "algorithm", Algorithm(self.algorithm))
+        object.__setattr__(self, "scaling", Scaling(self.scaling))
+        object.__setattr__(self, "mode", CheckMode(self.mode))
+        object.__setattr__(self, "solver", SolverKind(self.solver))
+
+    def reference_m(self, t_s: float) -> np.ndarray:
+        """Position of the formation reference point at ``t_s``, [north, east] m."""
+        return np.asarray(self.ref_origin_m) + np.asarray(self.ref_velocity_mps) * (t_s - self.ref_t_s)
+
+
+@dataclass(frozen=True)
+class GuidanceState:
+    """Formation-wide guidance state; identical on every companion that saw the same inputs."""
+
+    phase: Phase
+    targets_m: np.ndarray                # (n, 2) final slots c_i, relative to the reference
+    transition_m: np.ndarray             # (n, 2) Δc_i
+    scale: float = 0.0                   # β
+    epoch: int = 0                       # increments with every new target configuration
+    plan: Plan | None = field(default=None, compare=False)
+
+    @property
+    def active_targets_m(self) -> np.ndarray:
+        if self.phase is Phase.TRANSITION:
+            return self.targets_m + self.transition_m
+        return self.targets_m
+
+
+@dataclass(frozen=True)
+class StepOutput:
+    """What one step produces: per-vehicle velocity commands and the events it raised."""
+
+    state: GuidanceState
+    velocity_cmd_mps: np.ndarray         # (n, 2) [north, east] over ground
+    events: tuple[tuple[str, dict], ...] = ()
+
+
+def initial_state(targets_m) -> GuidanceState:
+    """A formation holding the slots ``targets_m`` ((n, 2), relative to the reference)."""
+    t = np.array(targets_m, dtype=float)
+    return GuidanceState(Phase.FORMED, t, np.zeros_like(t))
+
+
+def relative_positions(config: GuidanceConfig, positions_m, t_s: float) -> np.ndarray:
+    """x_i = q_i − r(t): positions relative to the moving formation reference."""
+    return np.asarray(positions_m, float) - config.reference_m(t_s)[None]
+
+
+def new_configuration(state: GuidanceState, config: GuidanceConfig, positions_m, t_s: float,
+                      targets_m) -> StepOutput:
+    """A new target configuration arrives: forecast, coordinate, and start flying.
+
+    For FCFCA an infeasible plan is reported and **not flown**: the formation keeps
+    its previous slots. The baseline simply takes the new slots.
+    """
+    x = relative_positions(config, positions_m, t_s)
+    tgt = np.array(targets_m, dtype=float)
+    config.params.check_targets(tgt)
+    epoch = state.epoch + 1
+    phase = _advance(state.phase, Phase.FORECAST)
+    zero = np.zeros_like(tgt)
+    if config.algorithm is Algorithm.BASELINE:
+        st = GuidanceState(_advance(phase, Phase.RESTORATION), tgt, zero, 0.0, epoch)
+        return StepOutput(st, _hold_velocity(config), (("configuration", {"epoch": epoch}),))
+    p = make_plan(x, tgt, config.params, mode=config.mode, solver=config.solver)
+    events = [("forecast", {"epoch": epoch, "collisions": [list(c) for c in p.forecast.collisions]})]
+    if p.status is PlanStatus.INFEASIBLE:
+        events.append(("infeasible", {"epoch": epoch, "reason": p.reason}))
+        keep = Phase.RESTORATION if state.phase is not Phase.FORMED else Phase.FORMED
+        st = GuidanceState(_advance(phase, keep), state.targets_m, zero, 0.0, epoch, p)
+        return StepOutput(st, _hold_velocity(config), tuple(events))
+    events.append(("plan", {"epoch": epoch, "transition_m": p.transition_m.tolist(),
+                            "group_cost_m": p.group_cost_m}))
+    nxt = Phase.TRANSITION if p.needs_transition else Phase.RESTORATION
+    st = GuidanceState(_advance(phase, nxt), tgt, p.transition_m.copy(), 0.0, epoch, p)
+    return StepOutput(st, _hold_velocity(config), tuple(events))
+
+
+def _hold_velocity(config: GuidanceConfig) -> np.ndarray:
+    return np.repeat(np.asarray(config.ref_velocity_mps, float)[None], config.params.n, axis=0)
+
+
+def _envelope_scale(v: np.ndarray, w: np.ndarray, vmin: np.ndarray, vmax: np.ndarray) -> np.ndarray:
+    """Per vehicle, the largest α ∈ [0, 1] with vmin ≤ ‖v + α' w‖ ≤ vmax for all α' ∈ [0, α]."""
+    ww = np.einsum("ij,ij->i", w, w)
+    vw = np.einsum("j,ij->i", v, w)
+    vv = float(v @ v)
+    alpha = np.ones(len(w))
+    nz = ww > 0
+    disc_u = vw ** 2 - ww * (vv - vmax ** 2)
+    au = np.where(nz, (-vw + np.sqrt(np.maximum(disc_u, 0.0))) / np.where(nz, ww, 1.0), np.inf)
+    alpha = np.minimum(alpha, au)
+    disc_l = vw ** 2 - ww * (vv - vmin ** 2)
+    hits_low = nz & (vw < 0) & (disc_l >= 0) & (vmin > 0)
+    al = np.where(hits_low, (-vw - np.sqrt(np.maximum(disc_l, 0.0))) / np.where(nz, ww, 1.0), np.inf)
+    alpha = np.minimum(alpha, al)
+    return np.clip(alpha, 0.0, 1.0)
+
+
+def _moved_pairs(state: GuidanceState) -> np.ndarray:
+    dp = pairwise(state.transition_m)
+    return np.linalg.norm(dp, axis=-1) > SAME_TARGET_TOL_M
+
+
+def transition_progress(state: GuidanceState, config: GuidanceConfig, x: np.ndarray) -> float:
+    """ρ = max over pairs whose target moved of ‖c'_ij − x_ij‖ / (k_c σ_ij); ≤ 1 means restore."""
+    moved = _moved_pairs(state)
+    if not moved.any():
+        return 0.0
+    e = np.linalg.norm(pairwise(state.targets_m + state.transition_m) - pairwise(x), axis=-1)
+    r = config.params.formed_radius_m
+    ratio = np.where(moved, e / np.where(r > 0, r, 1e-12), 0.0)
+    return float(ratio.max())
+
+
+def formed(state: GuidanceState, config: GuidanceConfig, x: np.ndarray) -> bool:
+    """Eq. (5) for every pair: ‖c_ij − x_ij‖ ≤ k_c σ_ij."""
+    e = np.linalg.norm(pairwise(state.targets_m) - pairwise(x), axis=-1)
+    r = config.params.formed_radius_m
+    off = ~np.eye(len(x), dtype=bool)
+    return bool(np.all(e[off] <= r[off]))
+
+
+def step(state: GuidanceState, config: GuidanceConfig, positions_m, t_s: float,
+         dt_s: float) -> StepOutput:
+    """One guidance period: velocity commands for every vehicle and the next state.
+
+    ``positions_m`` is (n, 2) [north, east] metres in the shared frame at ``t_s``;
+    ``dt_s`` is the period until the next call (it bounds how fast β may rise).
+    """
+    if not (dt_s > 0 and math.isfinite(dt_s)):
+        raise ParameterError("dt_s", f"must be finite and > 0, got {dt_s}")
+    pos = np.asarray(positions_m, float)
+    n = config.params.n
+    if pos.shape != (n, 2) or not np.all(np.isfinite(pos)):
+        raise ParameterError("positions_m", f"need {n} finite [north, east] positions")
+    x = relative_positions(config, pos, t_s)
+    if config.algorithm is Algorithm.BASELINE:
+        return _baseline_step(state, config, x)
+    events: list[tuple[str, dict]] = []
+    k = config.params.k_qp
+    vref = np.asarray(config.ref_velocity_mps, float)
+    vmin = np.asarray(config.min_speed_mps)
+    vmax = np.asarray(config.max_speed_mps)
+    amax = np.asarray(config.max_accel_mps2)
+
+    if state.phase is Phase.TRANSITION and transition_progress(state, config, x) <= 1.0:
+        state = replace(state, phase=_advance(state.phase, Phase.RESTORATION), scale=0.0)
+        events.append(("restore", {"epoch": state.epoch, "t_s": t_s}))
+    if state.phase is Phase.RESTORATION and formed(state, config, x):
+        state = replace(state, phase=_advance(state.phase, Phase.FORMED))
+        events.append(("formed", {"epoch": state.epoch, "t_s": t_s}))
+
+    w = k * (state.active_targets_m - x)                      # unscaled corrections
+    wn = np.linalg.norm(w, axis=1)
+    alpha = _envelope_scale(vref, w, vmin, vmax)
+    if config.scaling is Scaling.INDEPENDENT:
+        cmd = vref[None] + alpha[:, None] * w
+        return StepOutput(replace(state, scale=float(alpha.min())), cmd, tuple(events))
+
+    wmax = float(wn.max())
+    beta_target = float(alpha.min())
+    if wmax > 0:
+        beta_target = min(beta_target, float(np.min(np.sqrt(amax / (k * np.maximum(wn, 1e-12))))))
+        rate = float(np.min(amax / np.maximum(wn, 1e-12)))
+    else:
+        rate = math.inf
+    if state.phase is Phase.TRANSITION:
+        rho = transition_progress(state, config, x)
+        log_to_go = math.log(rho) if rho > 1.0 else 0.0
+        brake = math.sqrt(2.0 * rate * log_to_go / k) if math.isfinite(rate) else math.inf
+        beta_target = min(beta_target, max(brake, config.creep_scale))
+    beta = min(beta_target, state.scale + rate * dt_s, 1.0)
+    cmd = vref[None] + beta * w
+    return StepOutput(replace(state, scale=beta), cmd, tuple(events))
+
+
+def separation(x: np.ndarray, w: np.ndarray, d_s: np.ndarray, gain: float) -> np.ndarray:
+    """Reynolds separation as a correction to the commands ``w`` ((n, 2)).
+
+    For every neighbour j inside d_sij, vehicle i loses the part of its command that
+    closes on j and is pushed away at ``gain · (d_s − d_ij)``. Neighbours are taken in
+    index order, so the result is deterministic.
+    """
+    n = len(x)
+    out = np.zeros_like(w)
+    for i in range(n):
+        wi = w[i].copy()
+        for j in range(n):
+            if j == i:
+                continue
+            dv = x[j] - x[i]
+            dist = float(np.hypot(dv[0], dv[1]))
+            if dist > d_s[i, j]:
+                continue
+            u = dv / dist if dist > 0 else np.array([0.0, 1.0 if i < j else -1.0])
+            closing = float(wi @ u)
+            if closing > 0:
+                wi = wi - closing * u
+            wi = wi - gain * (d_s[i, j] - dist) * u
+        out[i] = wi - w[i]
+    return out
+
+
+def _baseline_step(state: GuidanceState, config: GuidanceConfig, x: np.ndarray) -> StepOutput:
+    """The paper's traditional control with Reynolds separation (each vehicle on its own)."""
+    events: list[tuple[str, dict]] = []
+    if state.phase is Phase.RESTORATION and formed(state, config, x):
+        state = replace(state, phase=_advance(state.phase, Phase.FORMED))
+        events.append(("formed", {"epoch": state.epoch}))
+    p = config.params
+    vref = np.asarray(config.ref_velocity_mps, float)
+    w = p.k_qp * (state.targets_m - x)
+    w = w + separation(x, w, p.d_s_ij_m, config.separation_gain * p.k_qp)
+    alpha = _envelope_scale(vref, w, np.asarray(config.min_speed_mps), np.asarray(config.max_speed_mps))
+    cmd = vref[None] + alpha[:, None] * w
+    return StepOutput(state, cmd, tuple(events))

@@ -1,0 +1,459 @@
+"""Transition-vector solvers and the chain-effect cascade.
+
+The planner minimises the group cost subject to the exact check
+(:func:`fcfca_uav.core.coordination.evaluate`), coordinating forecast collisions one
+by one as the paper does (FC25, then FC32' and FC62' that the detour disturbs), and
+stops only when no pair is forecast to collide during transition or restoration.
+
+Structure of the search (deterministic: same inputs, same plan, on every companion):
+
+* The pair to coordinate is the failing pair with the smallest exact clearance
+  (ties: lowest (i, j)). One of its vehicles, the *mover*, gets a transition vector;
+  both vehicles of a coordinated pair are then fixed. A failing pair whose two
+  vehicles are already fixed ends that branch as infeasible.
+* For the pair (k, l) with mover k the unknown is δ = Δc_k − Δc_l. The pair's
+  cost ‖c_kl − δ − q_kl‖ + ‖δ‖ is non-decreasing along every ray δ = r·u (its
+  derivative in r is 1 + d/dr‖a − r u‖ ≥ 0), so on each ray the cheapest safe δ is
+  the *first* safe radius. The default solver finds it on a fixed grid refined by
+  bisection, on the two lateral rays (``lateral_only``) or on 72 rays refined by a
+  golden-section search on the angle (free 2-D).
+* The first collision is branched over both movers and over each ray family's best
+  ray (both sides); every branch is cascaded to the end and the cheapest complete
+  plan wins. Ties keep the enumeration order (lower vehicle, right side first).
+
+Solvers: ``"default"`` (above), ``"ga"`` (the paper's genetic algorithm, population
+50, 20 generations, seeded), ``"grid"`` (a dense grid, the reference optimum for
+benchmarks). All three share the cascade and the final exact check: no solver can
+return a plan that fails it — such a search ends in :class:`PlanStatus.INFEASIBLE`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+
+from .coordination import CheckMode, Evaluation, check_pair, evaluate, pair_cost
+from .errors import ParameterError
+from .forecast import Forecast, ForecastMode, forecast, pairwise
+from .params import FormationParams
+
+
+class PlanStatus(str, Enum):
+    """Outcome of planning."""
+
+    OK = "ok"
+    INFEASIBLE = "infeasible"
+
+
+class SolverKind(str, Enum):
+    """Which transition-vector search to use."""
+
+    DEFAULT = "default"
+    GA = "ga"
+    GRID = "grid"
+
+
+@dataclass(frozen=True)
+class Coordination:
+    """One coordinated pair: (i, j), the vehicle that moved, and its pair cost (metres)."""
+
+    pair: tuple[int, int]
+    mover: int
+    cost_m: float
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A transition plan for the whole formation, or the reason there is none.
+
+    ``transition_m`` is (n, 2): Δc_i per vehicle, [north, east] metres, zero for
+    vehicles that do not move. An ``INFEASIBLE`` plan has all-zero ``transition_m``
+    and a ``reason``; it must never be flown as a transition.
+    """
+
+    status: PlanStatus
+    transition_m: np.ndarray
+    forecast: Forecast
+    coordinated: tuple[Coordination, ...]
+    group_cost_m: float
+    evaluation: Evaluation
+    reason: str = ""
+    mode: CheckMode = CheckMode.SAFE
+    solver: SolverKind = SolverKind.DEFAULT
+
+    @property
+    def ok(self) -> bool:
+        return self.status is PlanStatus.OK
+
+    @property
+    def needs_transition(self) -> bool:
+        return self.ok and bool(np.any(self.transition_m != 0.0))
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    """Knobs of the searches; the defaults are what the product uses."""
+
+    ray_samples: int = 128
+    zoom_samples: int = 32
+    zoom_rounds: int = 4
+    free_rays: int = 72
+    angle_refine_iters: int = 24
+    max_radius_factor: float = 4.0
+    ga_population: int = 50
+    ga_generations: int = 20
+    grid_points_1d: int = 20001
+    grid_points_2d: int = 301
+
+
+@dataclass
+class _Problem:
+    positions: np.ndarray
+    targets: np.ndarray
+    params: FormationParams
+    mode: CheckMode
+    options: SolverOptions
+    q: np.ndarray = field(init=False)
+    c: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.q = pairwise(self.positions)
+        self.c = pairwise(self.targets)
+
+    def evaluate(self, deltas: np.ndarray) -> Evaluation:
+        return evaluate(self.positions, self.targets, deltas, self.params, self.mode)
+
+    def in_corridor_of(self, vehicle: int, deltas: np.ndarray) -> np.ndarray:
+        """(B,) True where ``vehicle``'s transition target (for Δc in ``deltas``, (B, 2)) is inside."""
+        p = self.params
+        if p.corridor_m is None:
+            return np.ones(deltas.shape[0], dtype=bool)
+        lat = (self.targets[vehicle][None] + deltas - np.asarray(p.corridor_center_m)) @ p.lateral_unit
+        return np.abs(lat) <= p.corridor_m + 1e-9
+
+    def max_radius(self, k: int, l: int) -> float:
+        e = float(np.linalg.norm(self.c[k, l] - self.q[k, l]))
+        ds = float(self.params.d_s_ij_m[k, l])
+        span = e + ds + float(np.linalg.norm(self.c[k, l]))
+        if self.params.corridor_m is not None:
+            span = min(span * self.options.max_radius_factor, 2.0 * self.params.corridor_m + span)
+            return span
+        return self.options.max_radius_factor * span
+
+
+def _deltas_for(base: np.ndarray, mover: int, other: int, delta_rel: np.ndarray) -> np.ndarray:
+    """Batch of plans where Δc_mover = Δc_other + δ (δ: (B, 2))."""
+    out = np.repeat(base[None], delta_rel.shape[0], axis=0)
+    out[:, mover] = base[other][None] + delta_rel
+    return out
+
+
+def _pair_feasible(prob: _Problem, base: np.ndarray, k: int, l: int, mover: int,
+                   delta_rel: np.ndarray) -> np.ndarray:
+    """(B,) the pair (k, l) passes the check and the targets stay in the corridor."""
+    other = l if mover == k else k
+    new = base[other][None] + delta_rel
+    ok = check_pair(prob.positions, prob.targets, base, mover, new, (k, l), prob.params, prob.mode)
+    return ok & prob.in_corridor_of(mover, new)
+
+
+def _pair_costs(prob: _Problem, base: np.ndarray, k: int, l: int, mover: int,
+                delta_rel: np.ndarray) -> np.ndarray:
+    other = l if mover == k else k
+    d = _deltas_for(base, mover, other, delta_rel)
+    cp = d[:, l] - d[:, k] + prob.c[k, l]
+    return pair_cost(prob.q[k, l], prob.c[k, l], cp)
+
+
+def _first_safe_on_rays(prob: _Problem, base, k, l, mover, units: np.ndarray) -> np.ndarray:
+    """Smallest safe radius on each ray (inf where none within the search radius).
+
+    A fixed grid of ``ray_samples`` radii finds the first safe sample of every ray;
+    ``zoom_rounds`` finer grids inside the bracket before it then pin the boundary
+    down (all rays in one batch per round). The returned radius is always a
+    sample that passed the check, never an interpolation.
+    """
+    o = prob.options
+    r_max = prob.max_radius(k, l)
+    nu = units.shape[0]
+    lo = np.zeros(nu)
+    hi = np.full(nu, r_max)
+    out = np.full(nu, np.inf)
+    active = np.ones(nu, dtype=bool)
+    samples = o.ray_samples
+    for rnd in range(1 + o.zoom_rounds):
+        idx = np.nonzero(active)[0]
+        if idx.size == 0:
+            break
+        frac = np.linspace(0.0, 1.0, samples)
+        radii = lo[idx, None] + (hi[idx] - lo[idx])[:, None] * frac[None, :]
+        pts = (units[idx, None, :] * radii[:, :, None]).reshape(-1, 2)
+        feas = _pair_feasible(prob, base, k, l, mover, pts).reshape(idx.size, samples)
+        has = feas.any(axis=1)
+        first = np.argmax(feas, axis=1)
+        for a, u in enumerate(idx):
+            if not has[a]:
+                active[u] = False  # first round: none safe; later: keep the known safe hi
+                continue
+            f = int(first[a])
+            out[u] = radii[a, f]
+            if f == 0:
+                active[u] = False
+                continue
+            lo[u], hi[u] = radii[a, f - 1], radii[a, f]
+        samples = o.zoom_samples
+    return out
+
+
+def _candidates_default(prob: _Problem, base, k, l, mover) -> list[np.ndarray]:
+    """Best δ on each side (right/left of the pair's approach), cheapest first."""
+    p = prob.params
+    if p.lateral_only:
+        units = np.stack([p.lateral_unit, -p.lateral_unit])
+        r = _first_safe_on_rays(prob, base, k, l, mover, units)
+        cands = [units[i] * r[i] for i in range(2) if np.isfinite(r[i])]
+    else:
+        n_r = prob.options.free_rays
+        ang = np.arange(n_r) * (2.0 * math.pi / n_r)
+        units = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+        r = _first_safe_on_rays(prob, base, k, l, mover, units)
+        costs = np.full(n_r, np.inf)
+        fin = np.isfinite(r)
+        if fin.any():
+            costs[fin] = _pair_costs(prob, base, k, l, mover, units[fin] * r[fin, None])
+        # The approach direction splits the plane into two sides; keep each side's best ray.
+        e = prob.c[k, l] - prob.q[k, l]
+        side = np.sign(units @ np.array([-e[1], e[0]]))
+        cands = []
+        for s in (1.0, -1.0):
+            m = (side == s) & np.isfinite(costs)
+            if not m.any():
+                continue
+            best = int(np.argmin(np.where(m, costs, np.inf)))
+            cands.append(_refine_angle(prob, base, k, l, mover, ang[best], 2 * math.pi / n_r))
+        cands = [cd for cd in cands if cd is not None]
+    if not cands:
+        return []
+    costs = [float(_pair_costs(prob, base, k, l, mover, cd[None])[0]) for cd in cands]
+    order = sorted(range(len(cands)), key=lambda i: (costs[i], i))
+    return [cands[i] for i in order]
+
+
+def _refine_angle(prob, base, k, l, mover, ang0: float, width: float):
+    """Golden-section search of the ray angle around ``ang0`` (± one grid step)."""
+
+    def value(a: float) -> tuple[float, np.ndarray | None]:
+        u = np.array([[math.cos(a), math.sin(a)]])
+        r = _first_safe_on_rays(prob, base, k, l, mover, u)[0]
+        if not np.isfinite(r):
+            return math.inf, None
+        d = u[0] * r
+        return float(_pair_costs(prob, base, k, l, mover, d[None])[0]), d
+
+    g = (math.sqrt(5.0) - 1.0) / 2.0
+    lo, hi = ang0 - width, ang0 + width
+    x1, x2 = hi - g * (hi - lo), lo + g * (hi - lo)
+    f1, f2 = value(x1), value(x2)
+    best = min([value(ang0), f1, f2], key=lambda t: t[0])
+    for _ in range(prob.options.angle_refine_iters):
+        if f1[0] <= f2[0]:
+            hi, x2, f2 = x2, x1, f1
+            x1 = hi - g * (hi - lo)
+            f1 = value(x1)
+        else:
+            lo, x1, f1 = x1, x2, f2
+            x2 = lo + g * (hi - lo)
+            f2 = value(x2)
+        best = min([best, f1, f2], key=lambda t: t[0])
+    return best[1]
+
+
+def _candidates_grid(prob: _Problem, base, k, l, mover) -> list[np.ndarray]:
+    """Dense-grid reference: the cheapest feasible δ of a fine grid."""
+    p, o = prob.params, prob.options
+    r_max = prob.max_radius(k, l)
+    if p.lateral_only:
+        s = np.linspace(-r_max, r_max, o.grid_points_1d)
+        pts = s[:, None] * p.lateral_unit[None]
+    else:
+        g = np.linspace(-r_max, r_max, o.grid_points_2d)
+        xx, yy = np.meshgrid(g, g, indexing="ij")
+        pts = np.stack([xx.ravel(), yy.ravel()], axis=1)
+    best, best_cost = None, math.inf
+    for chunk in np.array_split(pts, max(1, len(pts) // 4096)):
+        feas = _pair_feasible(prob, base, k, l, mover, chunk)
+        if not feas.any():
+            continue
+        cost = _pair_costs(prob, base, k, l, mover, chunk[feas])
+        i = int(np.argmin(cost))
+        if cost[i] < best_cost:
+            best_cost, best = float(cost[i]), chunk[feas][i]
+    return [] if best is None else [best]
+
+
+def _candidates_ga(prob: _Problem, base, k, l, mover, rng: np.random.Generator) -> list[np.ndarray]:
+    """The paper's genetic algorithm: real-coded, tournament selection, blend
+    crossover, Gaussian mutation, elitism; fitness = pair cost + penalty if unsafe."""
+    p, o = prob.params, prob.options
+    r_max = prob.max_radius(k, l)
+    dim = 1 if p.lateral_only else 2
+
+    def to_delta(x: np.ndarray) -> np.ndarray:
+        return x * p.lateral_unit[None] if dim == 1 else x
+
+    def fitness(x: np.ndarray) -> np.ndarray:
+        d = to_delta(x)
+        f = _pair_costs(prob, base, k, l, mover, d)
+        feas = _pair_feasible(prob, base, k, l, mover, d)
+        return np.where(feas, f, f + 1e3 * r_max)
+
+    pop = rng.uniform(-r_max, r_max, size=(o.ga_population, dim))
+    fit = fitness(pop)
+    for gen in range(o.ga_generations):
+        elite = pop[np.argmin(fit)].copy()
+        idx = rng.integers(0, o.ga_population, size=(o.ga_population, 2))
+        parents = np.where((fit[idx[:, 0]] <= fit[idx[:, 1]])[:, None], pop[idx[:, 0]], pop[idx[:, 1]])
+        mates = parents[rng.permutation(o.ga_population)]
+        alpha = rng.uniform(-0.25, 1.25, size=(o.ga_population, 1))
+        child = parents + alpha * (mates - parents)
+        scale = r_max * 0.1 * (1.0 - gen / o.ga_generations)
+        mutate = rng.random((o.ga_population, 1)) < 0.3
+        child = child + mutate * rng.normal(0.0, scale, size=child.shape)
+        child = np.clip(child, -r_max, r_max)
+        child[0] = elite
+        pop, fit = child, fitness(child)
+    best = pop[np.argmin(fit)]
+    d = to_delta(best[None])
+    if not _pair_feasible(prob, base, k, l, mover, d)[0]:
+        return []
+    return [d[0]]
+
+
+def _candidates(prob, base, k, l, mover, solver: SolverKind, rng) -> list[np.ndarray]:
+    if solver is SolverKind.GA:
+        return _candidates_ga(prob, base, k, l, mover, rng)
+    if solver is SolverKind.GRID:
+        return _candidates_grid(prob, base, k, l, mover)
+    return _candidates_default(prob, base, k, l, mover)
+
+
+def _worst_failing(ev: Evaluation) -> tuple[int, int] | None:
+    n = ev.ok.shape[0]
+    iu = np.triu_indices(n, k=1)
+    bad = ~ev.ok[iu]
+    if not bad.any():
+        return None
+    clear = ev.clearance_m[iu]
+    order = np.lexsort((iu[1][bad], iu[0][bad], clear[bad]))
+    sel = order[0]
+    return int(iu[0][bad][sel]), int(iu[1][bad][sel])
+
+
+def _mover_order(prob: _Problem, pair: tuple[int, int]) -> list[int]:
+    """Which vehicle of a pair to try first: the one farther from its new slot (the
+    vehicle that is reconfiguring, as UAV1 in the paper's outfield swap), then the
+    lower index. Only breaks ties between equally cheap plans."""
+    err = np.linalg.norm(prob.targets - prob.positions, axis=1)
+    return sorted(pair, key=lambda v: (-round(float(err[v]), 9), v))
+
+
+def _cascade(prob, deltas, fixed, coordinated, solver, rng):
+    """Coordinate failing pairs one by one; returns (deltas, coordinated) or (None, reason)."""
+    n = prob.params.n
+    for _ in range(n + 1):
+        ev = prob.evaluate(deltas)
+        pair = _worst_failing(ev)
+        if pair is None:
+            return deltas, coordinated
+        k, l = pair
+        movers = [v for v in _mover_order(prob, (k, l)) if v not in fixed]
+        if not movers:
+            return None, (f"pair ({k}, {l}) is forecast to collide and both vehicles are "
+                          f"already coordinated (clearance {ev.clearance_m[k, l]:.1f} m)")
+        best = None
+        for mover in movers:
+            for cand in _candidates(prob, deltas, k, l, mover, solver, rng):
+                cost = float(_pair_costs(prob, deltas, k, l, mover, cand[None])[0])
+                if best is None or cost < best[0]:
+                    best = (cost, mover, cand)
+                break  # candidates are cheapest first: one per mover
+        if best is None:
+            return None, f"no safe transition vector for pair ({k}, {l}) within the bounds"
+        cost, mover, cand = best
+        other = l if mover == k else k
+        deltas = deltas.copy()
+        deltas[mover] = deltas[other] + cand
+        fixed = fixed | {k, l}
+        coordinated = coordinated + [(pair, mover)]
+    return None, "cascade did not settle"
+
+
+def plan(positions_m, targets_m, params: FormationParams, *,
+         mode: CheckMode | str = CheckMode.SAFE, solver: SolverKind | str = SolverKind.DEFAULT,
+         seed: int = 0, options: SolverOptions | None = None) -> Plan:
+    """Forecast, coordinate and cascade: the whole FCFCA plan for a new target configuration.
+
+    ``positions_m`` (current q_i) and ``targets_m`` (new c_i) are (n, 2) arrays,
+    [north, east] metres in the shared frame. ``mode`` selects the forecast and the
+    transition check together (``"safe"`` or ``"paper"``). Never raises for an
+    infeasible geometry: that is a :class:`Plan` with status ``INFEASIBLE``.
+    """
+    mode = CheckMode(mode)
+    solver = SolverKind(solver)
+    pos = np.asarray(positions_m, dtype=float)
+    tgt = np.asarray(targets_m, dtype=float)
+    n = params.n
+    if pos.shape != (n, 2) or not np.all(np.isfinite(pos)):
+        raise ParameterError("position_m", f"need {n} finite [north, east] positions, got shape {pos.shape}")
+    params.check_targets(tgt)
+    prob = _Problem(pos, tgt, params, mode, options or SolverOptions())
+    fc = forecast(pos, tgt, params, ForecastMode(mode.value))
+    zero = np.zeros((n, 2))
+    ev0 = prob.evaluate(zero)
+    if bool(ev0.all_ok):
+        return Plan(PlanStatus.OK, zero, fc, (), 0.0, ev0, mode=mode, solver=solver)
+
+    rng = np.random.default_rng(seed)
+    first = _worst_failing(ev0)
+    k, l = first
+    branches = []
+    for mover in _mover_order(prob, (k, l)):
+        for cand in _candidates(prob, zero, k, l, mover, solver, rng):
+            other = l if mover == k else k
+            d = zero.copy()
+            d[mover] = d[other] + cand
+            branches.append((d, [(first, mover)]))
+    best = None
+    reasons = []
+    for d, coord in branches:
+        out, info = _cascade(prob, d, {k, l}, coord, solver, rng)
+        if out is None:
+            reasons.append(info)
+            continue
+        total, records = _total_cost(prob, out, info)
+        if best is None or total < best[0] - 1e-9:
+            best = (total, out, records)
+    if best is None:
+        why = reasons[0] if reasons else f"no safe transition vector for pair {first} within the bounds"
+        return Plan(PlanStatus.INFEASIBLE, zero, fc, (), math.inf, ev0, reason=why,
+                    mode=mode, solver=solver)
+    total, out, records = best
+    ev = prob.evaluate(out)
+    if not bool(ev.all_ok):  # the exact check is the last word; this cannot be skipped
+        return Plan(PlanStatus.INFEASIBLE, zero, fc, (), math.inf, ev0,
+                    reason="final exact check failed", mode=mode, solver=solver)
+    return Plan(PlanStatus.OK, out, fc, tuple(records), total, ev, mode=mode, solver=solver)
+
+
+def _total_cost(prob: _Problem, deltas: np.ndarray, coordinated) -> tuple[float, list[Coordination]]:
+    cp = pairwise(prob.targets + deltas)
+    records = []
+    total = 0.0
+    for (k, l), mover in coordinated:
+        g = float(pair_cost(prob.q[k, l], prob.c[k, l], cp[k, l]))
+        records.append(Coordination((k, l), mover, g))
+        total += g
+    return total, records
