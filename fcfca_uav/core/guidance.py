@@ -112,7 +112,7 @@ class GuidanceConfig:
     mode: CheckMode = CheckMode.SAFE
     solver: SolverKind = SolverKind.DEFAULT
     separation_gain: float = 1.0
-    creep_scale: float = 0.05
+    creep_periods: float = 2.0
 
     def __post_init__(self) -> None:
         n = self.params.n
@@ -301,15 +301,22 @@ def step(state: GuidanceState, config: GuidanceConfig, positions_m, t_s: float,
     wmax = float(wn.max())
     beta_target = float(alpha.min())
     if wmax > 0:
-        beta_target = min(beta_target, float(np.min(np.sqrt(amax / (k * np.maximum(wn, 1e-12))))))
-        rate = float(np.min(amax / np.maximum(wn, 1e-12)))
+        # Half of each vehicle's acceleration limit goes to the exponential approach
+        # (β² k ‖w‖), half to changes of β (β' ‖w‖), so their sum stays within it.
+        half = 0.5 * amax
+        beta_target = min(beta_target, float(np.min(np.sqrt(half / (k * np.maximum(wn, 1e-12))))))
+        rate = float(np.min(half / np.maximum(wn, 1e-12)))
     else:
         rate = math.inf
     if state.phase is Phase.TRANSITION:
         rho = transition_progress(state, config, x)
         log_to_go = math.log(rho) if rho > 1.0 else 0.0
         brake = math.sqrt(2.0 * rate * log_to_go / k) if math.isfinite(rate) else math.inf
-        beta_target = min(beta_target, max(brake, config.creep_scale))
+        # Creep floor: near the restoration point the fastest vehicle still moves at
+        # two periods' worth of its acceleration limit, so the switch (β back to 0)
+        # is a velocity step the vehicles follow within two periods.
+        creep = config.creep_periods * float(amax.min()) * dt_s / wmax if wmax > 0 else 0.0
+        beta_target = min(beta_target, max(brake, creep))
     beta = min(beta_target, state.scale + rate * dt_s, 1.0)
     cmd = vref[None] + beta * w
     return StepOutput(replace(state, scale=beta), cmd, tuple(events))

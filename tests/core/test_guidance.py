@@ -1,0 +1,83 @@
+import numpy as np
+import pytest
+
+from fcfca_uav.core import FormationParams, ParameterError
+from fcfca_uav.core import guidance as g
+
+from cases import outfield, six_missile
+from kinematic import fly
+
+
+def missile_cfg(scaling="common", algorithm="fcfca"):
+    p, pos, tgt = six_missile()
+    cfg = g.GuidanceConfig(p, (1100.0,) * 6, (940.0,) * 6, (40.0,) * 6, ref_velocity_mps=(1020.0, 0.0),
+                           scaling=scaling, algorithm=algorithm)
+    return cfg, pos, tgt
+
+
+def test_common_scaling_flies_the_six_missile_plan_at_the_forecast_clearance():
+    cfg, pos, tgt = missile_cfg()
+    r = fly(cfg, pos, tgt, t_end_s=200.0)
+    assert r["formed_at"] is not None
+    kinds = [e for e, _ in r["events"]]
+    assert kinds[:2] == ["forecast", "plan"] and "restore" in kinds and "formed" in kinds
+    planned = r["state"].plan.evaluation.clearance_m
+    off = ~np.eye(6, dtype=bool)
+    # what is flown under the limits is what was checked: every pair at or above its
+    # predicted clearance (to 0.5 %), v2–v5 at d_s = 650 m
+    assert np.all(r["dmin"][off] >= planned[off] * 0.999)
+    assert r["dmin"][1, 4] == pytest.approx(650.0, abs=3.0)
+    assert np.all(r["speeds"] <= 1100.0 + 1e-6) and np.all(r["speeds"] >= 940.0 - 1e-6)
+
+
+def test_independent_saturation_bends_the_paths_and_breaches_d_s():
+    cfg, pos, tgt = missile_cfg(scaling="independent")
+    r = fly(cfg, pos, tgt, t_end_s=200.0)
+    assert r["dmin"][1, 4] < 650.0 - 10.0
+
+
+def test_baseline_breaches_and_approaches_repeatedly():
+    cfg, pos, tgt = missile_cfg(algorithm="baseline")
+    r = fly(cfg, pos, tgt, t_end_s=300.0, noise_m=0.2, seed=2)
+    assert r["dmin"][1, 4] < 650.0
+
+
+def test_outfield_swap_flown_by_fixed_wings_keeps_26_m():
+    p, pos, tgt = outfield()
+    cfg = g.GuidanceConfig(p, (35.0, 35.0), (18.0, 18.0), (4.0, 4.0), ref_velocity_mps=(27.5, 0.0))
+    r = fly(cfg, pos, tgt, t_end_s=200.0)
+    assert r["formed_at"] is not None
+    assert r["dmin"][0, 1] >= 26.0 * 0.995
+
+
+def test_infeasible_plan_is_reported_and_not_flown():
+    p = FormationParams(sigma_m=(176.8,) * 6, k_c=1.0, d_s_m=650.0, mu_m=1000.0, t_c_s=0.02, k_qp=5.7,
+                        corridor_m=1500.0, corridor_center_m=(-500.0, 0.0))
+    _, pos, tgt = six_missile()
+    cfg = g.GuidanceConfig(p, (1100.0,) * 6, (940.0,) * 6, (40.0,) * 6, ref_velocity_mps=(1020.0, 0.0))
+    st = g.initial_state(pos)
+    out = g.new_configuration(st, cfg, pos, 0.0, tgt)
+    assert [e for e, _ in out.events] == ["forecast", "infeasible"]
+    assert out.state.phase is g.Phase.FORMED
+    assert np.array_equal(out.state.targets_m, pos)       # keeps its slots
+
+
+def test_phase_table_refuses_impossible_changes():
+    with pytest.raises(g.PhaseError):
+        g._advance(g.Phase.FORMED, g.Phase.RESTORATION)
+    with pytest.raises(g.PhaseError):
+        g._advance(g.Phase.TRANSITION, g.Phase.FORMED)
+
+
+def test_cruise_speed_outside_an_envelope_is_refused_naming_the_vehicle():
+    p, _, _ = outfield()
+    with pytest.raises(ParameterError) as ei:
+        g.GuidanceConfig(p, (35.0, 25.0), (18.0, 18.0), (4.0, 4.0), ref_velocity_mps=(27.5, 0.0))
+    assert ei.value.key == "vehicle[1].max_speed_mps"
+
+
+def test_step_rejects_non_finite_positions():
+    p, pos, _ = outfield()
+    cfg = g.GuidanceConfig(p, (35.0, 35.0), (18.0, 18.0), (4.0, 4.0), ref_velocity_mps=(27.5, 0.0))
+    with pytest.raises(ParameterError):
+        g.step(g.initial_state(pos), cfg, np.array([[0, 0], [np.nan, 0]]), 0.0, 0.05)
