@@ -1,0 +1,94 @@
+"""``fcfca-sitl``: start N simulated vehicles on loopback UDP. Thin: parse, build, run.
+
+Prints one ``SITL_ENDPOINT ...`` line per vehicle link, then ``SITL_READY``;
+Ctrl-C (SIGINT) or SIGTERM stops cleanly and prints ``SITL_STOPPED``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+
+from fcfca_uav.mavlink.frames import GeoPoint
+from sitl_harness import dynamics as dyn
+from sitl_harness.fleet import DEFAULT_HOME, Fleet, FleetConfig, FleetConfigError, PortConfig
+from sitl_harness.link import LinkFaultError, LinkFaults
+from sitl_harness.profiles import PROFILES, ProfileError
+
+
+def _home(text: str) -> GeoPoint:
+    try:
+        lat, lon, alt = (float(x) for x in text.split(","))
+        return GeoPoint(lat, lon, alt)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"--home: expected LAT,LON,ALT ({exc})") from None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="fcfca-sitl", description=__doc__.splitlines()[0])
+    p.add_argument("--count", type=int, default=1, help="number of vehicles (sysid 1..N)")
+    p.add_argument("--profile", choices=sorted(PROFILES), default="px4")
+    p.add_argument("--type", dest="vehicle_type", choices=[t.value for t in dyn.VehicleType],
+                   default=dyn.VehicleType.MULTIROTOR.value)
+    p.add_argument("--speedup", type=float, default=1.0, help="simulated seconds per wall second")
+    p.add_argument("--home", type=_home, default=DEFAULT_HOME,
+                   help="LAT,LON,ALT of vehicle 0's home (default PX4 SITL's)")
+    p.add_argument("--spacing", type=float, default=5.0, help="east spacing of the homes, m")
+    p.add_argument("--airborne", type=float, default=None, metavar="ALT_M",
+                   help="spawn armed and flying at this altitude above home")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--tick-hz", type=float, default=20.0)
+    p.add_argument("--gcs-port", type=int, default=14550, help="port every vehicle's gcs link sends to")
+    p.add_argument("--gcs-local-base", type=int, default=18570)
+    p.add_argument("--api-remote-base", type=int, default=14540)
+    p.add_argument("--api-local-base", type=int, default=14580)
+    p.add_argument("--loss", type=float, default=0.0, help="packet loss probability on every link")
+    p.add_argument("--latency", type=float, default=0.0, help="one-way latency on every link, s")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many simulated s")
+    p.add_argument("--log-level", default="WARNING")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=getattr(logging, str(args.log_level).upper(), logging.WARNING),
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
+    try:
+        faults = {}
+        if args.loss or args.latency:
+            faults["*"] = LinkFaults(loss=args.loss, latency_s=args.latency)
+        config = FleetConfig.uniform(
+            args.count, args.profile, args.vehicle_type, home=args.home, spacing_m=args.spacing,
+            airborne_alt_m=args.airborne,
+            ports=PortConfig(gcs_local_base=args.gcs_local_base, gcs_remote_port=args.gcs_port,
+                             api_local_base=args.api_local_base, api_remote_base=args.api_remote_base),
+            faults=faults, seed=args.seed, tick_hz=args.tick_hz)
+        fleet = Fleet(config)
+    except (FleetConfigError, ProfileError, LinkFaultError, ValueError) as exc:
+        print(f"fcfca-sitl: error: {exc}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+
+    def _on_signal(signum: int, frame: object) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, _on_signal)
+    signal.signal(signal.SIGTERM, _on_signal)
+    with fleet:
+        for e in fleet.endpoints():
+            print(e.line(), flush=True)
+        print(f"SITL_READY count={args.count} profile={args.profile} type={args.vehicle_type} "
+              f"speedup={args.speedup:g}", flush=True)
+        try:
+            fleet.run(speedup=args.speedup, duration_s=args.duration, stop=stop)
+        except KeyboardInterrupt:
+            pass
+    print("SITL_STOPPED", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
