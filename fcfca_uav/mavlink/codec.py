@@ -53,6 +53,7 @@ mav = _dialect
 Message = _dialect.MAVLink_message
 
 _BAD_DATA = _dialect.MAVLink_bad_data
+_UNKNOWN = getattr(_dialect, "MAVLink_unknown", None)
 
 # name ("HEARTBEAT") -> message class
 _CLASS_BY_NAME: dict[str, type] = {
@@ -167,6 +168,9 @@ class Parser:
                 else:
                     self.stats.other_errors += 1
                 self.last_errors.append(reason)
+            elif _UNKNOWN is not None and isinstance(m, _UNKNOWN):
+                self.stats.unknown_msgid += 1
+                self.last_errors.append(f"unknown MAVLink message ID {m.get_msgId()}")
             else:
                 self.stats.packets_ok += 1
                 out.append(m)
