@@ -79,6 +79,10 @@ _TAKEOFF_REACHED_M = 1.0  # fixed-wing: altitude error below which the climb-out
 _LOITER_K = 2.0  # vector-field loiter convergence gain (dimensionless)
 _LOITER_CW = 1.0  # +1: loiter clockwise seen from above (NED heading increasing)
 _MIN_DIR_SPEED_MPS = 0.1  # below this a velocity has no meaningful direction
+# The multirotor's stopping profile (sqrt controller) plans with this fraction of the
+# acceleration limit, leaving the rest to absorb the velocity loop's lag: with the
+# full limit a 15 m/s stop overshoots by about a metre.
+_SHAPING_ACCEL_FRACTION = 0.5
 
 
 # --------------------------------------------------------------------------- helpers
@@ -509,6 +513,9 @@ def command_problem(command: Command) -> str | None:
     return None
 
 
+_HOLD = Command(CommandKind.HOLD)
+
+
 # ---------------------------------------------------------------------------- state
 
 
@@ -757,8 +764,7 @@ def _pack(m: _Sim, t_s: float, noise: NoiseConfig) -> VehicleState:
 
 
 def _effective_kind(command: Command, on_ground: bool) -> CommandKind:
-    if command_problem(command) is not None:
-        return CommandKind.HOLD
+    """The mode flown for a (valid) command: IDLE in the air is HOLD."""
     if command.kind is CommandKind.IDLE and not on_ground:
         return CommandKind.HOLD
     return command.kind
@@ -807,8 +813,16 @@ def _touchdown(m: _Sim, Wx: float, Wy: float, Wz: float, roll_out: bool) -> None
 
 
 def _substep_multirotor(
-    m: _Sim, cmd: Command, kind: CommandKind, h: float, W: tuple[float, float, float], L: VehicleLimits
+    m: _Sim,
+    cmd: Command,
+    kind: CommandKind,
+    h: float,
+    W: tuple[float, float, float],
+    Wc: tuple[float, float, float],
+    L: VehicleLimits,
 ) -> None:
+    """One physics period of the multirotor. ``W`` is the wind now (constant + gust),
+    ``Wc`` its constant part; NED m/s."""
     Wx, Wy, Wz = W
     ax0, ay0, az0 = m.ax, m.ay, m.az
     if m.on_ground and kind is not CommandKind.TAKEOFF:
@@ -818,7 +832,9 @@ def _substep_multirotor(
         return
     m.on_ground = False
     # Ground-velocity demand --------------------------------------------------
-    kp, kz, a_h, a_v = L.pos_gain_1_s, L.alt_gain_1_s, L.max_accel_mps2, L.max_accel_mps2
+    kp, kz = L.pos_gain_1_s, L.alt_gain_1_s
+    a_v = L.max_accel_mps2
+    a_h = a_s = _SHAPING_ACCEL_FRACTION * L.max_accel_mps2
     vdx = vdy = vdz = 0.0
     if kind is CommandKind.GOTO:
         _goto_center(m, cmd)
@@ -834,7 +850,7 @@ def _substep_multirotor(
             alt = -m.pz
             vdz = L.max_descent_mps if alt > L.land_slow_alt_m else min(L.land_speed_mps, L.max_descent_mps)
         else:
-            vdz = _sqrt_ctrl(tz - m.pz, kz, a_v)
+            vdz = _sqrt_ctrl(tz - m.pz, kz, a_s)
         if kind is CommandKind.GOTO and cmd.vel_ned_mps is not None:
             fx, fy, fz = cmd.vel_ned_mps
             vdx, vdy, vdz = vdx + fx, vdy + fy, vdz + fz
@@ -854,15 +870,18 @@ def _substep_multirotor(
     else:
         cx, cy = _limit_norm_2d(cx, cy, min(L.max_accel_mps2, L.max_lateral_accel_mps2))
     cz = _clamp(cz, -a_v, a_v)
-    # The new ground velocity, held inside the speed limits (the velocity loop alone
-    # could exceed them by a second-order sliver while turning at full speed).
-    nx, ny = _limit_norm_2d(gx + cx * h, gy + cy * h, L.max_speed_mps)
-    nz = _clamp(gz + cz * h, -L.max_climb_mps, L.max_descent_mps)
-    cx, cy, cz = (nx - gx) / h, (ny - gy) / h, (nz - gz) / h
-    m.ax, m.ay, m.az = nx - Wx, ny - Wy, nz - Wz
+    # The controlled velocity (ground velocity without the gust: air + constant
+    # wind) is held inside the speed limits; the velocity loop alone could exceed
+    # them by a second-order sliver while turning at full speed. Gusts add on top:
+    # the limits bound what the autopilot commands, not what the air does to it.
+    ux0, uy0, uz0 = ax0 + Wc[0], ay0 + Wc[1], az0 + Wc[2]
+    nx, ny = _limit_norm_2d(ux0 + cx * h, uy0 + cy * h, L.max_speed_mps)
+    nz = _clamp(uz0 + cz * h, -L.max_climb_mps, L.max_descent_mps)
+    cx, cy, cz = (nx - ux0) / h, (ny - uy0) / h, (nz - uz0) / h
+    m.ax, m.ay, m.az = nx - Wc[0], ny - Wc[1], nz - Wc[2]
     m.accx, m.accy, m.accz = cx, cy, cz
     # Yaw -----------------------------------------------------------------------
-    if cmd.yaw_rad is not None and kind is cmd.kind:
+    if cmd.yaw_rad is not None:
         r = _clamp(L.heading_gain_1_s * _wrap_pi(cmd.yaw_rad - m.yaw), -L.max_turn_rate_rad_s, L.max_turn_rate_rad_s)
         m.yaw = _wrap_pi(m.yaw + r * h)
     # Attitude from the horizontal acceleration (tilt to accelerate) -----------
@@ -872,22 +891,39 @@ def _substep_multirotor(
     m.roll = math.atan2(right, GRAVITY_MPS2)
 
 
-def _loiter_velocity(
-    m: _Sim, cx: float, cy: float, R: float, s: float
-) -> tuple[float, float, float]:
-    """Vector-field loiter (Nelson et al. 2007) around (cx, cy) with radius R at speed
-    s: returns the desired ground velocity and a turn-rate feed-forward."""
+def _loiter_course(m: _Sim, cx: float, cy: float, R: float) -> tuple[float, float]:
+    """Vector-field loiter (Nelson et al. 2007) around (cx, cy), radius R: the desired
+    ground course (rad) and the distance to the centre (m). Far away the course points
+    at the centre; on the circle it is the clockwise tangent."""
     ex, ey = m.px - cx, m.py - cy
     d = math.hypot(ex, ey)
     gamma = math.atan2(ey, ex)
-    chi = gamma + _LOITER_CW * (0.5 * math.pi + math.atan(_LOITER_K * (d - R) / R))
-    ff = _LOITER_CW * s / max(d, R) if d < 2.0 * R else 0.0
-    return s * math.cos(chi), s * math.sin(chi), ff
+    return gamma + _LOITER_CW * (0.5 * math.pi + math.atan(_LOITER_K * (d - R) / R)), d
+
+
+def _crab(chi: float, va: float, wx: float, wy: float) -> tuple[float, float]:
+    """Air heading that makes good ground course ``chi`` at airspeed ``va`` in wind
+    (wx, wy), and the resulting ground speed. A crosswind stronger than the airspeed
+    cannot be crabbed: then the heading is the course."""
+    c, s = math.cos(chi), math.sin(chi)
+    w_perp = -wx * s + wy * c
+    if abs(w_perp) >= va:
+        return chi, va + wx * c + wy * s
+    psi = chi - math.asin(w_perp / va)
+    return psi, va * math.cos(psi - chi) + wx * c + wy * s
 
 
 def _substep_fixed_wing(
-    m: _Sim, cmd: Command, kind: CommandKind, h: float, W: tuple[float, float, float], L: VehicleLimits
+    m: _Sim,
+    cmd: Command,
+    kind: CommandKind,
+    h: float,
+    W: tuple[float, float, float],
+    Wc: tuple[float, float, float],
+    L: VehicleLimits,
 ) -> None:
+    """One physics period of the fixed-wing. ``W`` is the wind now (constant + gust),
+    ``Wc`` its constant part; NED m/s."""
     Wx, Wy, Wz = W
     ax0, ay0, az0 = m.ax, m.ay, m.az
     vmin, vmax = L.min_speed_mps, L.max_speed_mps
@@ -909,8 +945,10 @@ def _substep_fixed_wing(
         return
     V = _clamp(math.hypot(ax0, ay0), vmin, vmax)
     psi = m.yaw
-    # Guidance: desired ground velocity (vgx, vgy) or "keep heading at speed s_keep"
+    # Guidance gives one of: a ground-velocity demand (vgx, vgy); a ground course to
+    # make good at cruise airspeed (loiter); or "keep the heading at s_keep".
     vgx = vgy = None
+    course = None
     s_keep = L.cruise_speed_mps
     omega_ff = 0.0
     vz_d = 0.0
@@ -942,9 +980,14 @@ def _substep_fixed_wing(
             vgx, vgy = ff[0] + corr_x, ff[1] + corr_y
             vz_d += ff[2]
         else:
-            vgx, vgy, omega_ff = _loiter_velocity(m, tx, ty, R, L.cruise_speed_mps)
-    # Wind triangle (simple): air velocity demand = ground demand - wind -------
-    if vgx is not None:
+            course, dist = _loiter_course(m, tx, ty, R)
+    # Wind triangle -------------------------------------------------------------
+    if course is not None:  # hold cruise airspeed, crab to make good the course
+        s_des = L.cruise_speed_mps
+        chi, vg = _crab(course, s_des, Wx, Wy)
+        if dist < 2.0 * R:  # turn-rate feed-forward of flying the circle
+            omega_ff = _LOITER_CW * max(vg, 0.0) / max(dist, R)
+    elif vgx is not None:  # velocity demand: air velocity = ground demand - wind
         adx, ady = vgx - Wx, vgy - Wy
         sd = math.hypot(adx, ady)
         chi = math.atan2(ady, adx) if sd > 1e-9 else psi
@@ -993,6 +1036,8 @@ def step(
     Raises ValueError (naming dt_s) unless 0 < dt_s <= MAX_STEP_S.
     """
     n, rem = substeps(dt_s)
+    if command_problem(command) is not None:
+        command = _HOLD  # the whole command is dropped, yaw included
     fw = limits.vehicle_type is VehicleType.FIXED_WING
     m = _unpack(state, noise)
     wx, wy, wz = noise.wind_ned_mps
@@ -1009,7 +1054,7 @@ def step(
         _enter_mode(m, kind, command, fw)
         was_ground = m.on_ground
         ax0, ay0, az0 = m.ax, m.ay, m.az
-        sub(m, command, kind, h, W, limits)
+        sub(m, command, kind, h, W, noise.wind_ned_mps, limits)
         if was_ground and m.on_ground:
             if fw:  # ground roll along the heading
                 m.px += 0.5 * ((ax0 + m.ax) + 2 * W[0]) * h
