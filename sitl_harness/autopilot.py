@@ -471,6 +471,7 @@ class Autopilot:
             "SYSTEM_TIME": self._on_ignored,
         }
         self.gcs_heartbeats = 0
+        self._heartbeat_pending = False
 
     # ------------------------------------------------------------------ public
 
@@ -527,11 +528,19 @@ class Autopilot:
             except Exception:  # a bug must not take the vehicle down; it is logged with context
                 self.stats["rx_handler_errors"] += 1
                 log.exception("vehicle %d: error handling %s on link %s", self.sysid, m.get_type(), link)
+        self._flush_heartbeat()
+
+    def _flush_heartbeat(self) -> None:
+        """An extra HEARTBEAT on every link once a mode or arming change is acknowledged."""
+        if self._heartbeat_pending:
+            self._heartbeat_pending = False
+            self._send_all(self._msg_heartbeat())
 
     def step(self, dt_s: float) -> None:
         """Advance the vehicle by ``dt_s`` seconds of simulation time, then emit due telemetry."""
         prev = self.state
         self._update_before_step()
+        self._flush_heartbeat()
         command = self._flight_command()
         self.state = dyn.step(prev, command, dt_s, self._rng, self.limits, self.noise)
         dyaw = math.remainder(self.state.yaw_rad - prev.yaw_rad, 2 * math.pi)
@@ -539,6 +548,7 @@ class Autopilot:
         if self.armed:
             self._battery_used_s += dt_s
         self._update_after_step()
+        self._flush_heartbeat()
         self._emit_due()
 
     def take_outgoing(self, link: str) -> list[bytes]:
@@ -612,7 +622,7 @@ class Autopilot:
             self._rtl_landing = False
         log.info("vehicle %d: mode %s -> %s%s", self.sysid, old.value, mode.value,
                  f" ({reason})" if reason else "")
-        self._send_all(self._msg_heartbeat())
+        self._heartbeat_pending = True  # sent after the COMMAND_ACK, see _flush_heartbeat
 
     def _on_ground(self) -> bool:
         return self.state.on_ground
@@ -684,9 +694,7 @@ class Autopilot:
                 self._armed_since_s = None
                 self.stats["auto_disarms"] += 1
                 self._statustext(mav.MAV_SEVERITY_INFO, "Disarmed by auto-disarm")
-                if self.mode in (FlightMode.LAND, FlightMode.RTL, FlightMode.TAKEOFF):
-                    pass  # mode stays what it was, as PX4 and ArduPilot do
-                self._send_all(self._msg_heartbeat())
+                self._heartbeat_pending = True  # the mode stays what it was
 
     def _disarm_delay_s(self) -> float | None:
         landing = self.mode in (FlightMode.LAND, FlightMode.RTL) and self._took_off
@@ -827,7 +835,7 @@ class Autopilot:
             self._took_off = False
             self._takeoff_alt_m = None if self.mode is not FlightMode.TAKEOFF else self._takeoff_alt_m
             self._statustext(mav.MAV_SEVERITY_INFO, "Armed")
-            self._send_all(self._msg_heartbeat())
+            self._heartbeat_pending = True
             return mav.MAV_RESULT_ACCEPTED
         if p1 == 0.0:
             if not self.armed:
@@ -839,7 +847,7 @@ class Autopilot:
             self.armed = False
             self._armed_since_s = None
             self._statustext(mav.MAV_SEVERITY_INFO, "Disarmed")
-            self._send_all(self._msg_heartbeat())
+            self._heartbeat_pending = True
             return mav.MAV_RESULT_ACCEPTED
         raise _Rejected(f"param1={p1!r} is neither 0 (disarm) nor 1 (arm)")
 
@@ -1188,12 +1196,12 @@ class Autopilot:
             return
         self._send(link, codec.build(
             "MISSION_COUNT", target_system=msg.get_srcSystem(), target_component=msg.get_srcComponent(),
-            count=0, mission_type=self._mission_type(msg), opaque_id=0))
+            count=0, mission_type=self._mission_type(msg)))
 
     def _mission_ack(self, msg: codec.Message, link: str, result: int) -> None:
         self._send(link, codec.build(
             "MISSION_ACK", target_system=msg.get_srcSystem(), target_component=msg.get_srcComponent(),
-            type=result, mission_type=self._mission_type(msg), opaque_id=0))
+            type=result, mission_type=self._mission_type(msg)))
 
     def _on_mission_count(self, msg: codec.Message, link: str) -> None:
         if not self._for_us(msg, "MISSION_COUNT"):
