@@ -31,6 +31,7 @@ Two ways to run time:
 from __future__ import annotations
 
 import ipaddress
+import itertools
 import logging
 import math
 import selectors
@@ -258,10 +259,11 @@ class _VehicleLink:
     """Transport of one link of one vehicle: pipes with faults, socket or memory queues."""
 
     def __init__(self, instance: int, link: str, faults: LinkFaults, rng: np.random.Generator,
-                 sock: socket.socket | None, remote: tuple[str, int] | None) -> None:
+                 sock: socket.socket | None, remote: tuple[str, int] | None,
+                 order: "itertools.count[int]") -> None:
         self.instance = instance
         self.link = link
-        self.to_vehicle = FaultyPipe(faults, rng)
+        self.to_vehicle = FaultyPipe(faults, rng, order)
         self.from_vehicle = FaultyPipe(faults, rng)
         self.sock = sock
         self.remote = remote
@@ -291,6 +293,7 @@ class Fleet:
         self.t_s = 0.0
         self.ticks = 0
         self.behind_resets = 0
+        self._arrivals = itertools.count()  # one order for all inbound datagrams
         for i, spec in enumerate(config.vehicles):
             dyn_ss, sens_ss, link_ss = children[i].spawn(3)
             uid = (0xFCFCA << 40) | ((config.seed & 0xFFFFFF) << 16) | (i + 1)
@@ -300,7 +303,8 @@ class Fleet:
             link_rngs = link_ss.spawn(len(LINKS))
             for link, lrng in zip(LINKS, link_rngs):
                 self._links[(i, link)] = _VehicleLink(
-                    i, link, config.faults_for(i, link), np.random.default_rng(lrng), None, None)
+                    i, link, config.faults_for(i, link), np.random.default_rng(lrng), None, None,
+                    self._arrivals)
         if transport == "udp":
             self._open_sockets()
 
@@ -409,10 +413,13 @@ class Fleet:
         """One tick: deliver due inbound datagrams, step every vehicle, send outbound."""
         self._poll_sockets()
         t_next = self.t_s + self.tick_s
+        inbound = []
         for (i, link), vl in self._links.items():
-            ap = self.vehicles[i]
-            for data in vl.to_vehicle.pop_due(self.t_s):
-                ap.receive(link, data)
+            for t, n, data in vl.to_vehicle.pop_due_keyed(self.t_s):
+                inbound.append((t, n, i, link, data))
+        inbound.sort(key=lambda x: (x[0], x[1]))  # arrival order across links
+        for _, _, i, link, data in inbound:
+            self.vehicles[i].receive(link, data)
         for ap in self.vehicles:
             ap.step(self.tick_s)
         self.t_s = t_next

@@ -12,6 +12,7 @@ Cuts are either permanent (``cut=True``) or windows of simulation time
 from __future__ import annotations
 
 import heapq
+import itertools
 import math
 from dataclasses import dataclass, field
 
@@ -90,11 +91,13 @@ NO_FAULTS = LinkFaults()
 class FaultyPipe:
     """One direction of one link. ``counters`` tallies what happened to datagrams."""
 
-    def __init__(self, faults: LinkFaults, rng: np.random.Generator) -> None:
+    def __init__(self, faults: LinkFaults, rng: np.random.Generator,
+                 order: "itertools.count[int] | None" = None) -> None:
         self.faults = faults
         self._rng = rng
         self._heap: list[tuple[float, int, bytes]] = []
-        self._n = 0
+        # arrival numbers; pipes sharing one counter can be merged in arrival order
+        self._order = order if order is not None else itertools.count()
         self.passed = 0
         self.dropped_loss = 0
         self.dropped_cut = 0
@@ -102,8 +105,7 @@ class FaultyPipe:
     def push(self, data: bytes, t_s: float) -> None:
         f = self.faults
         if f.is_clean:
-            heapq.heappush(self._heap, (t_s, self._n, data))
-            self._n += 1
+            heapq.heappush(self._heap, (t_s, next(self._order), data))
             return
         if f.is_cut(t_s):
             self.dropped_cut += 1
@@ -112,20 +114,23 @@ class FaultyPipe:
             self.dropped_loss += 1
             return
         delay = f.latency_s + (self._rng.random() * f.jitter_s if f.jitter_s else 0.0)
-        heapq.heappush(self._heap, (t_s + delay, self._n, data))
-        self._n += 1
+        heapq.heappush(self._heap, (t_s + delay, next(self._order), data))
 
-    def pop_due(self, t_s: float) -> list[bytes]:
-        out: list[bytes] = []
+    def pop_due_keyed(self, t_s: float) -> list[tuple[float, int, bytes]]:
+        """Datagrams due by ``t_s`` as (due time, arrival number, data), in order."""
+        out: list[tuple[float, int, bytes]] = []
         heap = self._heap
         while heap and heap[0][0] <= t_s + 1e-12:
-            _, _, data = heapq.heappop(heap)
+            item = heapq.heappop(heap)
             if self.faults.cut_windows and self.faults.is_cut(t_s):
                 self.dropped_cut += 1
                 continue
-            out.append(data)
+            out.append(item)
         self.passed += len(out)
         return out
+
+    def pop_due(self, t_s: float) -> list[bytes]:
+        return [d for _, _, d in self.pop_due_keyed(t_s)]
 
     def __len__(self) -> int:
         return len(self._heap)
