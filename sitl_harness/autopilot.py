@@ -565,7 +565,7 @@ class Autopilot:
         except KeyError:
             raise KeyError(f"vehicle {self.sysid}: no link {name!r} (links: {list(self._links)})") from None
 
-    def _reject(self, key: str, detail: str, count: bool = True) -> None:
+    def _reject(self, key: str, detail: str, count: bool = True, level: int = logging.WARNING) -> None:
         """Count a rejection and log it, at most once per second of sim time per key."""
         if count:
             self.stats[key] += 1
@@ -573,7 +573,7 @@ class Autopilot:
         if t >= self._log_next_s.get(key, -math.inf):
             extra = self._log_suppressed.pop(key, 0)
             more = f" (+{extra} more since last report)" if extra else ""
-            log.warning("vehicle %d: %s: %s%s", self.sysid, key, detail, more)
+            log.log(level, "vehicle %d: %s: %s%s", self.sysid, key, detail, more)
             self._log_next_s[key] = t + 1.0
         else:
             self._log_suppressed[key] += 1
@@ -593,7 +593,8 @@ class Autopilot:
         ts = getattr(msg, "target_system", 0)
         tc = getattr(msg, "target_component", 0)
         if ts not in (0, self.sysid) or tc not in (0, self.compid, mav.MAV_COMP_ID_ALL):
-            self._reject("rx_for_other_system", f"{what} for {ts}/{tc} ignored")
+            # normal on a link shared by several vehicles: INFO, not WARNING
+            self._reject("rx_for_other_system", f"{what} for {ts}/{tc} ignored", level=logging.INFO)
             return False
         return True
 

@@ -1,0 +1,156 @@
+"""MAVSDK (the C++ library behind the ``mavsdk`` 4.x binding, in this process) flies the
+simulated vehicles over real UDP on loopback, in real time with a small speedup."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import pytest
+
+from fcfca_uav.mavlink.frames import geodetic_to_ned_m
+from sitl_harness.fleet import Fleet, FleetConfig, PortConfig, free_udp_ports
+
+mavsdk = pytest.importorskip("mavsdk")
+from mavsdk import Autopilot, ComponentType, Configuration, Mavsdk, Vehicle  # noqa: E402
+from mavsdk.plugins.action.action import Action  # noqa: E402
+from mavsdk.plugins.offboard.offboard import Offboard, PositionNedYaw, VelocityNedYaw  # noqa: E402
+from mavsdk.plugins.telemetry.telemetry import FlightMode, Telemetry  # noqa: E402
+
+pytestmark = pytest.mark.e2e
+
+SPEEDUP = 4.0
+
+
+def wait_for(pred, timeout_s: float, what: str):
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        v = pred()
+        if v:
+            return v
+        time.sleep(0.05)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+class Rig:
+    """A fleet in a background thread and a MAVSDK listening on the vehicles' gcs port."""
+
+    def __init__(self, count: int, profile: str) -> None:
+        (gport,) = free_udp_ports(1)
+        cfg = FleetConfig.uniform(count, profile, seed=11, ports=PortConfig(
+            gcs_local_base=0, api_local_base=0, gcs_remote_port=gport, api_remote_base=0))
+        self.fleet = Fleet(cfg)
+        self.fleet.start_background(SPEEDUP)
+        self.mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+        self.mavsdk.add_any_connection_with_handle(f"udpin://127.0.0.1:{gport}")
+
+    def systems(self, n: int):
+        systems = wait_for(lambda: (s := self.mavsdk.get_systems()) and len(s) >= n and s,
+                           10.0, f"{n} systems")
+        return sorted(systems, key=lambda s: s.get_system_id())
+
+    def close(self) -> None:
+        self.mavsdk.destroy()
+        self.fleet.close()
+
+
+@pytest.fixture
+def rig_factory():
+    rigs = []
+
+    def make(count, profile):
+        r = Rig(count, profile)
+        rigs.append(r)
+        return r
+    yield make
+    for r in rigs:
+        r.close()
+
+
+@pytest.mark.parametrize("profile", ["px4", "ardupilot"])
+def test_mavsdk_full_flight(rig_factory, profile):
+    rig = rig_factory(1, profile)
+    (system,) = rig.systems(1)
+    assert system.get_system_id() == 1
+    wait_for(lambda: system.autopilot_type() != Autopilot.UNKNOWN, 5.0, "autopilot type")
+    assert system.autopilot_type() == (Autopilot.PX4 if profile == "px4" else Autopilot.ARDUPILOT)
+    assert system.vehicle_type() == Vehicle.MULTICOPTER
+    tel, act, off = Telemetry(system), Action(system), Offboard(system)
+    ap = rig.fleet.vehicles[0]
+
+    # telemetry: position, velocity, armed, mode, health
+    h = wait_for(lambda: (x := tel.health()).is_armable and x.is_home_position_ok and x, 10.0, "health")
+    assert h.is_global_position_ok and h.is_local_position_ok and h.is_gyrometer_calibration_ok
+    pos = wait_for(lambda: math.isfinite((p := tel.position()).latitude_deg) and p, 5.0, "position")
+    assert pos.latitude_deg == pytest.approx(ap.home.lat_deg, abs=1e-6)
+    assert pos.longitude_deg == pytest.approx(ap.home.lon_deg, abs=1e-6)
+    assert pos.relative_altitude_m == pytest.approx(0.0, abs=0.05)
+    v = tel.velocity_ned()
+    assert abs(v.north_m_s) + abs(v.east_m_s) + abs(v.down_m_s) < 0.05
+    assert tel.armed() is False
+    assert tel.flight_mode() == FlightMode.HOLD
+
+    # arm and take off (PX4: MAVSDK writes MIS_TAKEOFF_ALT through the parameter protocol)
+    act.set_takeoff_altitude(5.0)
+    if profile == "px4":
+        assert ap.param("MIS_TAKEOFF_ALT") == 5.0
+    act.arm()
+    wait_for(tel.armed, 3.0, "armed telemetry")
+    act.takeoff()
+    wait_for(lambda: tel.position().relative_altitude_m > 4.8, 10.0, "takeoff to 5 m")
+    wait_for(lambda: tel.flight_mode() in (FlightMode.HOLD, FlightMode.OFFBOARD), 5.0, "post-takeoff mode")
+
+    # offboard with a velocity setpoint: north 1.5 m/s, east -0.5 m/s
+    off.set_velocity_ned(VelocityNedYaw(1.5, -0.5, 0.0, 0.0))
+    off.start()
+    wait_for(lambda: tel.flight_mode() == FlightMode.OFFBOARD, 3.0, "OFFBOARD mode")
+    wait_for(lambda: tel.velocity_ned().north_m_s > 1.45, 5.0, "velocity reached")
+    p0, t0 = tel.position_velocity_ned().position, rig.fleet.t_s
+    time.sleep(2.5 / SPEEDUP * 2)  # ~5 s of simulated flight
+    p1, t1 = tel.position_velocity_ned().position, rig.fleet.t_s
+    dt = t1 - t0
+    assert dt > 3.0
+    assert (p1.north_m - p0.north_m) == pytest.approx(1.5 * dt, rel=0.1, abs=0.3)
+    assert (p1.east_m - p0.east_m) == pytest.approx(-0.5 * dt, rel=0.1, abs=0.3)
+    assert abs(p1.down_m - p0.down_m) < 0.3
+
+    # offboard with a position setpoint
+    target = (p1.north_m + 6.0, p1.east_m + 4.0, -8.0)
+    off.set_position_ned(PositionNedYaw(*target, 90.0))
+    wait_for(lambda: math.dist((q := tel.position_velocity_ned().position).north_m and
+                               (q.north_m, q.east_m, q.down_m), target) < 0.3, 15.0, "position target")
+    assert tel.attitude_euler().yaw_deg == pytest.approx(90.0, abs=3.0)
+    gp = tel.position()
+    ned = geodetic_to_ned_m(gp.latitude_deg, gp.longitude_deg, gp.absolute_altitude_m, ap.home)
+    assert math.dist(ned, target) < 0.5  # the global position says the same
+
+    # offboard stop -> hold, the vehicle stops
+    off.stop()
+    wait_for(lambda: tel.flight_mode() == FlightMode.HOLD, 3.0, "HOLD after offboard stop")
+    wait_for(lambda: math.hypot(tel.velocity_ned().north_m_s, tel.velocity_ned().east_m_s) < 0.1,
+             5.0, "stopped")
+
+    # land -> disarmed on the ground
+    act.land()
+    wait_for(lambda: tel.flight_mode() == FlightMode.LAND, 3.0, "LAND mode")
+    wait_for(lambda: not tel.armed(), 20.0, "disarmed after landing")
+    assert tel.position().relative_altitude_m == pytest.approx(0.0, abs=0.05)
+    assert ap.stats["rx_handler_errors"] == 0
+
+
+def test_mavsdk_three_vehicles_with_distinct_sysids(rig_factory):
+    rig = rig_factory(3, "px4")
+    systems = rig.systems(3)
+    assert [s.get_system_id() for s in systems] == [1, 2, 3]
+    tels = [Telemetry(s) for s in systems]
+    positions = [wait_for(lambda t=t: math.isfinite((p := t.position()).latitude_deg) and p, 5.0, "position")
+                 for t in tels]
+    home0 = rig.fleet.vehicles[0].home
+    easts = [geodetic_to_ned_m(p.latitude_deg, p.longitude_deg, p.absolute_altitude_m, home0)[1]
+             for p in positions]
+    assert easts == pytest.approx([0.0, 5.0, 10.0], abs=0.05)  # spawned 5 m apart
+    Action(systems[1]).arm()  # only vehicle 2
+    wait_for(tels[1].armed, 3.0, "vehicle 2 armed")
+    time.sleep(0.5)
+    assert [t.armed() for t in tels] == [False, True, False]
+    assert [ap.armed for ap in rig.fleet.vehicles] == [False, True, False]
