@@ -75,17 +75,20 @@ def main(argv: list[str] | None = None) -> int:
     def _on_signal(signum: int, frame: object) -> None:
         stop.set()
 
-    signal.signal(signal.SIGINT, _on_signal)
-    signal.signal(signal.SIGTERM, _on_signal)
-    with fleet:
-        for e in fleet.endpoints():
-            print(e.line(), flush=True)
-        print(f"SITL_READY count={args.count} profile={args.profile} type={args.vehicle_type} "
-              f"speedup={args.speedup:g}", flush=True)
-        try:
-            fleet.run(speedup=args.speedup, duration_s=args.duration, stop=stop)
-        except KeyboardInterrupt:
-            pass
+    old = {sig: signal.signal(sig, _on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        with fleet:
+            for e in fleet.endpoints():
+                print(e.line(), flush=True)
+            print(f"SITL_READY count={args.count} profile={args.profile} type={args.vehicle_type} "
+                  f"speedup={args.speedup:g}", flush=True)
+            try:
+                fleet.run(speedup=args.speedup, duration_s=args.duration, stop=stop)
+            except KeyboardInterrupt:
+                pass
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
     print("SITL_STOPPED", flush=True)
     return 0
 

@@ -177,6 +177,13 @@ class FleetConfig:
                     raise FleetConfigError(
                         f"ports: vehicle {i} {link} remote port {rp} is also {used[rp]}'s local port"
                     )
+            rp = p.remote_port("api", i)
+            if rp is not None and rp == p.gcs_remote_port:
+                raise FleetConfigError(
+                    f"ports: vehicle {i} api remote port {rp} is the gcs port; with more than "
+                    f"{max(0, p.gcs_remote_port - p.api_remote_base)} vehicles move api_remote_base "
+                    f"(--api-remote-base)"
+                )
 
     def faults_for(self, instance: int, link: str) -> LinkFaults:
         f = self.faults

@@ -265,3 +265,27 @@ def test_lockstep_is_deterministic_for_a_seed():
         return [(m.lat, m.lon) for m in g.messages("GLOBAL_POSITION_INT")]
     assert flight(1) == flight(1)
     assert flight(1) != flight(2)
+
+
+def test_cli_rejects_bad_arguments_naming_the_key(capsys):
+    from sitl_harness.cli import main
+    assert main(["--count", "0"]) == 2
+    assert "count" in capsys.readouterr().err
+    assert main(["--count", "12"]) == 2  # api remote ports would run into the gcs port 14550
+    assert "api_remote_base" in capsys.readouterr().err
+    assert main(["--loss", "1.5"]) == 2
+    assert "loss" in capsys.readouterr().err
+
+
+def test_cli_runs_for_a_duration_and_prints_parsable_endpoints(capsys):
+    from sitl_harness.cli import main
+    from sitl_harness.fleet import free_udp_ports
+    g, a = free_udp_ports(2)
+    rc = main(["--count", "2", "--speedup", "20", "--duration", "2", "--gcs-port", str(g),
+               "--gcs-local-base", "0", "--api-local-base", "0", "--api-remote-base", str(a)])
+    out = capsys.readouterr().out.splitlines()
+    assert rc == 0 and out[-1] == "SITL_STOPPED"
+    eps = [dict(kv.split("=", 1) for kv in ln.split()[1:]) for ln in out if ln.startswith("SITL_ENDPOINT")]
+    assert [(e["sysid"], e["link"]) for e in eps] == [("1", "gcs"), ("1", "api"), ("2", "gcs"), ("2", "api")]
+    assert all(e["listen"].startswith("127.0.0.1:") for e in eps)
+    assert eps[3]["send_to"] == f"127.0.0.1:{a + 1}"
