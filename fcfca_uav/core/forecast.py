@@ -98,42 +98,71 @@ def forecast(positions_m: np.ndarray, targets_m: np.ndarray, params: FormationPa
 
     ``positions_m`` and ``targets_m`` are (n, 2) arrays in one shared horizontal
     frame, [north, east] metres (absolute q_i and c_i; only differences matter).
+    Works component by component on contiguous n×n arrays, in place where it can
+    (the closed form is the same as
+    :func:`fcfca_uav.core.geometry.segment_min_distance`, tested equal).
     """
     mode = ForecastMode(mode)
-    q = pairwise(positions_m)
-    c = pairwise(targets_m)
-    n = q.shape[0]
-    dmin = predicted_min_distance(q, c)
-    np.fill_diagonal(dmin, np.inf)
+    p = np.asarray(positions_m, dtype=float)
+    t = np.asarray(targets_m, dtype=float)
+    n = p.shape[0]
+    px, py, tx, ty = p[:, 0], p[:, 1], t[:, 0], t[:, 1]
+    qx = px[None, :] - px[:, None]
+    qy = py[None, :] - py[:, None]
+    ex = (tx[None, :] - tx[:, None]) - qx
+    ey = (ty[None, :] - ty[:, None]) - qy
+    ee = ex * ex
+    ee += ey * ey
+    # exact minimum of |q + s (c − q)| over s in [0, 1]
+    s = qx * ex
+    s += qy * ey
+    np.negative(s, out=s)
+    np.divide(s, ee, out=s, where=ee > 0)
+    s[ee == 0] = 0.0
+    np.clip(s, 0.0, 1.0, out=s)
     if mode is ForecastMode.PAPER:
-        hit = theorem1_paper(q, c, params.formed_radius_m, params.d_s_ij_m)
-    else:
-        not_formed = np.linalg.norm(c - q, axis=-1) > params.formed_radius_m
-        hit = not_formed & (dmin <= params.d_s_ij_m)
-    iu = np.triu_indices(n, k=1)
-    sel = hit[iu]
-    pairs = tuple((int(i), int(j)) for i, j in zip(iu[0][sel], iu[1][sel]))
+        hit = theorem1_paper(np.stack([qx, qy], axis=-1), np.stack([qx + ex, qy + ey], axis=-1),
+                             params.formed_radius_m, params.d_s_ij_m)
+    ex *= s
+    ex += qx
+    ey *= s
+    ey += qy
+    ex *= ex
+    ey *= ey
+    ex += ey
+    dmin = np.sqrt(ex, out=ex)
+    if mode is ForecastMode.SAFE:
+        r = params.formed_radius_m
+        hit = (ee > r * r) & (dmin <= params.d_s_ij_m)
+    np.fill_diagonal(dmin, np.inf)
+    iu, ju = np.nonzero(np.triu(hit, 1))
+    pairs = tuple(zip(iu.tolist(), ju.tolist()))
     dmin.setflags(write=False)
     return Forecast(collisions=pairs, min_distance_m=dmin, mode=mode)
 
 
 def forecast_reference(positions_m, targets_m, params: FormationParams,
-                       mode: ForecastMode | str = ForecastMode.SAFE) -> tuple[tuple[int, int], ...]:
-    """Plain per-pair loop with the same meaning as :func:`forecast` (tests and benchmarks)."""
+                       mode: ForecastMode | str = ForecastMode.SAFE,
+                       pairs=None) -> tuple[tuple[int, int], ...]:
+    """Plain per-pair loop with the same meaning as :func:`forecast` (tests and benchmarks).
+
+    ``pairs`` optionally restricts the loop to some (i, j) with i < j.
+    """
     mode = ForecastMode(mode)
     p = np.asarray(positions_m, dtype=float)
     t = np.asarray(targets_m, dtype=float)
     out = []
-    for i in range(len(p)):
-        for j in range(i + 1, len(p)):
-            q = p[j] - p[i]
-            c = t[j] - t[i]
-            r = params.formed_radius_m[i, j]
-            ds = params.d_s_ij_m[i, j]
-            if mode is ForecastMode.PAPER:
-                hit = bool(theorem1_paper(q, c, r, ds))
-            else:
-                hit = bool(np.linalg.norm(c - q) > r and segment_min_distance(q, c) <= ds)
-            if hit:
-                out.append((i, j))
+    if pairs is None:
+        pairs = ((i, j) for i in range(len(p)) for j in range(i + 1, len(p)))
+    for i, j in pairs:
+        q = p[j] - p[i]
+        c = t[j] - t[i]
+        r = params.formed_radius_m[i, j]
+        ds = params.d_s_ij_m[i, j]
+        if mode is ForecastMode.PAPER:
+            hit = bool(theorem1_paper(q, c, r, ds))
+        else:
+            hit = bool(np.linalg.norm(c - q) > r and segment_min_distance(q, c) <= ds)
+        if hit:
+            out.append((i, j))
     return tuple(out)

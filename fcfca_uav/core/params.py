@@ -62,6 +62,7 @@ class FormationParams:
     corridor_center_m: tuple[float, float] = (0.0, 0.0)
     _d_s: np.ndarray = field(init=False, repr=False, compare=False)
     _sigma_ij: np.ndarray = field(init=False, repr=False, compare=False)
+    _formed_r: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         sig = tuple(_finite_positive(f"vehicle[{i}].sigma_m", s, allow_zero=True)
@@ -114,6 +115,9 @@ class FormationParams:
         sigma_ij.setflags(write=False)
         object.__setattr__(self, "_d_s", d_s)
         object.__setattr__(self, "_sigma_ij", sigma_ij)
+        formed_r = self.k_c * sigma_ij
+        formed_r.setflags(write=False)
+        object.__setattr__(self, "_formed_r", formed_r)
 
     @property
     def n(self) -> int:
@@ -137,8 +141,8 @@ class FormationParams:
 
     @property
     def formed_radius_m(self) -> np.ndarray:
-        """n×n matrix of k_c σ_ij: a pair within this of its target has formed."""
-        return self.k_c * self._sigma_ij
+        """n×n matrix of k_c σ_ij: a pair within this of its target has formed; read-only."""
+        return self._formed_r
 
     @property
     def heading_unit(self) -> np.ndarray:
