@@ -660,9 +660,8 @@ class Autopilot:
         return 3.0
 
     def _takeoff_tolerance_m(self, target: float) -> float:
-        if self.vclass is VehicleClass.FIXED_WING:
-            return 1.5
-        return max(0.1, 0.02 * target)
+        # the takeoff ends (and HOLD anchors its altitude) this close to the target
+        return 0.2
 
     def _update_after_step(self) -> None:
         t = self.state.t_s

@@ -289,3 +289,21 @@ def test_cli_runs_for_a_duration_and_prints_parsable_endpoints(capsys):
     assert [(e["sysid"], e["link"]) for e in eps] == [("1", "gcs"), ("1", "api"), ("2", "gcs"), ("2", "api")]
     assert all(e["listen"].startswith("127.0.0.1:") for e in eps)
     assert eps[3]["send_to"] == f"127.0.0.1:{a + 1}"
+
+
+@pytest.mark.parametrize("profile", ["px4", "ardupilot"])
+def test_fixed_wing_takes_off_loiters_and_lands(profile):
+    g = MemGcs.single(profile, "fixed-wing")
+    assert g.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
+    alt = (g.ap.home.alt_m + 40.0) if profile == "px4" else 40.0  # PX4 param7 is AMSL
+    assert g.command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, alt) == mav.MAV_RESULT_ACCEPTED
+    assert g.messages("HEARTBEAT")[-1].custom_mode == ((4 << 16) | (2 << 24) if profile == "px4" else 13)
+    g.run(30.0)
+    assert g.ap.mode is FlightMode.HOLD and g.ap.state.alt_m == pytest.approx(40.0, abs=0.3)
+    g.run(30.0)
+    v = g.ap.state.vel_ned_mps
+    assert math.hypot(v[0], v[1]) == pytest.approx(g.ap.limits.cruise_speed_mps, abs=0.5)  # loiters
+    assert g.ap.state.alt_m == pytest.approx(40.0, abs=0.5)
+    assert g.command(mav.MAV_CMD_NAV_LAND) == mav.MAV_RESULT_ACCEPTED
+    g.run(60.0)
+    assert g.ap.state.on_ground and not g.ap.armed
