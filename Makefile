@@ -13,8 +13,8 @@ setup: $(BIN)/python
 	$(BIN)/python -m pip install -q -e '.[test]'
 
 demo: setup
-	$(BIN)/fcfca plan scenarios/outfield_swap.toml
-	$(BIN)/fcfca plan scenarios/six_missile_swap.toml
+	$(BIN)/fcfca plan scenarios/formations/outfield_swap.toml
+	$(BIN)/fcfca plan scenarios/formations/six_missile_swap.toml
 
 test: setup
 	$(BIN)/python -m pytest -q

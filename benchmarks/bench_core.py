@@ -68,7 +68,7 @@ def bench_plans():
     print(f"{'case':<22} {'solver':<8} {'best ms':>8} {'median ms':>10} {'cost m':>10} {'vs grid':>9} {'moved (north, east) m'}")
     out = {}
     for name in ("six_missile_swap", "outfield_swap"):
-        form = parse_formation((ROOT / "scenarios" / f"{name}.toml").read_text())
+        form = parse_formation((ROOT / "scenarios" / "formations" / f"{name}.toml").read_text())
         args = (form.positions_m, form.targets_m, form.params)
         grid = plan(*args, solver="grid")
         rows = {}

@@ -9,7 +9,7 @@ from fcfca_uav.core import ParameterError
 from fcfca_uav.core.formation_file import parse_formation
 
 ROOT = Path(__file__).resolve().parents[2]
-SCEN = ROOT / "scenarios"
+SCEN = ROOT / "scenarios" / "formations"
 
 
 def run(*args, cwd=ROOT):
