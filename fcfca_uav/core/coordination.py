@@ -104,7 +104,7 @@ def evaluate(positions_m: np.ndarray, targets_m: np.ndarray, deltas_m: np.ndarra
     r = params.formed_radius_m
     lam_r = pair_restoration_fraction(q, c, cp, r).min(axis=(-1, -2))   # (B,)
     ok, trans, rest, reached = check_legs(q, c, cp, lam_r[:, None, None], r,
-                                          params.d_s_ij_m, mode)
+                                          params.clearance_required_m, mode)
     eye = np.eye(n, dtype=bool)
     ok = ok | eye
     trans = np.where(eye, np.inf, trans)
@@ -170,7 +170,7 @@ def check_pair(positions_m, targets_m, base_deltas_m, mover: int, new_deltas_m: 
     ck = tgt[k] + (new if k == mover else base[k][None])
     cl = tgt[l] + (new if l == mover else base[l][None])
     ok, _, _, _ = check_legs(q[k, l][None], c[k, l][None], cl - ck, lam_r, r[k, l],
-                             params.d_s_ij_m[k, l], mode)
+                             params.clearance_required_m[k, l], mode)
     return ok
 
 

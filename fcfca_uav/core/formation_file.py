@@ -13,6 +13,7 @@ The format (``fcfca plan FILE.toml``)::
     heading_deg = 0.0          # formation heading, 0 = north, clockwise
     corridor_width_m = 6000.0  # optional: full width of the safe corridor
     corridor_center_m = [-500.0, 0.0]   # optional: a point on its centre line
+    margin_m = 0.0             # optional: clearance a plan keeps beyond d_s
 
     [[vehicle]]
     id = 1
@@ -38,7 +39,7 @@ from .errors import ParameterError
 from .params import FormationParams
 
 PARAM_KEYS = {"sigma_m", "k_c", "d_s_m", "mu_m", "t_c_s", "k_qp", "lateral_only",
-              "heading_deg", "corridor_width_m", "corridor_center_m"}
+              "heading_deg", "corridor_width_m", "corridor_center_m", "margin_m"}
 REQUIRED_PARAMS = ("sigma_m", "k_c", "d_s_m", "mu_m", "t_c_s", "k_qp")
 VEHICLE_KEYS = {"id", "position_m", "target_m", "sigma_m"}
 
@@ -131,6 +132,7 @@ def parse_formation(text: str, source: str = "<formation>") -> Formation:
                            "params.corridor_width_m")
         if corridor <= 0:
             raise ParameterError("params.corridor_width_m", "must be > 0", _line_of(text, "params", "corridor_width_m"))
+    margin = _number(text, "params", 0, "margin_m", params.get("margin_m", 0.0), "params.margin_m")
     center = (0.0, 0.0)
     if "corridor_center_m" in params:
         v = params["corridor_center_m"]
@@ -167,7 +169,8 @@ def parse_formation(text: str, source: str = "<formation>") -> Formation:
             sigma_m=tuple(sig), k_c=num["k_c"], d_s_m=num["d_s_m"], mu_m=num["mu_m"],
             t_c_s=num["t_c_s"], k_qp=num["k_qp"], lateral_only=lateral,
             heading_rad=math.radians(heading),
-            corridor_m=None if corridor is None else corridor / 2.0, corridor_center_m=center)
+            corridor_m=None if corridor is None else corridor / 2.0, corridor_center_m=center,
+            margin_m=margin)
         fp.check_targets(np.array(tgt))
     except ParameterError as exc:
         key = exc.key

@@ -8,6 +8,7 @@ Symbols follow the paper (Sections II and III):
   target when ‖c_ij − q_ij‖ ≤ k_c σ_ij (eq. 5).
 * ``d_s_m`` — relative safe distance d_sij, global or per pair (symmetric matrix).
 * ``mu_m`` — expected formation distance μ_ij.
+* ``margin_m`` — extra clearance a transition plan must keep beyond d_s (default 0).
 * ``t_c_s``, ``k_qp`` — prediction step and proportionality coefficient of the
   prediction model (9); m = 1 − t_c·k_qp must lie in (0, 1) (eq. 13).
 
@@ -60,9 +61,11 @@ class FormationParams:
     heading_rad: float = 0.0
     corridor_m: float | None = None
     corridor_center_m: tuple[float, float] = (0.0, 0.0)
+    margin_m: float = 0.0
     _d_s: np.ndarray = field(init=False, repr=False, compare=False)
     _sigma_ij: np.ndarray = field(init=False, repr=False, compare=False)
     _formed_r: np.ndarray = field(init=False, repr=False, compare=False)
+    _clear: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         sig = tuple(_finite_positive(f"vehicle[{i}].sigma_m", s, allow_zero=True)
@@ -84,6 +87,7 @@ class FormationParams:
             raise ParameterError("heading_deg", "must be finite")
         if self.corridor_m is not None:
             object.__setattr__(self, "corridor_m", _finite_positive("corridor_m", self.corridor_m))
+        object.__setattr__(self, "margin_m", _finite_positive("margin_m", self.margin_m, allow_zero=True))
         cc = tuple(float(x) for x in self.corridor_center_m)
         if len(cc) != 2 or not all(math.isfinite(x) for x in cc):
             raise ParameterError("corridor_center_m", "must be two finite numbers [north, east]")
@@ -115,6 +119,10 @@ class FormationParams:
         sigma_ij.setflags(write=False)
         object.__setattr__(self, "_d_s", d_s)
         object.__setattr__(self, "_sigma_ij", sigma_ij)
+        clear = d_s + self.margin_m
+        np.fill_diagonal(clear, 0.0)
+        clear.setflags(write=False)
+        object.__setattr__(self, "_clear", clear)
         formed_r = self.k_c * sigma_ij
         formed_r.setflags(write=False)
         object.__setattr__(self, "_formed_r", formed_r)
@@ -138,6 +146,15 @@ class FormationParams:
     def d_s_ij_m(self) -> np.ndarray:
         """n×n matrix of d_sij, metres (zero diagonal); read-only."""
         return self._d_s
+
+    @property
+    def clearance_required_m(self) -> np.ndarray:
+        """n×n matrix of d_sij + margin: what a transition plan must keep between a pair.
+
+        ``margin_m`` (default 0, the paper's own criterion) lets a deployment plan
+        with room for what model (9) does not see: position-holding noise and
+        tracking lag. The forecast itself keeps Definition 3 (d ≤ d_s)."""
+        return self._clear
 
     @property
     def formed_radius_m(self) -> np.ndarray:

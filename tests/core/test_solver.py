@@ -106,3 +106,14 @@ def test_every_plan_passes_the_exact_check_or_is_infeasible(points, rnd, lateral
         assert bool(evaluate(pts, tgt, pl.transition_m, p).all_ok)
     else:
         assert pl.reason
+
+
+def test_margin_widens_the_detour_by_exactly_the_analytic_amount():
+    p0, pos, tgt = outfield()
+    p = FormationParams(sigma_m=(5.0, 5.0), k_c=1.0, d_s_m=26.0, mu_m=60.0, t_c_s=0.02, k_qp=0.4, margin_m=4.0)
+    pl = plan(pos, tgt, p)
+    y = 30.0 * 160.0 / np.sqrt(60.0 ** 2 - 30.0 ** 2)       # 60·y/√(160² + y²) = 30
+    assert pl.transition_m[1] == pytest.approx([0.0, y], abs=0.01)
+    assert pl.evaluation.clearance_m[0, 1] == pytest.approx(30.0, abs=0.01)
+    # the forecast keeps Definition 3 (d <= d_s), the plan keeps d_s + margin
+    assert plan(pos, tgt, p0).forecast.collisions == pl.forecast.collisions
