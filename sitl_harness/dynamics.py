@@ -28,6 +28,8 @@ from enum import Enum
 
 import numpy as np
 
+from fcfca_uav.core.validate import finite_float
+
 __all__ = [
     "PHYSICS_RATE_HZ",
     "PHYSICS_DT_S",
@@ -150,18 +152,6 @@ def _ro(a: object, name: str, allow_none: bool = False) -> np.ndarray | None:
     return arr
 
 
-def _finite_float(value: object, name: str) -> float:
-    if isinstance(value, bool):
-        raise ValueError(f"{name}: must be a number, got {value!r}")
-    try:
-        f = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: must be a number, got {value!r}") from None
-    if not math.isfinite(f):
-        raise ValueError(f"{name}: must be finite, got {f!r}")
-    return f
-
-
 # --------------------------------------------------------------------- configuration
 
 
@@ -213,7 +203,7 @@ class VehicleLimits:
         for f in fields(self):
             if f.name == "vehicle_type":
                 continue
-            object.__setattr__(self, f.name, _finite_float(getattr(self, f.name), f.name))
+            object.__setattr__(self, f.name, finite_float(getattr(self, f.name), f.name))
         positive = [f.name for f in fields(self) if f.name not in ("vehicle_type", "min_speed_mps")]
         for name in positive:
             if getattr(self, name) <= 0.0:
@@ -371,18 +361,18 @@ class NoiseConfig:
 
     def __post_init__(self) -> None:
         for name in ("position_sigma_m", "gust_sigma_mps", "gps_sigma_m"):
-            v = _finite_float(getattr(self, name), name)
+            v = finite_float(getattr(self, name), name)
             if v < 0.0:
                 raise ValueError(f"{name}: must be >= 0, got {v!r}")
             object.__setattr__(self, name, v)
         for name in ("position_tau_s", "gust_tau_s"):
-            v = _finite_float(getattr(self, name), name)
+            v = finite_float(getattr(self, name), name)
             if v <= 0.0:
                 raise ValueError(f"{name}: must be > 0, got {v!r}")
             object.__setattr__(self, name, v)
         w = self.wind_ned_mps
         try:
-            wt = tuple(_finite_float(c, "wind_ned_mps") for c in w)  # type: ignore[union-attr]
+            wt = tuple(finite_float(c, "wind_ned_mps") for c in w)  # type: ignore[union-attr]
         except TypeError:
             raise ValueError(f"wind_ned_mps: must be a 3-tuple of numbers, got {w!r}") from None
         if len(wt) != 3:
@@ -565,7 +555,7 @@ class VehicleState:
 
     def __post_init__(self) -> None:
         for name in ("t_s", "yaw_rad", "roll_rad", "pitch_rad"):
-            object.__setattr__(self, name, _finite_float(getattr(self, name), name))
+            object.__setattr__(self, name, finite_float(getattr(self, name), name))
         if not isinstance(self.on_ground, (bool, np.bool_)):
             raise ValueError(f"on_ground: must be a bool, got {self.on_ground!r}")
         object.__setattr__(self, "on_ground", bool(self.on_ground))
@@ -614,7 +604,7 @@ def initial_state(
     position-holding deviation starts at zero.
     """
     pos = _ro(pos_ned_m, "pos_ned_m")
-    yaw = _wrap_pi(_finite_float(yaw_rad, "yaw_rad"))
+    yaw = _wrap_pi(finite_float(yaw_rad, "yaw_rad"))
     fw = limits.vehicle_type is VehicleType.FIXED_WING
     if not airborne:
         if pos[2] != 0.0:
@@ -646,7 +636,7 @@ def initial_state(
                     f"vel_ned_mps: horizontal speed {sh:.3f} m/s exceeds max_speed_mps"
                 )
     return VehicleState(
-        t_s=_finite_float(t_s, "t_s"),
+        t_s=finite_float(t_s, "t_s"),
         pos_ned_m=pos,
         vel_ned_mps=vel,
         accel_ned_mps2=np.zeros(3),
@@ -671,7 +661,7 @@ def substeps(dt_s: float) -> tuple[int, float]:
     ``rem_s`` seconds (0.0 if ``dt_s`` is a whole number of periods up to rounding).
     Raises ValueError (naming dt_s) unless 0 < dt_s <= MAX_STEP_S.
     """
-    dt = _finite_float(dt_s, "dt_s")
+    dt = finite_float(dt_s, "dt_s")
     if not 0.0 < dt <= MAX_STEP_S:
         raise ValueError(f"dt_s: must lie in (0, {MAX_STEP_S:g}] s, got {dt!r}")
     x = dt / PHYSICS_DT_S
@@ -685,7 +675,7 @@ def substeps(dt_s: float) -> tuple[int, float]:
 def periods_per_tick(rate_hz: float) -> int:
     """Physics periods per tick of a loop running at ``rate_hz``; ValueError (naming
     rate_hz) unless the rate divides PHYSICS_RATE_HZ exactly."""
-    r = _finite_float(rate_hz, "rate_hz")
+    r = finite_float(rate_hz, "rate_hz")
     if r <= 0.0:
         raise ValueError(f"rate_hz: must be > 0, got {r!r}")
     n = PHYSICS_RATE_HZ / r

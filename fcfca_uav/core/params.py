@@ -24,18 +24,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import ParameterError
+from .validate import non_negative
 
 
 def _finite_positive(key: str, value: float, allow_zero: bool = False) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ParameterError(key, f"must be a number, got {value!r}") from None
-    if not math.isfinite(v):
-        raise ParameterError(key, f"must be finite, got {value!r}")
-    if v < 0 or (v == 0 and not allow_zero):
-        raise ParameterError(key, f"must be {'≥' if allow_zero else '>'} 0, got {v}")
-    return v
+    return non_negative(value, key, allow_zero=allow_zero)
 
 
 @dataclass(frozen=True)

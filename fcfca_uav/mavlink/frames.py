@@ -19,6 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 import pymap3d
 
+from ..core.validate import finite_float
+
 __all__ = [
     "GeoPoint",
     "geodetic_to_ned_m",
@@ -42,18 +44,6 @@ INT32_MIN: int = -(2**31)
 INT32_MAX: int = 2**31 - 1
 
 
-def _finite(value: object, name: str) -> float:
-    if isinstance(value, bool):
-        raise ValueError(f"{name}: must be a number, got {value!r}")
-    try:
-        f = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: must be a number, got {value!r}") from None
-    if not math.isfinite(f):
-        raise ValueError(f"{name}: must be finite, got {f!r}")
-    return f
-
-
 def _wrap_lon_deg(lon: float) -> float:
     """Longitude into [-180, 180] (180 stays 180)."""
     if -180.0 <= lon <= 180.0:
@@ -72,9 +62,9 @@ class GeoPoint:
     alt_m: float
 
     def __post_init__(self) -> None:
-        lat = _finite(self.lat_deg, "lat_deg")
-        lon = _finite(self.lon_deg, "lon_deg")
-        alt = _finite(self.alt_m, "alt_m")
+        lat = finite_float(self.lat_deg, "lat_deg")
+        lon = finite_float(self.lon_deg, "lon_deg")
+        alt = finite_float(self.alt_m, "alt_m")
         if not -90.0 <= lat <= 90.0:
             raise ValueError(f"lat_deg: must lie in [-90, 90], got {lat!r}")
         if not -180.0 <= lon <= 180.0:
@@ -190,7 +180,7 @@ def ardupilot_flat_ned_m(lat_deg: float, lon_deg: float, alt_m: float, origin: G
 
 
 def _to_int32(value: float, scale: float, name: str) -> int:
-    x = _finite(value, name) * scale
+    x = finite_float(value, name) * scale
     i = int(round(x))
     if not INT32_MIN <= i <= INT32_MAX:
         raise ValueError(f"{name}: {value!r} does not fit a MAVLink int32 after scaling by {scale:g}")
