@@ -12,7 +12,8 @@ goes through:
 * :data:`mav` -- the dialect module, used only as a namespace of MAVLink
   constants (``mav.MAV_CMD_NAV_TAKEOFF``, ``mav.MAV_RESULT_ACCEPTED``...).
 
-The dialect is ``ardupilotmega``, which includes ``common``: PX4 speaks common,
+The dialect is ``fcfca`` (:mod:`fcfca_uav.mavlink.dialect`): ``ardupilotmega``, which
+includes ``common``, plus the formation network messages. PX4 speaks common,
 and MAVProxy or ArduPilot ground stations send a few ArduPilot-only messages
 (e.g. ``REQUEST_DATA_STREAM`` handling differs) that would otherwise be counted
 as unknown. mavutil (process globals, dialect chosen through ``os.environ``) is
@@ -27,7 +28,7 @@ import struct
 from dataclasses import dataclass
 from typing import Any
 
-from pymavlink.dialects.v20 import ardupilotmega as _dialect
+from .dialect import fcfca as _dialect
 
 __all__ = [
     "mav",
@@ -74,7 +75,7 @@ class UnknownMessageError(KeyError):
     """No message of that name in the dialect."""
 
     def __init__(self, name: str) -> None:
-        super().__init__(f"no MAVLink message named {name!r} in the ardupilotmega dialect")
+        super().__init__(f"no MAVLink message named {name!r} in the fcfca dialect")
         self.name = name
 
 
