@@ -72,9 +72,10 @@ def test_mavsdk_full_flight(rig_factory, profile):
     rig = rig_factory(1, profile)
     (system,) = rig.systems(1)
     assert system.get_system_id() == 1
-    wait_for(lambda: system.autopilot_type() != Autopilot.UNKNOWN, 5.0, "autopilot type")
-    assert system.autopilot_type() == (Autopilot.PX4 if profile == "px4" else Autopilot.ARDUPILOT)
-    assert system.vehicle_type() == Vehicle.MULTICOPTER
+    # MAVSDK reports GENERIC/UNKNOWN until it has processed a HEARTBEAT of the autopilot
+    expected = Autopilot.PX4 if profile == "px4" else Autopilot.ARDUPILOT
+    wait_for(lambda: system.autopilot_type() == expected, 5.0, f"autopilot type {expected.name}")
+    wait_for(lambda: system.vehicle_type() == Vehicle.MULTICOPTER, 5.0, "vehicle type")
     tel, act, off = Telemetry(system), Action(system), Offboard(system)
     ap = rig.fleet.vehicles[0]
 
