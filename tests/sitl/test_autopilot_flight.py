@@ -307,3 +307,26 @@ def test_fixed_wing_takes_off_loiters_and_lands(profile):
     assert g.command(mav.MAV_CMD_NAV_LAND) == mav.MAV_RESULT_ACCEPTED
     g.run(60.0)
     assert g.ap.state.on_ground and not g.ap.armed
+
+
+def test_fixed_wing_pair_spawned_in_offboard_flies_the_formation_setpoints():
+    """The paper's outfield setup: two fixed-wings 60 m apart at 27.5 m/s, companion-driven."""
+    home = GeoPoint(30.0, 120.0, 50.0)
+    specs = tuple(
+        VehicleSpec(profile=prof, limits=dyn.VehicleLimits.fixed_wing(), home=home,
+                    pos_ned_m=(0.0, 60.0 * i, -120.0), vel_ned_mps=(27.5, 0.0, 0.0),
+                    airborne=True, mode=FlightMode.OFFBOARD)
+        for i, prof in enumerate(("px4", "ardupilot")))
+    g = MemGcs(FleetConfig(vehicles=specs, seed=3))
+    assert [ap.mode for ap in g.fleet.vehicles] == [FlightMode.OFFBOARD] * 2
+    for _ in range(20 * 20):  # 20 s of velocity setpoints at 20 Hz to both
+        for i in range(2):
+            g.setpoint(MASK_VEL, vel=(27.5, 0.0, 0.0), instance=i)
+        g.run(0.05)
+    a, b = (ap.state for ap in g.fleet.vehicles)
+    assert a.pos_ned_m[0] == pytest.approx(27.5 * g.fleet.t_s, rel=0.01)
+    assert b.pos_ned_m[1] - a.pos_ned_m[1] == pytest.approx(60.0, abs=0.5)
+    assert abs(a.pos_ned_m[0] - b.pos_ned_m[0]) < 0.5
+    assert [ap.mode for ap in g.fleet.vehicles] == [FlightMode.OFFBOARD] * 2
+    hb = [[m for (_, j, lk, m) in g.log if j == i and m.get_type() == "HEARTBEAT"][-1] for i in range(2)]
+    assert hb[0].custom_mode == 6 << 16 and hb[1].custom_mode == 15  # OFFBOARD, ArduPlane GUIDED
