@@ -83,9 +83,9 @@ DEFAULT_TELEMETRY_HZ: Mapping[str, float] = {
     "GPS_GLOBAL_ORIGIN": 0.2,
 }
 
-#: Messages that can be streamed or requested once.
+#: Messages that can be streamed (all of them, and AUTOPILOT_VERSION, can be requested once).
 STREAMABLE: frozenset[str] = frozenset(
-    set(DEFAULT_TELEMETRY_HZ) | {"ATTITUDE_QUATERNION", "AUTOPILOT_VERSION", "SYSTEM_TIME"}
+    set(DEFAULT_TELEMETRY_HZ) | {"ATTITUDE_QUATERNION", "SYSTEM_TIME"}
 )
 
 #: Datagram larger than this is rejected before parsing (MAVLink 2 max is 280).

@@ -14,6 +14,7 @@ import threading
 
 from fcfca_uav.mavlink.frames import GeoPoint
 from sitl_harness import dynamics as dyn
+from sitl_harness.autopilot import AutopilotError
 from sitl_harness.fleet import DEFAULT_HOME, Fleet, FleetConfig, FleetConfigError, PortConfig
 from sitl_harness.link import LinkFaultError, LinkFaults
 from sitl_harness.profiles import PROFILES, ProfileError
@@ -47,6 +48,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--api-local-base", type=int, default=14580)
     p.add_argument("--loss", type=float, default=0.0, help="packet loss probability on every link")
     p.add_argument("--latency", type=float, default=0.0, help="one-way latency on every link, s")
+    p.add_argument("--rate", action="append", default=[], metavar="MESSAGE=HZ",
+                   help="telemetry rate of a message on every link, e.g. GLOBAL_POSITION_INT=20 "
+                        "(0 disables; repeatable)")
     p.add_argument("--duration", type=float, default=None, help="stop after this many simulated s")
     p.add_argument("--log-level", default="WARNING")
     return p
@@ -57,17 +61,26 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=getattr(logging, str(args.log_level).upper(), logging.WARNING),
                         format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
     try:
+        rates = {}
+        for item in args.rate:
+            name, sep, hz = item.partition("=")
+            if not sep:
+                raise ValueError(f"--rate: expected MESSAGE=HZ, got {item!r}")
+            try:
+                rates[name.strip().upper()] = float(hz)
+            except ValueError:
+                raise ValueError(f"--rate {name}: {hz!r} is not a number") from None
         faults = {}
         if args.loss or args.latency:
             faults["*"] = LinkFaults(loss=args.loss, latency_s=args.latency)
         config = FleetConfig.uniform(
             args.count, args.profile, args.vehicle_type, home=args.home, spacing_m=args.spacing,
-            airborne_alt_m=args.airborne,
+            airborne_alt_m=args.airborne, telemetry_hz=rates,
             ports=PortConfig(gcs_local_base=args.gcs_local_base, gcs_remote_port=args.gcs_port,
                              api_local_base=args.api_local_base, api_remote_base=args.api_remote_base),
             faults=faults, seed=args.seed, tick_hz=args.tick_hz)
         fleet = Fleet(config)
-    except (FleetConfigError, ProfileError, LinkFaultError, ValueError) as exc:
+    except (FleetConfigError, ProfileError, LinkFaultError, AutopilotError, ValueError) as exc:
         print(f"fcfca-sitl: error: {exc}", file=sys.stderr)
         return 2
     stop = threading.Event()

@@ -64,6 +64,9 @@ __all__ = [
 log = logging.getLogger("sitl_harness.fleet")
 
 LINKS: tuple[str, ...] = ("gcs", "api")
+#: At most this many datagrams are read from one socket per tick (a flood waits in
+#: the kernel buffer, which drops the excess, instead of starving the loop).
+MAX_DATAGRAMS_PER_TICK = 512
 #: PX4 SITL's default home (Zurich, Irchel park).
 DEFAULT_HOME = GeoPoint(47.397742, 8.545594, 488.0)
 
@@ -137,9 +140,21 @@ class FleetConfig:
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise FleetConfigError(f"seed: must be a non-negative integer, got {self.seed!r}")
         try:
-            dyn.periods_per_tick(self.tick_hz)
+            tick_periods = dyn.periods_per_tick(self.tick_hz)
         except ValueError as exc:
             raise FleetConfigError(f"tick_hz: {exc}") from None
+        for i, v in enumerate(vehicles):
+            for name, hz in v.telemetry_hz.items():
+                if hz == 0:
+                    continue
+                try:
+                    periods = dyn.periods_per_tick(hz)
+                except ValueError as exc:
+                    raise FleetConfigError(f"vehicles[{i}].telemetry_hz.{name}: {exc}") from None
+                if periods % tick_periods:
+                    raise FleetConfigError(
+                        f"vehicles[{i}].telemetry_hz.{name}: {hz:g} Hz is not a whole number of "
+                        f"ticks at tick_hz={self.tick_hz:g}")
         for key, f in dict(self.faults).items():
             if not isinstance(f, LinkFaults):
                 raise FleetConfigError(f"faults[{key!r}]: expected LinkFaults, got {type(f).__name__}")
@@ -204,6 +219,7 @@ class FleetConfig:
         noise: dyn.NoiseConfig | None = None,
         airborne_alt_m: float | None = None,
         mode: FlightMode | None = None,
+        telemetry_hz: Mapping[str, float] | None = None,
         **kwargs: object,
     ) -> "FleetConfig":
         """``count`` identical vehicles in a row eastwards, ``spacing_m`` apart.
@@ -228,6 +244,7 @@ class FleetConfig:
         elif limits.vehicle_type is not vt:
             raise FleetConfigError("limits: vehicle_type does not match vehicle_type")
         noise = noise or dyn.NoiseConfig()
+        rates = dict(telemetry_hz or {})
         specs = []
         for i in range(count):
             h = ned_to_geodetic((0.0, i * float(spacing_m), 0.0), home)
@@ -236,9 +253,10 @@ class FleetConfig:
                 if airborne_alt_m is not None:
                     specs.append(VehicleSpec(profile=prof, limits=limits, home=h, noise=noise,
                                              pos_ned_m=(0.0, 0.0, -float(airborne_alt_m)),
-                                             airborne=True, mode=mode))
+                                             airborne=True, mode=mode, telemetry_hz=rates))
                 else:
-                    specs.append(VehicleSpec(profile=prof, limits=limits, home=h, noise=noise, mode=mode))
+                    specs.append(VehicleSpec(profile=prof, limits=limits, home=h, noise=noise,
+                                             mode=mode, telemetry_hz=rates))
             except AutopilotError as exc:
                 raise FleetConfigError(f"vehicles[{i}]: {exc}") from None
         return cls(vehicles=tuple(specs), **kwargs)  # type: ignore[arg-type]
@@ -406,7 +424,7 @@ class Fleet:
             s = vl.sock
             if s is None:
                 continue
-            while True:
+            for _ in range(MAX_DATAGRAMS_PER_TICK):
                 try:
                     data, addr = s.recvfrom(65535)
                 except (BlockingIOError, InterruptedError):

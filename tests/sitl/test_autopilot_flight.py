@@ -330,3 +330,16 @@ def test_fixed_wing_pair_spawned_in_offboard_flies_the_formation_setpoints():
     assert [ap.mode for ap in g.fleet.vehicles] == [FlightMode.OFFBOARD] * 2
     hb = [[m for (_, j, lk, m) in g.log if j == i and m.get_type() == "HEARTBEAT"][-1] for i in range(2)]
     assert hb[0].custom_mode == 6 << 16 and hb[1].custom_mode == 15  # OFFBOARD, ArduPlane GUIDED
+
+
+def test_configured_telemetry_rates_are_whole_ticks_and_are_honoured():
+    with pytest.raises(FleetConfigError, match=r"vehicles\[0\].telemetry_hz.GLOBAL_POSITION_INT"):
+        FleetConfig.uniform(1, telemetry_hz={"GLOBAL_POSITION_INT": 3.0})
+    with pytest.raises(FleetConfigError, match="whole number of ticks"):
+        FleetConfig.uniform(1, telemetry_hz={"ATTITUDE": 50.0})  # faster than the 20 Hz tick
+    g = MemGcs(FleetConfig.uniform(1, telemetry_hz={"GLOBAL_POSITION_INT": 20.0, "ATTITUDE": 0.0,
+                                                    "ATTITUDE_QUATERNION": 4.0}))
+    g.run(5.0)
+    n = len(g.messages("GLOBAL_POSITION_INT", since=0.0))
+    assert abs(n - 100) <= 1
+    assert not g.messages("ATTITUDE") and abs(len(g.messages("ATTITUDE_QUATERNION", since=0.0)) - 20) <= 1
