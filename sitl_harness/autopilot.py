@@ -32,9 +32,8 @@ from __future__ import annotations
 import logging
 import math
 import struct
-from collections import Counter, deque
+from collections import Counter
 from dataclasses import dataclass, field
-from enum import Enum
 from typing import Any, Callable, Mapping
 
 import numpy as np

@@ -4,7 +4,6 @@ Also the seeded link faults (loss, latency, cuts)."""
 from __future__ import annotations
 
 import logging
-import math
 
 import numpy as np
 import pytest

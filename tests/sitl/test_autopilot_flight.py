@@ -8,13 +8,12 @@ import math
 import numpy as np
 import pytest
 
-from fcfca_uav.mavlink import codec
 from fcfca_uav.mavlink.codec import mav
 from fcfca_uav.mavlink.frames import GeoPoint, geodetic_to_ned_m, ned_to_geodetic
 from fcfca_uav.mavlink.modes import FlightMode
 from sitl_harness import dynamics as dyn
 from sitl_harness.autopilot import AutopilotError, FastGeodetic, VehicleSpec
-from sitl_harness.fleet import DEFAULT_HOME, Fleet, FleetConfig, FleetConfigError, PortConfig
+from sitl_harness.fleet import DEFAULT_HOME, FleetConfig, FleetConfigError, PortConfig
 from sitl_harness.profiles import PX4
 
 from test_autopilot_protocol import MASK_POS, MASK_POS_VEL, MASK_VEL, NAN, MemGcs

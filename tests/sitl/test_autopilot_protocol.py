@@ -7,7 +7,6 @@ this directory import it.
 
 from __future__ import annotations
 
-import math
 import struct
 from collections import Counter
 
@@ -17,7 +16,6 @@ from hypothesis import strategies as st
 
 from fcfca_uav.mavlink import codec
 from fcfca_uav.mavlink.codec import mav
-from sitl_harness import dynamics as dyn
 from sitl_harness.fleet import Fleet, FleetConfig
 from sitl_harness.profiles import PX4, ARDUPILOT, param_table
 from fcfca_uav.mavlink.modes import VehicleClass
