@@ -155,3 +155,33 @@ def test_mavsdk_three_vehicles_with_distinct_sysids(rig_factory):
     time.sleep(0.5)
     assert [t.armed() for t in tels] == [False, True, False]
     assert [ap.armed for ap in rig.fleet.vehicles] == [False, True, False]
+
+
+def test_mavsdk_airborne_fixed_wing_offboard():
+    """A PX4 fixed-wing spawned cruising: MAVSDK sees it armed in the air, then turns it east."""
+    (gport,) = free_udp_ports(1)
+    cfg = FleetConfig.uniform(1, "px4", "fixed-wing", airborne_alt_m=100.0, seed=2, ports=PortConfig(
+        gcs_local_base=0, api_local_base=0, gcs_remote_port=gport, api_remote_base=0))
+    fleet = Fleet(cfg)
+    fleet.start_background(SPEEDUP)
+    with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as m:
+        try:
+            m.add_any_connection_with_handle(f"udpin://127.0.0.1:{gport}")
+            system = wait_for(lambda: (s := m.get_systems()) and s[0], 10.0, "system")
+            wait_for(lambda: system.vehicle_type() == Vehicle.FIXED_WING, 5.0, "fixed-wing type")
+            tel, off = Telemetry(system), Offboard(system)
+            wait_for(tel.armed, 5.0, "armed")
+            wait_for(tel.in_air, 5.0, "in air")
+            assert tel.flight_mode() == FlightMode.HOLD
+            v = tel.velocity_ned()
+            assert math.hypot(v.north_m_s, v.east_m_s) == pytest.approx(27.5, abs=0.5)
+            off.set_velocity_ned(VelocityNedYaw(0.0, 27.5, 0.0, 0.0))
+            off.start()
+            wait_for(lambda: tel.flight_mode() == FlightMode.OFFBOARD, 3.0, "OFFBOARD")
+            wait_for(lambda: (q := tel.velocity_ned()).east_m_s > 27.0 and abs(q.north_m_s) < 1.0,
+                     15.0, "flying east at 27.5 m/s")
+            assert tel.position().relative_altitude_m == pytest.approx(100.0, abs=3.0)
+            off.stop()
+        finally:
+            m.destroy()
+            fleet.close()
