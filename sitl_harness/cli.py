@@ -1,7 +1,8 @@
 """``fcfca-sitl``: start N simulated vehicles on loopback UDP. Thin: parse, build, run.
 
 Prints one ``SITL_ENDPOINT ...`` line per vehicle link, then ``SITL_READY``;
-Ctrl-C (SIGINT) or SIGTERM stops cleanly and prints ``SITL_STOPPED``.
+Ctrl-C (SIGINT) or SIGTERM stops cleanly, prints one ``SITL_STATS ...`` line of
+counters per vehicle, then ``SITL_STOPPED``.
 """
 
 from __future__ import annotations
@@ -99,6 +100,9 @@ def main(argv: list[str] | None = None) -> int:
                 fleet.run(speedup=args.speedup, duration_s=args.duration, stop=stop)
             except KeyboardInterrupt:
                 pass
+            for ap, stats in zip(fleet.vehicles, fleet.stats()):
+                counts = " ".join(f"{k}={v}" for k, v in sorted(stats.items()))
+                print(f"SITL_STATS sysid={ap.sysid} t_s={fleet.t_s:.2f} {counts}", flush=True)
     finally:
         for sig, handler in old.items():
             signal.signal(sig, handler)

@@ -288,6 +288,9 @@ def test_cli_runs_for_a_duration_and_prints_parsable_endpoints(capsys):
     assert [(e["sysid"], e["link"]) for e in eps] == [("1", "gcs"), ("1", "api"), ("2", "gcs"), ("2", "api")]
     assert all(e["listen"].startswith("127.0.0.1:") for e in eps)
     assert eps[3]["send_to"] == f"127.0.0.1:{a + 1}"
+    stats = [ln for ln in out if ln.startswith("SITL_STATS")]
+    assert [ln.split()[1] for ln in stats] == ["sysid=1", "sysid=2"]
+    assert float(stats[0].split()[2].split("=")[1]) == pytest.approx(2.0, abs=0.06)
 
 
 @pytest.mark.parametrize("profile", ["px4", "ardupilot"])
