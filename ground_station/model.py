@@ -1,0 +1,473 @@
+"""The live view's model: every vehicle of the formation, every pair, every alert.
+
+Pure: no sockets, no clock. :meth:`FleetModel.ingest` takes one decoded MAVLink
+message, the source it came from and the time it arrived (``now_s``, seconds since
+the Unix epoch, the tlog timebase, so a replay feeds the very same numbers);
+:meth:`FleetModel.snapshot` turns the state into plain values for the view and for
+``--json``.
+
+Which messages count:
+
+* a *vehicle* is a (sysid, compid 1) whose HEARTBEAT is not a ground station
+  (``MAV_TYPE_GCS``) nor an onboard controller; other senders (MAVProxy, scripts,
+  companions) are listed as peers;
+* positions come from GLOBAL_POSITION_INT only (each vehicle's LOCAL_POSITION_NED has
+  its own origin, so relative positions must come from global positions); a fix of
+  exactly lat = lon = 0 is "no fix yet" (ArduPilot sends it before its EKF has an
+  origin) and is ignored;
+* pair distances are horizontal, in metres, on the WGS-84 tangent plane at the
+  model's origin (the first fix seen): the paper's formation is planar.
+
+Alerts (:class:`AlertKind`): a pair closer than d_s (both fixes fresh), a vehicle
+whose heartbeat is older than ``stale_s``, a link silent for ``link_timeout_s``, and a
+duplicate sysid: one (sysid, compid 1) heartbeating from two source addresses on one
+link, or from two links with positions more than ``duplicate_distance_m`` apart.
+One vehicle heard over two links (a radio and a companion's forward) is normal and is
+not an alert as long as both report the same position.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Any
+
+import numpy as np
+
+from fcfca_uav.mavlink.codec import Message, mav
+from fcfca_uav.mavlink.frames import GeoPoint, geodetic_to_ned_m_many
+from fcfca_uav.mavlink.modes import (
+    AutopilotFamily, VehicleClass, decode_mode, detect_autopilot, mode_name,
+    vehicle_class_from_mav_type,
+)
+
+__all__ = [
+    "AlertKind", "Alert", "ModelConfig", "ModelConfigError", "VehicleState", "PairState",
+    "Snapshot", "FleetModel", "Source", "horizontal_distances_m",
+]
+
+_NOT_VEHICLE_TYPES = frozenset({int(mav.MAV_TYPE_GCS), int(mav.MAV_TYPE_ONBOARD_CONTROLLER)})
+AUTOPILOT_COMPID = 1
+_PHASE_NAMES = {0: "formed", 1: "forecast", 2: "transition", 3: "restoration", 4: "idle"}
+_ACK_NAMES = {0: "accepted", 1: "mismatch", 2: "old epoch", 3: "bad"}
+_PLAN_NAMES = {0: "transition", 1: "direct", 2: "infeasible", 3: "refused"}
+
+#: Where a message came from: (link name, "host:port" of the sender).
+Source = tuple[str, str]
+
+
+class ModelConfigError(ValueError):
+    """Impossible model configuration; the message names the key."""
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Thresholds of the live view. Every value in SI units, named with its unit.
+
+    ``d_s_m`` is the pair safe distance d_s (scalar, every pair); ``formed_radius_m``
+    is k_c·σ_ij for the ‖c_ij − q_ij‖ column, None when no formation is loaded.
+    """
+
+    d_s_m: float = 26.0
+    stale_s: float = 3.0
+    link_timeout_s: float = 5.0
+    duplicate_distance_m: float = 5.0
+    duplicate_window_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        for key in ("d_s_m", "stale_s", "link_timeout_s", "duplicate_distance_m", "duplicate_window_s"):
+            v = getattr(self, key)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise ModelConfigError(f"{key}: must be a finite number > 0, got {v!r}")
+            object.__setattr__(self, key, float(v))
+
+
+class AlertKind(str, Enum):
+    BREACH = "breach"
+    STALE = "stale"
+    LINK_LOST = "link_lost"
+    DUPLICATE_SYSID = "duplicate_sysid"
+
+
+@dataclass(frozen=True)
+class Alert:
+    kind: AlertKind
+    subject: str  # "1-2" for a pair, "1" for a vehicle, the link's name for a link
+    message: str
+
+    def as_dict(self) -> dict[str, str]:
+        return {"kind": self.kind.value, "subject": self.subject, "message": self.message}
+
+
+@dataclass
+class _SeqTally:
+    last: int | None = None
+    received: int = 0
+    lost: int = 0
+
+    def see(self, seq: int) -> None:
+        if self.last is not None:
+            gap = (seq - self.last - 1) & 0xFF
+            # a gap above 128 is a reorder or a restart of the sender, not loss
+            if gap < 128:
+                self.lost += gap
+        self.last = seq
+        self.received += 1
+
+
+@dataclass
+class VehicleState:
+    """Everything the view shows about one vehicle. Mutable: the model's own record."""
+
+    sysid: int
+    mav_type: int | None = None
+    autopilot: int | None = None
+    family: AutopilotFamily | None = None
+    vehicle_class: VehicleClass | None = None
+    mode: str = "?"
+    armed: bool = False
+    system_status: int | None = None
+    lat_deg: float | None = None
+    lon_deg: float | None = None
+    alt_m: float | None = None
+    relative_alt_m: float | None = None
+    vel_ned_mps: tuple[float, float, float] | None = None
+    heading_deg: float | None = None
+    last_heartbeat_s: float | None = None
+    last_position_s: float | None = None
+    last_message_s: float | None = None
+    fcfca_state: str | None = None
+    plan_ack: str | None = None
+    formation_id: int | None = None
+    epoch: int | None = None
+    messages: int = 0
+    sources: dict[Source, float] = field(default_factory=dict)  # source -> last heartbeat
+    source_positions: dict[Source, tuple[float, float, float, float]] = field(default_factory=dict)
+    seq: dict[tuple[int, Source], _SeqTally] = field(default_factory=dict)
+
+    @property
+    def speed_mps(self) -> float | None:
+        if self.vel_ned_mps is None:
+            return None
+        return math.hypot(self.vel_ned_mps[0], self.vel_ned_mps[1])
+
+    @property
+    def packet_loss(self) -> float:
+        """Fraction of this vehicle's packets missing, from MAVLink sequence gaps."""
+        rec = sum(t.received for t in self.seq.values())
+        lost = sum(t.lost for t in self.seq.values())
+        return 0.0 if rec + lost == 0 else lost / (rec + lost)
+
+    @property
+    def type_name(self) -> str:
+        if self.vehicle_class is not None:
+            return self.vehicle_class.value
+        return "?" if self.mav_type is None else f"type {self.mav_type}"
+
+    @property
+    def autopilot_name(self) -> str:
+        if self.family is not None:
+            return self.family.value
+        return "?" if self.autopilot is None else f"autopilot {self.autopilot}"
+
+
+@dataclass(frozen=True)
+class PairState:
+    a: int
+    b: int
+    horizontal_m: float
+    vertical_m: float
+    d_s_m: float
+    breach: bool
+    fresh: bool
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"a": self.a, "b": self.b, "horizontal_m": round(self.horizontal_m, 3),
+                "vertical_m": round(self.vertical_m, 3), "d_s_m": self.d_s_m,
+                "breach": self.breach, "fresh": self.fresh}
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """Plain values of the whole view at ``t_s``."""
+
+    t_s: float
+    vehicles: tuple[dict[str, Any], ...]
+    pairs: tuple[PairState, ...]
+    alerts: tuple[Alert, ...]
+    links: tuple[dict[str, Any], ...]
+    peers: tuple[dict[str, Any], ...]
+    bad_packets: int
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"t_s": round(self.t_s, 3), "vehicles": list(self.vehicles),
+                "pairs": [p.as_dict() for p in self.pairs],
+                "alerts": [a.as_dict() for a in self.alerts],
+                "links": list(self.links), "peers": list(self.peers),
+                "bad_packets": self.bad_packets}
+
+    def vehicle(self, sysid: int) -> dict[str, Any]:
+        for v in self.vehicles:
+            if v["sysid"] == sysid:
+                return v
+        raise KeyError(f"no vehicle with sysid {sysid} in the view")
+
+    def pair(self, a: int, b: int) -> PairState:
+        a, b = min(a, b), max(a, b)
+        for p in self.pairs:
+            if (p.a, p.b) == (a, b):
+                return p
+        raise KeyError(f"no pair {a}-{b} in the view")
+
+
+def horizontal_distances_m(lat_deg, lon_deg, alt_m, origin: GeoPoint) -> tuple[np.ndarray, np.ndarray]:
+    """(n×n horizontal, n×n vertical) distances in metres between n geodetic points."""
+    ned = geodetic_to_ned_m_many(lat_deg, lon_deg, alt_m, origin)
+    d = ned[None, :, :] - ned[:, None, :]
+    return np.hypot(d[..., 0], d[..., 1]), np.abs(d[..., 2])
+
+
+class FleetModel:
+    """Aggregates every link's messages into vehicles, pairs and alerts."""
+
+    def __init__(self, config: ModelConfig | None = None) -> None:
+        self.config = config or ModelConfig()
+        self.vehicles: dict[int, VehicleState] = {}
+        self.peers: dict[tuple[int, int], dict[str, Any]] = {}
+        self.links: dict[str, dict[str, Any]] = {}
+        self.origin: GeoPoint | None = None
+        self.bad_packets = 0
+        self.messages = 0
+        #: Per-GLOBAL_POSITION_INT state trace, when enabled (replay equality tests, plots).
+        self.trace: list[tuple] | None = None
+        #: FCFCA_PLAN per epoch, FCFCA_PLAN_ACK results per epoch and formation id.
+        self.plans: dict[int, dict[str, Any]] = {}
+        self.acks: dict[int, dict[int, str]] = {}
+        self.max_epoch = 0
+        #: Observers called as ``fn(msg, source, now_s)`` for every message (FCFCA dialect).
+        self.observers: list = []
+
+    # ------------------------------------------------------------------ input
+
+    def add_link(self, name: str, now_s: float) -> None:
+        """Declare a link so that its silence can be reported even before any traffic."""
+        self.links.setdefault(name, {"name": name, "since_s": now_s, "last_s": None, "datagrams": 0,
+                                     "bad_packets": 0})
+
+    def link_datagram(self, name: str, now_s: float, bad_packets: int = 0) -> None:
+        """One datagram arrived on link ``name`` (``bad_packets`` the parser rejected in it)."""
+        self.add_link(name, now_s)
+        lk = self.links[name]
+        lk["last_s"] = now_s
+        lk["datagrams"] += 1
+        lk["bad_packets"] += bad_packets
+        self.bad_packets += bad_packets
+
+    def ingest(self, msg: Message, source: Source, now_s: float) -> None:
+        """Take one decoded message from ``source`` received at ``now_s``."""
+        self.messages += 1
+        sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
+        kind = msg.get_type()
+        for fn in self.observers:
+            fn(msg, source, now_s)
+        if kind.startswith("FCFCA_"):
+            self._formation_message(sysid, kind, msg, now_s)
+        if compid != AUTOPILOT_COMPID:
+            self._peer(sysid, compid, kind, now_s)
+            return
+        if kind == "HEARTBEAT" and int(msg.type) in _NOT_VEHICLE_TYPES:
+            self._peer(sysid, compid, kind, now_s)
+            return
+        v = self.vehicles.get(sysid)
+        if v is None:
+            if kind != "HEARTBEAT":
+                # data before the first heartbeat: keep it, the heartbeat will name it
+                v = self.vehicles.setdefault(sysid, VehicleState(sysid))
+            else:
+                v = self.vehicles.setdefault(sysid, VehicleState(sysid))
+        v.messages += 1
+        v.last_message_s = now_s
+        v.seq.setdefault((compid, source), _SeqTally()).see(msg.get_seq())
+        handler = getattr(self, f"_on_{kind.lower()}", None)
+        if handler is not None:
+            handler(v, msg, source, now_s)
+
+    def _formation_message(self, sysid: int, kind: str, msg, now_s: float) -> None:
+        """The companions' dialect: phase per vehicle, plans and who accepted them.
+
+        A companion sends with its vehicle's autopilot sysid (component 191), so the
+        sender's sysid names the vehicle row; ``vehicle_id`` is its formation id.
+        """
+        v = self.vehicles.setdefault(sysid, VehicleState(sysid))
+        if kind == "FCFCA_STATUS":
+            v.fcfca_state = _PHASE_NAMES.get(int(msg.phase), f"phase {msg.phase}")
+            v.formation_id = int(msg.vehicle_id)
+            v.epoch = int(msg.epoch)
+            self.max_epoch = max(self.max_epoch, int(msg.epoch), int(msg.plan_epoch))
+        elif kind == "FCFCA_PEER_STATE":
+            v.formation_id = int(msg.vehicle_id)
+            v.epoch = int(msg.epoch)
+            v.fcfca_state = _PHASE_NAMES.get(int(msg.phase), f"phase {msg.phase}")
+            self.max_epoch = max(self.max_epoch, int(msg.epoch))
+        elif kind == "FCFCA_PLAN_ACK":
+            res = _ACK_NAMES.get(int(msg.result), f"result {msg.result}")
+            v.formation_id = int(msg.vehicle_id)
+            v.plan_ack = f"epoch {msg.epoch} {res}"
+            self.acks.setdefault(int(msg.epoch), {})[int(msg.vehicle_id)] = res
+            self.max_epoch = max(self.max_epoch, int(msg.epoch))
+        elif kind == "FCFCA_PLAN":
+            n = int(msg.count)
+            self.plans[int(msg.epoch)] = {
+                "epoch": int(msg.epoch), "coordinator": int(msg.coordinator),
+                "status": _PLAN_NAMES.get(int(msg.status), f"status {msg.status}"),
+                "vehicle_ids": list(msg.vehicle_ids[:n]),
+                "delta_m": [[float(msg.delta_n[k]), float(msg.delta_e[k])] for k in range(n)],
+                "target_m": [[float(msg.target_n[k]), float(msg.target_e[k])] for k in range(n)],
+                "t_s": now_s,
+            }
+            self.max_epoch = max(self.max_epoch, int(msg.epoch))
+
+    def _peer(self, sysid: int, compid: int, kind: str, now_s: float) -> None:
+        p = self.peers.setdefault((sysid, compid), {"sysid": sysid, "compid": compid, "messages": 0,
+                                                    "last_s": now_s})
+        p["messages"] += 1
+        p["last_s"] = now_s
+
+    def _on_heartbeat(self, v: VehicleState, msg, source: Source, now_s: float) -> None:
+        v.mav_type = int(msg.type)
+        v.autopilot = int(msg.autopilot)
+        v.family = detect_autopilot(v.autopilot)
+        v.vehicle_class = vehicle_class_from_mav_type(v.mav_type)
+        v.armed = bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+        v.system_status = int(msg.system_status)
+        v.last_heartbeat_s = now_s
+        v.sources[source] = now_s
+        v.mode = self._mode_text(v, int(msg.base_mode), int(msg.custom_mode))
+
+    @staticmethod
+    def _mode_text(v: VehicleState, base_mode: int, custom_mode: int) -> str:
+        if v.family is None or v.vehicle_class is None:
+            return f"custom {custom_mode}"
+        fm = decode_mode(v.family, v.vehicle_class, base_mode, custom_mode)
+        if fm is None:
+            return f"custom {custom_mode}"
+        try:
+            return mode_name(v.family, v.vehicle_class, fm)
+        except Exception:  # a mode the table decodes but cannot name: show the neutral name
+            return fm.value
+
+    def _on_global_position_int(self, v: VehicleState, msg, source: Source, now_s: float) -> None:
+        if msg.lat == 0 and msg.lon == 0:
+            return  # no fix yet
+        lat, lon = msg.lat / 1e7, msg.lon / 1e7
+        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+            self.bad_packets += 1
+            return
+        v.lat_deg, v.lon_deg, v.alt_m = lat, lon, msg.alt / 1e3
+        v.relative_alt_m = msg.relative_alt / 1e3
+        v.vel_ned_mps = (msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0)
+        if msg.hdg != 65535:
+            v.heading_deg = msg.hdg / 100.0
+        v.last_position_s = now_s
+        v.source_positions[source] = (now_s, lat, lon, v.alt_m)
+        if self.origin is None:
+            self.origin = GeoPoint(lat, lon, v.alt_m)
+        if self.trace is not None:
+            self.trace.append((now_s, v.sysid, msg.lat, msg.lon, msg.alt, msg.relative_alt,
+                               msg.vx, msg.vy, msg.vz, v.mode, v.armed))
+
+    def _on_vfr_hud(self, v: VehicleState, msg, source: Source, now_s: float) -> None:
+        if v.heading_deg is None:
+            v.heading_deg = float(msg.heading)
+
+    # ------------------------------------------------------------------ output
+
+    def _duplicate(self, v: VehicleState, now_s: float) -> str | None:
+        w = self.config.stale_s
+        live = [s for s, t in v.sources.items() if now_s - t <= w]
+        if len(live) < 2:
+            return None
+        for i, s1 in enumerate(live):
+            for s2 in live[i + 1:]:
+                if s1[0] == s2[0]:
+                    return (f"sysid {v.sysid} heartbeats from {s1[1]} and {s2[1]} on link {s1[0]}")
+                p1, p2 = v.source_positions.get(s1), v.source_positions.get(s2)
+                if p1 and p2 and abs(p1[0] - p2[0]) <= self.config.duplicate_window_s:
+                    h, _ = horizontal_distances_m([p1[1], p2[1]], [p1[2], p2[2]], [p1[3], p2[3]],
+                                                  GeoPoint(p1[1], p1[2], p1[3]))
+                    if h[0, 1] > self.config.duplicate_distance_m:
+                        return (f"sysid {v.sysid} on links {s1[0]} ({s1[1]}) and {s2[0]} ({s2[1]}) "
+                                f"reports positions {h[0, 1]:.1f} m apart")
+        return None
+
+    def snapshot(self, now_s: float) -> Snapshot:
+        cfg = self.config
+        alerts: list[Alert] = []
+        rows = []
+        for sysid in sorted(self.vehicles):
+            v = self.vehicles[sysid]
+            if v.last_heartbeat_s is None and v.last_position_s is None and v.fcfca_state is None:
+                continue
+            hb_age = None if v.last_heartbeat_s is None else now_s - v.last_heartbeat_s
+            stale = hb_age is None or hb_age > cfg.stale_s
+            if stale:
+                what = "no heartbeat yet" if hb_age is None else f"last heartbeat {hb_age:.1f} s ago"
+                alerts.append(Alert(AlertKind.STALE, str(sysid), f"vehicle {sysid}: {what}"))
+            dup = self._duplicate(v, now_s)
+            if dup:
+                alerts.append(Alert(AlertKind.DUPLICATE_SYSID, str(sysid), dup))
+            rows.append({
+                "sysid": sysid, "type": v.type_name, "autopilot": v.autopilot_name, "mode": v.mode,
+                "armed": v.armed, "lat_deg": v.lat_deg, "lon_deg": v.lon_deg, "alt_m": v.alt_m,
+                "relative_alt_m": v.relative_alt_m,
+                "speed_mps": None if v.speed_mps is None else round(v.speed_mps, 3),
+                "heading_deg": v.heading_deg,
+                "heartbeat_age_s": None if hb_age is None else round(hb_age, 3),
+                "packet_loss": round(v.packet_loss, 4), "stale": stale,
+                "fcfca_state": v.fcfca_state, "plan_ack": v.plan_ack,
+                "formation_id": v.formation_id, "epoch": v.epoch,
+                "sources": sorted(f"{s[0]}:{s[1]}" for s in v.sources), "duplicate": dup is not None,
+                "pos_ned_m": None,
+            })
+        pairs = self._pairs(rows, now_s)
+        for p in pairs:
+            if p.breach:
+                alerts.append(Alert(AlertKind.BREACH, f"{p.a}-{p.b}",
+                                    f"vehicles {p.a} and {p.b} are {p.horizontal_m:.2f} m apart "
+                                    f"(d_s {p.d_s_m:g} m)"))
+        links = []
+        for name in sorted(self.links):
+            lk = dict(self.links[name])
+            ref = lk["last_s"] if lk["last_s"] is not None else lk["since_s"]
+            lk["silent_s"] = round(now_s - ref, 3)
+            lk["lost"] = now_s - ref > cfg.link_timeout_s
+            if lk["lost"]:
+                what = "no datagram yet" if lk["last_s"] is None else "no datagram"
+                alerts.append(Alert(AlertKind.LINK_LOST, name,
+                                    f"link {name}: {what} for {now_s - ref:.1f} s"))
+            links.append(lk)
+        peers = tuple(dict(p, age_s=round(now_s - p["last_s"], 3)) for _, p in sorted(self.peers.items()))
+        return Snapshot(now_s, tuple(rows), tuple(pairs), tuple(alerts), tuple(links), peers,
+                        self.bad_packets)
+
+    def _pairs(self, rows: list[dict[str, Any]], now_s: float) -> list[PairState]:
+        have = [r for r in rows if r["lat_deg"] is not None]
+        if len(have) < 1 or self.origin is None:
+            return []
+        ned = geodetic_to_ned_m_many([r["lat_deg"] for r in have], [r["lon_deg"] for r in have],
+                                     [r["alt_m"] for r in have], self.origin)
+        for r, p in zip(have, ned):
+            r["pos_ned_m"] = [round(float(x), 3) for x in p]
+        out = []
+        for i in range(len(have)):
+            for j in range(i + 1, len(have)):
+                a, b = have[i], have[j]
+                d = ned[j] - ned[i]
+                h = float(math.hypot(d[0], d[1]))
+                va, vb = self.vehicles[a["sysid"]], self.vehicles[b["sysid"]]
+                fresh = all(v.last_position_s is not None and now_s - v.last_position_s <= self.config.stale_s
+                            for v in (va, vb))
+                out.append(PairState(a["sysid"], b["sysid"], h, float(abs(d[2])), self.config.d_s_m,
+                                     fresh and h < self.config.d_s_m, fresh))
+        return out

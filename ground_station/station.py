@@ -1,0 +1,135 @@
+"""The station loop: links in, model and recording, heartbeat and commands out.
+
+This module owns the station's clock (``time.time()``: tlog timestamps are wall-clock
+microseconds since the Unix epoch, and the model is fed the same numbers so that a
+replay of the recording reproduces the live states exactly).
+
+Every datagram is split into MAVLink packets by their header lengths; each packet is
+written to the tlog as it arrives (one record each, flushed: a crash loses nothing
+already received), then decoded by one :class:`~fcfca_uav.mavlink.codec.Parser` per
+(link, sender). Bad packets are counted (per link, in the model) and never stop the
+loop. What the station sends (its HEARTBEAT, commands) is recorded too, as MAVProxy
+does.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import BinaryIO, Callable
+
+from fcfca_uav.mavlink.codec import Encoder, Message, Parser, mav
+from fcfca_uav.mavlink.tlog import TlogWriter, packet_length
+
+from .links import LinkSet, UdpLink
+from .model import FleetModel
+
+__all__ = ["Station", "split_packets", "GCS_SYSID", "GCS_COMPID"]
+
+GCS_SYSID = 255
+GCS_COMPID = 190  # MAV_COMP_ID_MISSIONPLANNER, as MAVProxy
+
+
+def split_packets(datagram: bytes) -> tuple[list[bytes], int]:
+    """Split a datagram into MAVLink packets by header length.
+
+    Returns (packets, bytes that are not the start of a packet). The packets are not
+    CRC-checked here (the parser does that and counts); a truncated tail is dropped.
+    """
+    out: list[bytes] = []
+    i, n, junk = 0, len(datagram), 0
+    while i < n:
+        ln = packet_length(datagram, i)
+        if ln is None:
+            i += 1
+            junk += 1
+            continue
+        if i + ln > n:
+            junk += n - i
+            break
+        out.append(datagram[i:i + ln])
+        i += ln
+    return out, junk
+
+
+class Station:
+    """Links, model, optional recording; :meth:`step` does one round of I/O."""
+
+    def __init__(self, links: list[UdpLink], model: FleetModel, record: BinaryIO | None = None,
+                 clock: Callable[[], float] = time.time, heartbeat_hz: float = 1.0) -> None:
+        self.linkset = LinkSet(links)
+        self.model = model
+        self.clock = clock
+        self.writer = TlogWriter(record) if record is not None else None
+        self.encoder = Encoder(GCS_SYSID, GCS_COMPID)
+        self._parsers: dict[tuple[str, tuple[str, int]], Parser] = {}
+        self._hb_period = 1.0 / heartbeat_hz if heartbeat_hz > 0 else None
+        self._next_hb = 0.0
+        self.listeners: list[Callable[[Message, tuple[str, str], float], None]] = []
+        now = clock()
+        for lk in links:
+            model.add_link(lk.name, now)
+
+    @property
+    def links(self) -> list[UdpLink]:
+        return self.linkset.links
+
+    def _record(self, packet: bytes, t_s: float) -> None:
+        if self.writer is not None:
+            self.writer.write(packet, int(t_s * 1e6))
+
+    def send(self, msg_name: str, **fields) -> int:
+        """Encode one message as the station and send it on every link to every peer."""
+        data = self.encoder.message(msg_name, **fields)
+        t = self.clock()
+        self._record(data, t)
+        return sum(lk.send(data) for lk in self.links)
+
+    def heartbeat(self) -> None:
+        self.send("HEARTBEAT", type=mav.MAV_TYPE_GCS, autopilot=mav.MAV_AUTOPILOT_INVALID,
+                  base_mode=0, custom_mode=0, system_status=mav.MAV_STATE_ACTIVE, mavlink_version=3)
+
+    def step(self, timeout_s: float = 0.05) -> int:
+        """Poll once (waiting up to ``timeout_s``); returns the number of messages decoded."""
+        now = self.clock()
+        if self._hb_period is not None and now >= self._next_hb:
+            self._next_hb = now + self._hb_period
+            self.heartbeat()
+        count = 0
+        for lk, data, addr in self.linkset.poll(timeout_s):
+            t = self.clock()
+            packets, junk = split_packets(data)
+            for pk in packets:
+                self._record(pk, t)
+            parser = self._parsers.setdefault((lk.name, addr), Parser())
+            st = parser.stats
+            before = st.bad_crc + st.unknown_msgid + st.other_errors
+            msgs = parser.feed_datagram(data)
+            # bad packets of this datagram: CRC / unknown id / errors, plus one for any junk
+            bad = st.bad_crc + st.unknown_msgid + st.other_errors - before + (1 if junk else 0)
+            self.model.link_datagram(lk.name, t, bad_packets=bad)
+            source = (lk.name, f"{addr[0]}:{addr[1]}")
+            for m in msgs:
+                self.model.ingest(m, source, t)
+                for fn in self.listeners:
+                    fn(m, source, t)
+                count += 1
+        return count
+
+    def run_for(self, duration_s: float, on_tick: Callable[[float], None] | None = None,
+                tick_s: float = 0.25) -> None:
+        """Run the loop for ``duration_s`` wall seconds, calling ``on_tick(now)`` every ``tick_s``."""
+        end = time.monotonic() + duration_s
+        next_tick = 0.0
+        while True:
+            mono = time.monotonic()
+            if mono >= end:
+                break
+            self.step(min(0.05, end - mono))
+            if on_tick is not None and mono >= next_tick:
+                next_tick = mono + tick_s
+                on_tick(self.clock())
+
+    def close(self) -> None:
+        self.linkset.close()
+        if self.writer is not None:
+            self.writer.close()
