@@ -1,0 +1,343 @@
+"""Reading flight logs (tlog) into tracks, commanded configurations and pair distances.
+
+Works on what our station records, on our companions' logs and on MAVProxy's: only
+standard messages are needed (GLOBAL_POSITION_INT, HEARTBEAT, HOME_POSITION,
+SET_POSITION_TARGET_GLOBAL_INT / _LOCAL_NED); the fcfca dialect's FCFCA_PLAN and
+FCFCA_FORMATION_COMMAND are read when present. Pure: bytes in, arrays out.
+
+Conventions
+
+* Time ``t_s`` is seconds since the Unix epoch (the tlog's timestamps); ``t0_s`` is the
+  first record's. Derivatives use the vehicle's own ``time_boot_ms`` where it increases.
+* The shared frame: [north, east, down] metres on the WGS-84 tangent plane at the
+  log's origin = the HOME_POSITION of the lowest vehicle sysid (else its first fix).
+  Each vehicle's local NED has its own origin, so everything here is built from global
+  positions.
+* A fix of lat = lon = 0 is "no fix yet" (ArduPilot before its EKF origin) and skipped.
+* A *configuration* is a set of position targets for every vehicle. From setpoints:
+  a new configuration starts when some vehicle's commanded position moves by more than
+  ``change_m`` (default 1 m); changes within ``group_s`` (0.5 s) of each other are one
+  configuration; a vehicle that has never been given a target keeps its position.
+  From the dialect: each new epoch of FCFCA_PLAN.
+* Pair distances are sample-and-hold: at every fix of either vehicle, the distance
+  between both vehicles' latest fixes (no interpolation: the values are the logged ones).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fcfca_uav.mavlink.codec import Parser, mav
+from fcfca_uav.mavlink.frames import GeoPoint, ardupilot_flat_ned_m, geodetic_to_ned_m_many, ned_to_geodetic
+from fcfca_uav.mavlink.tlog import iter_records
+
+__all__ = ["VehicleTrack", "TargetCommand", "Configuration", "FlightLog", "load_log",
+           "pair_distance_series", "first_time_at_alt", "LogError", "lateral_overload_g"]
+
+G0 = 9.80665
+_POS_IGNORE = (mav.POSITION_TARGET_TYPEMASK_X_IGNORE | mav.POSITION_TARGET_TYPEMASK_Y_IGNORE)
+_GLOBAL_FRAMES = {int(mav.MAV_FRAME_GLOBAL_INT), int(mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT),
+                  int(mav.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT), int(mav.MAV_FRAME_GLOBAL),
+                  int(mav.MAV_FRAME_GLOBAL_RELATIVE_ALT)}
+
+
+class LogError(ValueError):
+    """A log that cannot be analysed (no vehicle with a position...); names what is missing."""
+
+
+@dataclass(frozen=True)
+class VehicleTrack:
+    """One vehicle's GLOBAL_POSITION_INT samples (valid fixes only), in arrival order."""
+
+    sysid: int
+    t_s: np.ndarray
+    boot_s: np.ndarray
+    lat_deg: np.ndarray
+    lon_deg: np.ndarray
+    alt_m: np.ndarray
+    relative_alt_m: np.ndarray
+    vel_ned_mps: np.ndarray  # (N, 3)
+    pos_ned_m: np.ndarray  # (N, 3) in the log's shared frame
+
+    @property
+    def speed_mps(self) -> np.ndarray:
+        """Horizontal ground speed, m/s."""
+        return np.hypot(self.vel_ned_mps[:, 0], self.vel_ned_mps[:, 1])
+
+    def index_at(self, t_s: float) -> int | None:
+        """Index of the latest fix at or before ``t_s`` (None before the first)."""
+        k = int(np.searchsorted(self.t_s, t_s, side="right")) - 1
+        return None if k < 0 else k
+
+
+@dataclass(frozen=True)
+class TargetCommand:
+    """One position setpoint seen in the log, converted to the shared frame."""
+
+    t_s: float
+    sender: int
+    target_sysid: int
+    pos_m: tuple[float, float]
+    message: str
+
+
+@dataclass(frozen=True)
+class Configuration:
+    """A target configuration: ``targets_m[sysid] = (north, east)`` in the shared frame."""
+
+    t_s: float
+    targets_m: dict[int, tuple[float, float]]
+    source: str
+    epoch: int | None = None
+    logged_delta_m: dict[int, tuple[float, float]] | None = None
+    logged_status: str | None = None
+
+
+@dataclass
+class FlightLog:
+    origin: GeoPoint
+    t0_s: float
+    t_end_s: float
+    tracks: dict[int, VehicleTrack]
+    commands: list[TargetCommand]
+    configurations: list[Configuration]
+    parser_stats: dict[str, int]
+    records: int
+    message_counts: dict[str, int] = field(default_factory=dict)
+    modes: dict[int, list[tuple[float, int, int]]] = field(default_factory=dict)  # t, base, custom
+    plans: list[dict] = field(default_factory=list)
+    acks: list[dict] = field(default_factory=list)
+
+    @property
+    def sysids(self) -> list[int]:
+        return sorted(self.tracks)
+
+
+def _is_vehicle_heartbeat(msg) -> bool:
+    return int(msg.type) not in (int(mav.MAV_TYPE_GCS), int(mav.MAV_TYPE_ONBOARD_CONTROLLER))
+
+
+def load_log(data: bytes, change_m: float = 1.0, group_s: float = 0.5) -> FlightLog:
+    """Read a whole tlog. Raises :class:`LogError` if no vehicle ever had a fix."""
+    parser = Parser()
+    raw: dict[int, list[tuple]] = {}
+    homes: dict[int, GeoPoint] = {}
+    vehicles: set[int] = set()
+    setpoints: list[tuple] = []
+    counts: dict[str, int] = {}
+    modes: dict[int, list[tuple[float, int, int]]] = {}
+    plans: list[dict] = []
+    acks: list[dict] = []
+    nrec = 0
+    t0 = t_end = None
+    for rec in iter_records(data):
+        nrec += 1
+        t = rec.t_s
+        t0 = t if t0 is None else t0
+        t_end = t
+        for m in parser.feed_datagram(rec.packet):
+            kind = m.get_type()
+            counts[kind] = counts.get(kind, 0) + 1
+            sysid, compid = m.get_srcSystem(), m.get_srcComponent()
+            if kind == "FCFCA_PLAN":
+                n = int(m.count)
+                plans.append({"t_s": t, "epoch": int(m.epoch), "status": int(m.status),
+                              "coordinator": int(m.coordinator), "ids": list(m.vehicle_ids[:n]),
+                              "pos_m": [(m.pos_n[k], m.pos_e[k]) for k in range(n)],
+                              "target_m": [(m.target_n[k], m.target_e[k]) for k in range(n)],
+                              "delta_m": [(m.delta_n[k], m.delta_e[k]) for k in range(n)],
+                              "sysid": sysid})
+                continue
+            if kind == "FCFCA_PLAN_ACK":
+                acks.append({"t_s": t, "epoch": int(m.epoch), "vehicle_id": int(m.vehicle_id),
+                             "result": int(m.result), "sysid": sysid})
+                continue
+            if kind in ("SET_POSITION_TARGET_GLOBAL_INT", "SET_POSITION_TARGET_LOCAL_NED"):
+                if not (int(m.type_mask) & _POS_IGNORE):
+                    setpoints.append((t, sysid, m))
+                continue
+            if compid != 1:
+                continue
+            if kind == "HEARTBEAT":
+                if _is_vehicle_heartbeat(m):
+                    vehicles.add(sysid)
+                    lst = modes.setdefault(sysid, [])
+                    if not lst or lst[-1][1:] != (int(m.base_mode), int(m.custom_mode)):
+                        lst.append((t, int(m.base_mode), int(m.custom_mode)))
+            elif kind == "GLOBAL_POSITION_INT":
+                if m.lat == 0 and m.lon == 0:
+                    continue
+                raw.setdefault(sysid, []).append(
+                    (t, m.time_boot_ms / 1e3, m.lat / 1e7, m.lon / 1e7, m.alt / 1e3, m.relative_alt / 1e3,
+                     m.vx / 100.0, m.vy / 100.0, m.vz / 100.0))
+            elif kind == "HOME_POSITION" and sysid not in homes:
+                if not (m.latitude == 0 and m.longitude == 0):
+                    homes[sysid] = GeoPoint(m.latitude / 1e7, m.longitude / 1e7, m.altitude / 1e3)
+    if t0 is None:
+        raise LogError("log: no tlog record in the data")
+    ids = sorted(s for s in raw if s in vehicles or not vehicles)
+    if not ids:
+        raise LogError("log: no vehicle has a GLOBAL_POSITION_INT fix (lat/lon not 0)")
+    first = ids[0]
+    origin = homes.get(first) or GeoPoint(raw[first][0][2], raw[first][0][3], raw[first][0][4])
+    tracks = {}
+    for s in ids:
+        a = np.array(raw[s], dtype=float)
+        ned = geodetic_to_ned_m_many(a[:, 2], a[:, 3], a[:, 4], origin)
+        tracks[s] = VehicleTrack(s, a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4], a[:, 5], a[:, 6:9], ned)
+    commands = _commands(setpoints, origin, homes, tracks)
+    configs = _configurations(commands, tracks, change_m, group_s)
+    configs += _plan_configurations(plans, tracks)
+    configs.sort(key=lambda c: c.t_s)
+    st = parser.stats
+    stats = {"packets_ok": st.packets_ok, "bad_crc": st.bad_crc, "unknown_msgid": st.unknown_msgid,
+             "garbage_bytes": st.garbage_bytes, "truncated_bytes": st.truncated_bytes,
+             "other_errors": st.other_errors}
+    return FlightLog(origin, t0, t_end, tracks, commands, configs, stats, nrec, counts, modes, plans, acks)
+
+
+def _commands(setpoints, origin: GeoPoint, homes, tracks) -> list[TargetCommand]:
+    out = []
+    for t, sender, m in setpoints:
+        target = int(m.target_system)
+        if target not in tracks:
+            continue
+        if m.get_type() == "SET_POSITION_TARGET_GLOBAL_INT":
+            if int(m.coordinate_frame) not in _GLOBAL_FRAMES:
+                continue
+            lat, lon = m.lat_int / 1e7, m.lon_int / 1e7
+            if lat == 0 and lon == 0:
+                continue
+            ned = geodetic_to_ned_m_many([lat], [lon], [origin.alt_m], origin)[0]
+        else:
+            if int(m.coordinate_frame) != int(mav.MAV_FRAME_LOCAL_NED):
+                continue  # offsets and body frames are relative to a moving vehicle
+            home = homes.get(target)
+            if home is None:
+                continue  # its local origin is unknown: cannot place it in the shared frame
+            g = ned_to_geodetic((float(m.x), float(m.y), 0.0), home)
+            ned = geodetic_to_ned_m_many([g.lat_deg], [g.lon_deg], [origin.alt_m], origin)[0]
+        out.append(TargetCommand(t, sender, target, (float(ned[0]), float(ned[1])), m.get_type()))
+    return out
+
+
+def _configurations(commands: list[TargetCommand], tracks, change_m: float, group_s: float):
+    configs: list[Configuration] = []
+    current: dict[int, tuple[float, float]] = {}
+    pending_t = None
+    for c in commands:
+        prev = current.get(c.target_sysid)
+        moved = prev is None or math.hypot(c.pos_m[0] - prev[0], c.pos_m[1] - prev[1]) > change_m
+        current[c.target_sysid] = c.pos_m
+        if not moved:
+            continue
+        if pending_t is not None and c.t_s - pending_t <= group_s and configs:
+            configs[-1].targets_m[c.target_sysid] = c.pos_m
+            continue
+        pending_t = c.t_s
+        targets = {}
+        for s, tr in tracks.items():
+            if s in current:
+                targets[s] = current[s]
+            else:
+                k = tr.index_at(c.t_s)
+                k = 0 if k is None else k
+                targets[s] = (float(tr.pos_ned_m[k, 0]), float(tr.pos_ned_m[k, 1]))
+        configs.append(Configuration(c.t_s, targets, c.message))
+    # a configuration identical to the one before it (a vehicle re-sent its own slot) is not new
+    out = []
+    for cfg in configs:
+        if out and all(math.hypot(cfg.targets_m[s][0] - out[-1].targets_m[s][0],
+                                  cfg.targets_m[s][1] - out[-1].targets_m[s][1]) <= change_m
+                       for s in cfg.targets_m):
+            continue
+        out.append(cfg)
+    return out
+
+
+def _plan_configurations(plans: list[dict], tracks) -> list[Configuration]:
+    """One configuration per new FCFCA_PLAN epoch (formation ids are mapped by the
+    sender sysid of the vehicle's own messages only when ids equal sysids; otherwise
+    the plan's own snapshot frame is kept and ``targets_m`` is keyed by formation id)."""
+    out, seen = [], set()
+    for p in plans:
+        if p["epoch"] in seen:
+            continue
+        seen.add(p["epoch"])
+        targets = {int(i): (float(x), float(y)) for i, (x, y) in zip(p["ids"], p["target_m"])}
+        delta = {int(i): (float(x), float(y)) for i, (x, y) in zip(p["ids"], p["delta_m"])}
+        status = {0: "transition", 1: "direct", 2: "infeasible", 3: "refused"}.get(p["status"], "?")
+        out.append(Configuration(p["t_s"], targets, "FCFCA_PLAN", p["epoch"], delta, status))
+    return out
+
+
+def first_time_at_alt(log: FlightLog, alt_m: float, sysids=None) -> float | None:
+    """First time at which every vehicle (of ``sysids``) has reached ``alt_m`` above home."""
+    ts = []
+    for s in sysids or log.sysids:
+        tr = log.tracks[s]
+        k = np.nonzero(tr.relative_alt_m >= alt_m)[0]
+        if k.size == 0:
+            return None
+        ts.append(float(tr.t_s[k[0]]))
+    return max(ts)
+
+
+def pair_distance_series(log: FlightLog, a: int, b: int, metric: str = "wgs84"
+                         ) -> tuple[np.ndarray, np.ndarray]:
+    """(t_s, horizontal distance m) of vehicles a and b, sample-and-hold on every fix.
+
+    ``metric="wgs84"`` (default): the tangent plane at the log origin (what the station
+    uses). ``metric="ardupilot"``: ArduPilot's own flat-earth approximation
+    (``Location::get_distance_NE``, a sphere of 6378100 m), for comparing with numbers
+    computed the way ArduPilot computes them.
+    """
+    ta, tb = log.tracks[a], log.tracks[b]
+    events = np.concatenate([np.stack([ta.t_s, np.zeros_like(ta.t_s), np.arange(ta.t_s.size)], 1),
+                             np.stack([tb.t_s, np.ones_like(tb.t_s), np.arange(tb.t_s.size)], 1)])
+    order = np.lexsort((events[:, 1], events[:, 0]))
+    events = events[order]
+    ia = ib = -1
+    ts, ka, kb = [], [], []
+    for t, which, k in events:
+        if which == 0:
+            ia = int(k)
+        else:
+            ib = int(k)
+        if ia >= 0 and ib >= 0:
+            ts.append(t)
+            ka.append(ia)
+            kb.append(ib)
+    ka_, kb_ = np.array(ka, dtype=int), np.array(kb, dtype=int)
+    if metric == "wgs84":
+        d = ta.pos_ned_m[ka_, :2] - tb.pos_ned_m[kb_, :2]
+        dist = np.hypot(d[:, 0], d[:, 1])
+    elif metric == "ardupilot":
+        dist = np.array([
+            math.hypot(*ardupilot_flat_ned_m(tb.lat_deg[j], tb.lon_deg[j], tb.alt_m[j],
+                                             GeoPoint(ta.lat_deg[i], ta.lon_deg[i], ta.alt_m[i]))[:2])
+            for i, j in zip(ka_, kb_)])
+    else:
+        raise ValueError(f"metric: 'wgs84' or 'ardupilot', got {metric!r}")
+    return np.array(ts, dtype=float), dist
+
+
+def lateral_overload_g(track: VehicleTrack, min_speed_mps: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """(t_s, lateral overload in g) of one vehicle: horizontal acceleration perpendicular
+    to the ground velocity, a_lat = (v_n a_e − v_e a_n)/|v|, positive to the right,
+    divided by g0. Accelerations are central differences of the logged velocity over the
+    vehicle's boot time; NaN where the speed is below ``min_speed_mps`` (no direction)."""
+    t = track.boot_s
+    keep = np.concatenate([[True], np.diff(t) > 0])
+    t, v, tt = t[keep], track.vel_ned_mps[keep, :2], track.t_s[keep]
+    if t.size < 3:
+        return tt, np.full(tt.shape, np.nan)
+    acc = np.gradient(v, t, axis=0)
+    speed = np.hypot(v[:, 0], v[:, 1])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        lat = (v[:, 0] * acc[:, 1] - v[:, 1] * acc[:, 0]) / speed
+    lat[speed < min_speed_mps] = np.nan
+    return tt, lat / G0
