@@ -512,7 +512,11 @@ class Fleet:
             wake_wall = wall0 + (self.t_s + self.tick_s - sim0) / speedup
             timeout = max(0.0, wake_wall - time.monotonic())
             if self._selector is not None:
-                self._selector.select(timeout)
+                # read what arrived now: leaving it in the socket would make select()
+                # return at once again and spin until the next tick
+                if self._selector.select(timeout):
+                    with self._lock:
+                        self._poll_sockets()
             else:
                 stop.wait(timeout)
 
