@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import struct
 from pathlib import Path
 
 import numpy as np
@@ -29,7 +28,6 @@ from fcfca_uav.mavlink.frames import (
 )
 
 CANBERRA = GeoPoint(-35.363261, 149.165230, 584.0)  # vehicle 1's home in the logs
-DATA = Path("/work/shared/data")
 
 # WGS-84, for an independent check of the metres-per-degree
 _A = 6378137.0
@@ -220,34 +218,18 @@ def test_geopoint_mavlink_round_trip_is_within_the_e7_quantum():
 
 
 def _tlog_messages(path: Path, wanted: set[str]):
-    """(timestamp_us, message) for each wanted message of a tlog, decoded with the
-    project's codec (record = big-endian uint64 µs, then one raw MAVLink packet)."""
-    from fcfca_uav.mavlink.codec import Parser
+    """(timestamp_us, message) for each wanted message of a tlog, read with the
+    project's tlog reader."""
+    from fcfca_uav.mavlink.tlog import read_messages
 
-    data = path.read_bytes()
-    parser = Parser()
-    i = 0
-    while i + 10 <= len(data):
-        (t_us,) = struct.unpack_from(">Q", data, i)
-        i += 8
-        magic = data[i]
-        if magic == 0xFD:
-            n = 12 + data[i + 1] + (13 if data[i + 2] & 0x01 else 0)
-        elif magic == 0xFE:
-            n = 8 + data[i + 1]
-        else:
-            raise AssertionError(f"not a MAVLink packet at byte {i}")
-        for msg in parser.feed_datagram(data[i : i + n]):
-            if msg.get_type() in wanted:
-                yield t_us, msg
-        i += n
+    for t_s, msg in read_messages(path.read_bytes()):
+        if msg.get_type() in wanted:
+            yield round(t_s * 1e6), msg
 
 
 @pytest.fixture(scope="module")
-def straight_log():
-    path = DATA / "arducopter-swap-straight.tlog"
-    if not path.exists():
-        pytest.skip("flight logs not available")
+def straight_log(shared_data):
+    path = shared_data / "arducopter-swap-straight.tlog"
     return list(_tlog_messages(path, {"HOME_POSITION", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"}))
 
 

@@ -6,7 +6,6 @@ from pathlib import Path
 from fcfca_uav.mavlink import codec
 from fcfca_uav.mavlink.tlog import TlogWriter, encode_record, iter_records, packet_length, read_messages
 
-DATA = Path(__file__).resolve().parents[3] / "shared" / "data"
 
 
 def heartbeat(enc, i):
@@ -59,8 +58,8 @@ def test_packet_length_v1_v2_and_signed():
     assert packet_length(b"\x00\x01") is None
 
 
-def test_reads_the_real_arducopter_log():
-    data = (DATA / "arducopter-swap-sidestep.tlog").read_bytes()
+def test_reads_the_real_arducopter_log(shared_data):
+    data = (shared_data / "arducopter-swap-sidestep.tlog").read_bytes()
     by_sys = {}
     n = 0
     for t, m in read_messages(data):

@@ -1,0 +1,29 @@
+"""Fixtures shared by every test folder."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def shared_data_dir() -> Path:
+    """The project's reference flight logs: ``$FCFCA_SHARED_DATA`` or ``../shared/data``
+    beside the checkout (where CI puts them)."""
+    env = os.environ.get("FCFCA_SHARED_DATA")
+    candidates = [Path(env)] if env else []
+    candidates += [ROOT.parent / "shared" / "data", Path("/work/shared/data")]
+    for c in candidates:
+        if (c / "arducopter-swap-straight.tlog").is_file():
+            return c
+    raise FileNotFoundError(
+        "reference logs not found: set FCFCA_SHARED_DATA or put shared/data beside the checkout "
+        f"(looked in {', '.join(map(str, candidates))})")
+
+
+@pytest.fixture(scope="session")
+def shared_data() -> Path:
+    return shared_data_dir()
