@@ -171,7 +171,7 @@ class StepOutput:
     """What one step produces: per-vehicle velocity commands and the events it raised."""
 
     state: GuidanceState
-    velocity_cmd_mps: np.ndarray         # (n, 2) [north, east] over ground
+    velocity_cmd_mps: np.ndarray | None  # (n, 2) [north, east] over ground; None: no command
     events: tuple[tuple[str, dict], ...] = ()
 
 
@@ -190,8 +190,10 @@ def new_configuration(state: GuidanceState, config: GuidanceConfig, positions_m,
                       targets_m) -> StepOutput:
     """A new target configuration arrives: forecast, coordinate, and start flying.
 
-    For FCFCA an infeasible plan is reported and **not flown**: the formation keeps
-    its previous slots. The baseline simply takes the new slots.
+    For FCFCA an infeasible plan is reported and **not flown**: the formation goes on
+    with what it was doing (its previous slots, or the checked plan it was flying).
+    The baseline simply takes the new slots. The returned ``velocity_cmd_mps`` is
+    None here: the next :func:`step` computes the commands.
     """
     x = relative_positions(config, positions_m, t_s)
     tgt = np.array(targets_m, dtype=float)
@@ -201,23 +203,20 @@ def new_configuration(state: GuidanceState, config: GuidanceConfig, positions_m,
     zero = np.zeros_like(tgt)
     if config.algorithm is Algorithm.BASELINE:
         st = GuidanceState(_advance(phase, Phase.RESTORATION), tgt, zero, 0.0, epoch)
-        return StepOutput(st, _hold_velocity(config), (("configuration", {"epoch": epoch}),))
+        return StepOutput(st, None, (("configuration", {"epoch": epoch}),))
     p = make_plan(x, tgt, config.params, mode=config.mode, solver=config.solver)
     events = [("forecast", {"epoch": epoch, "collisions": [list(c) for c in p.forecast.collisions]})]
     if p.status is PlanStatus.INFEASIBLE:
         events.append(("infeasible", {"epoch": epoch, "reason": p.reason}))
-        keep = Phase.RESTORATION if state.phase is not Phase.FORMED else Phase.FORMED
-        st = GuidanceState(_advance(phase, keep), state.targets_m, zero, 0.0, epoch, p)
-        return StepOutput(st, _hold_velocity(config), tuple(events))
+        # Refused, not flown: whatever the formation was doing (holding, or flying a
+        # plan that was checked) goes on unchanged.
+        st = replace(state, phase=_advance(phase, state.phase), epoch=epoch, plan=p)
+        return StepOutput(st, None, tuple(events))
     events.append(("plan", {"epoch": epoch, "transition_m": p.transition_m.tolist(),
                             "group_cost_m": p.group_cost_m}))
     nxt = Phase.TRANSITION if p.needs_transition else Phase.RESTORATION
     st = GuidanceState(_advance(phase, nxt), tgt, p.transition_m.copy(), 0.0, epoch, p)
-    return StepOutput(st, _hold_velocity(config), tuple(events))
-
-
-def _hold_velocity(config: GuidanceConfig) -> np.ndarray:
-    return np.repeat(np.asarray(config.ref_velocity_mps, float)[None], config.params.n, axis=0)
+    return StepOutput(st, None, tuple(events))
 
 
 def _envelope_scale(v: np.ndarray, w: np.ndarray, vmin: np.ndarray, vmax: np.ndarray) -> np.ndarray:

@@ -62,6 +62,22 @@ def test_infeasible_plan_is_reported_and_not_flown():
     assert np.array_equal(out.state.targets_m, pos)       # keeps its slots
 
 
+def test_infeasible_configuration_mid_transition_keeps_flying_the_checked_plan():
+    cfg, pos, tgt = missile_cfg()
+    st = g.new_configuration(g.initial_state(pos), cfg, pos, 0.0, tgt).state
+    assert st.phase is g.Phase.TRANSITION
+    narrow = g.GuidanceConfig(
+        FormationParams(sigma_m=(176.8,) * 6, k_c=1.0, d_s_m=650.0, mu_m=1000.0, t_c_s=0.02, k_qp=5.7,
+                        corridor_m=900.0, corridor_center_m=(-500.0, 0.0)),
+        (1100.0,) * 6, (940.0,) * 6, (40.0,) * 6, ref_velocity_mps=(1020.0, 0.0))
+    # the same swap again, under a corridor (1800 m) too narrow for any detour
+    out = g.new_configuration(st, narrow, pos, 0.0, tgt)
+    assert [e for e, _ in out.events] == ["forecast", "infeasible"]
+    assert out.state.phase is g.Phase.TRANSITION
+    assert np.array_equal(out.state.transition_m, st.transition_m)
+    assert np.array_equal(out.state.targets_m, st.targets_m)
+
+
 def test_phase_table_refuses_impossible_changes():
     with pytest.raises(g.PhaseError):
         g._advance(g.Phase.FORMED, g.Phase.RESTORATION)
