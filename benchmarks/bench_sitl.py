@@ -84,12 +84,42 @@ def bare_dynamics_factor(n: int, sim_s: float, tick_s: float) -> float:
     return sim_s / (time.perf_counter() - t0)
 
 
-def realtime_cpu_share(n: int, wall_s: float) -> float:
+def realtime_cpu_share(n: int, wall_s: float, client_hz: float = 0.0) -> float:
+    """CPU time of this process / wall time while the fleet runs at speedup 1 over UDP.
+
+    With ``client_hz`` a thread of this process streams SET_POSITION_TARGET_LOCAL_NED to
+    every vehicle's api port at that rate (its own CPU is included in the share).
+    """
+    import socket
+    import threading
+
     fleet = Fleet(_config(n, udp=True))
+    stop = threading.Event()
+    threads = []
+    if client_hz > 0:
+        eps = [e for e in fleet.endpoints() if e.link == "api"]
+        enc = codec.Encoder(255, 190)
+        pkts = [(enc.message("SET_POSITION_TARGET_LOCAL_NED", time_boot_ms=0, target_system=e.sysid,
+                             target_component=1, coordinate_frame=1, type_mask=MASK_VEL, x=0, y=0,
+                             z=0, vx=1.0, vy=0, vz=0, afx=0, afy=0, afz=0, yaw=0, yaw_rate=0),
+                 (e.host, e.local_port)) for e in eps]
+
+        def client() -> None:
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                while not stop.wait(1.0 / client_hz):
+                    for data, addr in pkts:
+                        s.sendto(data, addr)
+        threads.append(threading.Thread(target=client, daemon=True))
     with fleet:
+        for t in threads:
+            t.start()
         c0, w0 = time.process_time(), time.perf_counter()
         fleet.run(speedup=1.0, duration_s=wall_s)
-        return (time.process_time() - c0) / (time.perf_counter() - w0)
+        share = (time.process_time() - c0) / (time.perf_counter() - w0)
+        stop.set()
+        for t in threads:
+            t.join()
+        return share
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -118,6 +148,9 @@ def main(argv: list[str] | None = None) -> int:
           f"{b50 / f50:.2f}x the bare dynamics")
     share = realtime_cpu_share(6, rt)
     print(f"real time 6 vehicles over UDP ({rt:.0f} s): CPU share {100 * share:.1f} % of one core")
+    share = realtime_cpu_share(6, rt, client_hz=20.0)
+    print(f"real time 6 vehicles over UDP + 20 Hz setpoints to each: CPU share {100 * share:.1f} % "
+          f"of one core (client thread included)")
     return 0
 
 
