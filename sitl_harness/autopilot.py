@@ -858,9 +858,12 @@ class Autopilot:
         if not self._on_ground():
             raise _Rejected("takeoff while already flying")
         p7 = cmd.p[6]
+        relative_frame = cmd.is_int and cmd.frame in (
+            mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
         if self.family is AutopilotFamily.PX4:
             if math.isfinite(p7):
-                alt = p7 - self.home.alt_m  # PX4: param7 is AMSL
+                # PX4: param7 / z is AMSL, unless a COMMAND_INT says its frame is relative
+                alt = p7 if relative_frame else p7 - self.home.alt_m
             else:
                 alt = self.param("MIS_TAKEOFF_ALT")
         else:

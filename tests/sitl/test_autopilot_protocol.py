@@ -324,3 +324,13 @@ def test_ping_and_timesync_are_answered():
     (ping,) = [m for m in msgs if m.get_type() == "PING"]
     (ts,) = [m for m in msgs if m.get_type() == "TIMESYNC"]
     assert ping.seq == 9 and ping.target_system == 255 and ts.ts1 == 1234 and ts.tc1 > 0
+
+
+def test_command_int_takeoff_honours_a_relative_frame():
+    g = MemGcs.single("px4")
+    assert g.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
+    g.send("COMMAND_INT", target_system=1, target_component=1,
+           frame=mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, command=mav.MAV_CMD_NAV_TAKEOFF,
+           current=0, autocontinue=0, param1=0, param2=0, param3=0, param4=NAN, x=0, y=0, z=7.0)
+    g.run(12.0)
+    assert abs(g.ap.state.alt_m - 7.0) < 0.25
