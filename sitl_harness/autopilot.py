@@ -389,6 +389,7 @@ class Autopilot:
         default_mode = spec.mode or (FlightMode.HOLD if spec.airborne else self.profile.boot_mode)
         self.mode: FlightMode = default_mode
         self._setpoint: _Setpoint | None = None
+        self._hold_target: tuple[float, float, float] | None = None  # PX4 DO_REPOSITION in HOLD
         self._sp_last_rx_s: float | None = None
         self._takeoff_alt_m: float | None = None
         self._armed_since_s: float | None = t_s if self.armed else None
@@ -442,6 +443,7 @@ class Autopilot:
             mav.MAV_CMD_NAV_LAND: self._cmd_land,
             mav.MAV_CMD_NAV_RETURN_TO_LAUNCH: self._cmd_rtl,
             mav.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
+            mav.MAV_CMD_DO_REPOSITION: self._cmd_reposition,
             mav.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
             mav.MAV_CMD_SET_MESSAGE_INTERVAL: self._cmd_set_message_interval,
             mav.MAV_CMD_GET_MESSAGE_INTERVAL: self._cmd_get_message_interval,
@@ -615,6 +617,7 @@ class Autopilot:
             return
         old = self.mode
         self.mode = mode
+        self._hold_target = None
         if mode is FlightMode.OFFBOARD and self.family is AutopilotFamily.ARDUPILOT:
             # entering GUIDED starts from "hold here": old targets do not carry over
             self._setpoint = None
@@ -739,7 +742,11 @@ class Autopilot:
                 return dyn.Command.idle()
             return dyn.Command.goto(pos_ned_m=sp.pos_ned_m, vel_ned_mps=sp.vel_ned_mps, yaw_rad=sp.yaw_rad)
         # HOLD, BRAKE and anything else
-        return dyn.Command.idle() if on_ground else dyn.Command.hold()
+        if on_ground:
+            return dyn.Command.idle()
+        if mode is FlightMode.HOLD and self._hold_target is not None:
+            return dyn.Command.goto(pos_ned_m=self._hold_target)
+        return dyn.Command.hold()
 
     def _default_takeoff_alt_m(self) -> float:
         if self.family is AutopilotFamily.PX4:
@@ -894,6 +901,41 @@ class Autopilot:
         if self._on_ground():
             raise _Rejected("return while on the ground")
         self._set_mode(FlightMode.RTL, "return command")
+        return mav.MAV_RESULT_ACCEPTED
+
+    def _cmd_reposition(self, cmd: _Cmd) -> int:
+        """Fly to a global position and hold there (PX4: HOLD; ArduPilot: a GUIDED target)."""
+        if not self.armed or self._on_ground():
+            raise _Rejected("reposition while not flying")
+        alt, yaw = cmd.p[6], cmd.p[3]
+        if cmd.is_int:
+            lat, lon = cmd.p[4] / 1e7, cmd.p[5] / 1e7
+        else:  # COMMAND_LONG: degrees in float32 params (about 0.5 m resolution), AMSL
+            lat, lon = cmd.p[4], cmd.p[5]
+        if not (math.isfinite(lat) and math.isfinite(lon)):
+            raise _Rejected(f"DO_REPOSITION lat/lon {lat!r}/{lon!r} not finite")
+        if not cmd.is_int or cmd.frame in (mav.MAV_FRAME_GLOBAL_INT, mav.MAV_FRAME_GLOBAL):
+            alt_amsl = alt
+        elif cmd.frame in (mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT):
+            alt_amsl = alt + self.home.alt_m
+        else:
+            raise _Rejected(f"DO_REPOSITION frame {cmd.frame} not supported")
+        if not math.isfinite(alt_amsl):  # NaN altitude: keep the current one
+            alt_amsl = self.home.alt_m + self._alt_m()
+        try:
+            ned = geodetic_to_ned_m(lat, lon, alt_amsl, self.home)
+        except ValueError as exc:
+            raise _Rejected(f"DO_REPOSITION position: {exc}") from None
+        pos = (float(ned[0]), float(ned[1]), float(ned[2]))
+        if max(abs(c) for c in pos) > MAX_SETPOINT_POS_M or pos[2] > MAX_BELOW_GROUND_M:
+            raise _Rejected(f"DO_REPOSITION target {pos!r} out of range")
+        yaw_rad = yaw if math.isfinite(yaw) else None
+        if self.family is AutopilotFamily.PX4:
+            self._set_mode(FlightMode.HOLD, "reposition")
+            self._hold_target = pos
+        else:
+            self._set_mode(FlightMode.OFFBOARD, "reposition")
+            self._setpoint = _Setpoint(pos, None, yaw_rad, self.state.t_s)
         return mav.MAV_RESULT_ACCEPTED
 
     def _cmd_set_mode(self, cmd: _Cmd) -> int:

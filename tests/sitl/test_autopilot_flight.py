@@ -345,3 +345,26 @@ def test_configured_telemetry_rates_are_whole_ticks_and_are_honoured():
     n = len(g.messages("GLOBAL_POSITION_INT", since=0.0))
     assert abs(n - 100) <= 1
     assert not g.messages("ATTITUDE") and abs(len(g.messages("ATTITUDE_QUATERNION", since=0.0)) - 20) <= 1
+
+
+@pytest.mark.parametrize("profile", ["px4", "ardupilot"])
+def test_do_reposition_flies_to_a_global_point_and_holds(profile):
+    g = MemGcs.single(profile)
+    g.arm_and_takeoff(5.0)
+    target = ned_to_geodetic((25.0, -10.0, -12.0), g.ap.home)
+    g.send("COMMAND_INT", target_system=1, target_component=1, frame=mav.MAV_FRAME_GLOBAL_INT,
+           command=mav.MAV_CMD_DO_REPOSITION, current=0, autocontinue=0, param1=-1, param2=1,
+           param3=0, param4=NAN, x=round(target.lat_deg * 1e7), y=round(target.lon_deg * 1e7),
+           z=target.alt_m)
+    acks = [m for m in g.run(0.1) if m.get_type() == "COMMAND_ACK"]
+    assert [a.result for a in acks] == [mav.MAV_RESULT_ACCEPTED]
+    g.run(30.0)
+    assert np.allclose(g.ap.state.pos_ned_m, (25.0, -10.0, -12.0), atol=0.1)
+    assert g.ap.mode is (FlightMode.HOLD if profile == "px4" else FlightMode.OFFBOARD)
+    # COMMAND_LONG carries degrees in float32 (about half a metre of resolution)
+    t2 = ned_to_geodetic((0.0, 0.0, -6.0), g.ap.home)
+    assert g.command(mav.MAV_CMD_DO_REPOSITION, -1, 1, 0, NAN, t2.lat_deg, t2.lon_deg,
+                     t2.alt_m) == mav.MAV_RESULT_ACCEPTED
+    g.run(30.0)
+    assert np.allclose(g.ap.state.pos_ned_m, (0.0, 0.0, -6.0), atol=0.6)
+    assert g.command(mav.MAV_CMD_DO_REPOSITION, -1, 1, 0, NAN, NAN, 8.0, 500.0) == mav.MAV_RESULT_DENIED
