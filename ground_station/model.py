@@ -137,6 +137,7 @@ class VehicleState:
     last_heartbeat_s: float | None = None
     last_position_s: float | None = None
     last_message_s: float | None = None
+    first_seen_s: float | None = None
     fcfca_state: str | None = None
     plan_ack: str | None = None
     formation_id: int | None = None
@@ -279,15 +280,12 @@ class FleetModel:
         if kind == "HEARTBEAT" and int(msg.type) in _NOT_VEHICLE_TYPES:
             self._peer(sysid, compid, kind, now_s)
             return
-        v = self.vehicles.get(sysid)
-        if v is None:
-            if kind != "HEARTBEAT":
-                # data before the first heartbeat: keep it, the heartbeat will name it
-                v = self.vehicles.setdefault(sysid, VehicleState(sysid))
-            else:
-                v = self.vehicles.setdefault(sysid, VehicleState(sysid))
+        # data before the first heartbeat is kept: the heartbeat will name the vehicle
+        v = self.vehicles.setdefault(sysid, VehicleState(sysid))
         v.messages += 1
         v.last_message_s = now_s
+        if v.first_seen_s is None:
+            v.first_seen_s = now_s
         v.seq.setdefault((compid, source), _SeqTally()).see(msg.get_seq())
         handler = getattr(self, f"_on_{kind.lower()}", None)
         if handler is not None:
@@ -410,7 +408,11 @@ class FleetModel:
             if v.last_heartbeat_s is None and v.last_position_s is None and v.fcfca_state is None:
                 continue
             hb_age = None if v.last_heartbeat_s is None else now_s - v.last_heartbeat_s
-            stale = hb_age is None or hb_age > cfg.stale_s
+            if hb_age is None:  # heard, but no heartbeat yet: stale once that lasts stale_s
+                first = v.first_seen_s if v.first_seen_s is not None else now_s
+                stale = now_s - first > cfg.stale_s
+            else:
+                stale = hb_age > cfg.stale_s
             if stale:
                 what = "no heartbeat yet" if hb_age is None else f"last heartbeat {hb_age:.1f} s ago"
                 alerts.append(Alert(AlertKind.STALE, str(sysid), f"vehicle {sysid}: {what}"))

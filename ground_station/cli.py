@@ -1,0 +1,388 @@
+"""``fcfca-gcs``: the master ground station. Thin: parse, load, build, run.
+
+Subcommands: ``watch`` (live view), ``record`` (tlog of all links), ``replay``
+(re-stream a log to the view, then the forecast re-run), ``analyze`` (the same numbers
+without streaming), ``plot`` (PNG figures), ``command`` (new configuration or swap).
+
+Exit codes: 0 success; 1 the job ran but its answer is "no" (a command not accepted by
+every companion); 2 bad input (the message names the option, key or file).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from fcfca_uav.core import ParameterError
+from fcfca_uav.core.formation_file import parse_formation
+
+from .links import LinkError, UdpLink
+from .logs import LogError, first_time_at_alt, load_log, pair_distance_series
+from .model import FleetModel, ModelConfig, ModelConfigError
+from .params import StationParams, load_station_params
+
+DEFAULT_LINK = "udpin:127.0.0.1:14550"
+
+
+class _Stop(Exception):
+    pass
+
+
+def _sigterm(*_):
+    raise _Stop()
+
+
+def _params(args) -> StationParams:
+    if getattr(args, "formation", None):
+        path = Path(args.formation)
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise ParameterError("--formation", f"cannot read {path}: {exc.strerror}") from None
+        return load_station_params(text, str(path))
+    return StationParams(d_s_m=args.d_s)
+
+
+def _add_params(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--formation", metavar="FILE.toml",
+                   help="formation file whose [params] (d_s, sigma, k_c...) apply; default: the paper's outfield values")
+    p.add_argument("--d-s", type=float, default=26.0, help="safe distance d_s in metres when no --formation (26)")
+
+
+def _add_links(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--link", action="append", metavar="URL",
+                   help=f"udpin:HOST:PORT or udpout:HOST:PORT (repeatable; default {DEFAULT_LINK})")
+
+
+def _open_station(args, record=None):
+    from .station import Station
+
+    urls = args.link or [DEFAULT_LINK]
+    cfg = ModelConfig(d_s_m=_params(args).d_s_m, stale_s=getattr(args, "stale_s", 3.0),
+                      link_timeout_s=getattr(args, "link_timeout_s", 5.0))
+    links = []
+    try:
+        for k, url in enumerate(urls):
+            links.append(UdpLink(url, name=url))
+    except LinkError:
+        for lk in links:
+            lk.close()
+        raise
+    return Station(links, FleetModel(cfg), record=record)
+
+
+def _live(args):
+    """A rich Live display, or None for --json."""
+    if args.json:
+        return None
+    from rich.live import Live
+
+    return Live(refresh_per_second=4, transient=False, auto_refresh=False)
+
+
+def cmd_watch(args) -> int:
+    from .view import render
+
+    rec = open(args.record, "ab") if args.record else None
+    station = _open_station(args, rec)
+    live = _live(args)
+    last_json = [0.0]
+
+    def tick(now: float) -> None:
+        snap = station.model.snapshot(now)
+        if live is not None:
+            live.update(render(snap, "fcfca-gcs watch" + (f" -> {args.record}" if args.record else "")),
+                        refresh=True)
+        elif now - last_json[0] >= args.interval:
+            last_json[0] = now
+            print(json.dumps(snap.as_dict()), flush=True)
+
+    try:
+        if live is not None:
+            live.start()
+        station.run_for(args.duration if args.duration is not None else float("inf"), on_tick=tick)
+    except (KeyboardInterrupt, _Stop):
+        pass
+    finally:
+        if live is not None:
+            live.stop()
+        station.close()
+    if args.record:
+        print(f"recorded {station.writer.records} packets to {args.record}", file=sys.stderr)
+    return 0
+
+
+def cmd_record(args) -> int:
+    out = Path(args.out)
+    f = open(out, "ab")  # append: a restart never truncates an earlier recording
+    station = _open_station(args, f)
+    last = [0.0]
+
+    def tick(now: float) -> None:
+        if now - last[0] >= 5.0:
+            last[0] = now
+            print(f"recording {out}: {station.writer.records} packets, "
+                  f"{len(station.model.vehicles)} vehicles", file=sys.stderr, flush=True)
+
+    try:
+        station.run_for(args.duration if args.duration is not None else float("inf"), on_tick=tick)
+    except (KeyboardInterrupt, _Stop):
+        pass
+    finally:
+        station.close()
+    print(json.dumps({"out": str(out), "packets": station.writer.records,
+                      "vehicles": sorted(station.model.vehicles)}) if args.json else
+          f"recorded {station.writer.records} packets to {out}")
+    return 0
+
+
+def _read_log(path: str) -> bytes:
+    try:
+        return Path(path).read_bytes()
+    except OSError as exc:
+        raise LogError(f"{path}: cannot read: {exc.strerror}") from None
+
+
+def _analysis(path: str, data: bytes, params: StationParams, after_alt_m: float | None) -> dict:
+    from .replay import forecast_rerun, goal_rerun
+
+    log = load_log(data)
+    t_from = first_time_at_alt(log, after_alt_m) if after_alt_m is not None else None
+    pairs = {}
+    ids = log.sysids
+    for i, a in enumerate(ids):
+        for b in ids[i + 1:]:
+            entry = {}
+            for metric in ("wgs84", "ardupilot"):
+                ts, d = pair_distance_series(log, a, b, metric)
+                k = ts >= t_from if t_from is not None else np.ones(ts.shape, bool)
+                if not np.any(k):
+                    continue
+                j = int(np.argmin(np.where(k, d, np.inf)))
+                entry[metric] = {"min_m": round(float(d[j]), 4), "t_rel_s": round(float(ts[j] - log.t0_s), 3)}
+            pairs[f"{a}-{b}"] = entry
+    return {
+        "log": path, "records": log.records, "duration_s": round(log.t_end_s - log.t0_s, 3),
+        "vehicles": ids, "parser": log.parser_stats,
+        "origin": [log.origin.lat_deg, log.origin.lon_deg, log.origin.alt_m],
+        "d_s_m": params.d_s_m, "after_alt_m": after_alt_m,
+        "after_alt_t_rel_s": None if t_from is None else round(t_from - log.t0_s, 3),
+        "pair_min_distance": pairs,
+        "configurations": forecast_rerun(log, params),
+        "goal": goal_rerun(log, params),
+    }
+
+
+def _print_analysis(a: dict, out=sys.stdout) -> None:
+    print(f"{a['log']}: {a['records']} records, {a['duration_s']:.1f} s, vehicles {a['vehicles']}, "
+          f"bad packets {a['parser']['bad_crc'] + a['parser']['unknown_msgid']}", file=out)
+    cond = f" after all reach {a['after_alt_m']} m (t = {a['after_alt_t_rel_s']} s)" if a["after_alt_m"] else ""
+    for k, v in a["pair_min_distance"].items():
+        w, ap = v.get("wgs84"), v.get("ardupilot")
+        if w:
+            print(f"pair {k}: min horizontal distance{cond}: {w['min_m']:.2f} m at t = {w['t_rel_s']:.1f} s "
+                  f"(ArduPilot's flat-earth metric: {ap['min_m']:.2f} m)", file=out)
+    print(f"forecast re-run at each new configuration (d_s = {a['d_s_m']:g} m):", file=out)
+    for c in a["configurations"]:
+        if "skipped" in c:
+            print(f"  #{c['index']} t = {c['t_rel_s']:.1f} s: skipped ({c['skipped']})", file=out)
+            continue
+        tg = ", ".join(f"{s}->({v[0]:.1f}, {v[1]:.1f})" for s, v in c["targets_m"].items())
+        fc = ", ".join(c["forecast_collisions"]) or "none"
+        moved = {s: v for s, v in c["transition_m"].items() if v != [0.0, 0.0]}
+        pl = ", ".join(f"{s}: dc=({v[0]:.1f}, {v[1]:.1f})" for s, v in moved.items()) or "fly direct"
+        print(f"  #{c['index']} t = {c['t_rel_s']:.1f} s [{c['source']}] targets {tg}", file=out)
+        print(f"      forecast collisions: {fc}; predicted min "
+              + ", ".join(f"{k} {v:.2f} m" for k, v in c["predicted_min_m"].items())
+              + f"; plan {c['plan_status']}: {pl}", file=out)
+        if "observed" in c:
+            obs = ", ".join(f"{k} {v['min_m']:.2f} m at {v['t_rel_s']:.1f} s" for k, v in c["observed"].items())
+            print(f"      flown until the next configuration: min {obs}; "
+                  f"forecast {'matches' if c['forecast_matches_flight'] else 'DOES NOT match'} the flight", file=out)
+        if "plan_matches_log" in c:
+            print(f"      companions' plan ({c['logged_status']}) {'matches' if c['plan_matches_log'] else 'DIFFERS from'}"
+                  " the re-computed one", file=out)
+    g = a["goal"]
+    if g and g["legs"] > 1:
+        moved = {s: v for s, v in g["transition_m"].items() if v != [0.0, 0.0]}
+        pl = ", ".join(f"{s}: dc=({v[0]:.1f}, {v[1]:.1f})" for s, v in moved.items()) or "fly direct"
+        print(f"goal: the last configuration (t = {g['goal_t_rel_s']:.1f} s) from the state at t = {g['t_rel_s']:.1f} s, "
+              f"commanded in {g['legs']} legs: forecast collisions {', '.join(g['forecast_collisions']) or 'none'}; "
+              f"FCFCA plan {g['plan_status']}: {pl}", file=out)
+
+
+def cmd_analyze(args) -> int:
+    params = _params(args)
+    a = _analysis(args.log, _read_log(args.log), params, args.after_alt)
+    if args.json:
+        print(json.dumps(a))
+    else:
+        _print_analysis(a)
+    return 0
+
+
+def cmd_replay(args) -> int:
+    from .replay import stream
+    from .view import render
+
+    params = _params(args)
+    data = _read_log(args.log)
+    if not args.json:
+        model = FleetModel(ModelConfig(d_s_m=params.d_s_m, stale_s=args.stale_s))
+        from rich.live import Live
+
+        with Live(refresh_per_second=4, auto_refresh=False) as live:
+            def tick(t: float) -> None:
+                live.update(render(model.snapshot(t), f"fcfca-gcs replay {args.log} x{args.speed:g}"), refresh=True)
+            try:
+                stream(data, model, speed=args.speed, on_tick=tick)
+            except (KeyboardInterrupt, _Stop):
+                return 0
+    a = _analysis(args.log, data, params, args.after_alt)
+    if args.json:
+        print(json.dumps(a))
+    else:
+        _print_analysis(a)
+    return 0
+
+
+def cmd_plot(args) -> int:
+    from .plots import write_figures
+
+    params = _params(args)
+    log = load_log(_read_log(args.log))
+    data = write_figures(log, params, args.out, title=Path(args.log).stem)
+    if args.json:
+        print(json.dumps({"out": args.out, "figures": sorted(p.name for p in Path(args.out).glob("*.png")),
+                          "summary": data["summary"]}))
+    else:
+        for name in sorted(p.name for p in Path(args.out).glob("*.png")):
+            print(Path(args.out) / name)
+        for k, v in data["summary"]["distance"].items():
+            if k != "d_s_m":
+                print(f"pair {k}: min distance {v['min_m']:.2f} m at {v['t_rel_s']:.1f} s")
+    return 0
+
+
+def cmd_command(args) -> int:
+    from .command import run_command
+
+    formation = swap = None
+    if args.what[0] == "swap":
+        if len(args.what) != 3:
+            raise ParameterError("swap", "usage: fcfca-gcs command swap A B")
+        try:
+            swap = (int(args.what[1]), int(args.what[2]))
+        except ValueError:
+            raise ParameterError("swap", f"A and B must be vehicle ids, got {args.what[1:]}") from None
+    else:
+        if len(args.what) != 1:
+            raise ParameterError("command", "usage: fcfca-gcs command FORMATION.toml | swap A B")
+        path = Path(args.what[0])
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise ParameterError(str(path), f"cannot read: {exc.strerror}") from None
+        formation = parse_formation(text, str(path))
+    args.formation = None
+    args.d_s = 26.0
+    station = _open_station(args)
+    try:
+        res = run_command(station, formation=formation, swap=swap, epoch=args.epoch, listen_s=args.listen,
+                          timeout_s=args.timeout)
+    finally:
+        station.close()
+    d = res.as_dict()
+    if args.json:
+        print(json.dumps(d))
+    else:
+        print(f"epoch {res.epoch}: sent {res.sent} times; companions heard: {res.companions_heard or 'none'}")
+        if res.plan:
+            print(f"plan from coordinator {res.plan['coordinator']}: {res.plan['status']}, transition "
+                  + ", ".join(f"{i}: ({dn:.1f}, {de:.1f})" for i, (dn, de) in zip(res.plan["vehicle_ids"], res.plan["delta_m"])))
+        for v in res.expected:
+            print(f"  vehicle {v}: {res.acks.get(v, 'no answer')}")
+        print("all accepted" if res.all_accepted else "NOT accepted by every companion")
+    return 0 if res.all_accepted else 1
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="fcfca-gcs", description="FCFCA master ground station")
+    sub = p.add_subparsers(dest="cmd", required=True)
+
+    w = sub.add_parser("watch", help="live view of every vehicle and pair")
+    _add_links(w)
+    _add_params(w)
+    w.add_argument("--record", metavar="OUT.tlog", help="also record everything to this tlog (appends)")
+    w.add_argument("--json", action="store_true", help="print one JSON snapshot per --interval instead of the view")
+    w.add_argument("--interval", type=float, default=1.0, help="seconds between JSON snapshots")
+    w.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    w.add_argument("--stale-s", type=float, default=3.0, help="heartbeat age that makes a vehicle stale")
+    w.add_argument("--link-timeout-s", type=float, default=5.0, help="silence that makes a link lost")
+    w.set_defaults(fn=cmd_watch)
+
+    r = sub.add_parser("record", help="record every link to a tlog")
+    r.add_argument("out", metavar="OUT.tlog")
+    _add_links(r)
+    r.add_argument("--duration", type=float, default=None)
+    r.add_argument("--json", action="store_true")
+    r.set_defaults(fn=cmd_record, formation=None, d_s=26.0)
+
+    for name, fn, hlp in (("replay", cmd_replay, "re-stream a log to the view, then re-run the forecast"),
+                          ("analyze", cmd_analyze, "pair distances and the forecast re-run of a log")):
+        a = sub.add_parser(name, help=hlp)
+        a.add_argument("log", metavar="LOG.tlog")
+        _add_params(a)
+        a.add_argument("--after-alt", type=float, default=None, metavar="M",
+                       help="pair minima only after every vehicle has reached M metres above home")
+        a.add_argument("--json", action="store_true", help="print the analysis as one JSON object")
+        if name == "replay":
+            a.add_argument("--speed", type=float, default=1.0, help="replay speed factor (0: as fast as possible)")
+            a.add_argument("--stale-s", type=float, default=3.0)
+        a.set_defaults(fn=fn)
+
+    pl = sub.add_parser("plot", help="PNG figures of a log")
+    pl.add_argument("log", metavar="LOG.tlog")
+    pl.add_argument("--out", required=True, metavar="DIR")
+    _add_params(pl)
+    pl.add_argument("--json", action="store_true")
+    pl.set_defaults(fn=cmd_plot)
+
+    c = sub.add_parser("command", help="send a new configuration (FORMATION.toml) or swap A B")
+    c.add_argument("what", nargs="+", metavar="FORMATION.toml | swap A B")
+    _add_links(c)
+    c.add_argument("--epoch", type=int, default=None)
+    c.add_argument("--listen", type=float, default=1.5, help="seconds to listen before sending")
+    c.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for every companion's answer")
+    c.add_argument("--json", action="store_true")
+    c.set_defaults(fn=cmd_command)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        signal.signal(signal.SIGTERM, _sigterm)
+    except ValueError:  # not the main thread (tests calling main directly)
+        pass
+    try:
+        return int(args.fn(args))
+    except (ParameterError, LinkError, LogError, ModelConfigError) as exc:
+        print(f"fcfca-gcs {args.cmd}: error: {exc}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:  # the reader of --json went away (| head): not an error
+        try:
+            sys.stdout = open("/dev/null", "w")
+        except OSError:
+            pass
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,124 @@
+"""Formation commands: FCFCA_FORMATION_COMMAND out, FCFCA_PLAN and FCFCA_PLAN_ACK back.
+
+The message is built purely (:func:`build_command`); :func:`run_command` sends it on
+the station's links and waits for the companions' answers:
+
+1. listen ``listen_s`` to hear the companions (FCFCA_STATUS / FCFCA_PEER_STATE carry
+   their epoch and formation id);
+2. epoch = ``--epoch`` if given, else one more than the newest epoch heard, and never
+   less than the Unix time in seconds (so a station that heard nothing still sends a
+   newer epoch than any earlier command of this clock; companions ignore an epoch that
+   is not newer than the one they hold);
+3. send the command every ``repeat_s`` until every expected vehicle has answered
+   FCFCA_PLAN_ACK for that epoch, or ``timeout_s`` (companions relay a new epoch once
+   and ignore repeats, so repeating is safe on a lossy link).
+
+Expected vehicles: the formation file's ids (new configuration), or the formation ids
+heard from companions (swap; at least A and B).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+from fcfca_uav.core import ParameterError
+from fcfca_uav.core.formation_file import Formation
+from fcfca_uav.mavlink.codec import mav
+
+from .station import Station
+
+__all__ = ["MAX_VEHICLES", "build_command", "CommandResult", "run_command"]
+
+MAX_VEHICLES = 8  # array length of the dialect's messages
+
+
+def build_command(epoch: int, formation: Formation | None = None,
+                  swap: tuple[int, int] | None = None) -> dict[str, Any]:
+    """Fields of FCFCA_FORMATION_COMMAND; exactly one of ``formation`` / ``swap``."""
+    if (formation is None) == (swap is None):
+        raise ParameterError("command", "give a formation file or swap A B, not both or neither")
+    if isinstance(epoch, bool) or not isinstance(epoch, int) or not 0 < epoch < 2 ** 32:
+        raise ParameterError("epoch", f"must be an integer in 1..{2 ** 32 - 1}, got {epoch!r}")
+    fields: dict[str, Any] = {"epoch": epoch, "target_n": [0.0] * 8, "target_e": [0.0] * 8,
+                              "vehicle_ids": [0] * 8, "swap_a": 0, "swap_b": 0, "count": 0}
+    if swap is not None:
+        a, b = swap
+        for key, v in (("swap A", a), ("swap B", b)):
+            if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= 255:
+                raise ParameterError(key, f"must be a vehicle id 0..255, got {v!r}")
+        if a == b:
+            raise ParameterError("swap B", f"must differ from A (both {a})")
+        fields.update(command=mav.FCFCA_COMMAND_SWAP, swap_a=a, swap_b=b)
+        return fields
+    ids = formation.ids
+    if len(ids) > MAX_VEHICLES:
+        raise ParameterError("vehicle", f"the dialect carries at most {MAX_VEHICLES} vehicles, got {len(ids)}")
+    for k, vid in enumerate(ids):
+        if vid > 255:
+            raise ParameterError(f"vehicle[{k}].id", f"must be 0..255 to fit the dialect, got {vid}")
+        fields["vehicle_ids"][k] = int(vid)
+        fields["target_n"][k] = float(formation.targets_m[k, 0])
+        fields["target_e"][k] = float(formation.targets_m[k, 1])
+    fields.update(command=mav.FCFCA_COMMAND_NEW_CONFIGURATION, count=len(ids))
+    return fields
+
+
+@dataclass
+class CommandResult:
+    epoch: int
+    expected: list[int]
+    acks: dict[int, str] = field(default_factory=dict)
+    plan: dict[str, Any] | None = None
+    sent: int = 0
+    companions_heard: list[int] = field(default_factory=list)
+
+    @property
+    def all_accepted(self) -> bool:
+        return bool(self.expected) and all(self.acks.get(v) == "accepted" for v in self.expected)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"epoch": self.epoch, "expected": self.expected,
+                "acks": {str(k): v for k, v in sorted(self.acks.items())},
+                "missing": [v for v in self.expected if v not in self.acks],
+                "all_accepted": self.all_accepted, "plan": self.plan, "sent": self.sent,
+                "companions_heard": self.companions_heard}
+
+
+def _heard_ids(station: Station) -> list[int]:
+    return sorted({v.formation_id for v in station.model.vehicles.values() if v.formation_id is not None})
+
+
+def run_command(station: Station, *, formation: Formation | None = None, swap: tuple[int, int] | None = None,
+                epoch: int | None = None, listen_s: float = 1.5, timeout_s: float = 10.0,
+                repeat_s: float = 0.5, on_tick: Callable[[float], None] | None = None,
+                wall: Callable[[], float] = time.time) -> CommandResult:
+    """Send one command and collect the answers (see the module docstring)."""
+    build_command(1, formation, swap)  # validate before any I/O
+    station.run_for(listen_s, on_tick=on_tick)
+    heard = _heard_ids(station)
+    if epoch is None:
+        epoch = max(station.model.max_epoch + 1, int(math.floor(wall())))
+    fields = build_command(epoch, formation, swap)
+    if formation is not None:
+        expected = [int(i) for i in formation.ids]
+    else:
+        expected = sorted(set(heard) | {swap[0], swap[1]})
+    result = CommandResult(epoch, expected, companions_heard=heard)
+    end = time.monotonic() + timeout_s
+    next_send = 0.0
+    while time.monotonic() < end:
+        if time.monotonic() >= next_send:
+            next_send = time.monotonic() + repeat_s
+            station.send("FCFCA_FORMATION_COMMAND", **fields)
+            result.sent += 1
+        station.step(0.05)
+        if on_tick is not None:
+            on_tick(station.clock())
+        result.acks = dict(station.model.acks.get(epoch, {}))
+        result.plan = station.model.plans.get(epoch)
+        if expected and all(v in result.acks for v in expected):
+            break
+    return result
