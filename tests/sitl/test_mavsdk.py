@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from fcfca_uav.mavlink.frames import geodetic_to_ned_m
+from fcfca_uav.mavlink.frames import geodetic_to_ned_m, ned_to_geodetic
 from sitl_harness.fleet import Fleet, FleetConfig, PortConfig, free_udp_ports
 
 mavsdk = pytest.importorskip("mavsdk")
@@ -20,6 +20,11 @@ from mavsdk.plugins.telemetry.telemetry import FlightMode, Telemetry  # noqa: E4
 pytestmark = pytest.mark.e2e
 
 SPEEDUP = 4.0
+
+
+def ned_of(tel) -> tuple[float, float, float]:
+    q = tel.position_velocity_ned().position
+    return (q.north_m, q.east_m, q.down_m)
 
 
 def wait_for(pred, timeout_s: float, what: str):
@@ -118,8 +123,7 @@ def test_mavsdk_full_flight(rig_factory, profile):
     # offboard with a position setpoint
     target = (p1.north_m + 6.0, p1.east_m + 4.0, -8.0)
     off.set_position_ned(PositionNedYaw(*target, 90.0))
-    wait_for(lambda: math.dist((q := tel.position_velocity_ned().position).north_m and
-                               (q.north_m, q.east_m, q.down_m), target) < 0.3, 15.0, "position target")
+    wait_for(lambda: math.dist(ned_of(tel), target) < 0.3, 15.0, "position target")
     assert tel.attitude_euler().yaw_deg == pytest.approx(90.0, abs=3.0)
     gp = tel.position()
     ned = geodetic_to_ned_m(gp.latitude_deg, gp.longitude_deg, gp.absolute_altitude_m, ap.home)
@@ -130,6 +134,13 @@ def test_mavsdk_full_flight(rig_factory, profile):
     wait_for(lambda: tel.flight_mode() == FlightMode.HOLD, 3.0, "HOLD after offboard stop")
     wait_for(lambda: math.hypot(tel.velocity_ned().north_m_s, tel.velocity_ned().east_m_s) < 0.1,
              5.0, "stopped")
+
+    # goto_location (MAV_CMD_DO_REPOSITION): 8 m north of here, 6 m above home
+    here = tel.position_velocity_ned().position
+    goal_ned = (here.north_m + 8.0, here.east_m, -6.0)
+    goal = ned_to_geodetic(goal_ned, ap.home)
+    act.goto_location(goal.lat_deg, goal.lon_deg, goal.alt_m, 0.0)
+    wait_for(lambda: math.dist(ned_of(tel), goal_ned) < 0.5, 15.0, "goto_location")
 
     # land -> disarmed on the ground
     act.land()
