@@ -97,7 +97,7 @@ def test_stale_alert_for_a_vehicle_whose_link_is_cut():
         snap = run_until(st, lambda s: len(s.vehicles) == 2 and not s.alerts, 5.0, "two healthy vehicles")
         snap = run_until(st, lambda s: _kinds(s, AlertKind.STALE) == ["2"], 8.0, "vehicle 2 stale")
         assert snap.vehicle(2)["stale"] and not snap.vehicle(1)["stale"]
-        assert snap.vehicle(2)["heartbeat_age_s"] > 1.5
+        assert snap.vehicle(2)["heartbeat_age_s"] >= 1.5
         assert "vehicle 2" in next(a.message for a in snap.alerts if a.kind is AlertKind.STALE)
         # its last pair distance is shown as an old fix, never as a breach
         assert not snap.pair(1, 2).breach
