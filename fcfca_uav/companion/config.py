@@ -1,0 +1,333 @@
+"""FORMATION.toml for the companion: one loader, frozen and validated.
+
+The file is a core formation file (``[params]``, ``[[vehicle]]``, see
+:mod:`fcfca_uav.core.formation_file`) plus the companion's own tables::
+
+    [origin]                     # the ONE formation origin of the shared NED frame
+    lat_deg = 30.0
+    lon_deg = 120.0
+    alt_m = 0.0
+
+    [companion]
+    rate_hz = 20.0               # setpoint stream / guidance loop (formation clock)
+    state_rate_hz = 10.0         # FCFCA_PEER_STATE broadcast
+    status_rate_hz = 2.0         # FCFCA_STATUS broadcast
+    algorithm = "fcfca"          # or "baseline"
+    cruise_velocity_mps = [27.5, 0.0]   # formation reference velocity [north, east]
+    max_speed_mps = 35.0         # per-vehicle limits (a [[vehicle]] may override)
+    min_speed_mps = 18.0
+    max_accel_mps2 = 2.0
+    peer_timeout_s = 1.0         # a peer state older than this is stale
+    autopilot_timeout_s = 1.5    # no telemetry for this long: autopilot link lost
+    plan_lead_s = 1.0            # a plan is flown this long after its snapshot
+    offboard_warmup_s = 1.5      # PX4: stream this long before asking for OFFBOARD
+    altitude_gain = 0.5          # 1/s, vertical speed per metre of altitude error
+    time_scale = 1.0             # formation clock = time_scale x wall clock
+
+    [network]
+    host = "127.0.0.1"
+    base_port = 15600            # vehicle k-th in the file listens on base_port + k
+    gcs = ["127.0.0.1:14600"]    # ground stations that get states and status
+
+    [[vehicle]]                  # core keys, plus optional:
+    network_port = 15601         #   this vehicle's formation-network port
+    max_speed_mps = 30.0         #   limit overrides
+    altitude_m = 450.0           #   hold this AMSL altitude (default: altitude at start)
+
+``position_m`` of each vehicle is its **initial slot** (relative to the formation
+reference point); ``target_m`` is the scenario's next configuration, which a ground
+station sends as a command (the companion does not apply it on its own).
+
+Errors are :class:`ConfigError` naming the key (``companion.rate_hz``,
+``vehicle[1].network_port (id 1)``) and the line when it can be found.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import tomllib
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from fcfca_uav.core.errors import ParameterError
+from fcfca_uav.core.formation_file import Formation, parse_formation
+from fcfca_uav.core.guidance import Algorithm
+from fcfca_uav.mavlink.frames import GeoPoint
+
+COMPANION_TABLES = ("companion", "origin", "network")
+COMPANION_VEHICLE_KEYS = {"network_port", "max_speed_mps", "min_speed_mps", "max_accel_mps2", "altitude_m"}
+MAX_VEHICLES = 8  # array length of the dialect's formation messages
+
+
+class ConfigError(ValueError):
+    """Bad companion configuration; ``key`` names it."""
+
+    def __init__(self, key: str, reason: str, line: int | None = None) -> None:
+        self.key = key
+        self.reason = reason
+        self.line = line
+        where = f" (line {line})" if line is not None else ""
+        super().__init__(f"{key}{where}: {reason}")
+
+
+@dataclass(frozen=True)
+class CompanionSettings:
+    rate_hz: float = 20.0
+    state_rate_hz: float = 10.0
+    status_rate_hz: float = 2.0
+    algorithm: Algorithm = Algorithm.FCFCA
+    cruise_velocity_mps: tuple[float, float] = (0.0, 0.0)
+    max_speed_mps: float = 15.0
+    min_speed_mps: float = 0.0
+    max_accel_mps2: float = 3.0
+    peer_timeout_s: float = 1.0
+    autopilot_timeout_s: float = 1.5
+    plan_lead_s: float = 1.0
+    offboard_warmup_s: float = 1.5
+    altitude_gain: float = 0.5
+    time_scale: float = 1.0
+
+
+@dataclass(frozen=True)
+class NetworkSettings:
+    host: str = "127.0.0.1"
+    base_port: int = 15600
+    gcs: tuple[tuple[str, int], ...] = ()
+
+
+@dataclass(frozen=True)
+class VehicleSettings:
+    id: int
+    index: int
+    network_port: int
+    max_speed_mps: float
+    min_speed_mps: float
+    max_accel_mps2: float
+    altitude_m: float | None
+
+
+@dataclass(frozen=True)
+class CompanionConfig:
+    formation: Formation
+    origin: GeoPoint
+    companion: CompanionSettings
+    network: NetworkSettings
+    vehicles: tuple[VehicleSettings, ...]
+    source: str = "<config>"
+
+    @property
+    def ids(self) -> tuple[int, ...]:
+        return self.formation.ids
+
+    def index_of(self, vehicle_id: int) -> int:
+        try:
+            return self.formation.ids.index(vehicle_id)
+        except ValueError:
+            raise ConfigError("--id", f"vehicle id {vehicle_id} is not in {self.source} "
+                                      f"(ids: {', '.join(map(str, self.formation.ids))})") from None
+
+    @property
+    def initial_slots_m(self) -> np.ndarray:
+        return np.array(self.formation.positions_m, float)
+
+
+_KEY_RE = re.compile(r"^\s*([A-Za-z0-9_]+)\s*=")
+_HEADER_RE = re.compile(r"^\s*\[\[?\s*([A-Za-z0-9_.-]+)\s*\]\]?")
+
+
+def _core_text(text: str) -> str:
+    """The file with companion tables and keys blanked (line numbers kept)."""
+    out, table = [], None
+    for line in text.splitlines():
+        m = _HEADER_RE.match(line)
+        if m:
+            table = m.group(1)
+            out.append("" if table in COMPANION_TABLES else line)
+            continue
+        if table in COMPANION_TABLES:
+            out.append("")
+            continue
+        k = _KEY_RE.match(line)
+        if table == "vehicle" and k and k.group(1) in COMPANION_VEHICLE_KEYS:
+            out.append("")
+            continue
+        out.append(line)
+    return "\n".join(out) + "\n"
+
+
+def _line(text: str, table: str, key: str, index: int = 0) -> int | None:
+    current, count = None, -1
+    for no, line in enumerate(text.splitlines(), start=1):
+        m = _HEADER_RE.match(line)
+        if m:
+            current = m.group(1)
+            if current == table:
+                count += 1
+            continue
+        k = _KEY_RE.match(line)
+        if current == table and count == index and k and k.group(1) == key:
+            return no
+    return None
+
+
+def _num(text, table, key, value, *, lo=None, lo_open=False, hi=None, idx=0, label=None) -> float:
+    label = label or f"{table}.{key}"
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ConfigError(label, f"must be a finite number, got {value!r}", _line(text, table, key, idx))
+    v = float(value)
+    if lo is not None and (v <= lo if lo_open else v < lo):
+        raise ConfigError(label, f"must be {'>' if lo_open else '>='} {lo}, got {v}", _line(text, table, key, idx))
+    if hi is not None and v > hi:
+        raise ConfigError(label, f"must be <= {hi}, got {v}", _line(text, table, key, idx))
+    return v
+
+
+def _port(text, table, key, value, idx=0, label=None) -> int:
+    label = label or f"{table}.{key}"
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 < value <= 65535:
+        raise ConfigError(label, f"must be a UDP port 1..65535, got {value!r}", _line(text, table, key, idx))
+    return value
+
+
+def parse_hostport(s: str, key: str) -> tuple[str, int]:
+    """``"127.0.0.1:14600"`` or ``"udp:127.0.0.1:14600"`` -> (host, port)."""
+    if not isinstance(s, str):
+        raise ConfigError(key, f"must be a string HOST:PORT, got {s!r}")
+    body = s[4:] if s.startswith("udp:") else s
+    host, sep, port = body.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) <= 65535:
+        raise ConfigError(key, f"must be HOST:PORT (e.g. 127.0.0.1:14600), got {s!r}")
+    return host, int(port)
+
+
+def parse_config(text: str, source: str = "<config>") -> CompanionConfig:
+    """Parse and validate the text of a companion FORMATION.toml."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        m = re.search(r"line (\d+)", str(exc))
+        raise ConfigError(source, f"not valid TOML: {exc}", int(m.group(1)) if m else None) from None
+    try:
+        formation = parse_formation(_core_text(text), source)
+    except ParameterError as exc:
+        raise ConfigError(exc.key, exc.reason, exc.line) from None
+    if len(formation.ids) > MAX_VEHICLES:
+        raise ConfigError("vehicle", f"at most {MAX_VEHICLES} vehicles per formation, got {len(formation.ids)}")
+    for fid in formation.ids:
+        if fid > 255:
+            raise ConfigError("vehicle.id", f"vehicle id {fid} does not fit the dialect (0..255)")
+
+    # [origin]
+    org = data.get("origin")
+    if not isinstance(org, dict):
+        raise ConfigError("origin", "missing [origin] table (lat_deg, lon_deg, alt_m): the one formation origin")
+    for k in org:
+        if k not in ("lat_deg", "lon_deg", "alt_m"):
+            raise ConfigError(f"origin.{k}", "unknown key (known: alt_m, lat_deg, lon_deg)", _line(text, "origin", k))
+    for k in ("lat_deg", "lon_deg"):
+        if k not in org:
+            raise ConfigError(f"origin.{k}", "missing")
+    lat = _num(text, "origin", "lat_deg", org["lat_deg"], lo=-90, hi=90)
+    lon = _num(text, "origin", "lon_deg", org["lon_deg"], lo=-180, hi=180)
+    alt = _num(text, "origin", "alt_m", org.get("alt_m", 0.0))
+    origin = GeoPoint(lat, lon, alt)
+
+    # [companion]
+    comp = data.get("companion", {})
+    if not isinstance(comp, dict):
+        raise ConfigError("companion", "must be a table")
+    defaults = CompanionSettings()
+    known = set(CompanionSettings.__dataclass_fields__)
+    vals: dict = {}
+    for k, v in comp.items():
+        if k not in known:
+            raise ConfigError(f"companion.{k}", f"unknown key (known: {', '.join(sorted(known))})",
+                              _line(text, "companion", k))
+        if k == "algorithm":
+            try:
+                vals[k] = Algorithm(v)
+            except ValueError:
+                raise ConfigError("companion.algorithm", f"must be 'fcfca' or 'baseline', got {v!r}",
+                                  _line(text, "companion", k)) from None
+        elif k == "cruise_velocity_mps":
+            if (not isinstance(v, list) or len(v) != 2
+                    or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)):
+                raise ConfigError("companion.cruise_velocity_mps", f"must be [north, east] m/s, got {v!r}",
+                                  _line(text, "companion", k))
+            vals[k] = (float(v[0]), float(v[1]))
+        elif k in ("rate_hz", "state_rate_hz", "status_rate_hz", "time_scale", "max_speed_mps",
+                   "max_accel_mps2", "peer_timeout_s", "autopilot_timeout_s", "altitude_gain"):
+            vals[k] = _num(text, "companion", k, v, lo=0, lo_open=True)
+        else:
+            vals[k] = _num(text, "companion", k, v, lo=0)
+    settings = replace(defaults, **vals)
+    if settings.rate_hz > 200:
+        raise ConfigError("companion.rate_hz", f"must be <= 200, got {settings.rate_hz}")
+    if settings.peer_timeout_s * settings.rate_hz < 2:
+        raise ConfigError("companion.peer_timeout_s", "must cover at least two guidance periods")
+
+    # [network]
+    net = data.get("network", {})
+    if not isinstance(net, dict):
+        raise ConfigError("network", "must be a table")
+    for k in net:
+        if k not in ("host", "base_port", "gcs"):
+            raise ConfigError(f"network.{k}", "unknown key (known: base_port, gcs, host)", _line(text, "network", k))
+    host = net.get("host", "127.0.0.1")
+    if not isinstance(host, str) or not host:
+        raise ConfigError("network.host", f"must be an IP address string, got {host!r}", _line(text, "network", "host"))
+    base = _port(text, "network", "base_port", net.get("base_port", 15600))
+    gcs_raw = net.get("gcs", [])
+    if not isinstance(gcs_raw, list):
+        raise ConfigError("network.gcs", "must be a list of HOST:PORT strings", _line(text, "network", "gcs"))
+    gcs = tuple(parse_hostport(g, f"network.gcs[{i}]") for i, g in enumerate(gcs_raw))
+    network = NetworkSettings(host, base, gcs)
+
+    # per-vehicle companion keys
+    vehicles = []
+    for idx, v in enumerate(data.get("vehicle", [])):
+        vid = formation.ids[idx]
+        lab = lambda k: f"vehicle[{idx}].{k} (id {vid})"  # noqa: E731
+        port = v.get("network_port", base + idx)
+        port = _port(text, "vehicle", "network_port", port, idx, lab("network_port"))
+        vmax = _num(text, "vehicle", "max_speed_mps", v.get("max_speed_mps", settings.max_speed_mps),
+                    lo=0, lo_open=True, idx=idx, label=lab("max_speed_mps"))
+        vmin = _num(text, "vehicle", "min_speed_mps", v.get("min_speed_mps", settings.min_speed_mps),
+                    lo=0, idx=idx, label=lab("min_speed_mps"))
+        amax = _num(text, "vehicle", "max_accel_mps2", v.get("max_accel_mps2", settings.max_accel_mps2),
+                    lo=0, lo_open=True, idx=idx, label=lab("max_accel_mps2"))
+        if vmin >= vmax:
+            raise ConfigError(lab("min_speed_mps"), f"must be below max_speed_mps ({vmax})",
+                              _line(text, "vehicle", "min_speed_mps", idx))
+        speed = math.hypot(*settings.cruise_velocity_mps)
+        if not vmin <= speed <= vmax:
+            raise ConfigError(lab("max_speed_mps"), f"cruise speed {speed:.3g} m/s is outside the envelope "
+                                                    f"[{vmin}, {vmax}] m/s")
+        alt_v = v.get("altitude_m")
+        alt_v = None if alt_v is None else _num(text, "vehicle", "altitude_m", alt_v, idx=idx, label=lab("altitude_m"))
+        vehicles.append(VehicleSettings(vid, idx, port, vmax, vmin, amax, alt_v))
+    ports = [v.network_port for v in vehicles]
+    for i, p in enumerate(ports):
+        if ports.index(p) != i:
+            raise ConfigError(f"vehicle[{i}].network_port (id {vehicles[i].id})",
+                              f"port {p} is also used by vehicle id {vehicles[ports.index(p)].id}")
+    return CompanionConfig(formation, origin, settings, network, tuple(vehicles), source)
+
+
+def load_config(path: str | Path) -> CompanionConfig:
+    """Read and parse ``path``; a missing file is a :class:`ConfigError` naming it."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError("--config", f"cannot read {p}: {exc.strerror}") from None
+    return parse_config(text, str(p))
+
+
+def with_network(cfg: CompanionConfig, host: str, base_port: int) -> CompanionConfig:
+    """``--network udp:HOST:BASE``: every vehicle at BASE + its index."""
+    vs = tuple(replace(v, network_port=base_port + v.index) for v in cfg.vehicles)
+    return replace(cfg, network=replace(cfg.network, host=host, base_port=base_port), vehicles=vs)

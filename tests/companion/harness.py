@@ -1,0 +1,256 @@
+"""End-to-end harness: a real sitl_harness fleet over UDP on loopback, real
+fcfca-companion processes, and a small ground station (a UDP socket speaking the
+fcfca dialect) that sends formation commands and records everything it hears.
+
+Distances are measured from the vehicles' own telemetry (GLOBAL_POSITION_INT on
+each vehicle's ``gcs`` link), not from the companions' view.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from fcfca_uav.mavlink import modes
+from fcfca_uav.mavlink.codec import Encoder, Parser
+from fcfca_uav.mavlink.frames import GeoPoint, geodetic_to_ned_m, ned_to_geodetic
+from sitl_harness import dynamics as dyn
+from sitl_harness.fleet import Fleet, FleetConfig, PortConfig, free_udp_port_range
+from sitl_harness.autopilot import VehicleSpec
+
+ROOT = Path(__file__).resolve().parents[2]
+PY = sys.executable
+HOME = GeoPoint(30.0, 120.0, 0.0)
+
+
+class Recorder:
+    """A UDP socket on which messages are collected by a thread."""
+
+    def __init__(self, name: str) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.1)
+        self.port = self.sock.getsockname()[1]
+        self.parser = Parser()
+        self.msgs: list[tuple[float, object, tuple]] = []
+        self.lock = threading.Lock()
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self._run, name=name, daemon=True)
+        self._t.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data, addr = self.sock.recvfrom(65536)
+            except (socket.timeout, OSError):
+                continue
+            now = time.monotonic()
+            for m in self.parser.feed_datagram(data):
+                with self.lock:
+                    self.msgs.append((now, m, addr))
+
+    def of(self, name: str, since: float = 0.0) -> list:
+        with self.lock:
+            return [(t, m) for t, m, _ in self.msgs if t >= since and m.get_type() == name]
+
+    def close(self) -> None:
+        self._stop.set()
+        self._t.join(1.0)
+        self.sock.close()
+
+
+@dataclass
+class Proc:
+    vid: int
+    popen: subprocess.Popen
+    out: list[str] = field(default_factory=list)
+    events_path: Path | None = None
+    tlog_path: Path | None = None
+
+    def _reader(self) -> None:
+        for line in self.popen.stdout:
+            self.out.append(line.rstrip("\n"))
+
+    def wait_line(self, prefix: str, timeout: float) -> str:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            for line in list(self.out):
+                if line.startswith(prefix):
+                    return line
+            if self.popen.poll() is not None and not any(l.startswith(prefix) for l in self.out):
+                raise AssertionError(f"companion {self.vid} exited {self.popen.returncode}: "
+                                     f"{self.popen.stderr.read()[-2000:]}")
+            time.sleep(0.02)
+        raise AssertionError(f"companion {self.vid}: no {prefix} line within {timeout} s; out={self.out}")
+
+    def events(self, name: str | None = None) -> list[tuple[float, str, dict]]:
+        import json
+        out = []
+        if self.events_path is None or not self.events_path.exists():
+            return out
+        for line in self.events_path.read_text().splitlines():
+            m = re.match(r"t=(\S+) id=\d+ (\S+) (.*)$", line)
+            if m and (name is None or m.group(2) == name):
+                out.append((float(m.group(1)), m.group(2), json.loads(m.group(3))))
+        return out
+
+
+class Scenario:
+    """Fleet + companions + ground station for one test."""
+
+    def __init__(self, tmp: Path, specs: list[VehicleSpec], config_text: str, *, speedup: float = 1.0,
+                 seed: int = 1) -> None:
+        self.tmp = tmp
+        self.speedup = speedup
+        self.telemetry = Recorder("telemetry")
+        self.gcs = Recorder("gcs")
+        ports = PortConfig(gcs_local_base=0, gcs_remote_port=self.telemetry.port, api_local_base=0,
+                           api_remote_base=0)
+        self.fleet = Fleet(FleetConfig(vehicles=tuple(specs), ports=ports, seed=seed))
+        self.n = len(specs)
+        self.net_base = free_udp_port_range(self.n)
+        self.config_path = tmp / "formation.toml"
+        self.config_path.write_text(config_text)
+        self.procs: dict[int, Proc] = {}
+        self.enc = Encoder(250, 190)
+        self.fleet.start_background(speedup)
+
+    def api_url(self, instance: int) -> str:
+        ep = self.fleet.endpoint(instance, "api")
+        return f"udpout:127.0.0.1:{ep.local_port}"
+
+    def start(self, vid: int, instance: int, *extra: str) -> Proc:
+        ev = self.tmp / f"v{vid}.events"
+        tl = self.tmp / f"v{vid}.tlog"
+        cmd = [PY, "-m", "fcfca_uav.companion.cli", "--id", str(vid), "--autopilot", self.api_url(instance),
+               "--config", str(self.config_path), "--network", f"udp:127.0.0.1:{self.net_base}",
+               "--gcs", f"udp:127.0.0.1:{self.gcs.port}", "--log", str(tl), "--event-log", str(ev),
+               "--time-scale", str(self.speedup), *extra]
+        p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+        proc = Proc(vid, p, events_path=ev, tlog_path=tl)
+        threading.Thread(target=proc._reader, daemon=True).start()
+        self.procs[vid] = proc
+        return proc
+
+    def net_addr(self, index: int) -> tuple[str, int]:
+        return ("127.0.0.1", self.net_base + index)
+
+    def send_command(self, epoch: int, *, swap: tuple[int, int] | None = None, ids=None, targets=None,
+                     repeats: int = 3, loss: float = 0.0, rng=None) -> None:
+        if swap is not None:
+            fields = dict(epoch=epoch, target_n=[0.0] * 8, target_e=[0.0] * 8, command=2, count=0,
+                          vehicle_ids=[0] * 8, swap_a=swap[0], swap_b=swap[1])
+        else:
+            n = len(ids)
+            fields = dict(epoch=epoch, target_n=[float(t[0]) for t in targets] + [0.0] * (8 - n),
+                          target_e=[float(t[1]) for t in targets] + [0.0] * (8 - n), command=1, count=n,
+                          vehicle_ids=list(ids) + [0] * (8 - n), swap_a=0, swap_b=0)
+        data = self.enc.message("FCFCA_FORMATION_COMMAND", **fields)
+        for _ in range(repeats):
+            for k in range(self.n):
+                if rng is not None and rng.random() < loss:
+                    continue
+                self.gcs.sock.sendto(data, self.net_addr(k))
+            time.sleep(0.02)
+
+    def sim_s(self, wall_s: float) -> float:
+        return wall_s * self.speedup
+
+    def sleep_sim(self, sim_s: float) -> None:
+        time.sleep(sim_s / self.speedup)
+
+    def positions(self, since: float = 0.0) -> dict[int, list[tuple[float, np.ndarray]]]:
+        """Per sysid: (monotonic t, [north, east, down] in the HOME frame) from telemetry."""
+        out: dict[int, list] = {}
+        for t, m in self.telemetry.of("GLOBAL_POSITION_INT", since):
+            ned = geodetic_to_ned_m(m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3, HOME)
+            out.setdefault(m.get_srcSystem(), []).append((t, np.asarray(ned)))
+        return out
+
+    def min_distance(self, since: float = 0.0, until: float = math.inf) -> float:
+        """Smallest horizontal distance between any two vehicles, pairing telemetry
+        samples by time (linear interpolation onto the first vehicle's sample times)."""
+        pos = self.positions(since)
+        best = math.inf
+        keys = sorted(pos)
+        for a in range(len(keys)):
+            for b in range(a + 1, len(keys)):
+                ta = np.array([t for t, _ in pos[keys[a]] if t <= until])
+                pa = np.array([p[:2] for t, p in pos[keys[a]] if t <= until])
+                tb = np.array([t for t, _ in pos[keys[b]]])
+                pb = np.array([p[:2] for _, p in pos[keys[b]]])
+                if len(ta) < 2 or len(tb) < 2:
+                    continue
+                ok = (ta >= tb[0]) & (ta <= tb[-1])
+                pbn = np.interp(ta[ok], tb, pb[:, 0])
+                pbe = np.interp(ta[ok], tb, pb[:, 1])
+                d = np.hypot(pa[ok, 0] - pbn, pa[ok, 1] - pbe)
+                if len(d):
+                    best = min(best, float(d.min()))
+        return best
+
+    def latest_positions(self) -> dict[int, np.ndarray]:
+        return {k: v[-1][1] for k, v in self.positions(time.monotonic() - 2.0).items()}
+
+    def modes(self, sysid: int, since: float = 0.0) -> list[tuple[float, modes.FlightMode | None]]:
+        out = []
+        for t, m in self.telemetry.of("HEARTBEAT", since):
+            if m.get_srcSystem() != sysid:
+                continue
+            fam = modes.detect_autopilot(m.autopilot)
+            vc = modes.vehicle_class_from_mav_type(m.type)
+            if fam is None or vc is None:
+                continue
+            out.append((t, modes.decode_mode(fam, vc, m.base_mode, m.custom_mode)))
+        return out
+
+    def wait_until(self, pred, timeout_wall: float, what: str, poll: float = 0.05):
+        end = time.monotonic() + timeout_wall
+        while time.monotonic() < end:
+            v = pred()
+            if v:
+                return v
+            time.sleep(poll)
+        raise AssertionError(f"timed out after {timeout_wall} s waiting for {what}")
+
+    def close(self) -> None:
+        for p in self.procs.values():
+            if p.popen.poll() is None:
+                p.popen.send_signal(signal.SIGTERM)
+        for p in self.procs.values():
+            try:
+                p.popen.wait(5)
+            except subprocess.TimeoutExpired:
+                p.popen.kill()
+        self.fleet.stop()
+        self.fleet.close()
+        self.telemetry.close()
+        self.gcs.close()
+
+
+def _home(north_m: float, east_m: float) -> GeoPoint:
+    """Each vehicle's home (its own local NED origin) is its spawn point, as in PX4's
+    multi-vehicle SITL: the companions must work from global positions."""
+    return ned_to_geodetic((north_m, east_m, 0.0), HOME)
+
+
+def fixed_wing_spec(profile: str, north_m: float, east_m: float = 0.0, alt_m: float = 450.0,
+                    speed_mps: float = 27.5) -> VehicleSpec:
+    return VehicleSpec(profile=profile, limits=dyn.VehicleLimits.fixed_wing(), home=_home(north_m, east_m),
+                       pos_ned_m=(0.0, 0.0, -alt_m), vel_ned_mps=(speed_mps, 0.0, 0.0), airborne=True)
+
+
+def multirotor_spec(profile: str, north_m: float, east_m: float, alt_m: float = 50.0) -> VehicleSpec:
+    return VehicleSpec(profile=profile, limits=dyn.VehicleLimits.multirotor(), home=_home(north_m, east_m),
+                       pos_ned_m=(0.0, 0.0, -alt_m), vel_ned_mps=(0.0, 0.0, 0.0), airborne=True)
