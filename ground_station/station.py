@@ -75,7 +75,7 @@ class Station:
 
     def _record(self, packet: bytes, t_s: float) -> None:
         if self.writer is not None:
-            self.writer.write(packet, int(t_s * 1e6))
+            self.writer.write(packet, int(round(t_s * 1e6)))
 
     def send(self, msg_name: str, **fields) -> int:
         """Encode one message as the station and send it on every link to every peer."""
@@ -96,7 +96,8 @@ class Station:
             self.heartbeat()
         count = 0
         for lk, data, addr in self.linkset.poll(timeout_s):
-            t = self.clock()
+            # the tlog's microsecond, so that a replay feeds the model the very same time
+            t = int(self.clock() * 1e6) / 1e6
             packets, junk = split_packets(data)
             for pk in packets:
                 self._record(pk, t)
