@@ -23,6 +23,8 @@ The file is a core formation file (``[params]``, ``[[vehicle]]``, see
     offboard_warmup_s = 1.5      # PX4: stream this long before asking for OFFBOARD
     altitude_gain = 0.5          # 1/s, vertical speed per metre of altitude error
     time_scale = 1.0             # formation clock = time_scale x wall clock
+    plan_margin_m = 0.0          # extra clearance over d_s the plan must keep
+                                 # (FormationParams.margin_m: GPS noise, tracking lag)
 
     [network]
     host = "127.0.0.1"
@@ -89,6 +91,7 @@ class CompanionSettings:
     offboard_warmup_s: float = 1.5
     altitude_gain: float = 0.5
     time_scale: float = 1.0
+    plan_margin_m: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -314,6 +317,11 @@ def parse_config(text: str, source: str = "<config>") -> CompanionConfig:
         if ports.index(p) != i:
             raise ConfigError(f"vehicle[{i}].network_port (id {vehicles[i].id})",
                               f"port {p} is also used by vehicle id {vehicles[ports.index(p)].id}")
+    if settings.plan_margin_m:
+        try:
+            formation = replace(formation, params=replace(formation.params, margin_m=settings.plan_margin_m))
+        except ParameterError as exc:
+            raise ConfigError("companion.plan_margin_m", exc.reason, _line(text, "companion", "plan_margin_m")) from None
     return CompanionConfig(formation, origin, settings, network, tuple(vehicles), source)
 
 

@@ -1,0 +1,209 @@
+"""End to end over real UDP on loopback: sitl_harness vehicles, fcfca-companion
+processes, a ground station socket. Faster than real time: the fleet runs at
+``--speedup K`` and every companion at ``--time-scale K``.
+
+Distances come from the vehicles' own telemetry (GLOBAL_POSITION_INT on their gcs
+links); modes from their HEARTBEATs.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import random
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from harness import ROOT, Scenario, fixed_wing_spec, multirotor_spec
+from fcfca_uav.companion.config import load_config
+from fcfca_uav.mavlink import modes
+from fcfca_uav.mavlink.tlog import read_messages
+
+pytestmark = pytest.mark.e2e
+
+OUTFIELD = ROOT / "scenarios/formations/companion_outfield.toml"
+SIX = ROOT / "scenarios/formations/companion_six_scaled.toml"
+K = 4.0          # speedup of the fleet = time scale of the companions
+D_S = 26.0
+
+
+def _outfield(tmp_path: Path, profile: str = "px4") -> Scenario:
+    # UAV0 at the origin, UAV1 60 m behind, both 27.5 m/s north at 450 m
+    specs = [fixed_wing_spec(profile, 0.0), fixed_wing_spec(profile, -60.0)]
+    return Scenario(tmp_path, specs, OUTFIELD.read_text(), speedup=K)
+
+
+def _engage(sc: Scenario, *extra: str, ids=(0, 1)) -> None:
+    for k, vid in enumerate(ids):
+        sc.start(vid, k, *extra)
+    for vid in ids:
+        ready = sc.procs[vid].wait_line("FCFCA_COMPANION_READY", 20)
+        assert f"id={vid} " in ready
+        sc.procs[vid].wait_line("FCFCA_COMPANION_ENGAGED", 30)
+
+
+def _relative(sc: Scenario, a_sysid: int, b_sysid: int) -> np.ndarray:
+    last = sc.latest_positions()
+    return last[b_sysid][:2] - last[a_sysid][:2]
+
+
+def test_outfield_swap_fcfca(tmp_path):
+    sc = _outfield(tmp_path)
+    try:
+        _engage(sc)
+        p0, p1 = sc.procs[0], sc.procs[1]
+        assert "autopilot=px4 vehicle=fixed-wing" in p0.out[0]
+        # PX4 procedure: setpoints streamed for > 1 s before OFFBOARD was asked for
+        warm = [e for e in p0.events("engage") if e[2]["frm"] == "warmup"][0][2]
+        assert warm["streamed_s"] > 1.0 and warm["setpoints"] >= 20
+        sc.sleep_sim(10.0)
+        rel0 = _relative(sc, 1, 2)
+        assert abs(rel0[0] + 60.0) < 7.0 and abs(rel0[1]) < 7.0, rel0     # formed: UAV1 60 m behind
+        t_cmd = time.monotonic()
+        sc.send_command(1, ids=[0, 1], targets=[(0.0, 0.0), (100.0, 0.0)])
+        sc.wait_until(lambda: p0.events("formed") and p1.events("formed"), 120 / K * 1.5, "formed")
+        t_formed = time.monotonic()
+        # the collision was forecast, one plan (same digest) started on both, transition flown
+        assert p0.events("forecast")[0][2]["collisions"] == [[0, 1]]
+        ann = p0.events("plan_announced")[0][2]
+        rec = p1.events("plan_received")[0][2]
+        assert ann["status"] == "transition" and rec["result"] == "accepted" and rec["digest"] == ann["digest"]
+        assert abs(ann["deltas_m"][1][1]) > 30.0          # a lateral transition vector
+        for p in (p0, p1):
+            assert [e[2]["phase"] for e in p.events("plan_started")] == ["transition"]
+            assert p.events("restore") and p.events("formed")
+        sc.sleep_sim(3.0)
+        rel = _relative(sc, 1, 2)
+        assert abs(rel[0] - 100.0) < 7.1 and abs(rel[1]) < 7.1, rel          # UAV1 100 m ahead
+        dmin = sc.min_distance(t_cmd - 1.0)
+        forming_s = (t_formed - t_cmd) * K
+        print(f"\noutfield FCFCA: min distance {dmin:.2f} m, formed {forming_s:.1f} s after the command")
+        assert dmin > D_S
+        assert sc.min_distance() > D_S
+        # altitude held
+        last = sc.latest_positions()
+        assert all(abs(-p[2] - 450.0) < 5.0 for p in last.values())
+    finally:
+        sc.close()
+    # clean stop on SIGTERM
+    for p in (p0, p1):
+        assert p.popen.returncode == 0
+        assert any(line.startswith("FCFCA_COMPANION_STOPPED") for line in p.out)
+    # the tlog has every packet in and out, readable by our reader and by mavlogdump
+    data = p0.tlog_path.read_bytes()
+    names = [m.get_type() for _, m in read_messages(data)]
+    for name in ("HEARTBEAT", "GLOBAL_POSITION_INT", "SET_POSITION_TARGET_LOCAL_NED", "COMMAND_LONG",
+                 "FCFCA_PEER_STATE", "FCFCA_FORMATION_COMMAND", "FCFCA_PLAN", "FCFCA_PLAN_ACK", "FCFCA_STATUS"):
+        assert name in names, name
+    dump = subprocess.run([str(ROOT / ".venv/bin/mavlogdump.py"), "--types", "SET_POSITION_TARGET_LOCAL_NED",
+                           str(p0.tlog_path)], capture_output=True, text=True, timeout=60)
+    assert dump.returncode == 0, dump.stderr
+    lines = [l for l in dump.stdout.splitlines() if "SET_POSITION_TARGET_LOCAL_NED" in l]
+    assert len(lines) == names.count("SET_POSITION_TARGET_LOCAL_NED") > 100
+
+
+def test_outfield_swap_baseline_breaches(tmp_path):
+    """The traditional control (Reynolds separation) on the same swap: UAV1 flies
+    through UAV0's d_s disc -- what FCFCA avoids."""
+    sc = _outfield(tmp_path)
+    try:
+        _engage(sc, "--algorithm", "baseline")
+        sc.sleep_sim(8.0)
+        t_cmd = time.monotonic()
+        sc.send_command(1, ids=[0, 1], targets=[(0.0, 0.0), (100.0, 0.0)])
+        p0 = sc.procs[0]
+        sc.wait_until(lambda: p0.events("formed"), 120 / K * 1.5, "formed (baseline)")
+        assert not p0.events("forecast") and not p0.events("plan")   # baseline never forecasts
+        dmin = sc.min_distance(t_cmd)
+        print(f"\noutfield baseline: min distance {dmin:.2f} m (d_s = {D_S} m)")
+        assert dmin <= D_S
+    finally:
+        sc.close()
+
+
+def test_six_vehicle_swap_with_20pct_loss(tmp_path):
+    """Six ArduCopter-like vehicles (GUIDED), the paper's six-vehicle swap scaled 0.04,
+    20 % loss on every companion's formation-network output and on the ground
+    station's commands: one plan (one digest) on all six, formed, no breach."""
+    cfg = load_config(SIX)
+    specs = [multirotor_spec("ardupilot", *p) for p in cfg.formation.positions_m]
+    sc = Scenario(tmp_path, specs, SIX.read_text(), speedup=K)
+    try:
+        _engage(sc, "--net-loss", "0.2", ids=cfg.ids)
+        assert all("autopilot=ardupilot vehicle=multirotor" in sc.procs[v].out[0] for v in cfg.ids)
+        sc.sleep_sim(6.0)
+        t_cmd = time.monotonic()
+        sc.send_command(1, swap=(2, 5), loss=0.2, rng=random.Random(7))
+        procs = [sc.procs[v] for v in cfg.ids]
+        sc.wait_until(lambda: all(p.events("formed") for p in procs), 120 / K * 1.5, "six formed")
+        forming_s = (time.monotonic() - t_cmd) * K
+        digests = set()
+        for p in procs:
+            got = p.events("plan_received") or p.events("plan_announced")
+            digests |= {e[2]["digest"] for e in got}
+            assert [e[2]["epoch"] for e in p.events("plan_started")] == [1]
+            assert not p.events("plan_nack")
+        assert len(digests) == 1
+        coord = sc.procs[1].events("plan_announced")[0][2]
+        moved = [i for i, d in enumerate(coord["deltas_m"]) if any(abs(x) > 1e-6 for x in d)]
+        assert moved == [1, 2, 5]           # cascade: v2, v3, v6 carry the transition vector
+        sc.sleep_sim(2.0)
+        last = sc.latest_positions()
+        # v2 (sysid 2) and v5 (sysid 5) exchanged: v2 now 40 m south of v3's row
+        rel = last[2][:2] - last[5][:2]
+        assert abs(rel[0] + 40.0) < 10.0 and abs(rel[1]) < 10.0, rel
+        dmin = sc.min_distance(t_cmd - 1.0)
+        print(f"\nsix-vehicle swap, 20 % loss: min distance {dmin:.2f} m, formed {forming_s:.1f} s "
+              f"after the command, one digest {digests}")
+        assert dmin > D_S
+    finally:
+        sc.close()
+
+
+def test_kill_companion_mid_transition_then_stale_peer_blocks(tmp_path):
+    """SIGKILL one companion during the transition: its setpoints stop, its PX4 falls
+    back to its offboard-loss failsafe (HOLD, seen in its HEARTBEAT); the other
+    companion sees the peer go stale and refuses a command that would move it."""
+    sc = _outfield(tmp_path)
+    try:
+        _engage(sc)
+        p0, p1 = sc.procs[0], sc.procs[1]
+        sc.sleep_sim(6.0)
+        sc.send_command(1, ids=[0, 1], targets=[(0.0, 0.0), (100.0, 0.0)])
+        sc.wait_until(lambda: p1.events("plan_started"), 10, "plan started")
+        sc.sleep_sim(5.0)                                   # mid-transition
+        assert not p1.events("restore")
+        t_kill = time.monotonic()
+        wall_kill_us = time.time() * 1e6
+        p1.popen.send_signal(signal.SIGKILL)
+        p1.popen.wait(5)
+        # the vehicle leaves OFFBOARD on its own failsafe within COM_OF_LOSS_T (1 s) + a tick
+        def held():
+            ms = sc.modes(2, t_kill)
+            return [t for t, m in ms if m is modes.FlightMode.HOLD]
+        t_hold = sc.wait_until(held, 3.0 / K + 2.0, "vehicle 1 failsafe to HOLD")[0]
+        assert (t_hold - t_kill) * K < 2.5
+        texts = [bytes(m.text, "latin1") if isinstance(m.text, str) else bytes(m.text)
+                 for _, m in sc.telemetry.of("STATUSTEXT", t_kill)]
+        assert any(b"offboard lost" in t.lower() for t in texts), texts
+        # nothing was sent to it after the kill (the tlog is flushed per record)
+        sp = [t for t, m in read_messages(p1.tlog_path.read_bytes()) if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+        assert sp and sp[-1] * 1e6 <= wall_kill_us
+        # companion 0: peer 1 stale, reported to the ground station
+        sc.wait_until(lambda: p0.events("peer_stale"), 3.0, "peer stale")
+        sc.wait_until(lambda: [m for _, m in sc.gcs.of("FCFCA_STATUS", t_kill) if m.vehicle_id == 0 and m.stale_mask == 2],
+                      3.0, "FCFCA_STATUS with vehicle 1 stale")
+        # a new configuration that moves the stale vehicle is refused; vehicle 0 keeps its slot
+        sc.send_command(2, swap=(0, 1))
+        sc.wait_until(lambda: [e for e in p0.events("plan_announced") if e[2]["epoch"] == 2], 5.0, "epoch 2 decision")
+        dec = [e for e in p0.events("plan_announced") if e[2]["epoch"] == 2][0][2]
+        assert dec["status"] == "refused" and "vehicle 1 is stale" in dec["reason"]
+        sc.sleep_sim(2.0)
+        assert [e[2]["epoch"] for e in p0.events("plan_started")] == [1]
+    finally:
+        sc.close()
