@@ -20,12 +20,11 @@ from pathlib import Path
 import numpy as np
 
 from fcfca_uav.core import ParameterError
-from fcfca_uav.core.formation_file import parse_formation
 
 from .links import LinkError, UdpLink
 from .logs import LogError, first_time_at_alt, load_log, pair_distance_series
 from .model import FleetModel, ModelConfig, ModelConfigError
-from .params import StationParams, load_station_params
+from .params import StationParams, load_formation, load_station_params
 
 DEFAULT_LINK = "udpin:127.0.0.1:14550"
 
@@ -289,7 +288,7 @@ def cmd_command(args) -> int:
             text = path.read_text()
         except OSError as exc:
             raise ParameterError(str(path), f"cannot read: {exc.strerror}") from None
-        formation = parse_formation(text, str(path))
+        formation = load_formation(text, str(path))
     args.formation = None
     args.d_s = 26.0
     station = _open_station(args)

@@ -14,7 +14,16 @@ the station's links and waits for the companions' answers:
    and ignore repeats, so repeating is safe on a lossy link).
 
 Expected vehicles: the formation file's ids (new configuration), or the formation ids
-heard from companions (swap; at least A and B).
+heard from companions (swap; at least A and B). A vehicle has accepted when its
+companion acknowledged the plan (FCFCA_PLAN_ACK accepted), when it is the coordinator
+that announced it, or when its FCFCA_STATUS holds that epoch's verified plan
+(:meth:`ground_station.model.FleetModel.answers`).
+
+The file may be a core formation file or the companion's FORMATION.toml (its
+``[origin]``, ``[companion]`` and ``[network]`` tables are ignored here). Companions are
+reached on the station's links: a ``udpin`` link where the companions send (their
+``--gcs``), the station answering the address each companion sends from (its formation
+network port), or ``udpout`` links to each companion's network port.
 """
 
 from __future__ import annotations
@@ -117,7 +126,7 @@ def run_command(station: Station, *, formation: Formation | None = None, swap: t
         station.step(0.05)
         if on_tick is not None:
             on_tick(station.clock())
-        result.acks = dict(station.model.acks.get(epoch, {}))
+        result.acks = station.model.answers(epoch)
         result.plan = station.model.plans.get(epoch)
         if expected and all(v in result.acks for v in expected):
             break

@@ -18,6 +18,11 @@ Which messages count:
 * pair distances are horizontal, in metres, on the WGS-84 tangent plane at the
   model's origin (the first fix seen): the paper's formation is planar.
 
+Companions (the fcfca dialect: FCFCA_STATUS, FCFCA_PEER_STATE, FCFCA_PLAN,
+FCFCA_PLAN_ACK) are keyed by their formation vehicle id and tied to a vehicle row by
+position; the row then shows its phase (formed / forecast / transition / restoration /
+idle) and its answer to the latest plan.
+
 Alerts (:class:`AlertKind`): a pair closer than d_s (both fixes fresh), a vehicle
 whose heartbeat is older than ``stale_s``, a link silent for ``link_timeout_s``, and a
 duplicate sysid: one (sysid, compid 1) heartbeating from two source addresses on one
@@ -200,13 +205,14 @@ class Snapshot:
     links: tuple[dict[str, Any], ...]
     peers: tuple[dict[str, Any], ...]
     bad_packets: int
+    companions: tuple[dict[str, Any], ...] = ()
 
     def as_dict(self) -> dict[str, Any]:
         return {"t_s": round(self.t_s, 3), "vehicles": list(self.vehicles),
                 "pairs": [p.as_dict() for p in self.pairs],
                 "alerts": [a.as_dict() for a in self.alerts],
                 "links": list(self.links), "peers": list(self.peers),
-                "bad_packets": self.bad_packets}
+                "bad_packets": self.bad_packets, "companions": list(self.companions)}
 
     def vehicle(self, sysid: int) -> dict[str, Any]:
         for v in self.vehicles:
@@ -246,6 +252,8 @@ class FleetModel:
         self.plans: dict[int, dict[str, Any]] = {}
         self.acks: dict[int, dict[int, str]] = {}
         self.max_epoch = 0
+        #: Companions by formation vehicle id (see :meth:`_formation_message`).
+        self.companions: dict[int, dict[str, Any]] = {}
         #: Observers called as ``fn(msg, source, now_s)`` for every message (FCFCA dialect).
         self.observers: list = []
 
@@ -291,30 +299,23 @@ class FleetModel:
         if handler is not None:
             handler(v, msg, source, now_s)
 
-    def _formation_message(self, sysid: int, kind: str, msg, now_s: float) -> None:
-        """The companions' dialect: phase per vehicle, plans and who accepted them.
+    def _companion(self, vid: int, sysid: int, now_s: float) -> dict[str, Any]:
+        c = self.companions.setdefault(vid, {"id": vid, "sysid": sysid, "phase": None, "epoch": None,
+                                             "plan_epoch": None, "flags": 0, "ack": None, "last_s": now_s,
+                                             "vehicle_sysid": None, "min_distance_m": None})
+        c["sysid"] = sysid
+        c["last_s"] = now_s
+        return c
 
-        A companion sends with its vehicle's autopilot sysid (component 191), so the
-        sender's sysid names the vehicle row; ``vehicle_id`` is its formation id.
+    def _formation_message(self, sysid: int, kind: str, msg, now_s: float) -> None:
+        """The companions' dialect: phase per formation vehicle, plans and who accepted them.
+
+        Companions send under their own sysid (200 + index in the file, not the
+        autopilot's), so a companion is keyed by its formation ``vehicle_id`` and tied to
+        an autopilot row by position: the vehicle whose latest fix is within
+        ``duplicate_distance_m`` of the companion's FCFCA_PEER_STATE.
         """
-        v = self.vehicles.setdefault(sysid, VehicleState(sysid))
-        if kind == "FCFCA_STATUS":
-            v.fcfca_state = _PHASE_NAMES.get(int(msg.phase), f"phase {msg.phase}")
-            v.formation_id = int(msg.vehicle_id)
-            v.epoch = int(msg.epoch)
-            self.max_epoch = max(self.max_epoch, int(msg.epoch), int(msg.plan_epoch))
-        elif kind == "FCFCA_PEER_STATE":
-            v.formation_id = int(msg.vehicle_id)
-            v.epoch = int(msg.epoch)
-            v.fcfca_state = _PHASE_NAMES.get(int(msg.phase), f"phase {msg.phase}")
-            self.max_epoch = max(self.max_epoch, int(msg.epoch))
-        elif kind == "FCFCA_PLAN_ACK":
-            res = _ACK_NAMES.get(int(msg.result), f"result {msg.result}")
-            v.formation_id = int(msg.vehicle_id)
-            v.plan_ack = f"epoch {msg.epoch} {res}"
-            self.acks.setdefault(int(msg.epoch), {})[int(msg.vehicle_id)] = res
-            self.max_epoch = max(self.max_epoch, int(msg.epoch))
-        elif kind == "FCFCA_PLAN":
+        if kind == "FCFCA_PLAN":
             n = int(msg.count)
             self.plans[int(msg.epoch)] = {
                 "epoch": int(msg.epoch), "coordinator": int(msg.coordinator),
@@ -325,6 +326,59 @@ class FleetModel:
                 "t_s": now_s,
             }
             self.max_epoch = max(self.max_epoch, int(msg.epoch))
+            return
+        if kind not in ("FCFCA_STATUS", "FCFCA_PEER_STATE", "FCFCA_PLAN_ACK"):
+            return
+        c = self._companion(int(msg.vehicle_id), sysid, now_s)
+        if kind == "FCFCA_STATUS":
+            c["phase"] = _PHASE_NAMES.get(int(msg.phase), f"phase {msg.phase}")
+            c["epoch"], c["plan_epoch"], c["flags"] = int(msg.epoch), int(msg.plan_epoch), int(msg.flags)
+            c["min_distance_m"] = float(msg.min_distance_m)
+            self.max_epoch = max(self.max_epoch, int(msg.epoch), int(msg.plan_epoch))
+        elif kind == "FCFCA_PEER_STATE":
+            c["phase"] = _PHASE_NAMES.get(int(msg.phase), f"phase {msg.phase}")
+            c["epoch"], c["flags"] = int(msg.epoch), int(msg.flags)
+            self.max_epoch = max(self.max_epoch, int(msg.epoch))
+            self._associate(c, msg.lat / 1e7, msg.lon / 1e7, msg.alt / 1e3, now_s)
+        else:
+            res = _ACK_NAMES.get(int(msg.result), f"result {msg.result}")
+            c["ack"] = f"epoch {msg.epoch} {res}"
+            self.acks.setdefault(int(msg.epoch), {})[int(msg.vehicle_id)] = res
+            self.max_epoch = max(self.max_epoch, int(msg.epoch))
+
+    def answers(self, epoch: int) -> dict[int, str]:
+        """Who has accepted the plan of ``epoch``, by formation id.
+
+        A companion's FCFCA_PLAN_ACK gives its result; the coordinator does not
+        acknowledge its own FCFCA_PLAN, so it counts as accepted once its plan is out;
+        a companion whose FCFCA_STATUS holds the verified plan of that epoch
+        (``plan_epoch`` = epoch with FCFCA_FLAG_PLAN_OK) has accepted it too.
+        """
+        out = dict(self.acks.get(epoch, {}))
+        plan = self.plans.get(epoch)
+        if plan is not None and plan["status"] in ("transition", "direct"):
+            out.setdefault(plan["coordinator"], "accepted")
+        elif plan is not None:
+            out.setdefault(plan["coordinator"], plan["status"])
+        for vid, c in self.companions.items():
+            if c["plan_epoch"] == epoch and c["flags"] & int(mav.FCFCA_FLAG_PLAN_OK):
+                out.setdefault(vid, "accepted")
+        return out
+
+    def _associate(self, c: dict[str, Any], lat: float, lon: float, alt: float, now_s: float) -> None:
+        best = None
+        for v in self.vehicles.values():
+            if v.lat_deg is None or v.last_position_s is None or now_s - v.last_position_s > self.config.stale_s:
+                continue
+            h, _ = horizontal_distances_m([lat, v.lat_deg], [lon, v.lon_deg], [alt, v.alt_m],
+                                          GeoPoint(lat, lon, alt))
+            d = float(h[0, 1])
+            if d <= self.config.duplicate_distance_m and (best is None or d < best[0]):
+                best = (d, v)
+        if best is not None:
+            v = best[1]
+            c["vehicle_sysid"] = v.sysid
+            v.formation_id = c["id"]
 
     def _peer(self, sysid: int, compid: int, kind: str, now_s: float) -> None:
         p = self.peers.setdefault((sysid, compid), {"sysid": sysid, "compid": compid, "messages": 0,
@@ -403,10 +457,16 @@ class FleetModel:
         cfg = self.config
         alerts: list[Alert] = []
         rows = []
+        epochs = set(self.plans) | set(self.acks)
+        latest = max(epochs) if epochs else None
+        answers = self.answers(latest) if latest is not None else {}
         for sysid in sorted(self.vehicles):
             v = self.vehicles[sysid]
-            if v.last_heartbeat_s is None and v.last_position_s is None and v.fcfca_state is None:
-                continue
+            comp = self.companions.get(v.formation_id) if v.formation_id is not None else None
+            if comp is not None and comp["vehicle_sysid"] == sysid:
+                v.fcfca_state, v.epoch = comp["phase"], comp["epoch"]
+                if latest is not None:
+                    v.plan_ack = f"epoch {latest} {answers.get(v.formation_id, 'no answer')}"
             hb_age = None if v.last_heartbeat_s is None else now_s - v.last_heartbeat_s
             if hb_age is None:  # heard, but no heartbeat yet: stale once that lasts stale_s
                 first = v.first_seen_s if v.first_seen_s is not None else now_s
@@ -450,8 +510,18 @@ class FleetModel:
                                     f"link {name}: {what} for {now_s - ref:.1f} s"))
             links.append(lk)
         peers = tuple(dict(p, age_s=round(now_s - p["last_s"], 3)) for _, p in sorted(self.peers.items()))
+        comps = []
+        for vid in sorted(self.companions):
+            c = dict(self.companions[vid])
+            c["age_s"] = round(now_s - c["last_s"], 3)
+            c["stale"] = c["age_s"] > cfg.stale_s
+            if c["stale"]:
+                alerts.append(Alert(AlertKind.STALE, f"companion {vid}",
+                                    f"companion of formation vehicle {vid} (sysid {c['sysid']}): "
+                                    f"silent for {c['age_s']:.1f} s"))
+            comps.append(c)
         return Snapshot(now_s, tuple(rows), tuple(pairs), tuple(alerts), tuple(links), peers,
-                        self.bad_packets)
+                        self.bad_packets, tuple(comps))
 
     def _pairs(self, rows: list[dict[str, Any]], now_s: float) -> list[PairState]:
         have = [r for r in rows if r["lat_deg"] is not None]

@@ -10,12 +10,57 @@ defaults of :class:`StationParams`: the paper's outfield experiment (d_s = 26 m,
 
 from __future__ import annotations
 
+import json
+import tomllib
 from dataclasses import dataclass
 
 from fcfca_uav.core import FormationParams, ParameterError
 from fcfca_uav.core.formation_file import Formation, parse_formation
 
-__all__ = ["StationParams", "load_station_params"]
+__all__ = ["StationParams", "load_station_params", "load_formation"]
+
+_CORE_TOP = ("name", "params", "vehicle")
+_CORE_VEHICLE = ("id", "position_m", "target_m", "sigma_m")
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise ParameterError("formation", f"unsupported value {v!r}")
+
+
+def load_formation(text: str, source: str) -> Formation:
+    """A formation file, core format or the companion's (its ``[origin]``,
+    ``[companion]``, ``[network]`` tables and per-vehicle companion keys are the
+    companion's business and are left out here). Validated by the core loader;
+    errors name the key (and the line, for files in the core format)."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError(source, f"not valid TOML: {exc}") from None
+    extra = [k for k in data if k not in _CORE_TOP]
+    if not extra and all(set(v) <= set(_CORE_VEHICLE) for v in data.get("vehicle", []) if isinstance(v, dict)):
+        return parse_formation(text, source)
+    lines = []
+    if "name" in data:
+        lines.append(f"name = {_toml_value(data['name'])}")
+    if isinstance(data.get("params"), dict):
+        lines.append("[params]")
+        lines += [f"{k} = {_toml_value(v)}" for k, v in data["params"].items()]
+    for v in data.get("vehicle", []) if isinstance(data.get("vehicle"), list) else []:
+        lines.append("[[vehicle]]")
+        if isinstance(v, dict):
+            lines += [f"{k} = {_toml_value(x)}" for k, x in v.items() if k in _CORE_VEHICLE]
+    try:
+        return parse_formation("\n".join(lines) + "\n", source)
+    except ParameterError as exc:  # line numbers would be of the rewritten text: leave them out
+        raise ParameterError(exc.key, exc.reason) from None
 
 
 @dataclass(frozen=True)
@@ -53,7 +98,7 @@ class StationParams:
 
 def load_station_params(text: str, source: str) -> StationParams:
     """Parameters from a formation file's text; errors name the key and line."""
-    form = parse_formation(text, source)
+    form = load_formation(text, source)
     p = form.params
     d_s = p.d_s_ij_m
     n = p.n

@@ -47,6 +47,15 @@ def render(snap: Snapshot, title: str = "fcfca-gcs") -> Group:
         state = "BREACH" if p.breach else ("ok" if p.fresh else "old fix")
         pt.add_row(f"{p.a}-{p.b}", f"{p.horizontal_m:.2f}", f"{p.d_s_m:g}", f"{p.vertical_m:.1f}", state,
                    style="bold red" if p.breach else None)
+    ct = None
+    if snap.companions:
+        ct = Table(title="companions (FCFCA)", title_justify="left")
+        for col in ("id", "sysid", "vehicle", "phase", "epoch", "plan epoch", "ack", "age s"):
+            ct.add_column(col, justify="right")
+        for c in snap.companions:
+            ct.add_row(str(c["id"]), str(c["sysid"]), _f(c["vehicle_sysid"], "d"), c["phase"] or "-",
+                       _f(c["epoch"], "d"), _f(c["plan_epoch"], "d"), c["ack"] or "-", f"{c['age_s']:.1f}",
+                       style="red" if c["stale"] else None)
     if snap.alerts:
         lines = Text()
         for a in snap.alerts:
@@ -58,7 +67,8 @@ def render(snap: Snapshot, title: str = "fcfca-gcs") -> Group:
     links = Text("links: " + "  ".join(
         f"{lk['name']} {lk['datagrams']} dgrams, silent {lk['silent_s']:.1f} s"
         + (" LOST" if lk["lost"] else "") for lk in snap.links))
-    return Group(vt, pt, alerts, links)
+    parts = [vt, pt] + ([ct] if ct is not None else []) + [alerts, links]
+    return Group(*parts)
 
 
 def render_text(snap: Snapshot, width: int = 160) -> str:
