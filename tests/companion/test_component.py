@@ -1,0 +1,326 @@
+"""One Companion in-process over real loopback UDP, time passed in.
+
+The test speaks MAVLink on both of the companion's links: as its autopilot (HEARTBEAT,
+GLOBAL_POSITION_INT, LOCAL_POSITION_NED) and as the other companions and the ground
+station (FCFCA_PEER_STATE, commands, plans). ``tick(now)`` and ``_receive(now)`` take
+the formation time, so every timeout is exercised exactly.
+"""
+
+from __future__ import annotations
+
+import socket
+import time
+
+import numpy as np
+import pytest
+
+from fcfca_uav.companion import consensus as cs
+from fcfca_uav.companion.config import parse_config
+from fcfca_uav.companion.daemon import Companion, Engage, EngageError, ENGAGE_TRANSITIONS, EventLog
+from fcfca_uav.core.coordination import evaluate
+from fcfca_uav.core.guidance import Phase
+from fcfca_uav.mavlink import modes
+from fcfca_uav.mavlink.codec import Encoder, Parser, mav
+from fcfca_uav.mavlink.frames import GeoPoint, ned_to_geodetic
+from sitl_harness.fleet import free_udp_port_range
+
+ORIGIN = GeoPoint(30.0, 120.0, 0.0)
+T0 = 1000.0
+
+
+def three_vehicle_config(base: int, algorithm: str = "fcfca") -> str:
+    return f"""
+name = "three in a row"
+[params]
+sigma_m = 5.0
+k_c = 1.0
+d_s_m = 26.0
+mu_m = 60.0
+t_c_s = 0.02
+k_qp = 0.4
+lateral_only = true
+[origin]
+lat_deg = 30.0
+lon_deg = 120.0
+alt_m = 0.0
+[companion]
+cruise_velocity_mps = [27.5, 0.0]
+max_speed_mps = 33.0
+min_speed_mps = 21.0
+max_accel_mps2 = 1.5
+algorithm = "{algorithm}"
+[network]
+base_port = {base}
+[[vehicle]]
+id = 0
+position_m = [0.0, 0.0]
+target_m = [0.0, 0.0]
+[[vehicle]]
+id = 1
+position_m = [-60.0, 0.0]
+target_m = [100.0, 0.0]
+[[vehicle]]
+id = 2
+position_m = [0.0, 80.0]
+target_m = [0.0, 80.0]
+"""
+
+
+class Rig:
+    """Companion ``vid`` of a three-vehicle formation; the test is everyone else."""
+
+    def __init__(self, tmp_path, vid: int = 1, algorithm: str = "fcfca") -> None:
+        base = free_udp_port_range(3)
+        self.cfg = parse_config(three_vehicle_config(base, algorithm))
+        self.ap = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.ap.bind(("127.0.0.1", 0))
+        self.ap.settimeout(0.5)
+        self.peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)   # other companions / GCS
+        self.peer.bind(("127.0.0.1", 0))
+        self.peer.settimeout(0.5)
+        self.ev_path = tmp_path / "events"
+        self.comp = Companion(self.cfg, vid, f"udpout:127.0.0.1:{self.ap.getsockname()[1]}",
+                              events=EventLog(open(self.ev_path, "w"), vid),
+                              extra_gcs=(("127.0.0.1", self.peer.getsockname()[1]),))
+        self.vid = vid
+        self.net_addr = ("127.0.0.1", base + self.cfg.index_of(vid))
+        self.ap_enc = Encoder(vid + 1, 1)
+        self.peer_enc = {v: Encoder(200 + k, 191) for k, v in enumerate(self.cfg.ids)}
+        self.ap_parser, self.peer_parser = Parser(), Parser()
+        self.companion_ap_addr = self.comp.ap.sock.getsockname()
+
+    # --- the test as the autopilot
+    def autopilot(self, now: float, pos_ne, vel_ne=(27.5, 0.0), mode=modes.FlightMode.HOLD, alt=450.0) -> None:
+        enc = modes.encode_mode(modes.AutopilotFamily.PX4, modes.VehicleClass.FIXED_WING, mode, armed=True)
+        g = ned_to_geodetic((pos_ne[0], pos_ne[1], -alt), ORIGIN)
+        lat, lon, alt_mm = g.to_mavlink()
+        msgs = [self.ap_enc.message("HEARTBEAT", type=mav.MAV_TYPE_FIXED_WING, autopilot=mav.MAV_AUTOPILOT_PX4,
+                                    base_mode=enc.base_mode, custom_mode=enc.custom_mode,
+                                    system_status=mav.MAV_STATE_ACTIVE, mavlink_version=3),
+                self.ap_enc.message("LOCAL_POSITION_NED", time_boot_ms=int(now * 1000) % 2**32, x=0.0, y=0.0,
+                                    z=-alt, vx=0.0, vy=0.0, vz=0.0),
+                self.ap_enc.message("GLOBAL_POSITION_INT", time_boot_ms=int(now * 1000) % 2**32, lat=lat, lon=lon,
+                                    alt=alt_mm, relative_alt=alt_mm, vx=int(vel_ne[0] * 100), vy=int(vel_ne[1] * 100),
+                                    vz=0, hdg=0)]
+        for m in msgs:
+            self.ap.sendto(m, self.companion_ap_addr)
+
+    def ap_received(self) -> list:
+        out = []
+        self.ap.settimeout(0.05)
+        try:
+            while True:
+                data, _ = self.ap.recvfrom(65536)
+                out += self.ap_parser.feed_datagram(data)
+        except socket.timeout:
+            pass
+        return out
+
+    def peer_received(self) -> list:
+        out = []
+        self.peer.settimeout(0.05)
+        try:
+            while True:
+                data, _ = self.peer.recvfrom(65536)
+                out += self.peer_parser.feed_datagram(data)
+        except socket.timeout:
+            pass
+        return out
+
+    # --- the test as the other companions
+    def peer_state(self, vid: int, t_s: float, pos_ne, vel_ne=(27.5, 0.0)) -> None:
+        g = ned_to_geodetic((pos_ne[0], pos_ne[1], -450.0), ORIGIN)
+        lat, lon, alt = g.to_mavlink()
+        data = self.peer_enc[vid].message("FCFCA_PEER_STATE", time_usec=int(t_s * 1e6), lat=lat, lon=lon, alt=alt,
+                                          vn=float(vel_ne[0]), ve=float(vel_ne[1]), vd=0.0, epoch=0,
+                                          vehicle_id=vid, phase=0, flags=7)
+        self.peer.sendto(data, self.net_addr)
+
+    def send(self, vid: int, name: str, **fields) -> None:
+        self.peer.sendto(self.peer_enc[vid].message(name, **fields), self.net_addr)
+
+    def step(self, now: float, positions: dict, stale: tuple = ()) -> None:
+        """Feed the autopilot and the fresh peers at ``now``, then one receive + tick."""
+        self.autopilot(now, positions[self.vid], mode=self._mode)
+        for v, p in positions.items():
+            if v != self.vid and v not in stale:
+                self.peer_state(v, now, p)
+        time.sleep(0.01)
+        self.comp._receive(now)
+        self.comp.tick(now)
+
+    _mode = modes.FlightMode.HOLD
+
+    def events(self, name: str) -> list[str]:
+        return [l for l in self.ev_path.read_text().splitlines() if f" {name} " in l]
+
+    def close(self) -> None:
+        self.comp.close()
+        self.ap.close()
+        self.peer.close()
+
+
+def positions_at(t: float, slots=((0.0, 0.0), (-60.0, 0.0), (0.0, 80.0))) -> dict:
+    """Every vehicle on its slot, the reference cruising north at 27.5 m/s."""
+    return {v: (s[0] + 27.5 * (t - T0), s[1]) for v, s in zip((0, 1, 2), slots)}
+
+
+@pytest.fixture
+def rig(tmp_path):
+    r = Rig(tmp_path)
+    yield r
+    r.close()
+
+
+def engage(rig: Rig, t: float) -> float:
+    """Run the PX4 procedure: warm-up stream, OFFBOARD request, heartbeat shows it."""
+    for _ in range(40):
+        rig.step(t, positions_at(t))
+        t += 0.05
+        if rig.comp.engage is Engage.REQUESTING:
+            rig._mode = modes.FlightMode.OFFBOARD
+        if rig.comp.engage is Engage.ENGAGED:
+            return t
+    raise AssertionError(f"not engaged: {rig.comp.engage}")
+
+
+def test_px4_procedure_streams_before_offboard_and_sets_all_axes(rig):
+    t = engage(rig, T0)
+    msgs = rig.ap_received()
+    names = [m.get_type() for m in msgs]
+    first_mode = names.index("COMMAND_LONG")
+    sp = [m for m in msgs[:first_mode] if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    assert len(sp) >= 20                                # > 1 s at 20 Hz before the switch
+    cmd = msgs[first_mode]
+    assert cmd.command == mav.MAV_CMD_DO_SET_MODE
+    assert (int(cmd.param2), int(cmd.param3)) == (modes.Px4MainMode.OFFBOARD, 0)
+    last = sp[-1]
+    assert last.type_mask == 0x0DC7 and last.coordinate_frame == mav.MAV_FRAME_LOCAL_NED
+    assert last.vx == pytest.approx(27.5, abs=0.5) and abs(last.vz) < 0.1     # formed: cruise, hold altitude
+    assert t - T0 > 1.0
+
+
+def test_engage_table_refuses_impossible_transitions(rig):
+    assert Engage.ENGAGED not in ENGAGE_TRANSITIONS[Engage.WAITING]
+    with pytest.raises(EngageError, match="waiting -> engaged"):
+        rig.comp._set_engage(Engage.ENGAGED, T0)
+
+
+def test_autopilot_silence_stops_the_stream_and_is_reported(rig):
+    t = engage(rig, T0)
+    t_last_ap = t - 0.05
+    rig.ap_received(); rig.peer_received()
+    # the autopilot goes silent: peers keep talking, the loop keeps ticking
+    for _ in range(40):
+        for v, p in positions_at(t).items():
+            if v != rig.vid:
+                rig.peer_state(v, t, p)
+        time.sleep(0.002)
+        rig.comp._receive(t)
+        rig.comp.tick(t)
+        t += 0.05
+    got = rig.ap_received()
+    sp_times = [m.time_boot_ms / 1000 for m in got if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    # setpoints only while the last position was younger than autopilot_timeout_s (1.5 s)
+    assert sp_times and max(sp_times) <= t_last_ap + 1.5 + 1e-6
+    assert max(sp_times) < t - 0.4           # the last 0.4 s of ticks sent nothing
+    assert rig.comp.engage is Engage.LOST
+    texts = [m.text for m in rig.peer_received() if m.get_type() == "STATUSTEXT"]
+    assert any("autopilot link lost" in x for x in texts), texts
+    assert rig.events("engage") and "no autopilot telemetry" in rig.events("engage")[-1]
+
+
+def test_a_vehicle_without_the_plan_keeps_its_slot_then_adopts_a_late_plan(rig):
+    t = engage(rig, T0)
+    rig.send(0, "FCFCA_FORMATION_COMMAND", epoch=1, target_n=[0.0, 100.0, 0.0] + [0.0] * 5,
+             target_e=[0.0, 0.0, 80.0] + [0.0] * 5, command=1, count=3, vehicle_ids=[0, 1, 2] + [0] * 5,
+             swap_a=0, swap_b=0)
+    for _ in range(60):                      # 3 s: the coordinator (vehicle 0) is fresh, its plan never arrives
+        rig.step(t, positions_at(t))
+        t += 0.05
+    st = rig.comp.state
+    assert st.epoch == 0 and st.phase is Phase.FORMED
+    np.testing.assert_allclose(st.targets_m[1], (-60.0, 0.0))
+    assert rig.comp.coordinator(t) == 0 and not rig.events("plan_announced")
+    # the command was relayed once to the peers
+    relayed = [m for m in rig.peer_received() if m.get_type() == "FCFCA_FORMATION_COMMAND"]
+    assert not relayed or relayed[0].epoch == 1
+    # now the coordinator's plan arrives (late): verified, acknowledged, flown
+    x = np.array([[0.0, 0.0], [-60.0, 0.0], [0.0, 80.0]])
+    ann, _, _ = cs.compute(rig.comp.state, rig.comp.gcfg, epoch=1, coordinator=0, ids=(0, 1, 2), positions_m=x,
+                           targets_m=[[0, 0], [100, 0], [0, 80]], stale=[False] * 3, t_snap_s=t, t_start_s=t + 0.5)
+    assert ann.status is cs.PlanStatus.TRANSITION
+    send_plan(rig, ann)
+    for _ in range(20):
+        rig.step(t, positions_at(t))
+        t += 0.05
+    assert rig.comp.state.epoch == 1 and rig.comp.state.phase is Phase.TRANSITION
+    np.testing.assert_array_equal(rig.comp.state.transition_m, ann.deltas_m)
+    acks = [m for m in rig.peer_received() if m.get_type() == "FCFCA_PLAN_ACK"]
+    assert acks and acks[0].result == cs.AckResult.ACCEPTED and acks[0].digest == ann.digest
+
+
+def send_plan(rig: Rig, ann: cs.Announcement, digest: int | None = None, coordinator: int | None = None) -> None:
+    n = len(ann.ids)
+    pad = lambda a: [float(v) for v in a] + [0.0] * (8 - n)  # noqa: E731
+    rig.send(ann.coordinator if coordinator is None else coordinator, "FCFCA_PLAN",
+             t_snap_usec=int(ann.t_snap_s * 1e6), t_start_usec=int(ann.t_start_s * 1e6),
+             digest=ann.digest if digest is None else digest, epoch=ann.epoch,
+             pos_n=pad(ann.positions_m[:, 0]), pos_e=pad(ann.positions_m[:, 1]),
+             target_n=pad(ann.targets_m[:, 0]), target_e=pad(ann.targets_m[:, 1]),
+             delta_n=pad(ann.deltas_m[:, 0]), delta_e=pad(ann.deltas_m[:, 1]),
+             coordinator=ann.coordinator if coordinator is None else coordinator, status=int(ann.status),
+             count=n, vehicle_ids=list(ann.ids) + [0] * (8 - n))
+
+
+def test_tampered_plan_is_refused_and_not_flown(rig):
+    t = engage(rig, T0)
+    x = np.array([[0.0, 0.0], [-60.0, 0.0], [0.0, 80.0]])
+    ann, _, _ = cs.compute(rig.comp.state, rig.comp.gcfg, epoch=1, coordinator=0, ids=(0, 1, 2), positions_m=x,
+                           targets_m=[[0, 0], [100, 0], [0, 80]], stale=[False] * 3, t_snap_s=t, t_start_s=t + 0.2)
+    send_plan(rig, ann, digest=ann.digest ^ 1)
+    for _ in range(10):
+        rig.step(t, positions_at(t))
+        t += 0.05
+    assert rig.comp.state.epoch == 0
+    acks = [m for m in rig.peer_received() if m.get_type() == "FCFCA_PLAN_ACK"]
+    assert acks and acks[0].result == cs.AckResult.MISMATCH
+
+
+def test_stale_peer_coordinator_refuses_to_move_it_and_keeps_slots(tmp_path):
+    """Vehicle 0 (the lowest id) is stale, so companion 1 coordinates; a command that
+    moves vehicle 0 is refused, one that does not is planned around its predicted
+    position."""
+    rig = Rig(tmp_path, vid=1)
+    try:
+        t = engage(rig, T0)
+        for _ in range(30):                  # vehicle 0 goes silent for 1.5 s > peer_timeout_s
+            rig.step(t, positions_at(t), stale=(0,))
+            t += 0.05
+        assert rig.comp.stale_ids == {0} and rig.comp.coordinator(t) == 1
+        status = [m for m in rig.peer_received() if m.get_type() == "FCFCA_STATUS"]
+        assert status[-1].stale_mask == 0b001
+        # swap 0 <-> 2 would move the stale vehicle: refused
+        rig.send(0, "FCFCA_FORMATION_COMMAND", epoch=1, target_n=[0.0] * 8, target_e=[0.0] * 8, command=2,
+                 count=0, vehicle_ids=[0] * 8, swap_a=0, swap_b=2)
+        rig.step(t, positions_at(t), stale=(0,))
+        ev = rig.events("plan_announced")
+        assert ev and '"status": "refused"' in ev[-1] and "vehicle 0 is stale" in ev[-1]
+        # vehicle 1 moves to 100 m ahead, straight through vehicle 0's predicted position:
+        # planned with vehicle 0 as a fixed obstacle, the exact check clears it by d_s
+        rig.send(0, "FCFCA_FORMATION_COMMAND", epoch=2, target_n=[0.0, 100.0, 0.0] + [0.0] * 5,
+                 target_e=[0.0, 0.0, 80.0] + [0.0] * 5, command=1, count=3, vehicle_ids=[0, 1, 2] + [0] * 5,
+                 swap_a=0, swap_b=0)
+        t += 0.05
+        rig.step(t, positions_at(t), stale=(0,))
+        ann = rig.comp.ann
+        assert ann.epoch == 2
+        assert ann.status is cs.PlanStatus.TRANSITION
+        assert np.all(ann.deltas_m[0] == 0.0) and abs(ann.deltas_m[1][1]) > 30.0   # vehicle 1 detours
+        ev = evaluate(ann.positions_m, ann.targets_m, ann.deltas_m, rig.cfg.formation.params)
+        assert ev.clearance_m[0, 1] > 26.0 and ev.clearance_m[1, 2] > 26.0
+        # vehicle 0's snapshot is its dead-reckoned position (on its slot, level with vehicle 2)
+        assert ann.positions_m[0][0] - ann.positions_m[2][0] == pytest.approx(0.0, abs=0.5)
+        assert ann.targets_m[0] == pytest.approx(ann.positions_m[0])     # an obstacle where it is
+    finally:
+        rig.close()
