@@ -109,6 +109,8 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("--mode", choices=["safe", "paper"], default="safe")
     pp.add_argument("--seed", type=int, default=0, help="seed of the genetic algorithm")
     pp.set_defaults(func=cmd_plan)
+    from .scenario import cli as scenario_cli
+    scenario_cli.add_parser(sub)
     return ap
 
 

@@ -1,0 +1,212 @@
+"""``fcfca scenario run|compare|sweep``: thin — parse, load, build, run, print.
+
+Exit codes: 0 success; 1 the run did not achieve its goal (not formed, a breach of
+d_s, no safe plan; for a sweep: any FCFCA breach); 2 bad input (the message names
+the key and the line); 3 a component of the full stack is missing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from ..core import ParameterError
+
+
+def _load(path: str, prog: str):
+    from .loader import load_scenario
+
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        print(f"{prog}: cannot read {path}: {exc.strerror}", file=sys.stderr)
+        return None, None
+    from .loader import parse_scenario
+
+    try:
+        return parse_scenario(text, path), text
+    except ParameterError as exc:
+        print(f"{prog}: {path}: {exc}", file=sys.stderr)
+        return None, None
+
+
+def _swap(sc, arg: str | None):
+    if not arg:
+        return sc
+    from .sweep import with_swap
+
+    try:
+        a, b = (int(x) for x in arg.split(","))
+    except ValueError:
+        raise ParameterError("--swap", f"must be two vehicle ids like 2,5, got {arg!r}") from None
+    for v in (a, b):
+        if v not in sc.ids:
+            raise ParameterError("--swap", f"unknown vehicle id {v} (ids: {list(sc.ids)})")
+    return with_swap(sc, (a, b))
+
+
+def _print_metrics(m, res, out) -> None:
+    print(f"{res.scenario.name}: {res.algorithm.value}, seed {res.seed}, {res.t_s[-1]:.0f} s simulated "
+          f"in {res.wall_s:.2f} s wall ({res.t_s[-1] / max(res.wall_s, 1e-9):.0f}x real time)", file=out)
+    print(f"event: {m.event_label} at t = {m.event_t_s:g} s", file=out)
+    if m.infeasible:
+        print(f"plan: INFEASIBLE — {m.infeasible} (not flown; slots kept)", file=out)
+    if m.forecast_pairs:
+        print("forecast collisions: " + ", ".join(f"FC{a}{b}" for a, b in m.forecast_pairs), file=out)
+    if m.transition_m:
+        print("transition vectors: " + ", ".join(f"Δc{k} = ({v[0]:.1f}, {v[1]:.1f})" for k, v in m.transition_m.items())
+              + f"; group cost {m.group_cost_m:.1f} m", file=out)
+    print("formed after: " + (f"{m.forming_time_s:.1f} s" if m.formed else "NOT FORMED"), file=out)
+    print(f"minimum distance: {m.min_distance_m:.1f} m (v{m.min_pair[0]}-v{m.min_pair[1]} at "
+          f"{m.min_t_s - m.event_t_s:.1f} s after the event)", file=out)
+    print(f"breaches of d_s: {len(m.breaches)}", file=out)
+    for b in m.breaches:
+        print(f"  {b.start_s - m.event_t_s:.1f}–{b.end_s - m.event_t_s:.1f} s v{b.pair[0]}-v{b.pair[1]} "
+              f"min {b.min_distance_m:.1f} m, depth {b.depth_m:.1f} m", file=out)
+    print(f"chain effect: {len(m.chain)}" + ("" if not m.chain else " (" + ", ".join(
+        f"FC{c.pair[0]}{c.pair[1]} at {c.first_s - m.event_t_s:.1f} s" for c in m.chain) + ")"), file=out)
+    print(f"control effort: {m.control_effort_mps:.0f} m/s; peak lateral overload {m.peak_lateral_g:.2f} g "
+          f"(v{m.peak_lateral_vehicle})", file=out)
+
+
+def cmd_run(args) -> int:
+    prog = "fcfca scenario run"
+    sc, text = _load(args.file, prog)
+    if sc is None:
+        return 2
+    try:
+        sc = _swap(sc, args.swap)
+        if args.speedup is not None and not args.full_stack:
+            raise ParameterError("--speedup", "paces the full stack; the in-process run goes as fast as it can")
+        if args.full_stack:
+            from .fullstack import FullStackUnavailable, run_full_stack
+
+            try:
+                res = run_full_stack(sc, args.algorithm, args.seed, speedup=args.speedup or 1.0,
+                                     tlog=args.tlog, duration_s=args.duration)
+            except FullStackUnavailable as exc:
+                print(f"{prog}: --full-stack: {exc}", file=sys.stderr)
+                return 3
+        else:
+            from .runner import run
+
+            res = run(sc, args.algorithm, args.seed, args.duration)
+        from .metrics import compute
+
+        m = compute(res)
+    except ParameterError as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        from .compare import to_json, Comparison
+
+        d = to_json(Comparison(sc, res.seed, (res, m), (res, m)))["fcfca"]
+        json.dump({"scenario": sc.name, "algorithm": res.algorithm.value, "seed": res.seed, **d}, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        _print_metrics(m, res, sys.stdout)
+    if args.plot:
+        from .plots import plot_compare
+
+        print(f"plot: {plot_compare([(res, m)], args.plot)}")
+    return 0 if (m.formed and not m.breaches and not m.infeasible) else 1
+
+
+def cmd_compare(args) -> int:
+    prog = "fcfca scenario compare"
+    sc, _ = _load(args.file, prog)
+    if sc is None:
+        return 2
+    from .compare import compare, render, to_json
+
+    try:
+        sc = _swap(sc, args.swap)
+        cmp = compare(sc, args.seed, args.duration)
+    except ParameterError as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        json.dump(to_json(cmp), sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        render(cmp)
+    if args.plot:
+        from .plots import plot_compare
+
+        print(f"plot: {plot_compare([cmp.fcfca, cmp.baseline], args.plot)}")
+    f = cmp.fcfca[1]
+    return 0 if (f.formed and not f.breaches and not f.chain and not f.infeasible) else 1
+
+
+def cmd_sweep(args) -> int:
+    prog = "fcfca scenario sweep"
+    sc, text = _load(args.file, prog)
+    if sc is None:
+        return 2
+    from .sweep import render_sweep, sweep, sweep_json
+
+    try:
+        rep = sweep(text, args.file, args.runs, seed0=args.seed0, algorithms=tuple(args.algorithms.split(",")),
+                    random_swaps=not args.file_events, engine=args.engine, workers=args.workers,
+                    scheduler=args.scheduler, duration_s=args.duration, progress=not args.no_progress)
+    except ParameterError as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        json.dump(sweep_json(rep), sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        render_sweep(rep, args.file)
+    if args.plot:
+        from .sweep import plot_sweep
+
+        print(f"plot: {plot_sweep(rep, args.plot)}")
+    fs = [r for r in rep.results if r.algorithm == "fcfca" and not r.infeasible]
+    return 0 if not any(r.breaches for r in fs) else 1
+
+
+def add_parser(sub) -> None:
+    """Add ``scenario`` and its subcommands to the ``fcfca`` subparsers."""
+    sp = sub.add_parser("scenario", help="run scenario files: one run, FCFCA vs baseline, Monte Carlo")
+    ss = sp.add_subparsers(dest="scenario_command", required=True)
+
+    r = ss.add_parser("run", help="fly a scenario (in process by default, faster than real time)")
+    r.add_argument("file", help="scenario file (TOML), e.g. scenarios/six_missile_swap.toml")
+    r.add_argument("--algorithm", choices=["fcfca", "baseline"], default=None, help="override the file's algorithm")
+    r.add_argument("--seed", type=int, default=None, help="override the file's seed")
+    r.add_argument("--duration", type=float, default=None, help="override duration_s (simulated seconds)")
+    r.add_argument("--swap", default=None, metavar="A,B", help="replace the first event by swapping vehicles A and B")
+    r.add_argument("--full-stack", action="store_true",
+                   help="simulated autopilots + companion processes + ground station over MAVLink on loopback")
+    r.add_argument("--speedup", type=float, default=None, metavar="K", help="full stack: run K times faster than real time")
+    r.add_argument("--tlog", default=None, help="full stack: where the ground station records (default: next to the file)")
+    r.add_argument("--plot", default=None, metavar="PNG", help="write the run's plots")
+    r.add_argument("--json", action="store_true")
+    r.set_defaults(func=cmd_run)
+
+    c = ss.add_parser("compare", help="FCFCA and the baseline on the same seed, with the paper's figures")
+    c.add_argument("file")
+    c.add_argument("--seed", type=int, default=None)
+    c.add_argument("--duration", type=float, default=None)
+    c.add_argument("--swap", default=None, metavar="A,B")
+    c.add_argument("--plot", default=None, metavar="PNG", help="write the comparison figure (paper Figs. 5–8)")
+    c.add_argument("--json", action="store_true")
+    c.set_defaults(func=cmd_compare)
+
+    w = ss.add_parser("sweep", help="Monte Carlo over noise seeds and random swaps, all cores")
+    w.add_argument("file")
+    w.add_argument("--runs", type=int, required=True, help="number of seeds (each flown by every algorithm)")
+    w.add_argument("--seed0", type=int, default=0, help="first seed (runs use seed0 .. seed0+runs-1)")
+    w.add_argument("--algorithms", default="fcfca,baseline")
+    w.add_argument("--file-events", action="store_true", help="fly the file's events instead of random swaps")
+    w.add_argument("--engine", choices=["local", "dask", "serial"], default="local",
+                   help="local: one process per core (default); dask: a dask.distributed cluster")
+    w.add_argument("--workers", type=int, default=None, help="processes (local) or local-cluster workers (dask)")
+    w.add_argument("--scheduler", default=None, help="dask scheduler address (tcp://host:8786); default a local cluster")
+    w.add_argument("--duration", type=float, default=None)
+    w.add_argument("--no-progress", action="store_true")
+    w.add_argument("--plot", default=None, metavar="PNG", help="write the forming-time histograms")
+    w.add_argument("--json", action="store_true")
+    w.set_defaults(func=cmd_sweep)
