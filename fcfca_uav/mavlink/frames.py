@@ -22,6 +22,7 @@ import pymap3d
 from ..core.validate import finite_float
 
 __all__ = [
+    "FastGeodetic",
     "GeoPoint",
     "geodetic_to_ned_m",
     "ned_to_geodetic",
@@ -222,3 +223,64 @@ def to_cm(m: float) -> int:
 def from_cm(value_cm: int) -> float:
     """MAVLink centimetre (cm/s) integer -> metres (m/s)."""
     return _from_int(value_cm, "value_cm") / 1e2
+
+
+class FastGeodetic:
+    """Exact local-NED -> WGS-84 conversion for one origin, in plain floats.
+
+    The same mathematics as :func:`ned_to_geodetic` (tangent plane at the origin,
+    via ECEF; Heikkinen's closed-form ECEF -> geodetic), about 30x faster because
+    it skips numpy on scalars: simulated telemetry needs one conversion per vehicle
+    per tick. Tests pin it to :func:`ned_to_geodetic` to 1 mm.
+    """
+
+    _A = 6378137.0
+    _F = 1.0 / 298.257223563
+    _B = _A * (1.0 - _F)
+    _E2 = _F * (2.0 - _F)
+    _EP2 = (_A * _A - _B * _B) / (_B * _B)
+
+    def __init__(self, origin: GeoPoint) -> None:
+        lat = math.radians(origin.lat_deg)
+        lon = math.radians(origin.lon_deg)
+        sl, cl, so, co = math.sin(lat), math.cos(lat), math.sin(lon), math.cos(lon)
+        n = self._A / math.sqrt(1.0 - self._E2 * sl * sl)
+        h = origin.alt_m
+        self._x0 = (n + h) * cl * co
+        self._y0 = (n + h) * cl * so
+        self._z0 = (n * (1.0 - self._E2) + h) * sl
+        # columns: ECEF components of the N, E, D unit vectors
+        self._r = (
+            (-sl * co, -so, -cl * co),
+            (-sl * so, co, -cl * so),
+            (cl, 0.0, -sl),
+        )
+
+    def to_geodetic(self, n: float, e: float, d: float) -> tuple[float, float, float]:
+        """(lat_deg, lon_deg, alt_m) of local NED (n, e, d) metres."""
+        r = self._r
+        x = self._x0 + r[0][0] * n + r[0][1] * e + r[0][2] * d
+        y = self._y0 + r[1][0] * n + r[1][1] * e + r[1][2] * d
+        z = self._z0 + r[2][0] * n + r[2][1] * e + r[2][2] * d
+        a, b, e2, ep2 = self._A, self._B, self._E2, self._EP2
+        p2 = x * x + y * y
+        p = math.sqrt(p2)
+        z2 = z * z
+        f = 54.0 * b * b * z2
+        g = p2 + (1.0 - e2) * z2 - e2 * (a * a - b * b)
+        c = e2 * e2 * f * p2 / (g * g * g)
+        s = (1.0 + c + math.sqrt(c * c + 2.0 * c)) ** (1.0 / 3.0)
+        k = s + 1.0 + 1.0 / s
+        pp = f / (3.0 * k * k * g * g)
+        q = math.sqrt(1.0 + 2.0 * e2 * e2 * pp)
+        r0 = -(pp * e2 * p) / (1.0 + q) + math.sqrt(
+            max(0.0, 0.5 * a * a * (1.0 + 1.0 / q) - pp * (1.0 - e2) * z2 / (q * (1.0 + q)) - 0.5 * pp * p2)
+        )
+        t = p - e2 * r0
+        u = math.sqrt(t * t + z2)
+        v = math.sqrt(t * t + (1.0 - e2) * z2)
+        zz = b * b * z / (a * v)
+        alt = u * (1.0 - b * b / (a * v))
+        lat = math.degrees(math.atan2(z + ep2 * zz, p))
+        lon = math.degrees(math.atan2(y, x))
+        return lat, lon, alt

@@ -16,7 +16,7 @@ from fcfca_uav.mavlink.modes import FlightMode
 from sitl_harness.fleet import FleetConfig
 from sitl_harness.link import FaultyPipe, LinkFaultError, LinkFaults
 
-from test_autopilot_protocol import MASK_POS, MASK_VEL, NAN, MemGcs
+from memgcs import MASK_POS, MASK_VEL, NAN, MemGcs
 
 INF = float("inf")
 

@@ -12,11 +12,12 @@ from fcfca_uav.mavlink.codec import mav
 from fcfca_uav.mavlink.frames import GeoPoint, geodetic_to_ned_m, ned_to_geodetic
 from fcfca_uav.mavlink.modes import FlightMode
 from sitl_harness import dynamics as dyn
-from sitl_harness.autopilot import AutopilotError, FastGeodetic, VehicleSpec
+from fcfca_uav.mavlink.frames import FastGeodetic
+from sitl_harness.autopilot import AutopilotError, VehicleSpec
 from sitl_harness.fleet import DEFAULT_HOME, FleetConfig, FleetConfigError, PortConfig
 from sitl_harness.profiles import PX4
 
-from test_autopilot_protocol import MASK_POS, MASK_POS_VEL, MASK_VEL, NAN, MemGcs
+from memgcs import MASK_POS, MASK_POS_VEL, MASK_VEL, NAN, MemGcs
 
 
 @pytest.mark.parametrize("profile", ["px4", "ardupilot"])
