@@ -242,6 +242,7 @@ class Companion:
         self.events.write(now, "engage", frm=self.engage.value, to=new.value, **why)
         self.engage = new
         self._engage_t = now
+        self._send_status(now, link_ok=new is not Engage.LOST)     # report every change at once
         if new is Engage.ENGAGED:
             print(f"FCFCA_COMPANION_ENGAGED id={self.id} mode={self.ap_mode.value if self.ap_mode else '?'}",
                   flush=True)
@@ -506,7 +507,11 @@ class Companion:
                           late_s=round(now - ann.t_start_s, 3))
 
     # ------------------------------------------------------------------ the tick
-    def tick(self, now: float) -> None:
+    def tick(self, now: float, still_fresh=None) -> None:
+        """One period at formation time ``now``. ``still_fresh()`` is asked right before the
+        setpoint goes out; the loop passes "the clock has not moved on by more than one
+        period since ``now``" (the process may have been stopped between reading its
+        inputs and sending). Tests that pass time in leave it None."""
         t_in = time.perf_counter()
         self._tick_no += 1
         link_ok = self.ap_last_rx_s is not None and now - self.ap_last_rx_s <= self.s.autopilot_timeout_s
@@ -536,7 +541,7 @@ class Companion:
                     now - self._last["plan"] >= PLAN_REPEAT_S and \
                     now <= self.ann.t_start_s + PLAN_REPEAT_AFTER_START_S:
                 self._broadcast_plan(now)
-            self._guide(q, now, link_ok, t_in)
+            self._guide(q, now, link_ok, t_in, still_fresh)
         if now - self._last["state"] >= 1.0 / self.s.state_rate_hz - 1e-9 and self.own is not None and link_ok:
             self._last["state"] = now
             o = self.own
@@ -600,7 +605,7 @@ class Companion:
             self._set_engage(Engage.RELEASED, now, mode=self.ap_mode.value if self.ap_mode else None)
             self._statustext(f"FCFCA v{self.id}: autopilot left offboard", 4)
 
-    def _guide(self, q: np.ndarray, now: float, link_ok: bool, t_in: float) -> None:
+    def _guide(self, q: np.ndarray, now: float, link_ok: bool, t_in: float, still_fresh=None) -> None:
         cfg = self.anchored_config(q, now)
         out = step(self.state, cfg, q, now, self.period_s)
         self.state = out.state
@@ -618,6 +623,9 @@ class Companion:
         vz = float(np.clip(self.s.altitude_gain * (self.z_target_m - self.local_z_m), -MAX_CLIMB_MPS, MAX_CLIMB_MPS))
         if not np.all(np.isfinite(v)):
             self.events.write(now, "setpoint_skipped", reason="non-finite command")
+            return
+        if still_fresh is not None and not still_fresh():
+            self.events.write(now, "setpoint_skipped", reason="inputs older than one period (loop stalled)")
             return
         self._send_ap("SET_POSITION_TARGET_LOCAL_NED", time_boot_ms=int(now * 1000) & 0xFFFFFFFF,
                       target_system=self.ap_sysid, target_component=1, coordinate_frame=mav.MAV_FRAME_LOCAL_NED,
@@ -663,7 +671,7 @@ class Companion:
                 if late > 2 * period_wall:
                     self.events.write(now, "loop_stall", late_ms=round(late * 1e3, 1))
                     next_tick = mono
-                self.tick(now)
+                self.tick(now, still_fresh=lambda: self.clock.now_s() - now <= self.period_s)
                 next_tick += period_wall
 
     def close(self, now: float | None = None) -> None:

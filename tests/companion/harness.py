@@ -110,14 +110,14 @@ class Scenario:
     """Fleet + companions + ground station for one test."""
 
     def __init__(self, tmp: Path, specs: list[VehicleSpec], config_text: str, *, speedup: float = 1.0,
-                 seed: int = 1) -> None:
+                 seed: int = 1, faults: dict | None = None) -> None:
         self.tmp = tmp
         self.speedup = speedup
         self.telemetry = Recorder("telemetry")
         self.gcs = Recorder("gcs")
         ports = PortConfig(gcs_local_base=0, gcs_remote_port=self.telemetry.port, api_local_base=0,
                            api_remote_base=0)
-        self.fleet = Fleet(FleetConfig(vehicles=tuple(specs), ports=ports, seed=seed))
+        self.fleet = Fleet(FleetConfig(vehicles=tuple(specs), ports=ports, seed=seed, faults=faults or {}))
         self.n = len(specs)
         self.net_base = free_udp_port_range(self.n)
         self.config_path = tmp / "formation.toml"

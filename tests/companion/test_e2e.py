@@ -207,3 +207,67 @@ def test_kill_companion_mid_transition_then_stale_peer_blocks(tmp_path):
         assert [e[2]["epoch"] for e in p0.events("plan_started")] == [1]
     finally:
         sc.close()
+
+
+def test_autopilot_link_cut_is_logged_and_reported(tmp_path):
+    """Vehicle 0's API link is cut from 16 to 22 s of simulated time: its companion
+    declares the link lost, tells the ground station, and stops its stream; PX4 falls
+    back to HOLD; when the link returns the companion reports it and stays released."""
+    from sitl_harness.link import LinkFaults
+    specs = [fixed_wing_spec("px4", 0.0), fixed_wing_spec("px4", -60.0)]
+    sc = Scenario(tmp_path, specs, OUTFIELD.read_text(), speedup=K,
+                  faults={(0, "api"): LinkFaults(cut_windows=((16.0, 22.0),))})
+    try:
+        t_start = time.monotonic()
+        _engage(sc)
+        p0 = sc.procs[0]
+        assert (time.monotonic() - t_start) * K < 15.0, "engaged too late for the cut window"
+        sc.wait_until(lambda: [e for e in p0.events("engage") if e[2]["to"] == "lost"], 30 / K + 5, "link lost")
+        lost = [e for e in p0.events("engage") if e[2]["to"] == "lost"][0][2]
+        assert lost["reason"] == "no autopilot telemetry" and lost["age_s"] > 1.5
+        texts = [m.text for _, m in sc.gcs.of("STATUSTEXT")]
+        assert any("v0: autopilot link lost" in t for t in texts), texts
+        st = [m for _, m in sc.gcs.of("FCFCA_STATUS") if m.vehicle_id == 0]
+        assert any(not (m.flags & 1) for m in st)           # FCFCA_FLAG_AUTOPILOT_OK cleared
+        sc.wait_until(lambda: [e for e in p0.events("engage") if e[2]["frm"] == "lost"], 30 / K + 5, "link back")
+        back = [e for e in p0.events("engage") if e[2]["frm"] == "lost"][0][2]
+        assert back["to"] == "released"                      # PX4 is in HOLD after its own failsafe
+        assert any(m is modes.FlightMode.HOLD for _, m in sc.modes(1, t_start))
+        texts = [m.text for _, m in sc.gcs.of("STATUSTEXT")]
+        assert any("v0: autopilot link back" in t for t in texts)
+        # the stream stopped: no setpoint in the tlog after the loss was declared
+        sp = [t for t, m in read_messages(p0.tlog_path.read_bytes())
+              if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+        sc.sleep_sim(2.0)
+        sp2 = [t for t, m in read_messages(p0.tlog_path.read_bytes())
+               if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+        assert len(sp2) == len(sp)
+    finally:
+        sc.close()
+
+
+def test_stalled_companion_stops_streaming_and_never_resumes_stale(tmp_path):
+    """SIGSTOP freezes companion 1 for 3 s of simulated time: no setpoint leaves it, its
+    PX4 fails over to HOLD; after SIGCONT it logs the stall, sees the mode and stays
+    silent instead of feeding setpoints computed before the stall."""
+    sc = _outfield(tmp_path)
+    try:
+        _engage(sc)
+        p1 = sc.procs[1]
+        sc.sleep_sim(3.0)
+        t_stop = time.monotonic()
+        os.kill(p1.popen.pid, signal.SIGSTOP)
+        sc.sleep_sim(3.0)
+        wall_cont = time.time()
+        os.kill(p1.popen.pid, signal.SIGCONT)
+        sc.wait_until(lambda: p1.events("loop_stall"), 5.0, "stall logged")
+        assert p1.events("loop_stall")[0][2]["late_ms"] > 0.5 * 3000 / K
+        sc.sleep_sim(2.0)
+        assert any(m is modes.FlightMode.HOLD for _, m in sc.modes(2, t_stop))
+        assert [e for e in p1.events("engage") if e[2]["to"] == "released"]
+        sp = [t for t, m in read_messages(p1.tlog_path.read_bytes())
+              if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+        assert sp and max(sp) < wall_cont          # nothing after the process resumed
+        assert p1.popen.poll() is None             # alive, released, reporting
+    finally:
+        sc.close()
