@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from .dialect import fcfca as _dialect
+from .signing import Verdict, Verifier, signing_timestamp
 
 __all__ = [
     "mav",
@@ -43,6 +44,8 @@ __all__ = [
     "message_class",
     "crc_extra",
     "decode_one",
+    "packet_length",
+    "split_packets",
 ]
 
 #: Namespace of MAVLink constants (enums and message ids) of the dialect.
@@ -60,6 +63,43 @@ _UNKNOWN = getattr(_dialect, "MAVLink_unknown", None)
 _CLASS_BY_NAME: dict[str, type] = {
     cls.msgname: cls for cls in _dialect.mavlink_map.values()  # type: ignore[attr-defined]
 }
+
+
+def packet_length(buf: bytes | memoryview, offset: int = 0) -> int | None:
+    """Length of the MAVLink packet starting at ``offset``, or None if no packet starts there."""
+    if offset + 2 > len(buf):
+        return None
+    stx = buf[offset]
+    if stx == 0xFE:
+        return 6 + buf[offset + 1] + 2
+    if stx == 0xFD:
+        if offset + 3 > len(buf):
+            return None
+        signed = buf[offset + 2] & 0x01
+        return 10 + buf[offset + 1] + 2 + (13 if signed else 0)
+    return None
+
+
+def split_packets(data: bytes) -> tuple[list[bytes], int, int]:
+    """Split one datagram into whole packets by their header lengths.
+
+    Returns (packets, garbage bytes skipped, bytes of a truncated packet at the end).
+    """
+    out: list[bytes] = []
+    i, n, garbage = 0, len(data), 0
+    while i < n:
+        length = packet_length(data, i)
+        if length is None:
+            if data[i] in (0xFD, 0xFE):  # a header cut short
+                return out, garbage, n - i
+            garbage += 1
+            i += 1
+            continue
+        if i + length > n:
+            return out, garbage, n - i
+        out.append(data[i:i + length])
+        i += length
+    return out, garbage, 0
 
 
 class EncodeError(ValueError):
@@ -123,6 +163,8 @@ class ParserStats:
     garbage_bytes: int = 0
     truncated_bytes: int = 0
     other_errors: int = 0
+    #: packets dropped by the signing check (see ``Parser.signing.stats`` for why)
+    signing_rejected: int = 0
 
     @property
     def errors(self) -> int:
@@ -140,11 +182,13 @@ class Parser:
     next datagram.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, signing: Verifier | None = None) -> None:
         self._mav = _dialect.MAVLink(None)
         self._mav.robust_parsing = True
         self.stats = ParserStats()
         self.last_errors: list[str] = []
+        #: when set, every datagram's packets are verified before decoding
+        self.signing = signing
 
     def feed(self, data: bytes) -> list[Message]:
         self.stats.bytes_in += len(data)
@@ -177,7 +221,29 @@ class Parser:
                 out.append(m)
         return out
 
-    def feed_datagram(self, data: bytes) -> list[Message]:
+    def feed_datagram(self, data: bytes, now_unix_s: float | None = None) -> list[Message]:
+        """Decode one datagram. With ``signing`` set, ``now_unix_s`` (the receive
+        time) is required and packets that fail the signing check are dropped and
+        counted before pymavlink sees them."""
+        if self.signing is not None:
+            if now_unix_s is None:
+                raise ValueError("feed_datagram needs now_unix_s when signing is configured")
+            packets, garbage, truncated = split_packets(data)
+            self.stats.garbage_bytes += garbage
+            self.stats.truncated_bytes += truncated
+            out: list[Message] = []
+            for pkt in packets:
+                verdict = self.signing.check(pkt, now_unix_s)
+                if verdict is not Verdict.OK:
+                    self.stats.signing_rejected += 1
+                    self.stats.bytes_in += len(pkt)
+                    self.last_errors = [f"signing: {verdict.value}"]
+                    continue
+                out.extend(self._feed_whole(pkt))
+            return out
+        return self._feed_whole(data)
+
+    def _feed_whole(self, data: bytes) -> list[Message]:
         out = self.feed(data)
         left = self._mav.buf_len()
         if left:
@@ -197,7 +263,8 @@ class Parser:
 class Encoder:
     """Encodes messages as MAVLink 2 from one (sysid, compid), numbering them."""
 
-    def __init__(self, sysid: int, compid: int) -> None:
+    def __init__(self, sysid: int, compid: int, signing_key: bytes | None = None,
+                 link_id: int = 0) -> None:
         if not 1 <= sysid <= 255:
             raise ValueError(f"sysid must be in 1..255, got {sysid}")
         if not 0 <= compid <= 255:
@@ -206,12 +273,28 @@ class Encoder:
         self.compid = compid
         self._mav = _dialect.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.packets_out = 0
+        self.signed = signing_key is not None
+        if signing_key is not None:
+            if len(signing_key) != 32:
+                raise ValueError(f"signing key must be 32 bytes, got {len(signing_key)}")
+            if not 0 <= link_id <= 255:
+                raise ValueError(f"link_id must be in 0..255, got {link_id}")
+            self._mav.signing.secret_key = bytes(signing_key)
+            self._mav.signing.link_id = link_id
+            self._mav.signing.sign_outgoing = True
 
     @property
     def seq(self) -> int:
         return self._mav.seq
 
-    def encode(self, msg: Message) -> bytes:
+    def encode(self, msg: Message, now_unix_s: float | None = None) -> bytes:
+        """Encode ``msg``; a signing encoder needs the send time ``now_unix_s``
+        (timestamps never go backwards: each packet takes max(clock, last + 1))."""
+        if self.signed:
+            if now_unix_s is None:
+                raise ValueError("a signing Encoder needs now_unix_s")
+            sg = self._mav.signing
+            sg.timestamp = max(sg.timestamp, signing_timestamp(now_unix_s))
         try:
             buf = msg.pack(self._mav)
         except (struct.error, TypeError, ValueError) as exc:
@@ -220,9 +303,9 @@ class Encoder:
         self.packets_out += 1
         return bytes(buf)
 
-    def message(self, name: str, **fields: Any) -> bytes:
+    def message(self, name: str, now_unix_s: float | None = None, **fields: Any) -> bytes:
         """Build and encode message ``name`` in one go."""
-        return self.encode(build(name, **fields))
+        return self.encode(build(name, **fields), now_unix_s=now_unix_s)
 
 
 def decode_one(data: bytes) -> Message:

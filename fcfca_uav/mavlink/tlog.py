@@ -22,26 +22,9 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import BinaryIO
 
-from .codec import Message, Parser
+from .codec import Message, Parser, packet_length
 
 _TS = struct.Struct(">Q")
-STX_V1 = 0xFE
-STX_V2 = 0xFD
-
-
-def packet_length(buf: bytes | memoryview, offset: int = 0) -> int | None:
-    """Length of the MAVLink packet starting at ``offset``, or None if no packet starts there."""
-    if offset + 2 > len(buf):
-        return None
-    stx = buf[offset]
-    if stx == STX_V1:
-        return 6 + buf[offset + 1] + 2
-    if stx == STX_V2:
-        if offset + 3 > len(buf):
-            return None
-        signed = buf[offset + 2] & 0x01
-        return 10 + buf[offset + 1] + 2 + (13 if signed else 0)
-    return None
 
 
 def encode_record(t_us: int, packet: bytes) -> bytes:

@@ -4,7 +4,8 @@ import sys
 from pathlib import Path
 
 from fcfca_uav.mavlink import codec
-from fcfca_uav.mavlink.tlog import TlogWriter, encode_record, iter_records, packet_length, read_messages
+from fcfca_uav.mavlink.codec import packet_length
+from fcfca_uav.mavlink.tlog import TlogWriter, encode_record, iter_records, read_messages
 
 
 
