@@ -28,6 +28,7 @@ import logging
 import math
 import select
 import time
+from collections import deque
 from dataclasses import dataclass, replace
 from enum import Enum
 from typing import TextIO
@@ -200,6 +201,7 @@ class Companion:
         self._last = {"hb": -math.inf, "state": -math.inf, "status": -math.inf, "plan": -math.inf}
         self.min_distance_m = math.inf
         self.loop_dt_ms = 0.0
+        self.latencies_ms: deque[float] = deque(maxlen=200_000)
         self.setpoints_sent = 0
         self.stale_ids: set[int] = set()
         self._stop = False
@@ -633,6 +635,7 @@ class Companion:
                       afx=0.0, afy=0.0, afz=0.0, yaw=0.0, yaw_rate=0.0)
         self.setpoints_sent += 1
         self.loop_dt_ms = (time.perf_counter() - t_in) * 1e3
+        self.latencies_ms.append(self.loop_dt_ms)
 
     # ------------------------------------------------------------------ run
     def stop(self) -> None:
@@ -675,9 +678,13 @@ class Companion:
                 next_tick += period_wall
 
     def close(self, now: float | None = None) -> None:
+        lat = np.asarray(self.latencies_ms, float)
+        latency = ({"n": int(lat.size), "median_ms": round(float(np.median(lat)), 3),
+                    "p99_ms": round(float(np.percentile(lat, 99)), 3), "max_ms": round(float(lat.max()), 3)}
+                   if lat.size else {"n": 0})
         self.events.write(self.clock.now_s() if now is None else now, "stopped",
                           setpoints=self.setpoints_sent, min_distance_m=round(self.min_distance_m, 2)
-                          if math.isfinite(self.min_distance_m) else None)
+                          if math.isfinite(self.min_distance_m) else None, loop_latency=latency)
         self.ap.close()
         self.net.close()
         if self.tlog is not None:
