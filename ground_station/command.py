@@ -97,7 +97,7 @@ class CommandResult:
 
 
 def _heard_ids(station: Station) -> list[int]:
-    return sorted({v.formation_id for v in station.model.vehicles.values() if v.formation_id is not None})
+    return sorted(station.model.companions)
 
 
 def run_command(station: Station, *, formation: Formation | None = None, swap: tuple[int, int] | None = None,

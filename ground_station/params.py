@@ -6,6 +6,9 @@ taken from the file when the file's vehicle ids are the vehicles' sysids), or th
 defaults of :class:`StationParams`: the paper's outfield experiment (d_s = 26 m,
 σ_i = 5 m, k_c = 1, μ = 60 m, t_c = 0.02 s, k_qp = 0.4 /s), which is also
 ``scenarios/formations/outfield_swap.toml`` and the geometry of the shared logs.
+
+A companion's FORMATION.toml is accepted too: its ``[companion] plan_margin_m`` (the
+clearance beyond d_s its plans keep) is used, so that a re-run plans as it did.
 """
 
 from __future__ import annotations
@@ -73,6 +76,7 @@ class StationParams:
     k_qp: float = 0.4
     lateral_only: bool = True
     heading_rad: float = 0.0
+    margin_m: float = 0.0
     per_vehicle_sigma_m: tuple[tuple[int, float], ...] = ()
     formation: Formation | None = None
 
@@ -87,7 +91,8 @@ class StationParams:
         sig = dict(self.per_vehicle_sigma_m)
         return FormationParams(sigma_m=tuple(sig.get(s, self.sigma_m) for s in sysids), k_c=self.k_c,
                                d_s_m=self.d_s_m, mu_m=self.mu_m, t_c_s=self.t_c_s, k_qp=self.k_qp,
-                               lateral_only=self.lateral_only, heading_rad=self.heading_rad)
+                               lateral_only=self.lateral_only, heading_rad=self.heading_rad,
+                               margin_m=self.margin_m)
 
     def formed_radius_m(self, a: int, b: int) -> float:
         """k_c σ_ab for vehicles a and b (σ_ab² = σ_a² + σ_b², eq. 1)."""
@@ -100,6 +105,13 @@ def load_station_params(text: str, source: str) -> StationParams:
     """Parameters from a formation file's text; errors name the key and line."""
     form = load_formation(text, source)
     p = form.params
+    # a companion's file plans with its [companion] plan_margin_m: re-plan with the same
+    try:
+        margin = tomllib.loads(text).get("companion", {}).get("plan_margin_m", p.margin_m)
+    except tomllib.TOMLDecodeError:  # cannot happen: load_formation parsed it
+        margin = p.margin_m
+    if isinstance(margin, bool) or not isinstance(margin, (int, float)):
+        raise ParameterError("companion.plan_margin_m", f"must be a number, got {margin!r}")
     d_s = p.d_s_ij_m
     n = p.n
     off = [float(d_s[i, j]) for i in range(n) for j in range(n) if i != j]
@@ -107,6 +119,6 @@ def load_station_params(text: str, source: str) -> StationParams:
         raise ParameterError("params.d_s_m", "the station uses one d_s for every pair; the file has several")
     return StationParams(d_s_m=off[0], sigma_m=float(p.sigma_m[0]), k_c=p.k_c, mu_m=p.mu_m,
                          t_c_s=p.t_c_s, k_qp=p.k_qp, lateral_only=p.lateral_only,
-                         heading_rad=p.heading_rad,
+                         heading_rad=p.heading_rad, margin_m=float(margin),
                          per_vehicle_sigma_m=tuple(zip(form.ids, (float(s) for s in p.sigma_m))),
                          formation=form)

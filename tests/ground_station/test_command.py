@@ -1,0 +1,248 @@
+"""``fcfca-gcs command``: the encoding and the sending over UDP, then real companions
+(fcfca-companion processes on sitl vehicles) planning, acknowledging and flying it."""
+
+from __future__ import annotations
+
+import json
+import math
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fcfca_uav.core import plan
+from fcfca_uav.mavlink.codec import Parser, mav
+from ground_station.command import build_command
+from ground_station.logs import load_log, pair_distance_series
+from ground_station.params import load_formation
+from ground_station.replay import forecast_rerun
+from sitl_harness.fleet import free_udp_port_range
+
+from gcs_helpers import HOME, copters, free_port, station
+
+BIN = Path(sys.executable).parent
+
+FORMATION = """\
+name = "two-copter swap"
+[params]
+sigma_m = 5.0
+k_c = 1.0
+d_s_m = 26.0
+mu_m = 60.0
+t_c_s = 0.02
+k_qp = 0.4
+lateral_only = true
+heading_deg = 0.0
+
+[origin]
+lat_deg = {lat}
+lon_deg = {lon}
+alt_m = {alt}
+
+[companion]
+rate_hz = 20.0
+cruise_velocity_mps = [0.0, 0.0]
+max_speed_mps = 10.0
+min_speed_mps = 0.0
+max_accel_mps2 = 3.0
+plan_margin_m = 6.0   # as scenarios/formations/companion_outfield.toml: tracking lag
+
+[network]
+host = "127.0.0.1"
+base_port = {base}
+
+[[vehicle]]
+id = 0
+position_m = [0.0, 0.0]
+target_m = [0.0, 0.0]
+
+[[vehicle]]
+id = 1
+position_m = [-60.0, 0.0]
+target_m = [100.0, 0.0]
+"""
+
+
+class Sink:
+    """A UDP socket collecting what is sent to it, decoded."""
+
+    def __init__(self) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.1)
+        self.port = self.sock.getsockname()[1]
+        self.parser = Parser()
+        self.msgs = []
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self._run, daemon=True)
+        self._t.start()
+
+    def _run(self):
+        while not self._stop.is_set():
+            try:
+                data, _ = self.sock.recvfrom(65535)
+            except (socket.timeout, OSError):
+                continue
+            self.msgs.extend(self.parser.feed_datagram(data))
+
+    def close(self):
+        self._stop.set()
+        self._t.join(1)
+        self.sock.close()
+
+
+def _formation_file(tmp_path, base=15600):
+    p = tmp_path / "formation.toml"
+    p.write_text(FORMATION.format(lat=HOME.lat_deg, lon=HOME.lon_deg, alt=HOME.alt_m, base=base))
+    return p
+
+
+def test_build_command_fields_and_errors(tmp_path):
+    form = load_formation(_formation_file(tmp_path).read_text(), "formation.toml")
+    f = build_command(7, formation=form)
+    assert f["command"] == mav.FCFCA_COMMAND_NEW_CONFIGURATION and f["count"] == 2 and f["epoch"] == 7
+    assert f["vehicle_ids"][:2] == [0, 1] and f["target_n"][:2] == [0.0, 100.0] and f["target_e"][:2] == [0.0, 0.0]
+    s = build_command(8, swap=(0, 1))
+    assert (s["command"], s["swap_a"], s["swap_b"], s["count"]) == (mav.FCFCA_COMMAND_SWAP, 0, 1, 0)
+    with pytest.raises(ValueError, match="swap B"):
+        build_command(9, swap=(1, 1))
+    with pytest.raises(ValueError, match="epoch"):
+        build_command(0, swap=(0, 1))
+
+
+def test_command_is_encoded_and_sent_over_udp(tmp_path):
+    """No companion answers here: the command goes out, repeated, and the exit code says
+    nobody accepted it."""
+    sink = Sink()
+    path = _formation_file(tmp_path)
+    try:
+        t0 = time.time()
+        out = subprocess.run([str(BIN / "fcfca-gcs"), "command", str(path), "--link", f"udpout:127.0.0.1:{sink.port}",
+                              "--listen", "0.2", "--timeout", "1.2", "--json"],
+                             capture_output=True, text=True, timeout=30)
+        assert out.returncode == 1, out.stderr
+        res = json.loads(out.stdout)
+        assert res["missing"] == [0, 1] and not res["all_accepted"] and res["sent"] >= 2
+        assert res["epoch"] >= int(t0)
+        time.sleep(0.2)
+        cmds = [m for m in sink.msgs if m.get_type() == "FCFCA_FORMATION_COMMAND"]
+        hbs = [m for m in sink.msgs if m.get_type() == "HEARTBEAT"]
+        assert len(cmds) == res["sent"] and hbs and hbs[0].type == mav.MAV_TYPE_GCS
+        m = cmds[0]
+        assert (m.get_srcSystem(), m.get_srcComponent()) == (255, 190)
+        assert m.epoch == res["epoch"] and m.command == 1 and m.count == 2
+        assert list(m.vehicle_ids[:2]) == [0, 1]
+        assert list(m.target_n[:2]) == [0.0, 100.0] and list(m.target_e[:2]) == [0.0, 0.0]
+        assert {c.epoch for c in cmds} == {res["epoch"]}  # repeats carry the same epoch
+        out = subprocess.run([str(BIN / "fcfca-gcs"), "command", "swap", "1", "0", "--link",
+                              f"udpout:127.0.0.1:{sink.port}", "--listen", "0.1", "--timeout", "0.5", "--epoch", "42"],
+                             capture_output=True, text=True, timeout=30)
+        assert out.returncode == 1 and "vehicle 0: no answer" in out.stdout
+        time.sleep(0.2)
+        sw = [m for m in sink.msgs if m.get_type() == "FCFCA_FORMATION_COMMAND" and m.epoch == 42]
+        assert sw and (sw[0].command, sw[0].swap_a, sw[0].swap_b) == (2, 1, 0)
+    finally:
+        sink.close()
+
+
+def test_command_errors_name_the_problem(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(_formation_file(tmp_path).read_text().replace("target_m = [100.0, 0.0]", "target_m = [5.0, 0.0]"))
+    for args, want in (([str(bad)], "vehicle[1].target_m"), (["swap", "1"], "swap"),
+                       ([str(tmp_path / "none.toml")], "none.toml"),
+                       (["swap", "0", "1", "--link", "udp:1.2.3.4"], "--link 'udp:1.2.3.4'")):
+        out = subprocess.run([str(BIN / "fcfca-gcs"), "command", *args], capture_output=True, text=True, timeout=30)
+        assert out.returncode == 2, (args, out.stdout, out.stderr)
+        assert want in out.stderr, (want, out.stderr)
+
+
+@pytest.mark.e2e
+def test_companions_plan_acknowledge_and_fly_the_command(tmp_path):
+    base = free_udp_port_range(2)
+    path = _formation_file(tmp_path, base)
+    g, g_cli = free_port(), free_port()
+    speed = 3.0
+    fleet = copters([(0.0, 0.0), (-60.0, 0.0)], profile="px4", gcs_port=g, mode=None)
+    rec = open(tmp_path / "gcs.tlog", "ab")
+    st = station(g, record=rec, d_s_m=26.0)
+    procs = []
+    try:
+        fleet.start_background(speed)
+        for i in range(2):
+            ep = fleet.endpoint(i, "api")
+            procs.append(subprocess.Popen(
+                [sys.executable, "-m", "fcfca_uav.companion.cli", "--id", str(i), "--autopilot",
+                 f"udpout:127.0.0.1:{ep.local_port}", "--config", str(path), "--gcs", f"udp:127.0.0.1:{g}",
+                 "--gcs", f"udp:127.0.0.1:{g_cli}", "--time-scale", str(speed)],
+                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+        end = time.monotonic() + 15
+        while time.monotonic() < end:
+            st.step(0.05)
+            s = st.model.snapshot(st.clock())
+            if len(s.companions) == 2 and all(v["fcfca_state"] == "formed" and v["mode"] == "OFFBOARD"
+                                              for v in s.vehicles):
+                break
+        else:
+            raise AssertionError(f"companions not engaged: {st.model.snapshot(st.clock()).as_dict()}")
+        assert {v["sysid"]: v["formation_id"] for v in s.vehicles} == {1: 0, 2: 1}
+
+        from ground_station.command import run_command
+        res = run_command(st, formation=load_formation(path.read_text(), str(path)), listen_s=0.3, timeout_s=8)
+        assert res.all_accepted, res.as_dict()
+        assert res.companions_heard == [0, 1]
+        assert res.plan is not None and res.plan["status"] == "transition"
+        # the plan the companions agreed on is the core's plan from the plan's own snapshot
+        log_plan = st.model.plans[res.epoch]
+        assert log_plan["target_m"] == [[0.0, 0.0], [100.0, 0.0]]
+        phases = {1: set(), 2: set()}
+        min_d = math.inf
+        end = time.monotonic() + 30
+        while time.monotonic() < end:
+            st.step(0.05)
+            s = st.model.snapshot(st.clock())
+            for v in s.vehicles:
+                phases[v["sysid"]].add(v["fcfca_state"])
+            if s.pairs:
+                min_d = min(min_d, s.pair(1, 2).horizontal_m)
+            if all({"transition", "restoration"} <= p for p in phases.values()) and \
+                    all(v["fcfca_state"] == "formed" for v in s.vehicles):
+                break
+        assert all({"transition", "restoration", "formed"} <= p for p in phases.values()), phases
+        assert s.pair(1, 2).horizontal_m == pytest.approx(100.0, abs=3.0)
+        assert min_d > 26.0
+        assert not [a for a in s.alerts]
+        assert s.vehicle(2)["plan_ack"] == f"epoch {res.epoch} accepted"
+
+        # a person's second command, from another terminal: swap them back
+        out = subprocess.run([str(BIN / "fcfca-gcs"), "command", "swap", "0", "1", "--link",
+                              f"udpin:127.0.0.1:{g_cli}", "--listen", "1.0", "--timeout", "8", "--json"],
+                             capture_output=True, text=True, timeout=40)
+        swap = json.loads(out.stdout)
+        assert out.returncode == 0, (out.stdout, out.stderr)
+        assert swap["all_accepted"] and swap["epoch"] > res.epoch and swap["companions_heard"] == [0, 1]
+    finally:
+        for p in procs:
+            p.terminate()
+        for p in procs:
+            try:
+                p.communicate(timeout=5)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        st.close()
+        fleet.close()
+    # the recording: the companions' FCFCA_PLAN is a configuration, re-planned identically
+    log = load_log((tmp_path / "gcs.tlog").read_bytes())
+    from ground_station.params import load_station_params
+
+    params = load_station_params(path.read_text(), str(path))
+    assert params.margin_m == 6.0
+    runs = [r for r in forecast_rerun(log, params) if r["source"] == "FCFCA_PLAN"]
+    assert runs and runs[0]["epoch"] == res.epoch
+    assert runs[0]["forecast_collisions"] == ["0-1"] and runs[0]["plan_matches_log"]
+    ts, d = pair_distance_series(log, 1, 2)
+    assert float(np.min(d)) == pytest.approx(min(min_d, float(np.min(d))), abs=1e-9) and float(np.min(d)) > 26.0
