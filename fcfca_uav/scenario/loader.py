@@ -35,7 +35,7 @@ VEHICLE_TYPES = {
     "fixed_wing": dyn.VehicleLimits.fixed_wing,
     "supersonic_missile": dyn.VehicleLimits.supersonic_missile,
 }
-TOP_KEYS = {"name", "description", "duration_s", "seed", "algorithm", "rate_hz", "formed_hold_s",
+TOP_KEYS = {"name", "description", "duration_s", "seed", "algorithm", "rate_hz", "formed_hold_s", "formed_gap_s",
             "formation", "guidance", "vehicles", "vehicle", "event", "fault", "paper"}
 FORMATION_KEYS = {"sigma_m", "k_c", "d_s_m", "mu_m", "t_c_s", "k_qp", "lateral_only", "heading_deg",
                   "corridor_width_m", "corridor_center_m", "margin_m", "cruise_speed_mps", "altitude_m"}
@@ -146,6 +146,7 @@ class Scenario:
     rate_hz: float
     seed: int
     formed_hold_s: float
+    formed_gap_s: float
     paper: PaperFigures
 
     @property
@@ -319,6 +320,9 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
     except ValueError as exc:
         raise ctx.err("rate_hz", str(exc).split(":", 1)[-1].strip()) from None
     hold = ctx.number(data.get("formed_hold_s", 5.0), "formed_hold_s", lo=0.0)
+    gap = ctx.number(data.get("formed_gap_s", 1.0), "formed_gap_s", lo=0.0)
+    if gap > hold:
+        raise ctx.err("formed_gap_s", f"must not exceed formed_hold_s ({hold:g} s), got {gap:g}")
 
     f = ctx.table(data["formation"], "formation", FORMATION_KEYS)
     for k in FORMATION_REQUIRED:
@@ -509,7 +513,7 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
         cruise_velocity_mps=ref_v, altitude_m=altitude, algorithm=algorithm, scaling=scaling, mode=mode,
         solver=solver, separation_gain=sep, creep_periods=creep, max_accel_mps2=amax,
         events=tuple(events), faults=tuple(faults), duration_s=duration, rate_hz=rate, seed=seed,
-        formed_hold_s=hold, paper=PaperFigures(**pkw))
+        formed_hold_s=hold, formed_gap_s=gap, paper=PaperFigures(**pkw))
 
 
 def load_scenario(path: str | Path) -> Scenario:

@@ -6,8 +6,9 @@ q(t) the true positions, all pairs i < j:
 
 * **formed** at t_f: every pair satisfies eq. (5), ‖c_ij − q_ij‖ ≤ k_c σ_ij, at
   every sample from t_f to the end of the window — the paper's reading, "Δd ≤ k_c σ
-  at t ≥ 711.1 s" — and the window extends at least ``formed_hold_s`` beyond t_f
-  (otherwise the run has not shown that it formed: None). The **forming time** is
+  at t ≥ 711.1 s" — except for exits shorter than ``formed_gap_s`` (position noise
+  flicking one pair across the band's edge), and the window extends at least
+  ``formed_hold_s`` beyond t_f (otherwise the run has not shown that it formed: None). The **forming time** is
   t_f − t_k. A formation that touches the band and leaves it again (the baseline's
   oscillation) has not formed; ``first_entry_s`` records the first touch.
 * **minimum distance**: exact minimum of ‖q_ij‖ with relative positions linearly
@@ -139,6 +140,24 @@ def _breaches(t: np.ndarray, dist: np.ndarray, seg: np.ndarray, seg_s: np.ndarra
     return out
 
 
+def _fill_gaps(ok: np.ndarray, t: np.ndarray, gap_s: float) -> np.ndarray:
+    """``ok`` with every run of False shorter than ``gap_s`` that follows a True set to True."""
+    out = ok.copy()
+    k = 0
+    n = len(ok)
+    while k < n:
+        if ok[k]:
+            k += 1
+            continue
+        a = k
+        while k < n and not ok[k]:
+            k += 1
+        end_t = t[k] if k < n else t[-1] + (t[-1] - t[-2] if n > 1 else 0.0)
+        if a > 0 and end_t - t[a] < gap_s - 1e-9:
+            out[a:k] = True
+    return out
+
+
 def _approach_retreat(d: np.ndarray, ds: float, h: float) -> int:
     """Minima below ds + h followed by a rise of at least h (zig-zag with hysteresis h)."""
     count = 0
@@ -187,16 +206,20 @@ def compute(res: RunResult, event_index: int = 0) -> Metrics:
     ds = p.d_s_ij_m[I, J]
     ok = np.all(err <= rad[None] + 1e-9, axis=1)        # (W,)
 
-    # formed at t_f: every sample from t_f to the end of the window is formed, and
-    # the window extends at least formed_hold_s beyond t_f (else: not shown formed)
+    # formed at t_f: every sample from t_f to the end of the window is formed, except
+    # for exits shorter than formed_gap_s (position noise), and the window extends at
+    # least formed_hold_s beyond t_f (else: not shown formed)
     formed_at = None
     first_entry = None
     if ok.any():
         first_entry = float(tw[int(np.argmax(ok))])
-    if ok[-1]:
-        k = len(ok) - 1
-        while k > 0 and ok[k - 1]:
+    filled = _fill_gaps(ok, tw, sc.formed_gap_s)
+    if filled[-1] and ok.any():
+        k = len(filled) - 1
+        while k > 0 and filled[k - 1]:
             k -= 1
+        while not ok[k]:
+            k += 1
         if tw[-1] - tw[k] >= sc.formed_hold_s - 1e-9:
             formed_at = float(tw[k])
 
