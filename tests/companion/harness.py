@@ -110,13 +110,13 @@ class Scenario:
     """Fleet + companions + ground station for one test."""
 
     def __init__(self, tmp: Path, specs: list[VehicleSpec], config_text: str, *, speedup: float = 1.0,
-                 seed: int = 1, faults: dict | None = None) -> None:
+                 seed: int = 1, faults: dict | None = None, api_remote_base: int = 0) -> None:
         self.tmp = tmp
         self.speedup = speedup
         self.telemetry = Recorder("telemetry")
         self.gcs = Recorder("gcs")
         ports = PortConfig(gcs_local_base=0, gcs_remote_port=self.telemetry.port, api_local_base=0,
-                           api_remote_base=0)
+                           api_remote_base=api_remote_base)
         self.fleet = Fleet(FleetConfig(vehicles=tuple(specs), ports=ports, seed=seed, faults=faults or {}))
         self.n = len(specs)
         self.net_base = free_udp_port_range(self.n)
@@ -130,10 +130,10 @@ class Scenario:
         ep = self.fleet.endpoint(instance, "api")
         return f"udpout:127.0.0.1:{ep.local_port}"
 
-    def start(self, vid: int, instance: int, *extra: str) -> Proc:
+    def start(self, vid: int, instance: int, *extra: str, url: str | None = None) -> Proc:
         ev = self.tmp / f"v{vid}.events"
         tl = self.tmp / f"v{vid}.tlog"
-        cmd = [PY, "-m", "fcfca_uav.companion.cli", "--id", str(vid), "--autopilot", self.api_url(instance),
+        cmd = [PY, "-m", "fcfca_uav.companion.cli", "--id", str(vid), "--autopilot", url or self.api_url(instance),
                "--config", str(self.config_path), "--network", f"udp:127.0.0.1:{self.net_base}",
                "--gcs", f"udp:127.0.0.1:{self.gcs.port}", "--log", str(tl), "--event-log", str(ev),
                "--time-scale", str(self.speedup), *extra]
@@ -254,3 +254,70 @@ def fixed_wing_spec(profile: str, north_m: float, east_m: float = 0.0, alt_m: fl
 def multirotor_spec(profile: str, north_m: float, east_m: float, alt_m: float = 50.0) -> VehicleSpec:
     return VehicleSpec(profile=profile, limits=dyn.VehicleLimits.multirotor(), home=_home(north_m, east_m),
                        pos_ned_m=(0.0, 0.0, -alt_m), vel_ned_mps=(0.0, 0.0, 0.0), airborne=True)
+
+
+class TcpRelay:
+    """A TCP server in front of a vehicle's UDP API link (sitl_harness has no TCP
+    endpoint): the TCP byte stream is cut into whole MAVLink packets, one datagram each;
+    datagrams from the vehicle are written to the stream as they come."""
+
+    def __init__(self, udp_target: tuple[str, int]) -> None:
+        from fcfca_uav.mavlink.codec import packet_length
+        self._plen = packet_length
+        self.srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.srv.bind(("127.0.0.1", 0))
+        self.srv.listen(1)
+        self.port = self.srv.getsockname()[1]
+        self.udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.udp.bind(("127.0.0.1", 0))
+        self.udp.settimeout(0.05)
+        self.target = udp_target
+        self.packets_up = 0
+        self._stop = threading.Event()
+        threading.Thread(target=self._run, daemon=True).start()
+
+    def _run(self) -> None:
+        self.srv.settimeout(0.2)
+        while not self._stop.is_set():
+            try:
+                conn, _ = self.srv.accept()
+                break
+            except socket.timeout:
+                continue
+        else:
+            return
+        import select
+        conn.setblocking(False)
+        self.udp.setblocking(False)
+        buf = b""
+        try:
+            while not self._stop.is_set():
+                ready, _, _ = select.select([conn, self.udp], [], [], 0.1)
+                if conn in ready:
+                    data = conn.recv(65536)
+                    if not data:
+                        return
+                    buf += data
+                    while True:
+                        n = self._plen(buf, 0)
+                        if n is None or n > len(buf):
+                            break
+                        self.udp.sendto(buf[:n], self.target)
+                        self.packets_up += 1
+                        buf = buf[n:]
+                if self.udp in ready:
+                    try:
+                        while True:
+                            d, _ = self.udp.recvfrom(65536)
+                            conn.sendall(d)
+                    except BlockingIOError:
+                        pass
+        except OSError:
+            return                       # the companion closed the connection
+        conn.close()
+
+    def close(self) -> None:
+        self._stop.set()
+        self.srv.close()
+        self.udp.close()

@@ -275,3 +275,30 @@ def test_stalled_companion_stops_streaming_and_never_resumes_stale(tmp_path):
         assert p1.popen.poll() is None             # alive, released, reporting
     finally:
         sc.close()
+
+
+def test_autopilot_over_udpin_and_tcp(tmp_path):
+    """Vehicle 0 reached MAVSDK-style (the companion listens, the autopilot sends to it:
+    ``udpin:``); vehicle 1 over TCP (through a relay to its UDP API link). Both detect
+    PX4, engage OFFBOARD and hold the formation."""
+    from harness import TcpRelay
+    from sitl_harness.fleet import free_udp_port_range
+    listen = free_udp_port_range(2)
+    specs = [fixed_wing_spec("px4", 0.0), fixed_wing_spec("px4", -60.0)]
+    sc = Scenario(tmp_path, specs, OUTFIELD.read_text(), speedup=K, api_remote_base=listen)
+    relay = TcpRelay(("127.0.0.1", sc.fleet.endpoint(1, "api").local_port))
+    try:
+        sc.start(0, 0, url=f"udpin:127.0.0.1:{listen}")
+        sc.start(1, 1, url=f"tcp:127.0.0.1:{relay.port}")
+        for vid in (0, 1):
+            assert "autopilot=px4" in sc.procs[vid].wait_line("FCFCA_COMPANION_READY", 20)
+            sc.procs[vid].wait_line("FCFCA_COMPANION_ENGAGED", 30)
+        t0 = time.monotonic()
+        sc.sleep_sim(8.0)
+        assert relay.packets_up > 50
+        assert all(m is modes.FlightMode.OFFBOARD for _, m in sc.modes(1, t0)[-2:] + sc.modes(2, t0)[-2:])
+        rel = _relative(sc, 1, 2)
+        assert abs(rel[0] + 60.0) < 7.0 and abs(rel[1]) < 7.0, rel
+    finally:
+        sc.close()
+        relay.close()
