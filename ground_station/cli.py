@@ -375,12 +375,16 @@ def main(argv: list[str] | None = None) -> int:
     except (ParameterError, LinkError, LogError, ModelConfigError) as exc:
         print(f"fcfca-gcs {args.cmd}: error: {exc}", file=sys.stderr)
         return 2
-    except BrokenPipeError:  # the reader of --json went away (| head): not an error
-        try:
-            sys.stdout = open("/dev/null", "w")
-        except OSError:
-            pass
-        return 0
+    except OSError as exc:  # a file that cannot be opened or written (not a socket: those are LinkError)
+        if isinstance(exc, BrokenPipeError):  # the reader of --json went away (| head): not an error
+            try:
+                sys.stdout = open("/dev/null", "w")
+            except OSError:
+                pass
+            return 0
+        name = exc.filename if exc.filename else "I/O"
+        print(f"fcfca-gcs {args.cmd}: error: {name}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":
