@@ -57,7 +57,7 @@ def _print_metrics(m, res, out) -> None:
         print("forecast collisions: " + ", ".join(f"FC{a}{b}" for a, b in m.forecast_pairs), file=out)
     if m.transition_m:
         print("transition vectors: " + ", ".join(f"Δc{k} = ({v[0]:.1f}, {v[1]:.1f})" for k, v in m.transition_m.items())
-              + f"; group cost {m.group_cost_m:.1f} m", file=out)
+              + ("" if m.group_cost_m is None else f"; group cost {m.group_cost_m:.1f} m"), file=out)
     print("formed after: " + (f"{m.forming_time_s:.1f} s" if m.formed else "NOT FORMED"), file=out)
     print(f"minimum distance: {m.min_distance_m:.1f} m (v{m.min_pair[0]}-v{m.min_pair[1]} at "
           f"{m.min_t_s - m.event_t_s:.1f} s after the event)", file=out)

@@ -1,19 +1,310 @@
 """``fcfca scenario run --full-stack``: the scenario flown by the real processes.
 
-Simulated autopilots (``fcfca-sitl``), one ``fcfca-companion`` per vehicle and the
-ground station (``fcfca-gcs record``) over MAVLink on loopback, recorded to a tlog.
+* the vehicles: a ``sitl_harness`` fleet (simulated PX4 autopilots with the scenario's
+  airframe limits and noise) on loopback UDP, ``speedup`` × faster than real time;
+* one ``fcfca-companion`` process per vehicle (``--time-scale speedup``), configured from
+  the scenario (a companion FORMATION.toml is written next to the tlog);
+* the ground station: ``fcfca-gcs record`` records the fleet's telemetry and the
+  companions' reports to one tlog; ``fcfca-gcs command`` sends each event (``swap A B``
+  or a new configuration) at its scenario time.
+
+The result is a :class:`RunResult` rebuilt from the tlog (GLOBAL_POSITION_INT of every
+vehicle, interpolated onto the scenario's rate), so the same metrics apply. The plan the
+companions flew is read from their event logs.
+
+If a component is missing, :class:`FullStackUnavailable` names it.
 """
 
 from __future__ import annotations
 
+import json
+import math
+import re
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..core.forecast import forecast
+from ..core.guidance import Algorithm
 from .loader import Scenario
+from .runner import EventRecord, PHASES, RunResult
+
+ORIGIN_LAT_DEG, ORIGIN_LON_DEG = 30.0, 120.0
 
 
 class FullStackUnavailable(RuntimeError):
     """A component the full stack needs is missing or not usable; the message names it."""
 
 
+@dataclass(frozen=True)
+class FlownPlan:
+    """The plan the companions announced (from their event logs)."""
+
+    ok: bool
+    transition_m: np.ndarray
+    group_cost_m: float
+    coordinated: tuple = ()
+
+
+def _check_components() -> None:
+    missing = []
+    for mod, what in (("fcfca_uav.companion.cli", "fcfca-companion"), ("ground_station.cli", "fcfca-gcs"),
+                      ("sitl_harness.fleet", "sitl_harness fleet")):
+        try:
+            m = __import__(mod, fromlist=["main"])
+            if mod.endswith(".cli") and not callable(getattr(m, "main", None)):
+                missing.append(f"{what} ({mod} has no main)")
+        except ImportError as exc:
+            missing.append(f"{what} ({mod}: {exc})")
+    if missing:
+        raise FullStackUnavailable("missing component(s): " + "; ".join(missing))
+
+
+def companion_config(sc: Scenario, algorithm: Algorithm, base_port: int, targets_m: np.ndarray) -> str:
+    """The companion FORMATION.toml equivalent to the scenario (core params + companion tables)."""
+    p = sc.params
+    lines = [f'name = "{sc.name} (full stack)"', "", "[params]",
+             f"sigma_m = {sc.vehicles[0].sigma_m!r}", f"k_c = {p.k_c!r}", f"d_s_m = {float(p.d_s_ij_m[0, 1])!r}",
+             f"mu_m = {p.mu_m!r}", f"t_c_s = {p.t_c_s!r}", f"k_qp = {p.k_qp!r}",
+             f"lateral_only = {'true' if p.lateral_only else 'false'}",
+             f"heading_deg = {math.degrees(p.heading_rad)!r}"]
+    if p.corridor_m is not None:
+        lines += [f"corridor_width_m = {2 * p.corridor_m!r}",
+                  f"corridor_center_m = [{p.corridor_center_m[0]!r}, {p.corridor_center_m[1]!r}]"]
+    lines += ["", "[origin]", f"lat_deg = {ORIGIN_LAT_DEG}", f"lon_deg = {ORIGIN_LON_DEG}", "alt_m = 0.0", "",
+              "[companion]", f"rate_hz = {sc.rate_hz!r}", f'algorithm = "{algorithm.value}"',
+              f"cruise_velocity_mps = [{sc.cruise_velocity_mps[0]!r}, {sc.cruise_velocity_mps[1]!r}]",
+              f"max_speed_mps = {min(v.limits.max_speed_mps for v in sc.vehicles)!r}",
+              f"min_speed_mps = {max(v.limits.min_speed_mps for v in sc.vehicles)!r}",
+              f"max_accel_mps2 = {min(sc.max_accel_mps2)!r}",
+              f"plan_margin_m = {p.margin_m!r}", "",
+              "[network]", 'host = "127.0.0.1"', f"base_port = {base_port}", ""]
+    for k, v in enumerate(sc.vehicles):
+        lines += ["[[vehicle]]", f"id = {v.id}", f"position_m = [{v.slot_m[0]!r}, {v.slot_m[1]!r}]",
+                  f"target_m = [{float(targets_m[k, 0])!r}, {float(targets_m[k, 1])!r}]",
+                  f"sigma_m = {v.sigma_m!r}", f"altitude_m = {sc.altitude_m!r}", ""]
+    return "\n".join(lines)
+
+
+class _Proc:
+    def __init__(self, name: str, cmd: list[str], cwd: Path) -> None:
+        self.name = name
+        self.cmd = cmd
+        self.popen = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=cwd)
+        self.out: list[str] = []
+        self.err: list[str] = []
+        threading.Thread(target=self._read, args=(self.popen.stdout, self.out), daemon=True).start()
+        threading.Thread(target=self._read, args=(self.popen.stderr, self.err), daemon=True).start()
+
+    @staticmethod
+    def _read(stream, sink) -> None:
+        for line in stream:
+            sink.append(line.rstrip("\n"))
+
+    def wait_line(self, prefix: str, timeout_s: float) -> str:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            for line in list(self.out):
+                if line.startswith(prefix):
+                    return line
+            if self.popen.poll() is not None:
+                break
+            time.sleep(0.02)
+        raise FullStackUnavailable(f"{self.name}: no '{prefix}' line within {timeout_s:g} s "
+                                   f"(exit {self.popen.poll()}): {' | '.join(self.err[-5:])}")
+
+    def stop(self) -> None:
+        if self.popen.poll() is None:
+            self.popen.send_signal(signal.SIGTERM)
+            try:
+                self.popen.wait(10)
+            except subprocess.TimeoutExpired:
+                self.popen.kill()
+                self.popen.wait(5)
+
+
+def _events(path: Path, name: str) -> list[tuple[float, dict]]:
+    out = []
+    if not path.exists():
+        return out
+    for line in path.read_text().splitlines():
+        m = re.match(r"t=(\S+) id=\d+ (\S+) (.*)$", line)
+        if m and m.group(2) == name:
+            out.append((float(m.group(1)), json.loads(m.group(3))))
+    return out
+
+
 def run_full_stack(sc: Scenario, algorithm=None, seed=None, *, speedup: float = 1.0, tlog=None,
-                   duration_s=None):
-    raise FullStackUnavailable("not wired yet: fcfca_uav.scenario.fullstack has no driver for the "
-                               "companion / ground-station processes")
+                   duration_s=None) -> RunResult:
+    """Fly ``sc`` with the real processes over loopback and rebuild a :class:`RunResult`."""
+    _check_components()
+    from sitl_harness.autopilot import VehicleSpec
+    from sitl_harness.fleet import Fleet, FleetConfig, PortConfig, free_udp_port_range
+
+    from ..mavlink.frames import GeoPoint, geodetic_to_ned_m, ned_to_geodetic
+    from ..mavlink.tlog import read_messages
+
+    if not (math.isfinite(speedup) and speedup > 0):
+        from ..core import ParameterError
+
+        raise ParameterError("--speedup", f"must be a positive number, got {speedup!r}")
+    alg = Algorithm(algorithm or sc.algorithm)
+    seed = sc.seed if seed is None else int(seed)
+    duration = sc.duration_s if duration_s is None else float(duration_s)
+    if len(sc.events) == 0:
+        from ..core import ParameterError
+
+        raise ParameterError("event", "the full stack needs at least one [[event]]")
+    if any(f.kind != "packet_loss" for f in sc.faults):
+        raise FullStackUnavailable("only packet_loss faults are wired to the full stack (companion --net-loss)")
+    work = Path(tlog).resolve().parent if tlog else Path(tempfile.mkdtemp(prefix="fcfca-fullstack-"))
+    work.mkdir(parents=True, exist_ok=True)
+    tlog_path = Path(tlog).resolve() if tlog else work / "scenario.tlog"
+    if tlog_path.exists():
+        tlog_path.unlink()
+    origin = GeoPoint(ORIGIN_LAT_DEG, ORIGIN_LON_DEG, 0.0)
+    n = sc.n
+    ports = free_udp_port_range(3)
+    tele_port, rec_port, cmd_port = ports, ports + 1, ports + 2
+    net_base = free_udp_port_range(n)
+    cfg_path = work / "companion_formation.toml"
+    cfg_path.write_text(companion_config(sc, alg, net_base, sc.events[0].targets_m))
+    specs = []
+    for v in sc.vehicles:
+        home = ned_to_geodetic((v.position_m[0], v.position_m[1], 0.0), origin)
+        specs.append(VehicleSpec(profile="px4", limits=v.limits, home=home, noise=v.noise,
+                                 pos_ned_m=(0.0, 0.0, -sc.altitude_m),
+                                 vel_ned_mps=(v.velocity_mps[0], v.velocity_mps[1], 0.0), airborne=True))
+    fleet = Fleet(FleetConfig(vehicles=tuple(specs), seed=seed,
+                              ports=PortConfig(gcs_local_base=0, gcs_remote_port=tele_port, api_local_base=0,
+                                               api_remote_base=0)))
+    py = sys.executable
+    root = Path(__file__).resolve().parents[2]
+    procs: list[_Proc] = []
+    loss = max((f.probability for f in sc.faults if f.kind == "packet_loss"), default=0.0)
+    try:
+        rec = _Proc("fcfca-gcs record", [py, "-m", "ground_station.cli", "record", str(tlog_path),
+                                         "--link", f"udpin:127.0.0.1:{tele_port}",
+                                         "--link", f"udpin:127.0.0.1:{rec_port}"], root)
+        procs.append(rec)
+        time.sleep(0.5)
+        fleet.start_background(speedup)
+        wall0 = time.monotonic()
+        comps = []
+        for k, v in enumerate(sc.vehicles):
+            ep = fleet.endpoint(k, "api")
+            cmd = [py, "-m", "fcfca_uav.companion.cli", "--id", str(v.id),
+                   "--autopilot", f"udpout:127.0.0.1:{ep.local_port}", "--config", str(cfg_path),
+                   "--network", f"udp:127.0.0.1:{net_base}", "--gcs", f"udp:127.0.0.1:{rec_port}",
+                   "--gcs", f"udp:127.0.0.1:{cmd_port}", "--log", str(work / f"v{v.id}.tlog"),
+                   "--event-log", str(work / f"v{v.id}.events"), "--time-scale", str(speedup),
+                   "--algorithm", alg.value]
+            if loss > 0:
+                cmd += ["--net-loss", str(loss), "--net-seed", str(seed + k)]
+            p = _Proc(f"fcfca-companion {v.id}", cmd, root)
+            procs.append(p)
+            comps.append(p)
+        for p in comps:
+            p.wait_line("FCFCA_COMPANION_READY", 30)
+        for p in comps:
+            p.wait_line("FCFCA_COMPANION_ENGAGED", 40)
+        sim = lambda: (time.monotonic() - wall0) * speedup  # noqa: E731
+        t_engaged = sim()
+        # the scenario's clock starts when every companion flies its formation
+        t0 = t_engaged
+        cmd_times = []
+        for e_i, ev in enumerate(sc.events):
+            wait = (t0 + ev.t_s - sim()) / speedup - 1.5       # fcfca-gcs listens 1.5 s first
+            if wait > 0:
+                time.sleep(wait)
+            if ev.kind == "swap":
+                a, b = (sc.ids[i] for i in ev.movers)
+                what = ["swap", str(a), str(b)]
+            else:
+                f = work / f"event{e_i}.toml"
+                f.write_text(companion_config(sc, alg, net_base, ev.targets_m))
+                what = [str(f)]
+            t_send = sim() - t0 + 1.5 * speedup              # when it sends, after listening
+            c = subprocess.run([py, "-m", "ground_station.cli", "command", *what,
+                                "--link", f"udpin:127.0.0.1:{cmd_port}", "--epoch", str(e_i + 1),
+                                "--listen", "1.5", "--timeout", str(max(2.0, 10.0 / speedup)), "--json"],
+                               capture_output=True, text=True, cwd=root, timeout=60)
+            cmd_times.append(t_send)
+            if c.returncode not in (0, 1):
+                raise FullStackUnavailable(f"fcfca-gcs command exited {c.returncode}: {c.stderr.strip()[-400:]}")
+        end_wall = wall0 + (t0 + duration) / speedup
+        while time.monotonic() < end_wall:
+            for p in procs:
+                if p.popen.poll() is not None:
+                    raise FullStackUnavailable(f"{p.name} exited {p.popen.returncode}: {' | '.join(p.err[-5:])}")
+            time.sleep(0.1)
+    finally:
+        for p in procs[1:]:
+            p.stop()
+        fleet.stop()
+        fleet.close()
+        if procs:
+            procs[0].stop()
+    return _rebuild(sc, alg, seed, tlog_path, work, wall0, t0, speedup, duration, cmd_times,
+                    geodetic_to_ned_m, origin, read_messages)
+
+
+def _rebuild(sc, alg, seed, tlog_path, work, wall0, t0, speedup, duration, cmd_times,
+             geodetic_to_ned_m, origin, read_messages) -> RunResult:
+    data = tlog_path.read_bytes()
+    tracks: dict[int, list] = {}
+    epoch_wall = time.time() - time.monotonic()          # tlog stamps are Unix seconds
+    for t_unix, m in read_messages(data):
+        if m.get_type() != "GLOBAL_POSITION_INT":
+            continue
+        sysid = m.get_srcSystem()
+        if not 1 <= sysid <= sc.n:
+            continue
+        t_sim = ((t_unix - epoch_wall) - wall0) * speedup - t0
+        ned = geodetic_to_ned_m(m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3, origin)
+        tracks.setdefault(sysid, []).append((t_sim, ned[0], ned[1], m.vx * 0.01, m.vy * 0.01))
+    if len(tracks) != sc.n:
+        raise FullStackUnavailable(f"the tlog has GLOBAL_POSITION_INT of {len(tracks)} of {sc.n} vehicles")
+    dt = 1.0 / sc.rate_hz
+    lo = max(min(r[0] for r in tr) for tr in tracks.values())
+    hi = min(max(r[0] for r in tr) for tr in tracks.values())
+    t = np.arange(max(0.0, math.ceil(lo / dt) * dt), min(duration, hi) + 1e-9, dt)
+    n = sc.n
+    pos = np.zeros((len(t), n, 2)); vel = np.zeros((len(t), n, 2))
+    for k in range(n):
+        tr = np.array(sorted(tracks[k + 1]))
+        for c in range(2):
+            pos[:, k, c] = np.interp(t, tr[:, 0], tr[:, 1 + c])
+            vel[:, k, c] = np.interp(t, tr[:, 0], tr[:, 3 + c])
+    acc = np.gradient(vel, dt, axis=0)
+    sp = np.linalg.norm(vel, axis=-1)
+    u = vel / np.maximum(sp, 1e-9)[..., None]
+    lat = -acc[..., 0] * u[..., 1] + acc[..., 1] * u[..., 0]
+    ref = np.asarray(sc.cruise_velocity_mps)[None, None, :] * t[:, None, None]
+    rel = pos - ref
+    events = []
+    for e_i, ev in enumerate(sc.events):
+        te = cmd_times[e_i] if e_i < len(cmd_times) else ev.t_s
+        k = int(np.clip(np.searchsorted(t, te), 0, len(t) - 1))
+        fc = forecast(rel[k], ev.targets_m, sc.params)
+        plan = None
+        if alg is Algorithm.FCFCA:
+            anns = [d for _, d in _events(work / f"v{sc.ids[0]}.events", "plan_announced")
+                    + [x for v in sc.ids[1:] for x in _events(work / f"v{v}.events", "plan_announced")]
+                    if d.get("epoch") == e_i + 1]
+            if anns:
+                d = anns[0]
+                tm = np.asarray(d.get("deltas_m", np.zeros((n, 2))), float).reshape(n, 2)
+                plan = FlownPlan(d.get("status") in ("transition", "restoration", "ok", "formed"), tm, math.nan)
+        events.append(EventRecord(float(t[k]), ev.label, ev.targets_m, rel[k], fc.collisions, plan))
+    zeros = np.zeros((len(t), n, 2))
+    return RunResult(sc, alg, seed, t, pos, rel, vel, acc, lat, zeros, np.zeros(len(t), np.int8),
+                     np.repeat(sc.events[0].targets_m[None], len(t), 0), zeros, events, [],
+                     time.monotonic() - wall0)

@@ -273,6 +273,7 @@ def compute(res: RunResult, event_index: int = 0) -> Metrics:
         tm = np.asarray(ev.plan.transition_m)
         trans = {ids[i]: (float(tm[i, 0]), float(tm[i, 1])) for i in range(n) if np.any(tm[i] != 0.0)}
         cost = float(ev.plan.group_cost_m)
+        cost = cost if np.isfinite(cost) else None
         coord = tuple((ids[cc.pair[0]], ids[cc.pair[1]]) for cc in ev.plan.coordinated)
 
     return Metrics(
