@@ -228,22 +228,28 @@ def cmd_analyze(args) -> int:
 
 def cmd_replay(args) -> int:
     from .replay import stream
-    from .view import render
+    from .view import forecast_panel, render
 
     params = _params(args)
     data = _read_log(args.log)
+    a = _analysis(args.log, data, params, args.after_alt)  # the forecast re-run, shown as the log reaches it
     if not args.json:
         model = FleetModel(ModelConfig(d_s_m=params.d_s_m, stale_s=args.stale_s))
         from rich.live import Live
 
+        t0 = load_log(data).t0_s
+        configs = a["configurations"]
         with Live(refresh_per_second=4, auto_refresh=False) as live:
             def tick(t: float) -> None:
-                live.update(render(model.snapshot(t), f"fcfca-gcs replay {args.log} x{args.speed:g}"), refresh=True)
+                shown = [c for c in configs if c["t_rel_s"] <= t - t0 and "skipped" not in c]
+                extra = forecast_panel(shown[-1], t0) if shown else None
+                live.update(render(model.snapshot(t), f"fcfca-gcs replay {args.log} x{args.speed:g}", extra),
+                            refresh=True)
             try:
-                stream(data, model, speed=args.speed, on_tick=tick)
+                stream(data, model, speed=args.speed, on_tick=tick, tick_s=max(0.25, 0.25 * args.speed))
             except (KeyboardInterrupt, _Stop):
                 return 0
-    a = _analysis(args.log, data, params, args.after_alt)
+        print()
     if args.json:
         print(json.dumps(a))
     else:

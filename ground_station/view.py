@@ -17,14 +17,15 @@ from rich.text import Text
 
 from .model import AlertKind, Snapshot
 
-__all__ = ["render", "render_text"]
+__all__ = ["render", "render_text", "forecast_panel"]
 
 
 def _f(x, fmt: str, none: str = "-") -> str:
     return none if x is None else format(x, fmt)
 
 
-def render(snap: Snapshot, title: str = "fcfca-gcs") -> Group:
+def render(snap: Snapshot, title: str = "fcfca-gcs", extra=None) -> Group:
+    """The whole view; ``extra`` is a renderable shown under it (replay: the forecast re-run)."""
     stamp = time.strftime("%H:%M:%S", time.gmtime(snap.t_s))
     vt = Table(title=f"{title}  {stamp} UTC  vehicles {len(snap.vehicles)}  "
                f"bad packets {snap.bad_packets}", expand=False, title_justify="left")
@@ -67,8 +68,31 @@ def render(snap: Snapshot, title: str = "fcfca-gcs") -> Group:
     links = Text("links: " + "  ".join(
         f"{lk['name']} {lk['datagrams']} dgrams, silent {lk['silent_s']:.1f} s"
         + (" LOST" if lk["lost"] else "") for lk in snap.links))
-    parts = [vt, pt] + ([ct] if ct is not None else []) + [alerts, links]
+    parts = [vt, pt] + ([ct] if ct is not None else []) + [alerts, links] + ([extra] if extra is not None else [])
     return Group(*parts)
+
+
+def forecast_panel(entry: dict, t0_s: float) -> Panel:
+    """One configuration of the forecast re-run (:func:`ground_station.replay.forecast_rerun`)."""
+    lines = Text()
+    tg = ", ".join(f"{k}->({v[0]:.1f}, {v[1]:.1f})" for k, v in entry.get("targets_m", {}).items())
+    lines.append(f"targets {tg}\n")
+    fc = ", ".join(entry.get("forecast_collisions", [])) or "none"
+    pred = ", ".join(f"{k} {v:.2f} m" for k, v in entry.get("predicted_min_m", {}).items())
+    lines.append(f"forecast collisions: {fc} (predicted min {pred})\n",
+                 style="bold red" if entry.get("forecast_collisions") else None)
+    moved = {k: v for k, v in entry.get("transition_m", {}).items() if v != [0.0, 0.0]}
+    pl = ", ".join(f"{k}: dc=({v[0]:.1f}, {v[1]:.1f})" for k, v in moved.items()) or "fly direct"
+    lines.append(f"FCFCA plan {entry.get('plan_status', '?')}: {pl}\n")
+    if "observed" in entry:
+        obs = ", ".join(f"{k} {v['min_m']:.2f} m" for k, v in entry["observed"].items())
+        ok = entry["forecast_matches_flight"]
+        lines.append(f"flown until the next configuration: min {obs}; forecast "
+                     f"{'matches' if ok else 'DOES NOT match'} the flight", style=None if ok else "bold red")
+    if "plan_matches_log" in entry:
+        lines.append(f"companions' plan {'matches' if entry['plan_matches_log'] else 'DIFFERS from'} the re-computed one")
+    return Panel(lines, title=f"configuration #{entry['index']} at t = {entry['t_rel_s']:.1f} s "
+                              f"[{entry['source']}]", border_style="cyan")
 
 
 def render_text(snap: Snapshot, width: int = 160) -> str:

@@ -72,7 +72,7 @@ class Tmux:
             scr = self.screen()
             if pred(scr):
                 return scr
-            time.sleep(0.2)
+            time.sleep(0.05)
         raise AssertionError(f"timed out waiting for {what}; the screen:\n{scr}")
 
     def kill(self) -> None:
@@ -131,3 +131,23 @@ def test_a_person_watches_the_formation_live_in_a_terminal():
         tx.close()
         tm.kill()
         fleet.close()
+
+
+def test_a_person_replays_the_straight_log_and_sees_the_forecast_and_the_breach(shared_data):
+    tm = Tmux("replay")
+    try:
+        tm.start()
+        tm.type(f"cd {ROOT} && fcfca-gcs replay {shared_data / 'arducopter-swap-straight.tlog'} --speed 10")
+        # 128.6 s of log at x10; the view redraws every 0.25 s of wall time
+        # before the new configuration: the hold, forecast safe
+        hold = tm.wait_for(lambda s: "configuration #0" in s, 15, "the first configuration")
+        assert "forecast collisions: none" in hold
+        swap = tm.wait_for(lambda s: "configuration #1" in s, 15, "the swap configuration")
+        assert "forecast collisions: 1-2" in swap and "FCFCA plan ok: 2: dc=(0.0, 77.0)" in swap
+        breach = tm.wait_for(lambda s: "BREACH" in s, 10, "the breach in the replayed flight")
+        assert re.search(r"vehicles 1 and 2 are [0-9.]+ m apart", breach)
+        done = tm.wait_for(lambda s: "forecast re-run at each new configuration" in s, 20, "the final report")
+        assert "min 1-2 0.08 m at 73.9 s; forecast matches the flight" in done
+        tm.wait_for(lambda s: s.rstrip().endswith("#"), 5, "the shell prompt")
+    finally:
+        tm.kill()
