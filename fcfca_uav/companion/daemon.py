@@ -323,6 +323,8 @@ class Companion:
             self._on_command(m, now)
         elif t == "FCFCA_PLAN":
             self._on_plan(m, now)
+        elif t == "FCFCA_STATUS":
+            self._on_peer_status(m, now)
         elif t == "FCFCA_PLAN_ACK":
             if self.ann is not None and m.epoch == self.ann.epoch and m.digest == self.ann.digest \
                     and m.result == cs.AckResult.ACCEPTED and m.vehicle_id in self.ids:
@@ -332,6 +334,18 @@ class Companion:
                     self.events.write(now, "plan_ack", epoch=m.epoch, vehicle=m.vehicle_id)
             elif m.result != cs.AckResult.ACCEPTED:
                 self.events.write(now, "plan_nack", epoch=m.epoch, vehicle=m.vehicle_id, result=m.result)
+
+    def _on_peer_status(self, m, now: float) -> None:
+        """Restoration is one formation-wide switch: the first companion whose view says
+        ρ <= 1 announces RESTORATION at once (FCFCA_STATUS) and the others on the same
+        epoch follow it, so the switch happens within a network latency everywhere
+        instead of whenever each companion's own (noisy, delayed) view crosses 1."""
+        if m.vehicle_id == self.id or m.vehicle_id not in self.ids:
+            return
+        if (self.state.phase is Phase.TRANSITION and m.epoch == self.state.epoch
+                and m.phase == PHASE_CODE[Phase.RESTORATION]):
+            self.state = replace(self.state, phase=Phase.RESTORATION, scale=0.0)
+            self.events.write(now, "restore", epoch=self.state.epoch, t_s=now, by=int(m.vehicle_id))
 
     def _on_command(self, m, now: float) -> None:
         e = int(m.epoch)

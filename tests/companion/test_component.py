@@ -258,6 +258,12 @@ def test_a_vehicle_without_the_plan_keeps_its_slot_then_adopts_a_late_plan(rig):
     np.testing.assert_array_equal(rig.comp.state.transition_m, ann.deltas_m)
     acks = [m for m in rig.peer_received() if m.get_type() == "FCFCA_PLAN_ACK"]
     assert acks and acks[0].result == cs.AckResult.ACCEPTED and acks[0].digest == ann.digest
+    # restoration is one formation-wide switch: a peer announcing it switches us too
+    rig.send(2, "FCFCA_STATUS", time_usec=int(t * 1e6), epoch=1, plan_epoch=1, min_distance_m=50.0, scale=0.0,
+             loop_dt_ms=0.5, vehicle_id=2, phase=3, flags=7, autopilot=12, stale_mask=0, ack_mask=7)
+    rig.step(t, positions_at(t))
+    assert rig.comp.state.phase is Phase.RESTORATION and rig.comp.state.epoch == 1
+    assert rig.events("restore") and '"by": 2' in rig.events("restore")[-1]
 
 
 def send_plan(rig: Rig, ann: cs.Announcement, digest: int | None = None, coordinator: int | None = None) -> None:

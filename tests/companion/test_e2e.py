@@ -77,6 +77,9 @@ def test_outfield_swap_fcfca(tmp_path):
         for p in (p0, p1):
             assert [e[2]["phase"] for e in p.events("plan_started")] == ["transition"]
             assert p.events("restore") and p.events("formed")
+        # one formation-wide restoration switch: both companions within a few ticks
+        assert abs(p0.events("restore")[0][0] - p1.events("restore")[0][0]) < 0.25
+        assert abs(p0.events("plan_started")[0][0] - p1.events("plan_started")[0][0]) < 0.25
         sc.sleep_sim(3.0)
         rel = _relative(sc, 1, 2)
         assert abs(rel[0] - 100.0) < 7.1 and abs(rel[1]) < 7.1, rel          # UAV1 100 m ahead
