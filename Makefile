@@ -3,7 +3,7 @@ PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: setup demo test test-quick bench clean
+.PHONY: setup system-deps demo test test-quick bench clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -16,10 +16,16 @@ demo: setup
 	$(BIN)/fcfca plan scenarios/formations/outfield_swap.toml
 	$(BIN)/fcfca plan scenarios/formations/six_missile_swap.toml
 
-test: setup
+# tmux: the ground station's terminal-session test drives a real terminal.
+system-deps:
+	@command -v tmux >/dev/null 2>&1 || { \
+	  if [ "$$(id -u)" = 0 ]; then apt-get update -qq && apt-get install -y -qq tmux >/dev/null; \
+	  else sudo apt-get update -qq && sudo apt-get install -y -qq tmux >/dev/null; fi; }
+
+test: setup system-deps
 	$(BIN)/python -m pytest -q
 
-test-quick: setup
+test-quick: setup system-deps
 	$(BIN)/python -m pytest -q -m "not e2e"
 
 bench: setup
