@@ -55,9 +55,16 @@ PLAN_REPEAT_AFTER_START_S = 2.0
 MODE_RETRY_S = 1.0
 MAX_CLIMB_MPS = 3.0
 
-PHASE_CODE = {Phase.FORMED: 0, Phase.FORECAST: 1, Phase.TRANSITION: 2, Phase.RESTORATION: 3}
-PHASE_IDLE = 4
-FLAG_AUTOPILOT_OK, FLAG_STREAMING, FLAG_OFFBOARD, FLAG_PLAN_OK, FLAG_PEER_STALE, FLAG_BASELINE = 1, 2, 4, 8, 16, 32
+# the dialect's enums (fcfca.xml) are the one source of these numbers
+PHASE_CODE = {Phase.FORMED: mav.FCFCA_PHASE_FORMED, Phase.FORECAST: mav.FCFCA_PHASE_FORECAST,
+              Phase.TRANSITION: mav.FCFCA_PHASE_TRANSITION, Phase.RESTORATION: mav.FCFCA_PHASE_RESTORATION}
+PHASE_IDLE = mav.FCFCA_PHASE_IDLE
+FLAG_AUTOPILOT_OK = mav.FCFCA_FLAG_AUTOPILOT_OK
+FLAG_STREAMING = mav.FCFCA_FLAG_STREAMING
+FLAG_OFFBOARD = mav.FCFCA_FLAG_OFFBOARD
+FLAG_PLAN_OK = mav.FCFCA_FLAG_PLAN_OK
+FLAG_PEER_STALE = mav.FCFCA_FLAG_PEER_STALE
+FLAG_BASELINE = mav.FCFCA_FLAG_BASELINE
 
 
 class Engage(str, Enum):
@@ -189,7 +196,8 @@ class Companion:
         self.local_z_m: float | None = None
         self.z_target_m: float | None = None
         self.engage = Engage.WAITING
-        self._engage_t = 0.0
+        self._engage_t = self.clock.now_s()
+        self._waiting_logged = False
         self._mode_sent_t = -math.inf
         # formation
         self.peers: dict[int, Track] = {}
@@ -352,7 +360,7 @@ class Companion:
         if e in self.commands or e <= self.state.epoch:
             return
         cmd: dict = {"epoch": e, "command": int(m.command)}
-        if m.command == 1:
+        if m.command == mav.FCFCA_COMMAND_NEW_CONFIGURATION:
             ids = list(m.vehicle_ids[:m.count])
             if sorted(ids) != sorted(self.ids):
                 self.events.write(now, "command_rejected", epoch=e,
@@ -363,7 +371,7 @@ class Companion:
             for row, vid in enumerate(ids):
                 tgt[self.ids.index(vid)] = (m.target_n[row], m.target_e[row])
             cmd["targets_m"] = tgt
-        elif m.command == 2:
+        elif m.command == mav.FCFCA_COMMAND_SWAP:
             if m.swap_a not in self.ids or m.swap_b not in self.ids or m.swap_a == m.swap_b:
                 self.events.write(now, "command_rejected", epoch=e,
                                   reason=f"swap {m.swap_a}<->{m.swap_b}: not two vehicles of the formation")
@@ -595,6 +603,11 @@ class Companion:
 
     def _engage_step(self, now: float, link_ok: bool) -> None:
         e = self.engage
+        if e is Engage.WAITING and now - self._engage_t > 5.0 and not self._waiting_logged:
+            self._waiting_logged = True
+            missing = [v for v in self.ids if v != self.id and v not in self.peers]
+            self.events.write(now, "waiting", autopilot=self.family.value if self.family else None,
+                              armed=self.ap_armed, position=self.own is not None, peers_missing=missing)
         if e is Engage.WAITING:
             if link_ok and self.family is not None and self.own is not None and self.ap_armed \
                     and self.z_target_m is not None and len(self.peers) == self.n - 1:

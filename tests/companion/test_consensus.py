@@ -107,3 +107,11 @@ def test_infeasible_is_reported_never_flown():
 def test_swap_names_unknown_vehicle():
     with pytest.raises(ParameterError, match="vehicle id 9"):
         cs.swap_targets(SIX.initial_slots_m, SIX.ids, 2, 9)
+
+
+def test_enums_match_the_dialect():
+    from fcfca_uav.mavlink.codec import mav
+    for s in cs.PlanStatus:
+        assert getattr(mav, f"FCFCA_PLAN_{s.name}") == s.value
+    for a in cs.AckResult:
+        assert getattr(mav, f"FCFCA_ACK_{a.name}") == a.value
