@@ -1,13 +1,10 @@
-from pathlib import Path
+"""Paths of the shipped scenario files, for the scenario tests."""
 
-import pytest
+from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIOS = ROOT / "scenarios"
 
 
-@pytest.fixture
-def scenario_text():
-    def read(name: str) -> str:
-        return (SCENARIOS / name).read_text(encoding="utf-8")
-    return read
+def scenario_text(name: str) -> str:
+    return (SCENARIOS / name).read_text(encoding="utf-8")

@@ -6,7 +6,7 @@ import pytest
 from fcfca_uav.scenario import compute, load_scenario, parse_scenario, run
 from fcfca_uav.scenario.sweep import random_swap, run_one, sweep
 
-from conftest import SCENARIOS
+from scenario_paths import SCENARIOS
 
 QUAD = SCENARIOS / "quad_column_swap.toml"
 

@@ -4,7 +4,7 @@ from fcfca_uav.core import ParameterError
 from fcfca_uav.scenario import parse_scenario
 from fcfca_uav.scenario.loader import HOLD_SIGMA_FRACTION
 
-from conftest import SCENARIOS
+from scenario_paths import SCENARIOS, scenario_text
 
 MINI = """\
 name = "mini"
@@ -112,7 +112,7 @@ def test_impossible_values_are_refused_naming_the_key(edit, key, words):
     assert e.line is not None
 
 
-def test_fixed_wing_loiter_radius_tighter_than_its_turn_names_the_limit(scenario_text):
+def test_fixed_wing_loiter_radius_tighter_than_its_turn_names_the_limit():
     text = scenario_text("six_missile_swap.toml").replace("loiter_radius_m = 120000.0", "loiter_radius_m = 30000.0")
     e = err(text)
     assert e.key == "vehicle[0].limits.loiter_radius_m"

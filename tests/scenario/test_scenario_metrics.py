@@ -9,7 +9,7 @@ from fcfca_uav.scenario import compute, parse_scenario
 from fcfca_uav.scenario.metrics import G0, _approach_retreat, segment_min
 from fcfca_uav.scenario.runner import EventRecord, RunResult
 
-from test_loader import MINI
+from test_scenario_loader import MINI
 
 THREE = MINI.replace("swap = [1, 2]", 'targets = { "2" = [0.0, -18.0] }').replace(
     "[[event]]", "[[vehicle]]\nid = 3\nposition_m = [6.5, 0.0]\n\n[[event]]")

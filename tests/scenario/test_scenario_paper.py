@@ -12,7 +12,7 @@ import pytest
 from fcfca_uav.scenario import load_scenario
 from fcfca_uav.scenario.compare import compare, rows
 
-from conftest import SCENARIOS
+from scenario_paths import SCENARIOS
 
 
 @pytest.fixture(scope="module")

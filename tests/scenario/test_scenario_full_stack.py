@@ -1,0 +1,30 @@
+"""The same scenario and seed, in process and over the full stack (sitl fleet, companion
+processes, ground station recording a tlog over loopback): the outcomes agree."""
+
+import pytest
+
+from fcfca_uav.scenario import compute, load_scenario, run
+from fcfca_uav.scenario.fullstack import run_full_stack
+
+from scenario_paths import SCENARIOS
+
+pytestmark = pytest.mark.e2e
+
+
+def test_outfield_full_stack_agrees_with_in_process(tmp_path):
+    sc = load_scenario(SCENARIOS / "outfield_swap.toml")
+    fast = compute(run(sc, duration_s=90.0))
+    tlog = tmp_path / "outfield.tlog"
+    full = compute(run_full_stack(sc, speedup=4.0, tlog=tlog, duration_s=90.0))
+    assert tlog.stat().st_size > 10_000
+    for m in (fast, full):
+        assert m.forecast_pairs == ((0, 1),)
+        assert m.formed and not m.breaches and not m.chain
+        assert m.min_distance_m > 26.0
+        assert list(m.transition_m) == [1]
+    # the same plan up to its side (both sides cost the same; the noise at the snapshot
+    # decides) and what the snapshot moment changes
+    assert full.transition_m[1][0] == 0.0
+    assert abs(abs(full.transition_m[1][1]) - abs(fast.transition_m[1][1])) < 10.0
+    # roughly the same forming time (companion loop, PX4 setpoint tracking, reference anchoring differ)
+    assert abs(full.forming_time_s - fast.forming_time_s) < 0.4 * fast.forming_time_s
