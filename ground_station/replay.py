@@ -56,8 +56,12 @@ def stream(data: bytes, model: FleetModel, speed: float = 0.0,
             ahead = (t - t_first) / speed - (clock() - wall0)
             if ahead > 0:
                 sleep(ahead)
-        model.link_datagram("replay", t)
-        for m in parser.feed_datagram(rec.packet):
+        st = parser.stats
+        before = st.bad_crc + st.unknown_msgid + st.other_errors + st.truncated_bytes
+        msgs = parser.feed_datagram(rec.packet)
+        after = st.bad_crc + st.unknown_msgid + st.other_errors + st.truncated_bytes
+        model.link_datagram("replay", t, bad_packets=1 if after > before else 0)
+        for m in msgs:
             model.ingest(m, REPLAY_SOURCE, t)
             n += 1
         if on_tick is not None and t >= next_tick:
@@ -123,6 +127,9 @@ def forecast_rerun(log: FlightLog, params: StationParams) -> list[dict[str, Any]
     sysids = log.sysids
     results = []
     cfgs = log.configurations
+    if len(sysids) < 2:
+        return [{"index": n, "t_rel_s": round(c.t_s - log.t0_s, 3), "source": c.source, "epoch": c.epoch,
+                 "skipped": f"the log has {len(sysids)} vehicle: no pair to forecast"} for n, c in enumerate(cfgs)]
     for n, cfg in enumerate(cfgs):
         t_next = cfgs[n + 1].t_s if n + 1 < len(cfgs) else log.t_end_s + 1.0
         entry: dict[str, Any] = {"index": n, "t_rel_s": round(cfg.t_s - log.t0_s, 3), "source": cfg.source,
@@ -170,6 +177,8 @@ def goal_rerun(log: FlightLog, params: StationParams) -> dict[str, Any] | None:
     if len(cfgs) < 2:
         return None
     sysids = log.sysids
+    if len(sysids) < 2:
+        return None
     first, goal = cfgs[1], cfgs[-1]
     pos = _positions_at(log, sysids, first.t_s)
     if pos is None:

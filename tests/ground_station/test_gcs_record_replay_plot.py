@@ -203,3 +203,20 @@ def test_a_killed_recorder_leaves_a_whole_log_and_a_restart_appends(tmp_path):
         assert '"vehicles": [1, 2]' in proc.stdout
     finally:
         fleet.close()
+
+
+def test_a_damaged_log_is_read_with_the_damage_counted(flight):
+    data = bytearray(flight["path"].read_bytes())
+    recs = list(iter_records(bytes(data)))
+    # flip a payload byte of the 100th record (bad CRC) and cut the last record in half
+    off = sum(8 + len(r.packet) for r in recs[:100]) + 8 + 12
+    data[off] ^= 0xFF
+    cut = bytes(data[: len(data) - len(recs[-1].packet) // 2])
+    log = load_log(cut)
+    assert log.parser_stats["bad_crc"] == 1
+    assert log.sysids == [1, 2]
+    model = FleetModel()
+    n = stream(cut, model, speed=0.0)
+    assert n == log.parser_stats["packets_ok"] and model.bad_packets == 1
+    assert sorted(model.vehicles) == [1, 2]
+    assert forecast_rerun(log, StationParams())[-1]["forecast_collisions"] == ["1-2"]
