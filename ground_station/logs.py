@@ -19,6 +19,10 @@ Conventions
   ``change_m`` (default 1 m); changes within ``group_s`` (0.5 s) of each other are one
   configuration; a vehicle that has never been given a target keeps its position.
   From the dialect: each new epoch of FCFCA_PLAN.
+* Our companions' own logs: their autopilot's telemetry plus every vehicle's
+  FCFCA_PEER_STATE (their own, sent, and their peers', received); ``positions="auto"``
+  takes the tracks from the peer states there, keyed by formation vehicle id, the
+  frame's origin then being the lowest id's first state.
 * Pair distances are sample-and-hold: at every fix of either vehicle, the distance
   between both vehicles' latest fixes (no interpolation: the values are the logged ones).
 """
@@ -120,10 +124,20 @@ def _is_vehicle_heartbeat(msg) -> bool:
     return int(msg.type) not in (int(mav.MAV_TYPE_GCS), int(mav.MAV_TYPE_ONBOARD_CONTROLLER))
 
 
-def load_log(data: bytes, change_m: float = 1.0, group_s: float = 0.5) -> FlightLog:
-    """Read a whole tlog. Raises :class:`LogError` if no vehicle ever had a fix."""
+def load_log(data: bytes, change_m: float = 1.0, group_s: float = 0.5, positions: str = "auto") -> FlightLog:
+    """Read a whole tlog. Raises :class:`LogError` if no vehicle ever had a fix.
+
+    ``positions``: ``"autopilot"`` -- tracks from GLOBAL_POSITION_INT, keyed by sysid;
+    ``"companion"`` -- tracks from the companions' FCFCA_PEER_STATE, keyed by formation
+    vehicle id (a companion's own log holds its autopilot's telemetry but only its
+    peers' FCFCA_PEER_STATE); ``"auto"`` -- the autopilots' when the log has two or
+    more vehicles with fixes, else the companions' when it has two or more.
+    """
+    if positions not in ("auto", "autopilot", "companion"):
+        raise ValueError(f"positions: 'auto', 'autopilot' or 'companion', got {positions!r}")
     parser = Parser()
     raw: dict[int, list[tuple]] = {}
+    peer: dict[int, list[tuple]] = {}
     homes: dict[int, GeoPoint] = {}
     vehicles: set[int] = set()
     setpoints: list[tuple] = []
@@ -150,6 +164,12 @@ def load_log(data: bytes, change_m: float = 1.0, group_s: float = 0.5) -> Flight
                               "target_m": [(m.target_n[k], m.target_e[k]) for k in range(n)],
                               "delta_m": [(m.delta_n[k], m.delta_e[k]) for k in range(n)],
                               "sysid": sysid})
+                continue
+            if kind == "FCFCA_PEER_STATE":
+                if not (m.lat == 0 and m.lon == 0):
+                    peer.setdefault(int(m.vehicle_id), []).append(
+                        (t, m.time_usec / 1e6, m.lat / 1e7, m.lon / 1e7, m.alt / 1e3, math.nan,
+                         float(m.vn), float(m.ve), float(m.vd)))
                 continue
             if kind == "FCFCA_PLAN_ACK":
                 acks.append({"t_s": t, "epoch": int(m.epoch), "vehicle_id": int(m.vehicle_id),
@@ -179,8 +199,21 @@ def load_log(data: bytes, change_m: float = 1.0, group_s: float = 0.5) -> Flight
     if t0 is None:
         raise LogError("log: no tlog record in the data")
     ids = sorted(s for s in raw if s in vehicles or not vehicles)
+    use_peer = positions == "companion" or (positions == "auto" and len(ids) < 2 and len(peer) >= 2)
+    if use_peer:
+        # arrival order; a state not newer on the formation clock than the last is a
+        # reordered or relayed copy and is dropped, as the companions do
+        raw = {}
+        for k, rows in peer.items():
+            kept = []
+            for r in rows:
+                if not kept or r[1] > kept[-1][1]:
+                    kept.append(r)
+            raw[k] = kept
+        ids, homes = sorted(raw), {}
     if not ids:
-        raise LogError("log: no vehicle has a GLOBAL_POSITION_INT fix (lat/lon not 0)")
+        what = "FCFCA_PEER_STATE" if use_peer else "GLOBAL_POSITION_INT fix (lat/lon not 0)"
+        raise LogError(f"log: no vehicle has a {what}")
     first = ids[0]
     origin = homes.get(first) or GeoPoint(raw[first][0][2], raw[first][0][3], raw[first][0][4])
     tracks = {}
@@ -188,7 +221,7 @@ def load_log(data: bytes, change_m: float = 1.0, group_s: float = 0.5) -> Flight
         a = np.array(raw[s], dtype=float)
         ned = geodetic_to_ned_m_many(a[:, 2], a[:, 3], a[:, 4], origin)
         tracks[s] = VehicleTrack(s, a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4], a[:, 5], a[:, 6:9], ned)
-    commands = _commands(setpoints, origin, homes, tracks)
+    commands = [] if use_peer else _commands(setpoints, origin, homes, tracks)
     configs = _configurations(commands, tracks, change_m, group_s)
     configs += _plan_configurations(plans, tracks)
     configs.sort(key=lambda c: c.t_s)

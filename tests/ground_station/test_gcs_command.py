@@ -178,7 +178,7 @@ def test_companions_plan_acknowledge_and_fly_the_command(tmp_path):
             procs.append(subprocess.Popen(
                 [sys.executable, "-m", "fcfca_uav.companion.cli", "--id", str(i), "--autopilot",
                  f"udpout:127.0.0.1:{ep.local_port}", "--config", str(path), "--gcs", f"udp:127.0.0.1:{g}",
-                 "--gcs", f"udp:127.0.0.1:{g_cli}", "--time-scale", str(speed)],
+                 "--gcs", f"udp:127.0.0.1:{g_cli}", "--time-scale", str(speed), "--log", str(tmp_path / f"v{i}.tlog")],
                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
         end = time.monotonic() + 15
         while time.monotonic() < end:
@@ -246,3 +246,12 @@ def test_companions_plan_acknowledge_and_fly_the_command(tmp_path):
     assert runs[0]["forecast_collisions"] == ["0-1"] and runs[0]["plan_matches_log"]
     ts, d = pair_distance_series(log, 1, 2)
     assert float(np.min(d)) == pytest.approx(min(min_d, float(np.min(d))), abs=1e-9) and float(np.min(d)) > 26.0
+
+    # a companion's own log: its autopilot plus every vehicle's FCFCA_PEER_STATE
+    clog = load_log((tmp_path / "v1.tlog").read_bytes())
+    assert clog.sysids == [0, 1]  # formation ids, from the peer states
+    ts, dc = pair_distance_series(clog, 0, 1)
+    assert float(np.min(dc)) == pytest.approx(float(np.min(d)), abs=1.0)
+    assert float(dc[-1]) == pytest.approx(100.0, abs=3.0)
+    cruns = [r for r in forecast_rerun(clog, params) if r["source"] == "FCFCA_PLAN"]
+    assert cruns and cruns[0]["epoch"] == res.epoch and cruns[0]["plan_matches_log"]
