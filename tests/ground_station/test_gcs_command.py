@@ -15,7 +15,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fcfca_uav.core import plan
 from fcfca_uav.mavlink.codec import Parser, mav
 from ground_station.command import build_command
 from ground_station.logs import load_log, pair_distance_series
@@ -196,7 +195,7 @@ def test_companions_plan_acknowledge_and_fly_the_command(tmp_path):
         assert res.all_accepted, res.as_dict()
         assert res.companions_heard == [0, 1]
         assert res.plan is not None and res.plan["status"] == "transition"
-        # the plan the companions agreed on is the core's plan from the plan's own snapshot
+        # the plan carries the commanded slots (its re-planning is checked on the recording below)
         log_plan = st.model.plans[res.epoch]
         assert log_plan["target_m"] == [[0.0, 0.0], [100.0, 0.0]]
         phases = {1: set(), 2: set()}
