@@ -194,6 +194,7 @@ class Companion:
         self.ap_last_rx_s: float | None = None
         self.own: Track | None = None
         self.local_z_m: float | None = None
+        self.local_vel: tuple[float, np.ndarray] | None = None
         self.z_target_m: float | None = None
         self.engage = Engage.WAITING
         self._engage_t = self.clock.now_s()
@@ -293,6 +294,10 @@ class Companion:
                 return
             ned = geodetic_to_ned_m(m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3, self.cfg.origin)
             vel = np.array([m.vx, m.vy, m.vz], float) * 0.01
+            if self.local_vel is not None and now - self.local_vel[0] <= 0.5:
+                # LOCAL_POSITION_NED carries float m/s; GLOBAL_POSITION_INT's int16 cm/s
+                # saturate at 327.67 m/s (the paper's missiles fly at ~1000 m/s)
+                vel = self.local_vel[1]
             self.own = Track(now, np.asarray(ned, float), vel, m.lat, m.lon, m.alt)
             self.ap_last_rx_s = now
             me = self.cfg.vehicles[self.index]
@@ -305,6 +310,7 @@ class Companion:
             if self.ap_sysid is not None and m.get_srcSystem() != self.ap_sysid:
                 return
             self.local_z_m = float(m.z)
+            self.local_vel = (now, np.array([m.vx, m.vy, m.vz], float))
         elif t == "COMMAND_ACK":
             self.events.write(now, "autopilot_ack", command=m.command, result=m.result)
         elif t == "STATUSTEXT":

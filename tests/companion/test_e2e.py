@@ -305,3 +305,40 @@ def test_autopilot_over_udpin_and_tcp(tmp_path):
     finally:
         sc.close()
         relay.close()
+
+
+def test_six_missile_swap_full_scale(tmp_path):
+    """The paper's six-missile swap at full scale (1000 m spacing, d_s = 650 m, 1020 m/s,
+    sitl_harness supersonic-missile limits, PX4 profile), 3x real time: one plan with a
+    ~1.9 km lateral detour, formed, never within d_s."""
+    from harness import _home
+    from sitl_harness import dynamics as dyn
+    from sitl_harness.autopilot import VehicleSpec
+    path = ROOT / "scenarios/formations/companion_six_missile.toml"
+    cfg = load_config(path)
+    k = 3.0
+    specs = [VehicleSpec(profile="px4", limits=dyn.VehicleLimits.supersonic_missile(), home=_home(*p),
+                         pos_ned_m=(0.0, 0.0, -10000.0), vel_ned_mps=(1020.0, 0.0, 0.0), airborne=True)
+             for p in cfg.formation.positions_m]
+    sc = Scenario(tmp_path, specs, path.read_text(), speedup=k)
+    try:
+        _engage(sc, ids=cfg.ids)
+        sc.sleep_sim(8.0)
+        t_cmd = time.monotonic()
+        sc.send_command(1, swap=(2, 5))
+        procs = [sc.procs[v] for v in cfg.ids]
+        sc.wait_until(lambda: all(p.events("formed") for p in procs), 120 / k * 1.5, "six missiles formed")
+        forming_s = (time.monotonic() - t_cmd) * k
+        ann = sc.procs[1].events("plan_announced")[0][2]
+        assert ann["status"] == "transition"
+        assert max(abs(d[1]) for d in ann["deltas_m"]) > 1500.0
+        assert len({(p.events("plan_received") or p.events("plan_announced"))[0][2]["digest"] for p in procs}) == 1
+        last = sc.latest_positions()
+        rel = last[2][:2] - last[5][:2]                     # v2 now in v5's old slot, 1000 m behind
+        assert abs(rel[0] + 1000.0) < 250.0 and abs(rel[1]) < 250.0, rel
+        dmin = sc.min_distance(t_cmd - 1.0)
+        print(f"\nsix-missile swap (full scale): min distance {dmin:.1f} m (d_s 650 m), "
+              f"formed {forming_s:.1f} s after the command")
+        assert dmin > 650.0
+    finally:
+        sc.close()
