@@ -210,3 +210,23 @@ def test_bad_packets_are_counted_not_fatal():
         junk.close()
         st.close()
         fleet.close()
+
+
+def test_packet_loss_is_measured_from_sequence_gaps():
+    g = free_port()
+    fleet = copters([(0.0, 0.0), (0.0, 40.0)], gcs_port=g, seed=3,
+                    faults={(1, "gcs"): LinkFaults(loss=0.2)})  # vehicle 2's gcs link drops 20 %
+    st = station(g)
+    try:
+        fleet.start_background(4.0)
+        run_until(st, lambda s: len(s.vehicles) == 2, 5.0, "two vehicles")
+        st.run_for(3.0)
+        snap = st.model.snapshot(st.clock())
+        c = fleet.link_counters(1, "gcs")  # one packet per datagram from the simulator
+        truth = c["from_vehicle_lost"] / (c["from_vehicle_lost"] + c["from_vehicle_passed"])
+        assert snap.vehicle(1)["packet_loss"] == 0.0
+        assert snap.vehicle(2)["packet_loss"] == pytest.approx(truth, abs=0.02)
+        assert truth == pytest.approx(0.2, abs=0.05)
+    finally:
+        st.close()
+        fleet.close()
