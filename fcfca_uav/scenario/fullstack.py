@@ -167,8 +167,9 @@ def run_full_stack(sc: Scenario, algorithm=None, seed=None, *, speedup: float = 
     work = Path(tlog).resolve().parent if tlog else Path(tempfile.mkdtemp(prefix="fcfca-fullstack-"))
     work.mkdir(parents=True, exist_ok=True)
     tlog_path = Path(tlog).resolve() if tlog else work / "scenario.tlog"
-    if tlog_path.exists():
-        tlog_path.unlink()
+    for old in [tlog_path, *(work / f"v{v.id}.{ext}" for v in sc.vehicles for ext in ("events", "tlog"))]:
+        if old.exists():
+            old.unlink()      # the companions append: a rerun must not read an earlier run
     origin = GeoPoint(ORIGIN_LAT_DEG, ORIGIN_LON_DEG, 0.0)
     n = sc.n
     ports = free_udp_port_range(3)
@@ -252,8 +253,22 @@ def run_full_stack(sc: Scenario, algorithm=None, seed=None, *, speedup: float = 
         fleet.close()
         if procs:
             procs[0].stop()
+    _check_engaged(sc, work)
     return _rebuild(sc, alg, seed, tlog_path, work, wall0, t0, speedup, duration, cmd_times,
                     geodetic_to_ned_m, origin, read_messages)
+
+
+def _check_engaged(sc: Scenario, work: Path) -> None:
+    """A companion that lost its autopilot or was released did not fly the scenario: the
+    run measures the machine, not the algorithm, and is refused."""
+    for v in sc.vehicles:
+        for _, d in _events(work / f"v{v.id}.events", "engage"):
+            if d.get("frm") == "engaged" and d.get("to") in ("released", "lost"):
+                texts = [x.get("text", "") for _, x in _events(work / f"v{v.id}.events", "autopilot_text")]
+                raise FullStackUnavailable(
+                    f"the full stack did not hold: companion {v.id} went engaged -> {d['to']}"
+                    + (f" (autopilot: {texts[-1]})" if texts else "")
+                    + "; the setpoint stream was starved — lower --speedup or free CPU")
 
 
 def _rebuild(sc, alg, seed, tlog_path, work, wall0, t0, speedup, duration, cmd_times,
