@@ -215,17 +215,23 @@ class _Ctx:
         return value
 
 
-def _limits(ctx: _Ctx, vtype: str, overrides: dict, path: str) -> dyn.VehicleLimits:
+def _limits(ctx: _Ctx, vtype: str, overrides: dict, path: str, own: dict) -> dyn.VehicleLimits:
+    """``overrides``: [vehicles].limits updated by the vehicle's own ``own`` limits; an
+    error names the table the offending value came from."""
+    where = lambda k: f"{path}.limits.{k}" if k in own else f"vehicles.limits.{k}"  # noqa: E731
     for k, v in overrides.items():
         if k not in LIMIT_KEYS:
-            raise ctx.err(f"{path}.limits.{k}", f"unknown key (known: {', '.join(sorted(LIMIT_KEYS))})")
-        ctx.number(v, f"{path}.limits.{k}")
+            raise ctx.err(where(k), f"unknown key (known: {', '.join(sorted(LIMIT_KEYS))})")
+        ctx.number(v, where(k))
     try:
         return VEHICLE_TYPES[vtype](**overrides)
     except ValueError as exc:
         key = str(exc).split(":", 1)[0]
-        raise ctx.err(f"{path}.limits.{key}" if key in LIMIT_KEYS else f"{path}.limits",
-                      str(exc).split(":", 1)[-1].strip()) from None
+        if key in LIMIT_KEYS and key not in overrides:   # a factory default clashes with an override
+            key_path = f"{path}.limits" if own else "vehicles.limits"
+        else:
+            key_path = where(key) if key in LIMIT_KEYS else f"{path}.limits"
+        raise ctx.err(key_path, str(exc).split(":", 1)[-1].strip()) from None
 
 
 def _noise(ctx: _Ctx, values: dict, sigma_m: float, path: str) -> dyn.NoiseConfig:
@@ -378,7 +384,7 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
                 if k not in NOISE_KEYS:
                     raise ctx.err(f"{p}.noise.{k}", f"unknown key (known: {', '.join(sorted(NOISE_KEYS))})")
             noise.update(src)
-        limits = _limits(ctx, vtype, lim, path)
+        limits = _limits(ctx, vtype, lim, path, v.get("limits", {}))
         nz = _noise(ctx, noise, sigma, path)
         pos = ctx.vec2(v["position_m"], f"{path}.position_m")
         slot = ctx.vec2(v["slot_m"], f"{path}.slot_m") if "slot_m" in v else pos

@@ -97,7 +97,8 @@ def test_unknown_keys_are_named_with_their_line(edit, key, marker):
     (("mu_m = 12.0", "mu_m = 4.5"), "formation.mu_m", "mu - k_c*sigma_ij > d_s"),
     (("k_qp = 0.8", "k_qp = 60.0"), "formation.k_qp", "(0, 1)"),
     (('type = "multirotor"', 'type = "blimp"'), "vehicles.type", "must be one of"),
-    (('type = "multirotor"', 'type = "multirotor"\nlimits = { max_speed_mps = -2 }'), "vehicle[0].limits.max_speed_mps", "> 0"),
+    (('type = "multirotor"', 'type = "multirotor"\nlimits = { max_speed_mps = -2 }'), "vehicles.limits.max_speed_mps", "> 0"),
+    (("id = 2\n", "id = 2\nlimits = { max_accel_mps2 = 0.0 }\n"), "vehicle[1].limits.max_accel_mps2", "> 0"),
     (("id = 2\n", "id = 1\n"), "vehicle[1].id", "duplicate"),
     (("position_m = [0.0, 6.0]", "position_m = [0.0, -2.0]"), "vehicle[1].slot_m", "apart"),
     (("swap = [1, 2]", "swap = [1, 2]\n\n[[fault]]\nkind = \"packet_loss\"\nprobability = 1.0"),
@@ -115,7 +116,7 @@ def test_impossible_values_are_refused_naming_the_key(edit, key, words):
 def test_fixed_wing_loiter_radius_tighter_than_its_turn_names_the_limit():
     text = scenario_text("six_missile_swap.toml").replace("loiter_radius_m = 120000.0", "loiter_radius_m = 30000.0")
     e = err(text)
-    assert e.key == "vehicle[0].limits.loiter_radius_m"
+    assert e.key == "vehicles.limits.loiter_radius_m"
     assert "minimum turn radius" in e.reason
 
 
