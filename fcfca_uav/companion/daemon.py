@@ -42,7 +42,7 @@ from fcfca_uav.mavlink.frames import geodetic_to_ned_m
 from fcfca_uav.mavlink.tlog import TlogWriter, packet_length
 
 from . import consensus as cs
-from .clock import Clock
+from .clock import Clock, SampleTimer
 from .config import CompanionConfig
 from .links import AutopilotLink, FormationNetwork
 
@@ -195,6 +195,7 @@ class Companion:
         self.own: Track | None = None
         self.local_z_m: float | None = None
         self.local_vel: tuple[float, np.ndarray] | None = None
+        self.sample_timer = SampleTimer()
         self.z_target_m: float | None = None
         self.engage = Engage.WAITING
         self._engage_t = self.clock.now_s()
@@ -298,7 +299,8 @@ class Companion:
                 # LOCAL_POSITION_NED carries float m/s; GLOBAL_POSITION_INT's int16 cm/s
                 # saturate at 327.67 m/s (the paper's missiles fly at ~1000 m/s)
                 vel = self.local_vel[1]
-            self.own = Track(now, np.asarray(ned, float), vel, m.lat, m.lon, m.alt)
+            t_sample = self.sample_timer.observe(now, m.time_boot_ms * 1e-3)
+            self.own = Track(t_sample, np.asarray(ned, float), vel, m.lat, m.lon, m.alt)
             self.ap_last_rx_s = now
             me = self.cfg.vehicles[self.index]
             if self.z_target_m is None and self.local_z_m is not None:
