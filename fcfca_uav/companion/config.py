@@ -24,7 +24,8 @@ The file is a core formation file (``[params]``, ``[[vehicle]]``, see
     altitude_gain = 0.5          # 1/s, vertical speed per metre of altitude error
     time_scale = 1.0             # formation clock = time_scale x wall clock
     plan_margin_m = 0.0          # extra clearance over d_s the plan must keep
-                                 # (FormationParams.margin_m: GPS noise, tracking lag)
+                                 # (FormationParams.margin_m: GPS noise, tracking lag);
+                                 # the same as [params] margin_m, either may be set
 
     [network]
     host = "127.0.0.1"
@@ -317,6 +318,13 @@ def parse_config(text: str, source: str = "<config>") -> CompanionConfig:
         if ports.index(p) != i:
             raise ConfigError(f"vehicle[{i}].network_port (id {vehicles[i].id})",
                               f"port {p} is also used by vehicle id {vehicles[ports.index(p)].id}")
+    core_margin = formation.params.margin_m
+    if settings.plan_margin_m and core_margin and settings.plan_margin_m != core_margin:
+        raise ConfigError("companion.plan_margin_m", f"{settings.plan_margin_m} contradicts params.margin_m = "
+                                                     f"{core_margin}; set one of them",
+                          _line(text, "companion", "plan_margin_m"))
+    if not settings.plan_margin_m and core_margin:
+        settings = replace(settings, plan_margin_m=core_margin)
     if settings.plan_margin_m:
         try:
             formation = replace(formation, params=replace(formation.params, margin_m=settings.plan_margin_m))

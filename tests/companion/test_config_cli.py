@@ -126,3 +126,11 @@ def test_cli_network_port_in_use_exits_3_naming_vehicle():
         s.close()
     assert r.returncode == 3
     assert f"vehicle 0: cannot bind the formation network port 127.0.0.1:{port}" in r.stderr
+
+
+def test_plan_margin_in_either_table_but_not_contradicting():
+    c = parse_config(_edit("plan_margin_m = 6.0", "").replace("k_qp = 0.4", "k_qp = 0.4\nmargin_m = 6.0", 1))
+    assert c.formation.params.margin_m == 6.0 and c.companion.plan_margin_m == 6.0
+    with pytest.raises(ConfigError) as err:
+        parse_config(OUTFIELD.read_text().replace("k_qp = 0.4", "k_qp = 0.4\nmargin_m = 3.0", 1))
+    assert err.value.key == "companion.plan_margin_m" and "params.margin_m" in err.value.reason
