@@ -200,6 +200,7 @@ class Companion:
         self.engage = Engage.WAITING
         self._engage_t = self.clock.now_s()
         self._waiting_logged = False
+        self._before_loss = Engage.WAITING
         self._mode_sent_t = -math.inf
         # formation
         self.peers: dict[int, Track] = {}
@@ -548,11 +549,14 @@ class Companion:
         self._tick_no += 1
         link_ok = self.ap_last_rx_s is not None and now - self.ap_last_rx_s <= self.s.autopilot_timeout_s
         if not link_ok and self.ap_last_rx_s is not None and self.engage is not Engage.LOST:
+            self._before_loss = self.engage
             self._set_engage(Engage.LOST, now, reason="no autopilot telemetry",
                              age_s=round(now - self.ap_last_rx_s, 3))
             self._statustext(f"FCFCA v{self.id}: autopilot link lost", 3)
         if link_ok and self.engage is Engage.LOST:
-            if self.ap_mode is modes.FlightMode.OFFBOARD:
+            if self._before_loss is Engage.WAITING:
+                self._set_engage(Engage.WAITING, now, reason="autopilot link back")
+            elif self.ap_mode is modes.FlightMode.OFFBOARD:
                 self._set_engage(Engage.ENGAGED, now, reason="autopilot link back")
             else:
                 self._set_engage(Engage.RELEASED, now, reason="autopilot link back, not offboard")

@@ -330,3 +330,18 @@ def test_stale_peer_coordinator_refuses_to_move_it_and_keeps_slots(tmp_path):
         assert ann.targets_m[0] == pytest.approx(ann.positions_m[0])     # an obstacle where it is
     finally:
         rig.close()
+
+
+def test_link_lost_before_engaging_returns_to_waiting(rig):
+    t = T0
+    rig.autopilot(t, positions_at(t)[1])          # autopilot heard, but no peer yet: waiting
+    time.sleep(0.01)
+    rig.comp._receive(t)
+    rig.comp.tick(t)
+    assert rig.comp.engage is Engage.WAITING
+    t += 2.0                                       # silent for longer than autopilot_timeout_s
+    rig.comp.tick(t)
+    assert rig.comp.engage is Engage.LOST
+    rig.step(t, positions_at(t))                   # back, with peers now
+    assert rig.comp.engage in (Engage.WAITING, Engage.WARMUP)
+    assert [l for l in rig.events("engage") if '"frm": "lost", "to": "waiting"' in l]
