@@ -98,13 +98,14 @@ def test_a_person_watches_the_formation_live_in_a_terminal():
         fleet.start_background(2.0)
         tm.start()
         tm.type(f"cd {ROOT} && fcfca-gcs watch --link udpin:127.0.0.1:{g} --d-s 26")
-        first = tm.wait_for(lambda s: "GUIDED" in s and _pair_distance(s) is not None, 15, "the vehicle table")
-        assert re.search(r"^\W*1\s.*multirotor.*ardupilot.*GUIDED.*yes", first, re.M), first
-        assert re.search(r"^\W*2\s.*multirotor.*ardupilot.*GUIDED.*yes", first, re.M), first
-        assert _pair_distance(first) == pytest.approx(60.0, abs=0.5)
-        assert "ALERTS (0)" in first
+        # every check of a frame is inside its wait: a capture may catch the view mid-redraw
+        row = r"^\W*{}\s.*multirotor.*ardupilot.*GUIDED.*yes"
+        first = tm.wait_for(lambda s: re.search(row.format(1), s, re.M) and re.search(row.format(2), s, re.M)
+                            and abs((_pair_distance(s) or 0.0) - 60.0) < 0.5 and "ALERTS (0)" in s,
+                            15, "the vehicle table, 60 m apart, no alert")
         # the view is live: its clock moves on by itself
         c0 = _clock(first)
+        assert c0 is not None, first
         tm.wait_for(lambda s: _clock(s) not in (None, c0), 5, "the clock to tick")
         # fly vehicle 2 onto vehicle 1 (10 m east of it), as a script next to the person would
         enc = Encoder(250, 190)
@@ -113,17 +114,12 @@ def test_a_person_watches_the_formation_live_in_a_terminal():
                          coordinate_frame=6, type_mask=3576, lat_int=to_e7(gp.lat_deg), lon_int=to_e7(gp.lon_deg),
                          alt=20.0, vx=0.0, vy=0.0, vz=0.0, afx=0.0, afy=0.0, afz=0.0, yaw=0.0, yaw_rate=0.0)
         tx.sendto(sp, ("127.0.0.1", fleet.endpoint(1, "gcs").local_port))
-        moving = tm.wait_for(lambda s: (_pair_distance(s) or 60.0) < 55.0, 10, "the distance to shrink")
-        assert "ALERTS (0)" in moving or "BREACH" in moving
-        breach = tm.wait_for(lambda s: "BREACH" in s and (_pair_distance(s) or 60.0) < 26.0, 15, "the breach")
-        assert re.search(r"BREACH\s+vehicles 1 and 2 are [0-9.]+ m apart \(d_s 26 m\)", breach), breach
-        assert "ALERTS (1)" in breach
+        tm.wait_for(lambda s: (_pair_distance(s) or 60.0) < 55.0, 10, "the distance to shrink")
+        tm.wait_for(lambda s: (_pair_distance(s) or 60.0) < 26.0 and "ALERTS (1)" in s and re.search(
+            r"BREACH\s+vehicles 1 and 2 are [0-9.]+ m apart \(d_s 26 m\)", s), 15, "the breach alert")
         # Ctrl-C: the view stops and the shell is back
         tm.key("C-c")
-        end = time.monotonic() + 10
-        while time.monotonic() < end and tm.current_command() != "bash":
-            time.sleep(0.2)
-        assert tm.current_command() == "bash"
+        tm.wait_for(lambda s: tm.current_command() == "bash", 10, "the shell to be back")
         tm.type("echo exit=$?")
         tm.wait_for(lambda s: re.search(r"^exit=0\s*$", s, re.M) is not None, 5, "exit status 0")
         assert "Traceback" not in tm.screen()
