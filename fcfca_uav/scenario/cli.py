@@ -7,7 +7,6 @@ the key and the line); 3 a component of the full stack is missing.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
@@ -16,8 +15,6 @@ from ..core import ParameterError
 
 
 def _load(path: str, prog: str):
-    from .loader import load_scenario
-
     try:
         text = Path(path).read_text(encoding="utf-8")
     except OSError as exc:
@@ -181,7 +178,7 @@ def add_parser(sub) -> None:
     r.add_argument("--full-stack", action="store_true",
                    help="simulated autopilots + companion processes + ground station over MAVLink on loopback")
     r.add_argument("--speedup", type=float, default=None, metavar="K", help="full stack: run K times faster than real time")
-    r.add_argument("--tlog", default=None, help="full stack: where the ground station records (default: next to the file)")
+    r.add_argument("--tlog", default=None, help="full stack: where the ground station records (default: a new temporary directory)")
     r.add_argument("--plot", default=None, metavar="PNG", help="write the run's plots")
     r.add_argument("--json", action="store_true")
     r.set_defaults(func=cmd_run)

@@ -82,7 +82,7 @@ def rows(cmp: Comparison) -> list[tuple[str, str, str, str, str]]:
          _f(pf.forming_time_fcfca_s), _f(pf.forming_time_baseline_s)),
         ("forming time change FCFCA vs baseline", _f(red, "{:+.1f} %"), "", _f(pf.forming_time_reduction_pct, "{:+.1f} %"), ""),
         (f"minimum {pname} (m)", _f(f.pair_min_distance_m[tuple(pair)]), _f(b.pair_min_distance_m[tuple(pair)]),
-         _f(pf.min_distance_fcfca_m, none=f"> d_s"), _f(pf.min_distance_baseline_m)),
+         _f(pf.min_distance_fcfca_m, none="> d_s"), _f(pf.min_distance_baseline_m)),
         ("minimum pairwise distance (m, pair, t after event)",
          f"{f.min_distance_m:.1f} (v{f.min_pair[0]}-v{f.min_pair[1]}, {f.min_t_s - f.event_t_s:.1f} s)",
          f"{b.min_distance_m:.1f} (v{b.min_pair[0]}-v{b.min_pair[1]}, {b.min_t_s - b.event_t_s:.1f} s)", "", ""),

@@ -34,7 +34,7 @@ import numpy as np
 from ..core.forecast import forecast
 from ..core.guidance import Algorithm
 from .loader import Scenario
-from .runner import EventRecord, PHASES, RunResult
+from .runner import EventRecord, RunResult
 
 ORIGIN_LAT_DEG, ORIGIN_LON_DEG = 30.0, 120.0
 

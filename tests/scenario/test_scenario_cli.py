@@ -1,7 +1,5 @@
 import json
 
-import pytest
-
 from fcfca_uav.cli import main
 
 from scenario_paths import SCENARIOS
