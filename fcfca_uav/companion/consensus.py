@@ -17,8 +17,8 @@ Scheme (see docs/companion.md for why):
 5. A companion that never receives the plan keeps its current slots. For the same
    epoch a plan from a lower coordinator id replaces one from a higher id.
 
-Stale peers: a vehicle whose state is older than ``peer_timeout_s`` cannot be told
-anything. It is modelled as an obstacle at its predicted position (its target is its
+Stale peers: a vehicle whose state is older than ``peer_timeout_s``, or whose companion
+is not streaming setpoints (its autopilot left OFFBOARD), cannot be told anything. It is modelled as an obstacle at its predicted position (its target is its
 predicted relative position); a command that would move it, or a plan that gives it a
 transition vector, is REFUSED; the exact check then guarantees that no transition
 path of the others comes within d_s of it.
@@ -104,7 +104,7 @@ def _stale_targets(ids, positions_m, current_slots_m, targets_m, stale) -> tuple
         if not s:
             continue
         if np.linalg.norm(tgt[k] - current_slots_m[k]) > STALE_MOVE_TOL_M:
-            return tgt, f"vehicle {ids[k]} is stale and the command would move it"
+            return tgt, f"vehicle {ids[k]} is stale or uncontrolled and the command would move it"
         tgt[k] = positions_m[k]          # an obstacle at its predicted position
     return tgt, ""
 
@@ -149,7 +149,7 @@ def _plan(state, config, epoch, coordinator, ids, pos, tgt, stale, t_snap, t_sta
     for k, s in enumerate(stale):
         if s and np.any(d[k] != 0.0):
             return (_ann(epoch, coordinator, t_snap, t_start, PlanStatus.REFUSED, ids, pos, tgt, zero,
-                         f"the plan would move stale vehicle {ids[k]}"), None, out.events)
+                         f"the plan would move vehicle {ids[k]}, which is stale or uncontrolled"), None, out.events)
     status = PlanStatus.TRANSITION if st.phase is Phase.TRANSITION else PlanStatus.DIRECT
     ann = _ann(epoch, coordinator, t_snap, t_start, status, ids, pos, tgt, d)
     return ann, replace(st, epoch=int(epoch), transition_m=d, targets_m=tgt), out.events

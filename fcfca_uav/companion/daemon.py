@@ -441,9 +441,21 @@ class Companion:
         p = self.peers.get(vid)
         return p is not None and now - p.t_s <= self.s.peer_timeout_s
 
+    def controlled(self, vid: int, now: float) -> bool:
+        """The vehicle follows the formation: its companion is fresh and streaming
+        setpoints (a companion whose autopilot left OFFBOARD, or lost it, is not)."""
+        if vid == self.id:
+            return self.engage in STREAMING
+        p = self.peers.get(vid)
+        return p is not None and now - p.t_s <= self.s.peer_timeout_s and bool(p.flags & FLAG_STREAMING)
+
     def coordinator(self, now: float) -> int:
-        alive = [self.id] + [v for v in self.ids if v != self.id and self._fresh_peer(v, now)]
-        return min(alive)
+        """The lowest id among the controlled vehicles (this one included if it is); if
+        none is controlled yet, the lowest id among this companion and its fresh peers."""
+        ctl = [v for v in self.ids if self.controlled(v, now)]
+        if ctl:
+            return min(ctl)
+        return min([self.id] + [v for v in self.ids if v != self.id and self._fresh_peer(v, now)])
 
     def positions(self, now: float) -> np.ndarray | None:
         """(n, 2) shared-frame positions at ``now`` (dead-reckoned), or None without our own."""
@@ -497,7 +509,8 @@ class Companion:
             tr = self.own if vid == self.id else self.peers.get(vid)
             vel[k] = tr.vel_ned_mps[:2] - np.asarray(self.gcfg.ref_velocity_mps)
         x_start = x + vel * self.s.plan_lead_s
-        stale = [vid in self.stale_ids for vid in self.ids]
+        # stale or not under formation control: an obstacle where it is predicted, never moved
+        stale = [not self.controlled(vid, now) for vid in self.ids]
         t0 = time.perf_counter()
         ann, st, ev = cs.compute(self.state, self.gcfg, epoch=e, coordinator=self.id, ids=self.ids,
                                  positions_m=x_start, targets_m=targets, stale=stale,

@@ -128,12 +128,12 @@ class Rig:
         return out
 
     # --- the test as the other companions
-    def peer_state(self, vid: int, t_s: float, pos_ne, vel_ne=(27.5, 0.0)) -> None:
+    def peer_state(self, vid: int, t_s: float, pos_ne, vel_ne=(27.5, 0.0), flags: int = 7) -> None:
         g = ned_to_geodetic((pos_ne[0], pos_ne[1], -450.0), ORIGIN)
         lat, lon, alt = g.to_mavlink()
         data = self.peer_enc[vid].message("FCFCA_PEER_STATE", time_usec=int(t_s * 1e6), lat=lat, lon=lon, alt=alt,
                                           vn=float(vel_ne[0]), ve=float(vel_ne[1]), vd=0.0, epoch=0,
-                                          vehicle_id=vid, phase=0, flags=7)
+                                          vehicle_id=vid, phase=0, flags=flags)
         self.peer.sendto(data, self.net_addr)
 
     def send(self, vid: int, name: str, **fields) -> None:
@@ -345,3 +345,30 @@ def test_link_lost_before_engaging_returns_to_waiting(rig):
     rig.step(t, positions_at(t))                   # back, with peers now
     assert rig.comp.engage in (Engage.WAITING, Engage.WARMUP)
     assert [l for l in rig.events("engage") if '"frm": "lost", "to": "waiting"' in l]
+
+
+def test_a_peer_not_streaming_is_no_coordinator_and_an_obstacle(rig):
+    """Vehicle 0's companion is fresh but released (its autopilot left OFFBOARD):
+    companion 1 coordinates, and a swap that would move vehicle 0 is refused."""
+    t = engage(rig, T0)
+    for _ in range(3):
+        rig.autopilot(t, positions_at(t)[1], mode=modes.FlightMode.OFFBOARD)
+        rig.peer_state(0, t, positions_at(t)[0], flags=1)        # AUTOPILOT_OK only
+        rig.peer_state(2, t, positions_at(t)[2])
+        time.sleep(0.01)
+        rig.comp._receive(t)
+        rig.comp.tick(t)
+        t += 0.05
+    assert not rig.comp.controlled(0, t) and rig.comp.controlled(2, t)
+    assert rig.comp.coordinator(t) == 1
+    rig.send(2, "FCFCA_FORMATION_COMMAND", epoch=1, target_n=[0.0] * 8, target_e=[0.0] * 8, command=2,
+             count=0, vehicle_ids=[0] * 8, swap_a=0, swap_b=1)
+    rig.peer_state(0, t, positions_at(t)[0], flags=1)
+    rig.peer_state(2, t, positions_at(t)[2])
+    rig.autopilot(t, positions_at(t)[1], mode=modes.FlightMode.OFFBOARD)
+    time.sleep(0.01)
+    rig.comp._receive(t)
+    rig.comp.tick(t)
+    ann = rig.comp.ann
+    assert ann is not None and ann.status is cs.PlanStatus.REFUSED
+    assert "vehicle 0 is stale or uncontrolled" in ann.reason

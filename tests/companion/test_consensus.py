@@ -86,7 +86,7 @@ def test_stale_vehicle_that_must_move_is_refused_one_that_may_stay_is_an_obstacl
     stale = [False, True, False, False, False, False]          # vehicle 2 (must move in the swap)
     _, (ann, st_, _) = six_plan(stale=stale)
     assert ann.status is cs.PlanStatus.REFUSED and st_ is None
-    assert "vehicle 2 is stale" in ann.reason
+    assert "vehicle 2 is stale or uncontrolled" in ann.reason
     stale = [True, False, False, False, False, False]          # vehicle 1 (keeps its slot)
     _, (ann, st_, _) = six_plan(stale=stale)
     assert ann.flown and np.all(ann.deltas_m[0] == 0)

@@ -28,7 +28,7 @@ pytestmark = pytest.mark.e2e
 
 OUTFIELD = ROOT / "scenarios/formations/companion_outfield.toml"
 SIX = ROOT / "scenarios/formations/companion_six_scaled.toml"
-K = 4.0          # speedup of the fleet = time scale of the companions
+K = 3.0          # speedup of the fleet = time scale of the companions (headroom on a busy 2-core box)
 D_S = 26.0
 
 
@@ -209,7 +209,7 @@ def test_kill_companion_mid_transition_then_stale_peer_blocks(tmp_path):
         sc.send_command(2, swap=(0, 1))
         sc.wait_until(lambda: [e for e in p0.events("plan_announced") if e[2]["epoch"] == 2], 5.0, "epoch 2 decision")
         dec = [e for e in p0.events("plan_announced") if e[2]["epoch"] == 2][0][2]
-        assert dec["status"] == "refused" and "vehicle 1 is stale" in dec["reason"]
+        assert dec["status"] == "refused" and "vehicle 1 is stale or uncontrolled" in dec["reason"]
         sc.sleep_sim(2.0)
         assert [e[2]["epoch"] for e in p0.events("plan_started")] == [1]
     finally:
@@ -309,14 +309,14 @@ def test_autopilot_over_udpin_and_tcp(tmp_path):
 
 def test_six_missile_swap_full_scale(tmp_path):
     """The paper's six-missile swap at full scale (1000 m spacing, d_s = 650 m, 1020 m/s,
-    sitl_harness supersonic-missile limits, PX4 profile), 3x real time: one plan with a
+    sitl_harness supersonic-missile limits, PX4 profile), 2x real time: one plan with a
     ~1.9 km lateral detour, formed, never within d_s."""
     from harness import _home
     from sitl_harness import dynamics as dyn
     from sitl_harness.autopilot import VehicleSpec
     path = ROOT / "scenarios/formations/companion_six_missile.toml"
     cfg = load_config(path)
-    k = 3.0
+    k = 2.0     # PX4's 1 s offboard-loss timeout is 0.5 s of wall time here
     specs = [VehicleSpec(profile="px4", limits=dyn.VehicleLimits.supersonic_missile(), home=_home(*p),
                          pos_ned_m=(0.0, 0.0, -10000.0), vel_ned_mps=(1020.0, 0.0, 0.0), airborne=True)
              for p in cfg.formation.positions_m]
