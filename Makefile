@@ -3,7 +3,7 @@ PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: setup system-deps demo test test-quick bench clean
+.PHONY: setup system-deps demo plan-demo test test-quick bench clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -12,7 +12,15 @@ $(BIN)/python:
 setup: $(BIN)/python
 	$(BIN)/python -m pip install -q -e '.[test]'
 
+# The main job: the paper's two-UAV outfield swap, full stack (simulated PX4
+# autopilots, one companion per UAV, the ground station recording a tlog).
 demo: setup
+	mkdir -p out
+	$(BIN)/fcfca scenario run scenarios/outfield_swap.toml --full-stack --speedup 4 --tlog out/outfield_swap.tlog
+	$(BIN)/fcfca-gcs plot out/outfield_swap.tlog --out out/outfield_swap
+	@echo "figures in out/outfield_swap/; replay with: .venv/bin/fcfca-gcs replay out/outfield_swap.tlog --speed 4"
+
+plan-demo: setup
 	$(BIN)/fcfca plan scenarios/formations/outfield_swap.toml
 	$(BIN)/fcfca plan scenarios/formations/six_missile_swap.toml
 

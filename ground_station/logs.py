@@ -90,7 +90,14 @@ class TargetCommand:
 
 @dataclass(frozen=True)
 class Configuration:
-    """A target configuration: ``targets_m[sysid] = (north, east)`` in the shared frame."""
+    """A target configuration: ``targets_m[key] = (north, east)``.
+
+    Configurations from setpoints are keyed by sysid and lie in the shared frame.
+    FCFCA_PLAN configurations are keyed by formation vehicle id and lie in the
+    formation's moving reference frame (only differences c_ij are meaningful);
+    ``track_keys`` maps those ids to keys of ``FlightLog.tracks`` where the log's
+    companions could be tied to its vehicles (None otherwise).
+    """
 
     t_s: float
     targets_m: dict[int, tuple[float, float]]
@@ -98,6 +105,15 @@ class Configuration:
     epoch: int | None = None
     logged_delta_m: dict[int, tuple[float, float]] | None = None
     logged_status: str | None = None
+    track_keys: dict[int, int] | None = None
+
+    def targets_by_track(self) -> dict[int, tuple[float, float]] | None:
+        """``targets_m`` keyed like ``FlightLog.tracks``, or None where that is unknown."""
+        if self.source != "FCFCA_PLAN":
+            return self.targets_m
+        if self.track_keys is None:
+            return None
+        return {self.track_keys[i]: v for i, v in self.targets_m.items()}
 
 
 @dataclass
@@ -223,7 +239,8 @@ def load_log(data: bytes, change_m: float = 1.0, group_s: float = 0.5, positions
         tracks[s] = VehicleTrack(s, a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4], a[:, 5], a[:, 6:9], ned)
     commands = [] if use_peer else _commands(setpoints, origin, homes, tracks)
     configs = _configurations(commands, tracks, change_m, group_s)
-    configs += _plan_configurations(plans, tracks)
+    id_to_track = ({k: k for k in peer} if use_peer else _companions_to_vehicles(peer, tracks, origin))
+    configs += _plan_configurations(plans, id_to_track)
     configs.sort(key=lambda c: c.t_s)
     st = parser.stats
     stats = {"packets_ok": st.packets_ok, "bad_crc": st.bad_crc, "unknown_msgid": st.unknown_msgid,
@@ -291,19 +308,44 @@ def _configurations(commands: list[TargetCommand], tracks, change_m: float, grou
     return out
 
 
-def _plan_configurations(plans: list[dict], tracks) -> list[Configuration]:
-    """One configuration per new FCFCA_PLAN epoch (formation ids are mapped by the
-    sender sysid of the vehicle's own messages only when ids equal sysids; otherwise
-    the plan's own snapshot frame is kept and ``targets_m`` is keyed by formation id)."""
+#: A companion's state and its autopilot's fix closer than this are the same vehicle.
+TIE_DISTANCE_M = 5.0
+
+
+def _companions_to_vehicles(peer: dict[int, list[tuple]], tracks, origin: GeoPoint) -> dict[int, int]:
+    """Formation vehicle id -> track key (sysid), by position: each companion's first
+    state against every vehicle's fix nearest in time, within :data:`TIE_DISTANCE_M`."""
+    out: dict[int, int] = {}
+    for vid, rows in peer.items():
+        t, _, lat, lon, alt = rows[0][:5]
+        p = geodetic_to_ned_m_many([lat], [lon], [alt], origin)[0][:2]
+        best, best_d = None, TIE_DISTANCE_M
+        for key, tr in tracks.items():
+            if key in out.values() or tr.t_s.size == 0:
+                continue
+            k = int(np.clip(np.searchsorted(tr.t_s, t), 0, tr.t_s.size - 1))
+            d = float(np.hypot(*(tr.pos_ned_m[k, :2] - p)))
+            if d <= best_d:
+                best, best_d = key, d
+        if best is not None:
+            out[vid] = best
+    return out
+
+
+def _plan_configurations(plans: list[dict], id_to_track: dict[int, int]) -> list[Configuration]:
+    """One configuration per new FCFCA_PLAN epoch, keyed by formation vehicle id; with
+    ``track_keys`` where every listed id could be tied to a track."""
     out, seen = [], set()
     for p in plans:
         if p["epoch"] in seen:
             continue
         seen.add(p["epoch"])
-        targets = {int(i): (float(x), float(y)) for i, (x, y) in zip(p["ids"], p["target_m"])}
-        delta = {int(i): (float(x), float(y)) for i, (x, y) in zip(p["ids"], p["delta_m"])}
+        ids = [int(i) for i in p["ids"]]
+        targets = {i: (float(x), float(y)) for i, (x, y) in zip(ids, p["target_m"])}
+        delta = {i: (float(x), float(y)) for i, (x, y) in zip(ids, p["delta_m"])}
         status = {0: "transition", 1: "direct", 2: "infeasible", 3: "refused"}.get(p["status"], "?")
-        out.append(Configuration(p["t_s"], targets, "FCFCA_PLAN", p["epoch"], delta, status))
+        keys = {i: id_to_track[i] for i in ids} if all(i in id_to_track for i in ids) else None
+        out.append(Configuration(p["t_s"], targets, "FCFCA_PLAN", p["epoch"], delta, status, keys))
     return out
 
 

@@ -63,7 +63,14 @@ def figure_data(log: FlightLog, params: StationParams) -> dict[str, Any]:
         ts, d = pair_distance_series(log, a, b)
         dist[(a, b)] = {"t_rel_s": ts - t0, "distance_m": d}
     data["distance"] = {"pairs": dist, "d_s_m": params.d_s_m}
+    # c_ij from the setpoints where the log has them, else from the companions' plans
+    # (relative targets: the plans' moving reference frame does not matter here)
     cfgs = [c for c in log.configurations if c.source != "FCFCA_PLAN"]
+    targets = [c.targets_m for c in cfgs]
+    if not cfgs:
+        cfgs = [c for c in log.configurations
+                if (c.targets_by_track() or {}).keys() >= set(sysids)]
+        targets = [c.targets_by_track() for c in cfgs]
     err = {}
     for a, b in _pairs(sysids):
         ts = dist[(a, b)]["t_rel_s"] + t0
@@ -76,8 +83,7 @@ def figure_data(log: FlightLog, params: StationParams) -> dict[str, Any]:
         starts = np.array([c.t_s for c in cfgs])
         k = np.searchsorted(starts, ts, side="right") - 1
         use = k >= 0
-        c = np.array([[cfg.targets_m[b][0] - cfg.targets_m[a][0], cfg.targets_m[b][1] - cfg.targets_m[a][1]]
-                      for cfg in cfgs])
+        c = np.array([[tg[b][0] - tg[a][0], tg[b][1] - tg[a][1]] for tg in targets])
         e = np.full(ts.shape, np.nan)
         e[use] = np.linalg.norm(c[k[use]] - q[use], axis=1)
         err[(a, b)] = {"t_rel_s": ts - t0, "error_m": e, "formed_radius_m": params.formed_radius_m(a, b)}

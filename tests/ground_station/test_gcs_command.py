@@ -243,6 +243,13 @@ def test_companions_plan_acknowledge_and_fly_the_command(tmp_path):
     runs = [r for r in forecast_rerun(log, params) if r["source"] == "FCFCA_PLAN"]
     assert runs and runs[0]["epoch"] == res.epoch
     assert runs[0]["forecast_collisions"] == ["0-1"] and runs[0]["plan_matches_log"]
+    # Fig. 8(b) from the companions' plan: the recording has no setpoints of its own,
+    # the plan's ids are tied to the vehicles by position
+    from ground_station.plots import figure_data
+
+    assert [c.track_keys for c in log.configurations if c.source == "FCFCA_PLAN"][0] == {0: 1, 1: 2}
+    err = figure_data(log, params)["config_error"]["pairs"][(1, 2)]["error_m"]
+    assert np.nanmax(err) > 100.0 and np.nanmin(err) <= params.formed_radius_m(1, 2)
     ts, d = pair_distance_series(log, 1, 2)
     assert float(np.min(d)) == pytest.approx(min(min_d, float(np.min(d))), abs=1e-9) and float(np.min(d)) > 26.0
 
