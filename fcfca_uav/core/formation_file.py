@@ -30,13 +30,13 @@ from __future__ import annotations
 
 import math
 import re
-import tomllib
 from dataclasses import dataclass
 
 import numpy as np
 
 from .errors import ParameterError
 from .params import FormationParams
+from .tomlkeys import key_lines, loads
 
 PARAM_KEYS = {"sigma_m", "k_c", "d_s_m", "mu_m", "t_c_s", "k_qp", "lateral_only",
               "heading_deg", "corridor_width_m", "corridor_center_m", "margin_m"}
@@ -57,29 +57,14 @@ class Formation:
 
 def _line_of(text: str, table: str, key: str, index: int = 0) -> int | None:
     """Line (1-based) of ``key =`` inside the ``index``-th ``table`` (``[t]`` or ``[[t]]``)."""
-    current, count = None, -1
-    pat = re.compile(rf"^\s*{re.escape(key)}\s*=")
-    for no, line in enumerate(text.splitlines(), start=1):
-        s = line.strip()
-        m = re.match(r"^\[\[?\s*([A-Za-z0-9_.-]+)\s*\]\]?", s)
-        if m:
-            current = m.group(1)
-            if current == table:
-                count += 1
-            continue
-        if current == table and count == index and pat.match(line):
-            return no
-    return None
+    lines = key_lines(text)
+    path = f"{table}[{index}].{key}" if table == "vehicle" else (f"{table}.{key}" if table else key)
+    return lines.get(path)
 
 
 def _header_line(text: str, table: str, index: int = 0) -> int | None:
-    count = -1
-    for no, line in enumerate(text.splitlines(), start=1):
-        if re.match(rf"^\s*\[\[?\s*{re.escape(table)}\s*\]\]?", line):
-            count += 1
-            if count == index:
-                return no
-    return None
+    lines = key_lines(text)
+    return lines.get(f"{table}[{index}]" if table == "vehicle" else table)
 
 
 def _number(text, table, idx, key, value, label) -> float:
@@ -98,11 +83,7 @@ def _vec2(text, idx, key, value, label) -> tuple[float, float]:
 
 def parse_formation(text: str, source: str = "<formation>") -> Formation:
     """Parse and validate a formation file's text."""
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        m = re.search(r"line (\d+)", str(exc))
-        raise ParameterError(source, f"not valid TOML: {exc}", int(m.group(1)) if m else None) from None
+    data = loads(text, source)
     for key in data:
         if key not in ("params", "vehicle", "name"):
             raise ParameterError(key, "unknown top-level key (expected [params], [[vehicle]], name)",

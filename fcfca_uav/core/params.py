@@ -87,7 +87,10 @@ class FormationParams:
         object.__setattr__(self, "corridor_center_m", cc)
 
         s = np.asarray(sig, dtype=float)
-        sigma_ij = np.sqrt(s[:, None] ** 2 + s[None, :] ** 2)
+        with np.errstate(over="ignore"):
+            sigma_ij = np.hypot(s[:, None], s[None, :])
+        if not np.all(np.isfinite(sigma_ij)):
+            raise ParameterError(f"vehicle[{int(np.argmax(s))}].sigma_m", "too large: sigma_ij overflows")
         if np.isscalar(self.d_s_m) or isinstance(self.d_s_m, (int, float)):
             d_s = np.full((n, n), _finite_positive("d_s_m", self.d_s_m))
         else:

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import math
 import re
-import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
@@ -28,7 +27,7 @@ from ..core import FormationParams, ParameterError
 from ..core.guidance import Algorithm, Scaling
 from ..core.coordination import CheckMode
 from ..core.solver import SolverKind
-from .tomlkeys import key_lines, line_of
+from fcfca_uav.core.tomlkeys import key_lines, line_of, loads
 
 VEHICLE_TYPES = {
     "multirotor": dyn.VehicleLimits.multirotor,
@@ -305,11 +304,7 @@ def _event(ctx: _Ctx, e, i: int, ids: list[int], slots: np.ndarray, duration: fl
 
 def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
     """Parse and validate a scenario file's text."""
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        m = re.search(r"line (\d+)", str(exc))
-        raise ParameterError(source, f"not valid TOML: {exc}", int(m.group(1)) if m else None) from None
+    data = loads(text, source)
     ctx = _Ctx(text, source)
     ctx.table(data, "", TOP_KEYS)
     for key in ("formation", "vehicle"):

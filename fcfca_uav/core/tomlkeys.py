@@ -1,7 +1,8 @@
 """Where a key sits in a TOML text: dotted paths (``vehicle[2].limits.max_speed_mps``)
 mapped to 1-based line numbers, so that every loader error can name its line.
 
-It understands what scenario files use: ``[table]``, ``[a.b]``, ``[[array]]`` (and
+Shared by every TOML loader of the project (formation files, scenario files,
+companion configuration). It understands what they use: ``[table]``, ``[a.b]``, ``[[array]]`` (and
 ``[array.sub]`` after it, which belongs to the last array element), ``key = value``
 lines and one level of inline tables (``limits = { max_speed_mps = 35.0 }``).
 """
@@ -9,6 +10,9 @@ lines and one level of inline tables (``limits = { max_speed_mps = 35.0 }``).
 from __future__ import annotations
 
 import re
+import tomllib
+
+from .errors import ParameterError
 
 _HEADER = re.compile(r"^\s*(\[\[?)\s*([A-Za-z0-9_.\-\" ]+?)\s*\]\]?\s*(#.*)?$")
 _KEY = re.compile(r"^\s*([A-Za-z0-9_\-]+|\"[^\"]*\")\s*=\s*(.*)$")
@@ -63,3 +67,12 @@ def line_of(lines: dict[str, int], path: str) -> int | None:
             break
         p = p[:cut]
     return lines.get(p)
+
+
+def loads(text: str, source: str) -> dict:
+    """``tomllib.loads`` whose syntax errors become a ParameterError naming the line."""
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        m = re.search(r"line (\d+)", str(exc))
+        raise ParameterError(source, f"not valid TOML: {exc}", int(m.group(1)) if m else None) from None
