@@ -201,7 +201,16 @@ class Scenario:
         return best
 
     def latest_positions(self) -> dict[int, np.ndarray]:
-        return {k: v[-1][1] for k, v in self.positions(time.monotonic() - 2.0).items()}
+        """Every vehicle's position at one common recent time (the earliest of their
+        last samples; others interpolated): at 1 km/s, 0.1 s between samples is 100 m."""
+        pos = self.positions(time.monotonic() - 2.0)
+        t_common = min(v[-1][0] for v in pos.values())
+        out = {}
+        for k, v in pos.items():
+            ts = np.array([t for t, _ in v])
+            ps = np.array([p for _, p in v])
+            out[k] = np.array([np.interp(t_common, ts, ps[:, j]) for j in range(3)])
+        return out
 
     def modes(self, sysid: int, since: float = 0.0) -> list[tuple[float, modes.FlightMode | None]]:
         out = []

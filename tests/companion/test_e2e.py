@@ -47,6 +47,16 @@ def _engage(sc: Scenario, *extra: str, ids=(0, 1)) -> None:
         sc.procs[vid].wait_line("FCFCA_COMPANION_ENGAGED", 30)
 
 
+def _pair_errors(sc: Scenario, slots_m) -> float:
+    """Largest ||c_ij - x_ij|| over all pairs from the latest telemetry (sysid k+1 is
+    the k-th vehicle of the file): eq. (5) of the paper asks <= k_c sigma_ij."""
+    last = sc.latest_positions()
+    q = np.array([last[k + 1][:2] for k in range(len(slots_m))])
+    c = np.asarray(slots_m, float)
+    e = (c[None, :, :] - c[:, None, :]) - (q[None, :, :] - q[:, None, :])
+    return float(np.linalg.norm(e, axis=-1).max())
+
+
 def _relative(sc: Scenario, a_sysid: int, b_sysid: int) -> np.ndarray:
     last = sc.latest_positions()
     return last[b_sysid][:2] - last[a_sysid][:2]
@@ -159,14 +169,14 @@ def test_six_vehicle_swap_with_20pct_loss(tmp_path):
         # a cascade: more than the one vehicle of the forecast pair detours (which ones
         # depends on the snapshot; the plan sits on the d_s + margin boundary)
         assert len(moved) >= 2, moved
-        sc.sleep_sim(2.0)
-        last = sc.latest_positions()
-        # v2 (sysid 2) and v5 (sysid 5) exchanged: v2 now 40 m south of v3's row
-        rel = last[2][:2] - last[5][:2]
-        assert abs(rel[0] + 40.0) < 10.0 and abs(rel[1]) < 10.0, rel
+        sc.sleep_sim(4.0)
+        # v2 and v5 exchanged: every pair within k_c sigma_ij = 10 m of the new configuration
+        swapped = cfg.initial_slots_m[[0, 4, 2, 3, 1, 5]]
+        err = _pair_errors(sc, swapped)
+        assert err < 10.0, err
         dmin = sc.min_distance(t_cmd - 1.0)
         print(f"\nsix-vehicle swap, 20 % loss: min distance {dmin:.2f} m, formed {forming_s:.1f} s "
-              f"after the command, one digest {digests}")
+              f"after the command, one digest {digests}, largest pair error {err:.1f} m")
         assert dmin > D_S
     finally:
         sc.close()
@@ -333,12 +343,13 @@ def test_six_missile_swap_full_scale(tmp_path):
         assert ann["status"] == "transition"
         assert max(abs(d[1]) for d in ann["deltas_m"]) > 1500.0
         assert len({(p.events("plan_received") or p.events("plan_announced"))[0][2]["digest"] for p in procs}) == 1
-        last = sc.latest_positions()
-        rel = last[2][:2] - last[5][:2]                     # v2 now in v5's old slot, 1000 m behind
-        assert abs(rel[0] + 1000.0) < 250.0 and abs(rel[1]) < 250.0, rel
+        sc.sleep_sim(6.0)
+        # v2 and v5 exchanged: every pair within k_c sigma_ij = 250 m of the new configuration
+        err = _pair_errors(sc, cfg.initial_slots_m[[0, 4, 2, 3, 1, 5]])
+        assert err < 250.0, err
         dmin = sc.min_distance(t_cmd - 1.0)
         print(f"\nsix-missile swap (full scale): min distance {dmin:.1f} m (d_s 650 m), "
-              f"formed {forming_s:.1f} s after the command")
+              f"formed {forming_s:.1f} s after the command, largest pair error {err:.0f} m 6 s later")
         assert dmin > 650.0
     finally:
         sc.close()
