@@ -10,7 +10,7 @@ $(BIN)/python:
 	$(BIN)/python -m pip install -q --upgrade pip
 
 setup: $(BIN)/python
-	$(BIN)/python -m pip install -q -e '.[test]'
+	$(BIN)/python -m pip install -q -e '.[test,distributed]'
 
 # The main job: the paper's two-UAV outfield swap, full stack (simulated PX4
 # autopilots, one companion per UAV, the ground station recording a tlog).

@@ -68,7 +68,6 @@ def test_random_swap_is_a_function_of_the_seed():
 
 @pytest.mark.e2e
 def test_dask_engine_gives_the_same_results():
-    pytest.importorskip("dask.distributed")
     text = QUAD.read_text()
     a = sweep(text, str(QUAD), 3, engine="serial", duration_s=15.0, progress=False)
     b = sweep(text, str(QUAD), 3, engine="dask", workers=2, duration_s=15.0, progress=False)

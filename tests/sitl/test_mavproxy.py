@@ -63,7 +63,6 @@ def _env() -> dict:
     return env
 
 
-@pytest.mark.skipif(not MAVPROXY.exists(), reason="MAVProxy not installed")
 @pytest.mark.parametrize("profile,mode_name", [("ardupilot", "LOITER"), ("px4", "LOITER")])
 def test_mavproxy_connects_shows_mode_arms_and_logs(tmp_path, profile, mode_name):
     gport, api_remote = free_udp_ports(2)

@@ -11,11 +11,10 @@ import pytest
 from fcfca_uav.mavlink.frames import geodetic_to_ned_m, ned_to_geodetic
 from sitl_harness.fleet import Fleet, FleetConfig, PortConfig, free_udp_ports
 
-mavsdk = pytest.importorskip("mavsdk")
-from mavsdk import Autopilot, ComponentType, Configuration, Mavsdk, Vehicle  # noqa: E402
-from mavsdk.plugins.action.action import Action  # noqa: E402
-from mavsdk.plugins.offboard.offboard import Offboard, PositionNedYaw, VelocityNedYaw  # noqa: E402
-from mavsdk.plugins.telemetry.telemetry import FlightMode, Telemetry  # noqa: E402
+from mavsdk import Autopilot, ComponentType, Configuration, Mavsdk, Vehicle
+from mavsdk.plugins.action.action import Action
+from mavsdk.plugins.offboard.offboard import Offboard, PositionNedYaw, VelocityNedYaw
+from mavsdk.plugins.telemetry.telemetry import FlightMode, Telemetry
 
 pytestmark = pytest.mark.e2e
 
