@@ -49,7 +49,6 @@ from __future__ import annotations
 
 import math
 import re
-import tomllib
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -58,6 +57,7 @@ import numpy as np
 from fcfca_uav.core.errors import ParameterError
 from fcfca_uav.core.formation_file import Formation, parse_formation
 from fcfca_uav.core.guidance import Algorithm
+from fcfca_uav.core.tomlkeys import key_lines, loads
 from fcfca_uav.mavlink.frames import GeoPoint
 
 COMPANION_TABLES = ("companion", "origin", "network")
@@ -65,15 +65,8 @@ COMPANION_VEHICLE_KEYS = {"network_port", "max_speed_mps", "min_speed_mps", "max
 MAX_VEHICLES = 8  # array length of the dialect's formation messages
 
 
-class ConfigError(ValueError):
-    """Bad companion configuration; ``key`` names it."""
-
-    def __init__(self, key: str, reason: str, line: int | None = None) -> None:
-        self.key = key
-        self.reason = reason
-        self.line = line
-        where = f" (line {line})" if line is not None else ""
-        super().__init__(f"{key}{where}: {reason}")
+class ConfigError(ParameterError):
+    """Bad companion configuration; ``key`` names it (and ``line`` where it is)."""
 
 
 @dataclass(frozen=True)
@@ -163,18 +156,8 @@ def _core_text(text: str) -> str:
 
 
 def _line(text: str, table: str, key: str, index: int = 0) -> int | None:
-    current, count = None, -1
-    for no, line in enumerate(text.splitlines(), start=1):
-        m = _HEADER_RE.match(line)
-        if m:
-            current = m.group(1)
-            if current == table:
-                count += 1
-            continue
-        k = _KEY_RE.match(line)
-        if current == table and count == index and k and k.group(1) == key:
-            return no
-    return None
+    path = f"{table}[{index}].{key}" if table == "vehicle" else f"{table}.{key}"
+    return key_lines(text).get(path)
 
 
 def _num(text, table, key, value, *, lo=None, lo_open=False, hi=None, idx=0, label=None) -> float:
@@ -210,10 +193,9 @@ def parse_hostport(s: str, key: str) -> tuple[str, int]:
 def parse_config(text: str, source: str = "<config>") -> CompanionConfig:
     """Parse and validate the text of a companion FORMATION.toml."""
     try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        m = re.search(r"line (\d+)", str(exc))
-        raise ConfigError(source, f"not valid TOML: {exc}", int(m.group(1)) if m else None) from None
+        data = loads(text, source)
+    except ParameterError as exc:
+        raise ConfigError(exc.key, exc.reason, exc.line) from None
     try:
         formation = parse_formation(_core_text(text), source)
     except ParameterError as exc:
