@@ -389,8 +389,12 @@ FCFCA_FLAG_PEER_STALE = 16
 enums["FCFCA_STATE_FLAGS"][16] = EnumEntry("FCFCA_FLAG_PEER_STALE", """At least one peer state is older than the timeout.""")
 FCFCA_FLAG_BASELINE = 32
 enums["FCFCA_STATE_FLAGS"][32] = EnumEntry("FCFCA_FLAG_BASELINE", """Running the baseline algorithm, not FCFCA.""")
-FCFCA_STATE_FLAGS_ENUM_END = 33
-enums["FCFCA_STATE_FLAGS"][33] = EnumEntry("FCFCA_STATE_FLAGS_ENUM_END", """""")
+FCFCA_FLAG_SIGNED = 64
+enums["FCFCA_STATE_FLAGS"][64] = EnumEntry("FCFCA_FLAG_SIGNED", """Formation network signed (MAVLink 2 signing with the formation key; unsigned input dropped).""")
+FCFCA_FLAG_SIGNING_REJECTED = 128
+enums["FCFCA_STATE_FLAGS"][128] = EnumEntry("FCFCA_FLAG_SIGNING_REJECTED", """Formation-network packets were dropped by the signing check (unsigned, bad signature, replayed or stale) since start.""")
+FCFCA_STATE_FLAGS_ENUM_END = 129
+enums["FCFCA_STATE_FLAGS"][129] = EnumEntry("FCFCA_STATE_FLAGS_ENUM_END", """""")
 
 # FCFCA_COMMAND
 enums["FCFCA_COMMAND"] = Enum()

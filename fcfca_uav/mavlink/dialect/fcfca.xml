@@ -23,6 +23,8 @@
       <entry value="8" name="FCFCA_FLAG_PLAN_OK"><description>Holds the verified plan of the current epoch.</description></entry>
       <entry value="16" name="FCFCA_FLAG_PEER_STALE"><description>At least one peer state is older than the timeout.</description></entry>
       <entry value="32" name="FCFCA_FLAG_BASELINE"><description>Running the baseline algorithm, not FCFCA.</description></entry>
+      <entry value="64" name="FCFCA_FLAG_SIGNED"><description>Formation network signed (MAVLink 2 signing with the formation key; unsigned input dropped).</description></entry>
+      <entry value="128" name="FCFCA_FLAG_SIGNING_REJECTED"><description>Formation-network packets were dropped by the signing check (unsigned, bad signature, replayed or stale) since start.</description></entry>
     </enum>
     <enum name="FCFCA_COMMAND">
       <entry value="1" name="FCFCA_COMMAND_NEW_CONFIGURATION"><description>New target slots given for every vehicle in the message.</description></entry>
