@@ -10,7 +10,7 @@ Stdout carries machine-readable lines only::
 
     FCFCA_COMPANION_READY id=0 autopilot=px4 vehicle=fixed-wing sysid=1 network=127.0.0.1:15600 rate_hz=20 time_scale=1
     FCFCA_COMPANION_ENGAGED id=0 mode=OFFBOARD
-    FCFCA_COMPANION_STOPPED id=0 setpoints=1234
+    FCFCA_COMPANION_STOPPED id=0 setpoints=1234 signing_rejected=0
 
 Exit codes: 0 after SIGINT/SIGTERM, 2 bad arguments or configuration (message names the
 key or vehicle), 3 an endpoint cannot be opened or the autopilot does not answer.
@@ -27,7 +27,7 @@ from dataclasses import replace
 from fcfca_uav.core.guidance import Algorithm
 
 from .clock import Clock
-from .config import ConfigError, load_config, parse_hostport, with_network
+from .config import ConfigError, load_config, load_key, parse_hostport, with_network
 from .daemon import Companion, EventLog, StartupError
 from .links import LinkError
 
@@ -42,6 +42,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="formation network: vehicle k-th in the file listens on BASEPORT+k (overrides [network])")
     p.add_argument("--gcs", action="append", default=[], metavar="udp:HOST:PORT",
                    help="a ground station to send states and status to (repeatable)")
+    p.add_argument("--key", metavar="FILE",
+                   help="formation MAVLink 2 signing key (64 hex digits, mode 0600); overrides network.key_file")
     p.add_argument("--log", metavar="FILE.tlog", help="tlog of every MAVLink packet in and out")
     p.add_argument("--event-log", metavar="FILE", help="readable event log (one line per event)")
     p.add_argument("--time-scale", type=float, help="formation clock speed (match fcfca-sitl --speedup)")
@@ -81,10 +83,18 @@ def main(argv: list[str] | None = None) -> int:
         gcs = tuple(parse_hostport(g, f"--gcs {g}") for g in args.gcs)
         if not 0 <= args.net_loss < 1:
             raise ConfigError("--net-loss", f"must be in [0, 1), got {args.net_loss}")
+        key = None
+        if args.key:
+            key = load_key(args.key, "--key")
+        elif cfg.network.key_file:
+            key = load_key(cfg.network.key_file, "network.key_file")
     except ConfigError as exc:
         print(f"fcfca-companion: error: {exc}", file=sys.stderr)
         return 2
 
+    if key is None:
+        print(f"WARNING: formation network is UNAUTHENTICATED (no --key): any host on the network "
+              f"can command vehicle {args.id}", file=sys.stderr, flush=True)
     clock = Clock(cfg.companion.time_scale)
     tlog = events = None
     try:
@@ -93,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
             tlog = TlogWriter(open(args.log, "ab"))
         events = EventLog(open(args.event_log, "a", encoding="utf-8") if args.event_log else None, args.id)
         comp = Companion(cfg, args.id, args.autopilot, clock=clock, tlog=tlog, events=events,
-                         net_loss=args.net_loss, net_seed=args.net_seed, extra_gcs=gcs)
+                         net_loss=args.net_loss, net_seed=args.net_seed, extra_gcs=gcs, key=key)
     except (LinkError, OSError) as exc:
         print(f"fcfca-companion: error: vehicle {args.id}: {exc}", file=sys.stderr)
         return 3
@@ -118,7 +128,8 @@ def main(argv: list[str] | None = None) -> int:
         comp.close()
         return 1
     comp.close()
-    print(f"FCFCA_COMPANION_STOPPED id={args.id} setpoints={comp.setpoints_sent}", flush=True)
+    print(f"FCFCA_COMPANION_STOPPED id={args.id} setpoints={comp.setpoints_sent} "
+          f"signing_rejected={comp.signing_rejected}", flush=True)
     return 0
 
 

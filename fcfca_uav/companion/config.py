@@ -31,6 +31,8 @@ The file is a core formation file (``[params]``, ``[[vehicle]]``, see
     host = "127.0.0.1"
     base_port = 15600            # vehicle k-th in the file listens on base_port + k
     gcs = ["127.0.0.1:14600"]    # ground stations that get states and status
+    key_file = "formation.key"   # MAVLink 2 signing key (64 hex digits, mode 0600),
+                                 # relative to this file; --key overrides
 
     [[vehicle]]                  # core keys, plus optional:
     network_port = 15601         #   this vehicle's formation-network port
@@ -48,6 +50,7 @@ Errors are :class:`ConfigError` naming the key (``companion.rate_hz``,
 from __future__ import annotations
 
 import math
+import os
 import re
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -59,6 +62,7 @@ from fcfca_uav.core.formation_file import Formation, parse_formation
 from fcfca_uav.core.guidance import Algorithm
 from fcfca_uav.core.tomlkeys import key_lines, loads
 from fcfca_uav.mavlink.frames import GeoPoint
+from fcfca_uav.mavlink.signing import SigningError, check_key_file_mode, key_from_file_bytes
 
 COMPANION_TABLES = ("companion", "origin", "network")
 COMPANION_VEHICLE_KEYS = {"network_port", "max_speed_mps", "min_speed_mps", "max_accel_mps2", "altitude_m"}
@@ -93,6 +97,7 @@ class NetworkSettings:
     host: str = "127.0.0.1"
     base_port: int = 15600
     gcs: tuple[tuple[str, int], ...] = ()
+    key_file: str | None = None
 
 
 @dataclass(frozen=True)
@@ -260,8 +265,9 @@ def parse_config(text: str, source: str = "<config>") -> CompanionConfig:
     if not isinstance(net, dict):
         raise ConfigError("network", "must be a table")
     for k in net:
-        if k not in ("host", "base_port", "gcs"):
-            raise ConfigError(f"network.{k}", "unknown key (known: base_port, gcs, host)", _line(text, "network", k))
+        if k not in ("host", "base_port", "gcs", "key_file"):
+            raise ConfigError(f"network.{k}", "unknown key (known: base_port, gcs, host, key_file)",
+                              _line(text, "network", k))
     host = net.get("host", "127.0.0.1")
     if not isinstance(host, str) or not host:
         raise ConfigError("network.host", f"must be an IP address string, got {host!r}", _line(text, "network", "host"))
@@ -270,7 +276,11 @@ def parse_config(text: str, source: str = "<config>") -> CompanionConfig:
     if not isinstance(gcs_raw, list):
         raise ConfigError("network.gcs", "must be a list of HOST:PORT strings", _line(text, "network", "gcs"))
     gcs = tuple(parse_hostport(g, f"network.gcs[{i}]") for i, g in enumerate(gcs_raw))
-    network = NetworkSettings(host, base, gcs)
+    key_file = net.get("key_file")
+    if key_file is not None and (not isinstance(key_file, str) or not key_file):
+        raise ConfigError("network.key_file", f"must be a file path string, got {key_file!r}",
+                          _line(text, "network", "key_file"))
+    network = NetworkSettings(host, base, gcs, key_file)
 
     # per-vehicle companion keys
     vehicles = []
@@ -322,7 +332,26 @@ def load_config(path: str | Path) -> CompanionConfig:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError("--config", f"cannot read {p}: {exc.strerror}") from None
-    return parse_config(text, str(p))
+    cfg = parse_config(text, str(p))
+    kf = cfg.network.key_file
+    if kf is not None and not Path(kf).is_absolute():
+        cfg = replace(cfg, network=replace(cfg.network, key_file=str(p.parent / kf)))
+    return cfg
+
+
+def load_key(path: str | Path, key: str = "--key") -> bytes:
+    """The formation signing key in ``path``: refused (naming the file) when it
+    cannot be read, group/other may read it, or it is not 64 hex digits / 32 bytes."""
+    p = Path(path)
+    try:
+        st = os.stat(p)
+        check_key_file_mode(st.st_mode, str(p))
+        data = p.read_bytes()
+        return key_from_file_bytes(data, str(p))
+    except OSError as exc:
+        raise ConfigError(key, f"cannot read key file {p}: {exc.strerror}") from None
+    except SigningError as exc:
+        raise ConfigError(key, str(exc)) from None
 
 
 def with_network(cfg: CompanionConfig, host: str, base_port: int) -> CompanionConfig:

@@ -38,6 +38,7 @@ import numpy as np
 from fcfca_uav.core.guidance import Algorithm, GuidanceConfig, Phase, initial_state, step
 from fcfca_uav.mavlink import modes
 from fcfca_uav.mavlink.codec import Encoder, Parser, mav
+from fcfca_uav.mavlink.signing import Verifier
 from fcfca_uav.mavlink.frames import geodetic_to_ned_m
 from fcfca_uav.mavlink.tlog import TlogWriter, packet_length
 
@@ -65,6 +66,8 @@ FLAG_OFFBOARD = mav.FCFCA_FLAG_OFFBOARD
 FLAG_PLAN_OK = mav.FCFCA_FLAG_PLAN_OK
 FLAG_PEER_STALE = mav.FCFCA_FLAG_PEER_STALE
 FLAG_BASELINE = mav.FCFCA_FLAG_BASELINE
+FLAG_SIGNED = mav.FCFCA_FLAG_SIGNED
+FLAG_SIGNING_REJECTED = mav.FCFCA_FLAG_SIGNING_REJECTED
 
 
 class Engage(str, Enum):
@@ -148,7 +151,7 @@ class Companion:
     def __init__(self, cfg: CompanionConfig, vehicle_id: int, autopilot_url: str, *,
                  clock: Clock | None = None, tlog: TlogWriter | None = None,
                  events: EventLog | None = None, net_loss: float = 0.0, net_seed: int = 0,
-                 extra_gcs: tuple[tuple[str, int], ...] = ()) -> None:
+                 extra_gcs: tuple[tuple[str, int], ...] = (), key: bytes | None = None) -> None:
         self.cfg = cfg
         self.id = vehicle_id
         self.index = cfg.index_of(vehicle_id)
@@ -183,8 +186,16 @@ class Companion:
         except Exception:
             self.ap.close()
             raise
-        self.ap_parser, self.net_parser = Parser(), Parser()
-        self.ap_enc, self.net_enc = Encoder(self.sysid, COMPID), Encoder(self.sysid, COMPID)
+        # The autopilot link stays as the autopilot is configured (unsigned here);
+        # with a formation key every packet on the formation network and to the
+        # ground station is signed, and only signed ones are accepted there.
+        self.key = key
+        self.ap_parser = Parser()
+        self.net_parser = Parser(signing=Verifier(key, require_signed=True) if key is not None else None)
+        self.ap_enc = Encoder(self.sysid, COMPID)
+        self.net_enc = Encoder(self.sysid, COMPID, signing_key=key, link_id=self.index & 0xFF)
+        self._rejected_logged = 0
+        self._rejected_log_t = -math.inf
         # autopilot
         self.family: modes.AutopilotFamily | None = None
         self.vclass: modes.VehicleClass | None = None
@@ -237,7 +248,8 @@ class Companion:
             self._log_packets(data)
 
     def _send_net(self, name: str, addr=None, **fields) -> None:
-        data = self.net_enc.message(name, **fields)
+        data = self.net_enc.message(name, now_unix_s=self.clock.wall_s() if self.key is not None else None,
+                                    **fields)
         if addr is None:
             self.net.send_all(data)
         else:
@@ -269,8 +281,28 @@ class Companion:
                 self._on_autopilot(m, now)
         for data, addr in self.net.receive():
             self._log_packets(data)
-            for m in self.net_parser.feed_datagram(data):
+            if self.key is None:
+                msgs = self.net_parser.feed_datagram(data)
+            else:
+                msgs = self.net_parser.feed_datagram(data, self.clock.wall_s())
+                self._log_rejections(now, addr)
+            for m in msgs:
                 self._on_network(m, addr, now)
+
+    @property
+    def signing_rejected(self) -> int:
+        """Formation-network packets dropped by the signing check so far."""
+        return self.net_parser.signing.stats.rejected if self.net_parser.signing is not None else 0
+
+    def _log_rejections(self, now: float, addr) -> None:
+        n = self.signing_rejected
+        if n == self._rejected_logged or now - self._rejected_log_t < 1.0:
+            return                          # at most one line a second under a flood
+        st = self.net_parser.signing.stats
+        self._rejected_logged, self._rejected_log_t = n, now
+        self.events.write(now, "signing_rejected", addr=f"{addr[0]}:{addr[1]}", total=n,
+                          unsigned=st.unsigned, bad_signature=st.bad_signature, replayed=st.replayed,
+                          stale=st.stale, malformed=st.malformed)
 
     def _on_autopilot(self, m, now: float) -> None:
         t = m.get_type()
@@ -612,6 +644,8 @@ class Companion:
         f |= FLAG_PLAN_OK if self.ann is not None and self.ann.flown else 0
         f |= FLAG_PEER_STALE if self.stale_ids else 0
         f |= FLAG_BASELINE if self.s.algorithm is Algorithm.BASELINE else 0
+        f |= FLAG_SIGNED if self.key is not None else 0
+        f |= FLAG_SIGNING_REJECTED if self.signing_rejected else 0
         return f
 
     def _send_status(self, now: float, link_ok: bool) -> None:
@@ -736,7 +770,9 @@ class Companion:
                    if lat.size else {"n": 0})
         self.events.write(self.clock.now_s() if now is None else now, "stopped",
                           setpoints=self.setpoints_sent, min_distance_m=round(self.min_distance_m, 2)
-                          if math.isfinite(self.min_distance_m) else None, loop_latency=latency)
+                          if math.isfinite(self.min_distance_m) else None, loop_latency=latency,
+                          signing=(vars(self.net_parser.signing.stats) if self.net_parser.signing is not None
+                                   else "off"))
         self.ap.close()
         self.net.close()
         if self.tlog is not None:
