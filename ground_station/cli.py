@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 from pathlib import Path
@@ -56,12 +57,37 @@ def _add_params(p: argparse.ArgumentParser) -> None:
 def _add_links(p: argparse.ArgumentParser) -> None:
     p.add_argument("--link", action="append", metavar="URL",
                    help=f"udpin:HOST:PORT or udpout:HOST:PORT (repeatable; default {DEFAULT_LINK})")
+    p.add_argument("--key", metavar="FILE",
+                   help="formation MAVLink 2 signing key (64 hex digits, mode 0600): sign commands, "
+                        "accept only signed packets")
+
+
+class KeyFileError(ValueError):
+    """A --key file that cannot be used (the message names it)."""
+
+
+def load_key(path: str) -> bytes:
+    """The formation key in ``path``; refused when unreadable, group/other-readable or malformed."""
+    from fcfca_uav.mavlink.signing import SigningError, check_key_file_mode, key_from_file_bytes
+
+    try:
+        with open(path, "rb") as f:
+            check_key_file_mode(os.fstat(f.fileno()).st_mode, path)
+            return key_from_file_bytes(f.read(), path)
+    except SigningError as exc:
+        raise KeyFileError(f"--key {exc}") from None
+    except OSError as exc:
+        raise KeyFileError(f"--key {path}: {exc.strerror or exc}") from None
 
 
 def _open_station(args, record=None):
     from .station import Station
 
     urls = args.link or [DEFAULT_LINK]
+    key = load_key(args.key) if getattr(args, "key", None) else None
+    if key is None:
+        print("WARNING: formation network is UNAUTHENTICATED (no --key): commands go out unsigned and "
+              "anything heard is believed", file=sys.stderr, flush=True)
     cfg = ModelConfig(d_s_m=_params(args).d_s_m, stale_s=getattr(args, "stale_s", 3.0),
                       link_timeout_s=getattr(args, "link_timeout_s", 5.0))
     links = []
@@ -72,7 +98,7 @@ def _open_station(args, record=None):
         for lk in links:
             lk.close()
         raise
-    return Station(links, FleetModel(cfg), record=record)
+    return Station(links, FleetModel(cfg), record=record, key=key)
 
 
 def _live(args):
@@ -377,7 +403,7 @@ def main(argv: list[str] | None = None) -> int:
         pass
     try:
         return int(args.fn(args))
-    except (ParameterError, LinkError, LogError, ModelConfigError) as exc:
+    except (ParameterError, LinkError, LogError, ModelConfigError, KeyFileError) as exc:
         print(f"fcfca-gcs {args.cmd}: error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:  # a file that cannot be opened or written (not a socket: those are LinkError)

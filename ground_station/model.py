@@ -93,6 +93,7 @@ class AlertKind(str, Enum):
     STALE = "stale"
     LINK_LOST = "link_lost"
     DUPLICATE_SYSID = "duplicate_sysid"
+    SIGNING_REJECTED = "signing_rejected"
 
 
 @dataclass(frozen=True)
@@ -262,16 +263,21 @@ class FleetModel:
     def add_link(self, name: str, now_s: float) -> None:
         """Declare a link so that its silence can be reported even before any traffic."""
         self.links.setdefault(name, {"name": name, "since_s": now_s, "last_s": None, "datagrams": 0,
-                                     "bad_packets": 0})
+                                     "bad_packets": 0, "signing_rejected": 0, "last_rejection": None})
 
-    def link_datagram(self, name: str, now_s: float, bad_packets: int = 0) -> None:
-        """One datagram arrived on link ``name`` (``bad_packets`` the parser rejected in it)."""
+    def link_datagram(self, name: str, now_s: float, bad_packets: int = 0, signing_rejected: int = 0,
+                      last_rejection: str | None = None) -> None:
+        """One datagram arrived on link ``name`` (``bad_packets`` the parser rejected in it;
+        ``signing_rejected`` packets the signing check dropped, ``last_rejection`` why)."""
         self.add_link(name, now_s)
         lk = self.links[name]
         lk["last_s"] = now_s
         lk["datagrams"] += 1
         lk["bad_packets"] += bad_packets
         self.bad_packets += bad_packets
+        if signing_rejected:
+            lk["signing_rejected"] += signing_rejected
+            lk["last_rejection"] = last_rejection
 
     def ingest(self, msg: Message, source: Source, now_s: float) -> None:
         """Take one decoded message from ``source`` received at ``now_s``."""
@@ -508,6 +514,10 @@ class FleetModel:
                 what = "no datagram yet" if lk["last_s"] is None else "no datagram"
                 alerts.append(Alert(AlertKind.LINK_LOST, name,
                                     f"link {name}: {what} for {now_s - ref:.1f} s"))
+            if lk["signing_rejected"]:
+                alerts.append(Alert(AlertKind.SIGNING_REJECTED, name,
+                                    f"link {name}: {lk['signing_rejected']} packets failed the signing check "
+                                    f"(last: {lk['last_rejection']})"))
             links.append(lk)
         peers = tuple(dict(p, age_s=round(now_s - p["last_s"], 3)) for _, p in sorted(self.peers.items()))
         comps = []

@@ -10,6 +10,12 @@ already received), then decoded by one :class:`~fcfca_uav.mavlink.codec.Parser` 
 (link, sender). Bad packets are counted (per link, in the model) and never stop the
 loop. What the station sends (its HEARTBEAT, commands) is recorded too, as MAVProxy
 does.
+
+With a formation ``key`` the station signs what it sends (MAVLink 2 signing) and each
+(link, sender) parser verifies what it hears with ``require_signed``: unsigned, wrongly
+signed, replayed and stale packets are still recorded (the tlog is what arrived) but
+never reach the model; they are counted per link (``signing_rejected``) and raise a
+``signing_rejected`` alert.
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ import time
 from typing import BinaryIO, Callable
 
 from fcfca_uav.mavlink.codec import Encoder, Message, Parser, mav
+from fcfca_uav.mavlink.signing import Verifier
 from fcfca_uav.mavlink.tlog import TlogWriter, packet_length
 
 from .links import LinkSet, UdpLink
@@ -55,12 +62,14 @@ class Station:
     """Links, model, optional recording; :meth:`step` does one round of I/O."""
 
     def __init__(self, links: list[UdpLink], model: FleetModel, record: BinaryIO | None = None,
-                 clock: Callable[[], float] = time.time, heartbeat_hz: float = 1.0) -> None:
+                 clock: Callable[[], float] = time.time, heartbeat_hz: float = 1.0,
+                 key: bytes | None = None) -> None:
         self.linkset = LinkSet(links)
         self.model = model
         self.clock = clock
         self.writer = TlogWriter(record) if record is not None else None
-        self.encoder = Encoder(GCS_SYSID, GCS_COMPID)
+        self.key = key
+        self.encoder = Encoder(GCS_SYSID, GCS_COMPID, signing_key=key)
         self._parsers: dict[tuple[str, tuple[str, int]], Parser] = {}
         self._hb_period = 1.0 / heartbeat_hz if heartbeat_hz > 0 else None
         self._next_hb = 0.0
@@ -79,8 +88,8 @@ class Station:
 
     def send(self, msg_name: str, **fields) -> int:
         """Encode one message as the station and send it on every link to every peer."""
-        data = self.encoder.message(msg_name, **fields)
         t = self.clock()
+        data = self.encoder.message(msg_name, now_unix_s=t if self.key is not None else None, **fields)
         self._record(data, t)
         return sum(lk.send(data) for lk in self.links)
 
@@ -101,13 +110,20 @@ class Station:
             packets, junk = split_packets(data)
             for pk in packets:
                 self._record(pk, t)
-            parser = self._parsers.setdefault((lk.name, addr), Parser())
+            parser = self._parsers.get((lk.name, addr))
+            if parser is None:
+                parser = Parser(signing=Verifier(self.key, require_signed=True) if self.key is not None else None)
+                self._parsers[(lk.name, addr)] = parser
             st = parser.stats
             before = st.bad_crc + st.unknown_msgid + st.other_errors
-            msgs = parser.feed_datagram(data)
+            rejected_before = st.signing_rejected
+            msgs = parser.feed_datagram(data, t) if self.key is not None else parser.feed_datagram(data)
             # bad packets of this datagram: CRC / unknown id / errors, plus one for any junk
             bad = st.bad_crc + st.unknown_msgid + st.other_errors - before + (1 if junk else 0)
-            self.model.link_datagram(lk.name, t, bad_packets=bad)
+            self.model.link_datagram(lk.name, t, bad_packets=bad,
+                                     signing_rejected=st.signing_rejected - rejected_before,
+                                     last_rejection=parser.last_errors[-1] if st.signing_rejected > rejected_before
+                                     else None)
             source = (lk.name, f"{addr[0]}:{addr[1]}")
             for m in msgs:
                 self.model.ingest(m, source, t)

@@ -60,13 +60,15 @@ def render(snap: Snapshot, title: str = "fcfca-gcs", extra=None) -> Group:
     if snap.alerts:
         lines = Text()
         for a in snap.alerts:
-            colour = "bold red" if a.kind in (AlertKind.BREACH, AlertKind.DUPLICATE_SYSID) else "yellow"
+            colour = "bold red" if a.kind in (AlertKind.BREACH, AlertKind.DUPLICATE_SYSID,
+                                            AlertKind.SIGNING_REJECTED) else "yellow"
             lines.append(f"{a.kind.value.upper():16s} {a.message}\n", style=colour)
         alerts = Panel(lines, title=f"ALERTS ({len(snap.alerts)})", border_style="red")
     else:
         alerts = Panel(Text("none"), title="ALERTS (0)", border_style="green")
     links = Text("links: " + "  ".join(
         f"{lk['name']} {lk['datagrams']} dgrams, silent {lk['silent_s']:.1f} s"
+        + (f", {lk['signing_rejected']} REJECTED (signing)" if lk.get("signing_rejected") else "")
         + (" LOST" if lk["lost"] else "") for lk in snap.links))
     parts = [vt, pt] + ([ct] if ct is not None else []) + [alerts, links] + ([extra] if extra is not None else [])
     return Group(*parts)
