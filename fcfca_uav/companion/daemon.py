@@ -196,6 +196,7 @@ class Companion:
         self.net_enc = Encoder(self.sysid, COMPID, signing_key=key, link_id=self.index & 0xFF)
         self._rejected_logged = 0
         self._rejected_log_t = -math.inf
+        self._rejected_from: str | None = None
         # autopilot
         self.family: modes.AutopilotFamily | None = None
         self.vclass: modes.VehicleClass | None = None
@@ -284,23 +285,27 @@ class Companion:
             if self.key is None:
                 msgs = self.net_parser.feed_datagram(data)
             else:
+                before = self.net_parser.stats.signing_rejected
                 msgs = self.net_parser.feed_datagram(data, self.clock.wall_s())
-                self._log_rejections(now, addr)
+                if self.net_parser.stats.signing_rejected != before:
+                    self._rejected_from = f"{addr[0]}:{addr[1]}"
             for m in msgs:
                 self._on_network(m, addr, now)
+        if self.key is not None:
+            self._log_rejections(now)
 
     @property
     def signing_rejected(self) -> int:
         """Formation-network packets dropped by the signing check so far."""
         return self.net_parser.signing.stats.rejected if self.net_parser.signing is not None else 0
 
-    def _log_rejections(self, now: float, addr) -> None:
+    def _log_rejections(self, now: float) -> None:
         n = self.signing_rejected
         if n == self._rejected_logged or now - self._rejected_log_t < 1.0:
             return                          # at most one line a second under a flood
         st = self.net_parser.signing.stats
         self._rejected_logged, self._rejected_log_t = n, now
-        self.events.write(now, "signing_rejected", addr=f"{addr[0]}:{addr[1]}", total=n,
+        self.events.write(now, "signing_rejected", last_from=self._rejected_from, total=n,
                           unsigned=st.unsigned, bad_signature=st.bad_signature, replayed=st.replayed,
                           stale=st.stale, malformed=st.malformed)
 
@@ -425,8 +430,9 @@ class Companion:
         self.max_cmd_epoch = max(self.max_cmd_epoch, e)
         self.events.write(now, "command", epoch=e, command=("swap" if "swap" in cmd else "new_configuration"),
                           **({"swap": cmd["swap"]} if "swap" in cmd else {"targets_m": cmd["targets_m"]}))
-        # relay once to the peers (the GCS's packet to one of them may have been lost)
-        data = self.net_enc.encode(m)
+        # relay once to the peers (the GCS's packet to one of them may have been lost);
+        # with a key the relay is signed by us, and only a verified command is relayed
+        data = self.net_enc.encode(m, now_unix_s=self.clock.wall_s() if self.key is not None else None)
         for addr in self.net.peers:
             self.net.send_to(data, addr)
         self._log_packets(data)
