@@ -529,6 +529,10 @@ class FleetModel:
                 alerts.append(Alert(AlertKind.STALE, f"companion {vid}",
                                     f"companion of formation vehicle {vid} (sysid {c['sysid']}): "
                                     f"silent for {c['age_s']:.1f} s"))
+            if c["flags"] & int(mav.FCFCA_FLAG_SIGNING_REJECTED):
+                alerts.append(Alert(AlertKind.SIGNING_REJECTED, f"companion {vid}",
+                                    f"companion of formation vehicle {vid} (sysid {c['sysid']}): it dropped "
+                                    f"formation-network packets that failed the signing check"))
             comps.append(c)
         return Snapshot(now_s, tuple(rows), tuple(pairs), tuple(alerts), tuple(links), peers,
                         self.bad_packets, tuple(comps))

@@ -114,6 +114,14 @@ def test_forged_and_replayed_are_dropped_genuine_swap_flown(tmp_path):
         res = json.loads(out.stdout)
         assert res["all_accepted"] and res["companions_heard"] == [0, 1]
         assert "UNAUTHENTICATED" not in out.stderr
+        # the station, listening to the companions that were attacked, alerts on their flags
+        snap = subprocess.run([str(BIN / "fcfca-gcs"), "watch", "--json", "--key", str(kf), "--link",
+                               f"udpin:127.0.0.1:{g2}", "--duration", "1.5", "--interval", "0.5"],
+                              capture_output=True, text=True, timeout=30)
+        last = json.loads(snap.stdout.strip().splitlines()[-1])
+        kinds = {(a["kind"], a["subject"]) for a in last["alerts"]}
+        assert {("signing_rejected", "companion 0"), ("signing_rejected", "companion 1")} <= kinds, last["alerts"]
+        assert all(lk["signing_rejected"] == 0 for lk in last["links"])     # its own link: all signed
         epoch = res["epoch"]
         sc.wait_until(lambda: [e for e in p0.events("plan_started") if e[2]["epoch"] == epoch], 10, "plan started")
 
