@@ -302,7 +302,7 @@ class VehicleLimits:
 
     @classmethod
     def supersonic_missile(cls, **overrides: object) -> "VehicleLimits":
-        """The paper's supersonic missiles: ~1020 m/s cruise (the brief's "Mach 3";
+        """The paper's supersonic missiles: ~1020 m/s cruise (the issue's "Mach 3";
         see docs for the speed-of-sound caveat), a narrow [950, 1100] m/s envelope,
         4 g lateral overload (minimum turn radius about 26.5 km at cruise)."""
         return cls._build(
