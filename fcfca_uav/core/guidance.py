@@ -283,7 +283,8 @@ def step(state: GuidanceState, config: GuidanceConfig, positions_m, t_s: float,
     vmax = np.asarray(config.max_speed_mps)
     amax = np.asarray(config.max_accel_mps2)
 
-    if state.phase is Phase.TRANSITION and transition_progress(state, config, x) <= 1.0:
+    rho = transition_progress(state, config, x) if state.phase is Phase.TRANSITION else 0.0
+    if state.phase is Phase.TRANSITION and rho <= 1.0:
         state = replace(state, phase=_advance(state.phase, Phase.RESTORATION), scale=0.0)
         events.append(("restore", {"epoch": state.epoch, "t_s": t_s}))
     if state.phase is Phase.RESTORATION and formed(state, config, x):
@@ -308,7 +309,6 @@ def step(state: GuidanceState, config: GuidanceConfig, positions_m, t_s: float,
     else:
         rate = math.inf
     if state.phase is Phase.TRANSITION:
-        rho = transition_progress(state, config, x)
         log_to_go = math.log(rho) if rho > 1.0 else 0.0
         brake = math.sqrt(2.0 * rate * log_to_go / k) if math.isfinite(rate) else math.inf
         # Creep floor: near the restoration point the fastest vehicle still moves at
