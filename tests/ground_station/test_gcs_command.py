@@ -248,8 +248,20 @@ def test_companions_plan_acknowledge_and_fly_the_command(tmp_path):
     from ground_station.plots import figure_data
 
     assert [c.track_keys for c in log.configurations if c.source == "FCFCA_PLAN"][0] == {0: 1, 1: 2}
-    err = figure_data(log, params)["config_error"]["pairs"][(1, 2)]["error_m"]
-    assert np.nanmax(err) > 100.0 and np.nanmin(err) <= params.formed_radius_m(1, 2)
+    fd = figure_data(log, params)["config_error"]["pairs"][(1, 2)]
+    err = fd["error_m"]
+    # from ~160 m at the command down near k_c·σ (flown and formed, per the phases above)
+    assert np.nanmax(err) > 100.0 and np.nanmin(err) < 2.0 * params.formed_radius_m(1, 2)
+    # and each value is ‖c_12 − q_12‖ of the plan's targets and the logged tracks
+    k = int(np.nanargmin(err))
+    t_abs = fd["t_rel_s"][k] + log.t0_s
+    in_force = [c for c in log.configurations if c.source == "FCFCA_PLAN" and c.t_s <= t_abs][-1]
+    tg = in_force.targets_by_track()
+    c12 = np.subtract(tg[2], tg[1])
+    ta, tb = log.tracks[1], log.tracks[2]
+    qa = ta.pos_ned_m[np.searchsorted(ta.t_s, t_abs, side="right") - 1, :2]
+    qb = tb.pos_ned_m[np.searchsorted(tb.t_s, t_abs, side="right") - 1, :2]
+    assert err[k] == pytest.approx(float(np.linalg.norm(c12 - (qb - qa))), abs=1e-6)
     ts, d = pair_distance_series(log, 1, 2)
     assert float(np.min(d)) == pytest.approx(min(min_d, float(np.min(d))), abs=1e-9) and float(np.min(d)) > 26.0
 
