@@ -179,6 +179,63 @@ def pairwise_batch(x: np.ndarray) -> np.ndarray:
     return x[:, None, :, :] - x[:, :, None, :]
 
 
+#: Samples of the transition leg scanned by :func:`restoration_ratio`.
+EARLY_RESTORATION_SAMPLES = 129
+
+
+def restoration_ratio(positions_m, targets_m, deltas_m, params: FormationParams,
+                      mode: CheckMode | str = CheckMode.SAFE,
+                      samples: int = EARLY_RESTORATION_SAMPLES) -> float:
+    """How early on the transition leg the formation may be restored, as ρ_e ≥ 1.
+
+    The paper restores once the transition target is formed; it does not say when
+    the restoration command is made otherwise. Waiting for c' costs most of the
+    transition time: the approach to a target is exponential, and the last
+    k_c σ of it is the slowest part. This project restores at the **earliest point
+    of the checked transition leg from which the restoration leg is itself clear**
+    (a decision, docs/core.md "Early restoration"):
+
+    with R(λ) = c'_ij − λ (c'_ij − q_ij) the point reached when a fraction λ of the
+    initial error is left (λ_r ≤ λ ≤ 1, λ_r the formation-wide fraction of
+    :func:`evaluate`), λ_e is the largest λ such that for *every* sampled
+    λ' ∈ [λ_r, λ] every pair's restoration leg [R(λ'), c_ij] passes the same check
+    as the plan (clearance > d_s + margin, or opening). The transition leg up to
+    R(λ_e) is part of the leg already checked, so the plan's guarantee is kept;
+    requiring the whole interval (not just λ_e) keeps it when noise or a late
+    switch restores a little after λ_e. ρ_e = λ_e / λ_r: with one common scale β
+    every pair's error shrinks by the same factor, so the guidance restores when
+    its progress ratio ρ (:func:`fcfca_uav.core.guidance.transition_progress`) falls
+    to ρ_e. ``paper`` mode returns 1 (restore at the transition target, as printed).
+    """
+    mode = CheckMode(mode)
+    if mode is not CheckMode.SAFE:
+        return 1.0
+    pos = np.asarray(positions_m, float)
+    tgt = np.asarray(targets_m, float)
+    d = np.asarray(deltas_m, float)
+    q = pairwise(pos)
+    c = pairwise(tgt)
+    cp = pairwise(tgt + d)
+    r = params.formed_radius_m
+    moved = np.linalg.norm(cp - c, axis=-1) > SAME_TARGET_TOL_M
+    if not moved.any():
+        return 1.0
+    lam_r = float(pair_restoration_fraction(q, c, cp, r).min())
+    if not lam_r < 1.0:
+        return 1.0
+    lams = np.linspace(lam_r, 1.0, int(samples))                  # (S,)
+    reached = cp[None] - lams[:, None, None, None] * (cp - q)[None]
+    rest = segment_min_distance(reached, c[None])
+    ok = (rest > params.clearance_required_m[None]) | opening(reached, c[None])
+    ok |= np.eye(len(tgt), dtype=bool)[None]
+    good = ok.all(axis=(-1, -2))
+    bad = np.flatnonzero(~good)
+    last = (bad[0] - 1) if bad.size else len(lams) - 1
+    if last < 0:          # the plan's own restoration point fails: restore there (as checked)
+        return 1.0
+    return float(lams[last] / lam_r)
+
+
 def pair_cost(q_ij: np.ndarray, c_ij: np.ndarray, cp_ij: np.ndarray) -> np.ndarray:
     """Group cost of one pair, g_f = ‖c'_ij − q_ij‖ + ‖c_ij − c'_ij‖ (eqs. 27–29)."""
     return np.linalg.norm(cp_ij - q_ij, axis=-1) + np.linalg.norm(c_ij - cp_ij, axis=-1)

@@ -52,7 +52,7 @@ from .errors import FcfcaError, ParameterError
 from .forecast import pairwise
 from .params import FormationParams
 from .solver import Plan, PlanStatus, SolverKind, plan as make_plan
-from .coordination import CheckMode, SAME_TARGET_TOL_M
+from .coordination import CheckMode, SAME_TARGET_TOL_M, restoration_ratio
 
 
 class Phase(str, Enum):
@@ -91,6 +91,13 @@ class Scaling(str, Enum):
     INDEPENDENT = "independent"
 
 
+class Avoidance(str, Enum):
+    """The baseline's collision-avoidance rule; see :func:`separation`."""
+
+    PRIORITY = "priority"
+    STEER = "steer"
+
+
 @dataclass(frozen=True)
 class GuidanceConfig:
     """Everything the guidance step needs besides the state (frozen, validated).
@@ -113,6 +120,9 @@ class GuidanceConfig:
     solver: SolverKind = SolverKind.DEFAULT
     separation_gain: float = 1.0
     creep_periods: float = 2.0
+    early_restoration: bool = True
+    avoidance: Avoidance = Avoidance.PRIORITY
+    track_gain_per_s: float | None = None
 
     def __post_init__(self) -> None:
         n = self.params.n
@@ -140,6 +150,23 @@ class GuidanceConfig:
                     f"[{self.min_speed_mps[i]}, {self.max_speed_mps[i]}] m/s")
         object.__setattr__(self, "algorithm", Algorithm(self.algorithm))
         object.__setattr__(self, "scaling", Scaling(self.scaling))
+        object.__setattr__(self, "avoidance", Avoidance(self.avoidance))
+        if self.track_gain_per_s is not None and not (math.isfinite(self.track_gain_per_s)
+                                                      and self.track_gain_per_s >= 0):
+            raise ParameterError("track_gain_per_s", f"must be finite and >= 0, got {self.track_gain_per_s}")
+
+    @property
+    def track_gain(self) -> float:
+        """k_t of the path tracking (:func:`path_tracking`), 1/s.
+
+        Default: min(k_qp, √(a_min / (4 k_c σ_max))) — a deviation of the size of
+        the formed band k_c σ is corrected with a quarter of the weakest vehicle's
+        acceleration limit, and never faster than the formation's own gain."""
+        if self.track_gain_per_s is not None:
+            return float(self.track_gain_per_s)
+        r = float(np.max(self.params.formed_radius_m))
+        a = float(min(self.max_accel_mps2))
+        return min(self.params.k_qp, math.sqrt(a / (4.0 * r))) if r > 0 else self.params.k_qp
         object.__setattr__(self, "mode", CheckMode(self.mode))
         object.__setattr__(self, "solver", SolverKind(self.solver))
 
@@ -158,6 +185,8 @@ class GuidanceState:
     scale: float = 0.0                   # β
     epoch: int = 0                       # increments with every new target configuration
     plan: Plan | None = field(default=None, compare=False)
+    restore_ratio: float = 1.0           # ρ_e: restore when the progress ratio ρ ≤ ρ_e
+    leg_origin_m: np.ndarray | None = field(default=None, compare=False)   # (n, 2) x where the leg began
 
     @property
     def active_targets_m(self) -> np.ndarray:
@@ -215,8 +244,18 @@ def new_configuration(state: GuidanceState, config: GuidanceConfig, positions_m,
     events.append(("plan", {"epoch": epoch, "transition_m": p.transition_m.tolist(),
                             "group_cost_m": p.group_cost_m}))
     nxt = Phase.TRANSITION if p.needs_transition else Phase.RESTORATION
-    st = GuidanceState(_advance(phase, nxt), tgt, p.transition_m.copy(), 0.0, epoch, p)
+    ratio = planned_restore_ratio(config, x, tgt, p.transition_m) if p.needs_transition else 1.0
+    st = GuidanceState(_advance(phase, nxt), tgt, p.transition_m.copy(), 0.0, epoch, p, ratio, x.copy())
     return StepOutput(st, None, tuple(events))
+
+
+def planned_restore_ratio(config: GuidanceConfig, x, targets_m, transition_m) -> float:
+    """ρ_e for a plan flown from relative positions ``x``: the earliest restoration
+    point that keeps the plan's guarantee (:func:`coordination.restoration_ratio`),
+    or 1 (restore at the transition target) with ``early_restoration=False``."""
+    if not config.early_restoration:
+        return 1.0
+    return restoration_ratio(x, targets_m, transition_m, config.params, config.mode)
 
 
 def _envelope_scale(v: np.ndarray, w: np.ndarray, vmin: np.ndarray, vmax: np.ndarray) -> np.ndarray:
@@ -284,8 +323,9 @@ def step(state: GuidanceState, config: GuidanceConfig, positions_m, t_s: float,
     amax = np.asarray(config.max_accel_mps2)
 
     rho = transition_progress(state, config, x) if state.phase is Phase.TRANSITION else 0.0
-    if state.phase is Phase.TRANSITION and rho <= 1.0:
-        state = replace(state, phase=_advance(state.phase, Phase.RESTORATION), scale=0.0)
+    if state.phase is Phase.TRANSITION and rho <= state.restore_ratio:
+        state = replace(state, phase=_advance(state.phase, Phase.RESTORATION), scale=0.0,
+                        leg_origin_m=x.copy())
         events.append(("restore", {"epoch": state.epoch, "t_s": t_s}))
     if state.phase is Phase.RESTORATION and formed(state, config, x):
         state = replace(state, phase=_advance(state.phase, Phase.FORMED))
@@ -309,7 +349,7 @@ def step(state: GuidanceState, config: GuidanceConfig, positions_m, t_s: float,
     else:
         rate = math.inf
     if state.phase is Phase.TRANSITION:
-        log_to_go = math.log(rho) if rho > 1.0 else 0.0
+        log_to_go = math.log(rho / state.restore_ratio) if rho > state.restore_ratio else 0.0
         brake = math.sqrt(2.0 * rate * log_to_go / k) if math.isfinite(rate) else math.inf
         # Creep floor: near the restoration point the fastest vehicle still moves at
         # two periods' worth of its acceleration limit, so the switch (β back to 0)
@@ -318,20 +358,90 @@ def step(state: GuidanceState, config: GuidanceConfig, positions_m, t_s: float,
         beta_target = min(beta_target, max(brake, creep))
     beta = min(beta_target, state.scale + rate * dt_s, 1.0)
     cmd = vref[None] + beta * w
+    if state.phase is not Phase.FORMED and state.leg_origin_m is not None:
+        cmd = cmd + path_tracking(state.active_targets_m, state.leg_origin_m, x, config.track_gain,
+                                  cmd, vmin, vmax)
     return StepOutput(replace(state, scale=beta), cmd, tuple(events))
 
 
-def separation(x: np.ndarray, w: np.ndarray, d_s: np.ndarray, gain: float) -> np.ndarray:
+def path_tracking(a: np.ndarray, x0: np.ndarray, x: np.ndarray, gain: float, cmd: np.ndarray,
+                  vmin: np.ndarray, vmax: np.ndarray) -> np.ndarray:
+    """Velocity corrections that pull every vehicle back onto the leg that was checked.
+
+    Under the common scale β every vehicle's nominal path is the straight line from
+    where the leg began (x0_i) to its active target a_i, all at one common progress
+    f: x_i = a_i − f (a_i − x0_i). That is what the transition check proved safe.
+    Target seeking alone does not return a displaced vehicle to that line: a
+    deviation δ persists as a parallel shift that only shrinks with the remaining
+    error, and during a long transition β is small (the acceleration limit), so a
+    pair pushed toward each other by position-holding noise can cut inside d_s
+    before the corner. Here f is the least-squares common progress of the
+    measured positions, δ_i = x_i − (a_i − f (a_i − x0_i)) with the formation-wide
+    mean removed (a common translation changes no relative path), and the
+    correction is −gain·δ_i, scaled down where it would leave a speed envelope.
+    It is a decision of this project (docs/core.md "Path tracking"); gain 0 flies
+    the plain law.
+    """
+    if gain <= 0:
+        return np.zeros_like(x)
+    span = a - x0
+    den = float(np.einsum("ij,ij->", span, span))
+    if den <= 0:
+        return np.zeros_like(x)
+    f = min(max(float(np.einsum("ij,ij->", a - x, span)) / den, 0.0), 1.0)
+    dev = x - (a - f * span)
+    dev -= dev.mean(axis=0, keepdims=True)
+    u = -gain * dev
+    v = cmd + u
+    sp = np.linalg.norm(v, axis=1)
+    over = sp > vmax
+    under = (sp < vmin) & (vmin > 0)
+    scale = np.ones(len(x))
+    for i in np.flatnonzero(over | under):
+        # largest s ∈ [0, 1] with ‖cmd_i + s u_i‖ inside the envelope (bisection)
+        lo, hi = 0.0, 1.0
+        for _ in range(20):
+            mid = 0.5 * (lo + hi)
+            m = float(np.linalg.norm(cmd[i] + mid * u[i]))
+            if vmin[i] <= m <= vmax[i]:
+                lo = mid
+            else:
+                hi = mid
+        scale[i] = lo
+    return u * scale[:, None]
+
+
+def separation(x: np.ndarray, w: np.ndarray, d_s: np.ndarray, gain: float,
+               avoidance: Avoidance | str = Avoidance.PRIORITY) -> np.ndarray:
     """Reynolds separation as a correction to the commands ``w`` ((n, 2)).
 
-    For every neighbour j inside d_sij, vehicle i loses the part of its command that
-    closes on j and is pushed away at ``gain · (d_s − d_ij)``. Neighbours are taken in
-    index order, so the result is deterministic.
+    The avoidance is reactive, as the paper describes the traditional control
+    (Section II.C, Fig. 5): it acts only when the real-time distance d_ij is inside
+    d_sij, and pushes i away from j along the line of sight at
+    ``gain · (d_s − d_ij) + closing`` (closing: the part of i's command toward j).
+
+    ``"priority"`` (default, the paper's baseline): while any neighbour is inside
+    d_s, avoidance takes priority — i's configuration-control command is dropped and
+    only the pushes are flown (Reynolds' prioritised acceleration allocation, with
+    separation first). Configuration control resumes outside d_s. The result is the
+    paper's "draw closely, draw separately, repeat until the lateral distance
+    increases" (Fig. 5(a)–(c)).
+
+    ``"steer"``: i keeps its command minus the part that closes on j, plus the push
+    (neighbour by neighbour); the part of the command perpendicular to the line of
+    sight stays, so a vehicle
+    slides around its neighbour on the first contact. It is a stronger baseline
+    than the paper's and is kept for comparison (docs/scenarios.md).
+
+    Neighbours are taken in index order, so the result is deterministic.
     """
+    avoidance = Avoidance(avoidance)
     n = len(x)
     out = np.zeros_like(w)
     for i in range(n):
         wi = w[i].copy()
+        push = np.zeros(2)
+        inside = False
         for j in range(n):
             if j == i:
                 continue
@@ -339,12 +449,16 @@ def separation(x: np.ndarray, w: np.ndarray, d_s: np.ndarray, gain: float) -> np
             dist = float(np.hypot(dv[0], dv[1]))
             if dist > d_s[i, j]:
                 continue
+            inside = True
             u = dv / dist if dist > 0 else np.array([0.0, 1.0 if i < j else -1.0])
+            if avoidance is Avoidance.PRIORITY:
+                push = push - gain * (d_s[i, j] - dist) * u
+                continue
             closing = float(wi @ u)
             if closing > 0:
                 wi = wi - closing * u
             wi = wi - gain * (d_s[i, j] - dist) * u
-        out[i] = wi - w[i]
+        out[i] = (push if inside and avoidance is Avoidance.PRIORITY else wi) - w[i]
     return out
 
 
@@ -357,7 +471,7 @@ def _baseline_step(state: GuidanceState, config: GuidanceConfig, x: np.ndarray) 
     p = config.params
     vref = np.asarray(config.ref_velocity_mps, float)
     w = p.k_qp * (state.targets_m - x)
-    w = w + separation(x, w, p.d_s_ij_m, config.separation_gain * p.k_qp)
+    w = w + separation(x, w, p.d_s_ij_m, config.separation_gain * p.k_qp, config.avoidance)
     alpha = _envelope_scale(vref, w, np.asarray(config.min_speed_mps), np.asarray(config.max_speed_mps))
     cmd = vref[None] + alpha[:, None] * w
     return StepOutput(state, cmd, tuple(events))

@@ -24,7 +24,7 @@ import numpy as np
 from sitl_harness import dynamics as dyn
 
 from ..core import FormationParams, ParameterError
-from ..core.guidance import Algorithm, Scaling
+from ..core.guidance import Algorithm, Avoidance, Scaling
 from ..core.coordination import CheckMode
 from ..core.solver import SolverKind
 from fcfca_uav.core.tomlkeys import key_lines, line_of, loads
@@ -39,7 +39,8 @@ TOP_KEYS = {"name", "description", "duration_s", "seed", "algorithm", "rate_hz",
 FORMATION_KEYS = {"sigma_m", "k_c", "d_s_m", "mu_m", "t_c_s", "k_qp", "lateral_only", "heading_deg",
                   "corridor_width_m", "corridor_center_m", "margin_m", "cruise_speed_mps", "altitude_m"}
 FORMATION_REQUIRED = ("sigma_m", "k_c", "d_s_m", "mu_m", "t_c_s", "k_qp", "cruise_speed_mps")
-GUIDANCE_KEYS = {"scaling", "mode", "solver", "separation_gain", "max_accel_mps2", "creep_periods"}
+GUIDANCE_KEYS = {"scaling", "mode", "solver", "separation_gain", "max_accel_mps2", "creep_periods",
+                 "avoidance", "early_restoration", "track_gain_per_s"}
 DEFAULT_KEYS = {"type", "limits", "noise"}
 VEHICLE_KEYS = {"id", "position_m", "slot_m", "velocity_mps", "type", "limits", "noise", "sigma_m"}
 EVENT_KEYS = {"t_s", "swap", "rotate", "targets", "label"}
@@ -138,6 +139,9 @@ class Scenario:
     solver: SolverKind
     separation_gain: float
     creep_periods: float
+    avoidance: Avoidance
+    early_restoration: bool
+    track_gain_per_s: float | None
     max_accel_mps2: tuple[float, ...]
     events: tuple[Event, ...]
     faults: tuple[Fault, ...]
@@ -422,6 +426,12 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
     solver = SolverKind(ctx.choice(g.get("solver", "default"), "guidance.solver", SolverKind))
     sep = ctx.number(g.get("separation_gain", 1.0), "guidance.separation_gain", lo=0.0)
     creep = ctx.number(g.get("creep_periods", 2.0), "guidance.creep_periods", lo=0.0)
+    avoid = Avoidance(ctx.choice(g.get("avoidance", "priority"), "guidance.avoidance", Avoidance))
+    early = g.get("early_restoration", True)
+    if not isinstance(early, bool):
+        raise ctx.err("guidance.early_restoration", f"must be true or false, got {early!r}")
+    track = (ctx.number(g["track_gain_per_s"], "guidance.track_gain_per_s", lo=0.0)
+             if "track_gain_per_s" in g else None)
     if "max_accel_mps2" in g:
         amax = (ctx.number(g["max_accel_mps2"], "guidance.max_accel_mps2", lo=0.0, lo_open=True),) * len(specs)
     else:
@@ -512,7 +522,8 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
     return Scenario(
         name=name, description=desc, source=source, params=params, ids=tuple(ids), vehicles=tuple(specs),
         cruise_velocity_mps=ref_v, altitude_m=altitude, algorithm=algorithm, scaling=scaling, mode=mode,
-        solver=solver, separation_gain=sep, creep_periods=creep, max_accel_mps2=amax,
+        solver=solver, separation_gain=sep, creep_periods=creep, avoidance=avoid,
+        early_restoration=early, track_gain_per_s=track, max_accel_mps2=amax,
         events=tuple(events), faults=tuple(faults), duration_s=duration, rate_hz=rate, seed=seed,
         formed_hold_s=hold, formed_gap_s=gap, paper=PaperFigures(**pkw))
 

@@ -90,7 +90,9 @@ def guidance_config(sc: Scenario, algorithm: Algorithm | str | None = None) -> g
         ref_velocity_mps=sc.cruise_velocity_mps,
         ref_origin_m=(0.0, 0.0), ref_t_s=0.0,
         algorithm=alg, scaling=sc.scaling, mode=sc.mode, solver=sc.solver,
-        separation_gain=sc.separation_gain, creep_periods=sc.creep_periods)
+        separation_gain=sc.separation_gain, creep_periods=sc.creep_periods,
+        avoidance=sc.avoidance, early_restoration=sc.early_restoration,
+        track_gain_per_s=sc.track_gain_per_s)
 
 
 class _Links:

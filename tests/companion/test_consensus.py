@@ -44,6 +44,9 @@ def test_six_vehicle_swap_plan_is_the_cascade_and_verifies_bit_for_bit():
     assert res is cs.AckResult.ACCEPTED and note == "recomputed: identical"
     np.testing.assert_array_equal(st2.transition_m, st_.transition_m)
     np.testing.assert_array_equal(st2.targets_m, st_.targets_m)
+    # the early-restoration point and the leg the path tracking holds are the same
+    assert st2.restore_ratio == st_.restore_ratio > 1.0
+    np.testing.assert_array_equal(st2.leg_origin_m, st_.leg_origin_m)
     # every wire value is float32-exact, so the message carries the plan exactly
     for a in (ann.positions_m, ann.targets_m, ann.deltas_m):
         np.testing.assert_array_equal(a, a.astype(np.float32).astype(np.float64))
@@ -76,6 +79,11 @@ def test_a_different_but_safe_plan_is_flown_an_unsafe_one_is_not():
     res, st2, note = cs.verify(state, gcfg(SIX), other, SIX.ids)
     assert res is cs.AckResult.ACCEPTED and "passes the exact check" in note
     np.testing.assert_array_equal(st2.transition_m, other.deltas_m)
+    # restored early from the announced snapshot, tracking the announced leg
+    from fcfca_uav.core.coordination import restoration_ratio
+    assert st2.restore_ratio == restoration_ratio(other.positions_m, other.targets_m, other.deltas_m,
+                                                  SIX.formation.params) > 1.0
+    np.testing.assert_array_equal(st2.leg_origin_m, other.positions_m)
     zero = np.zeros_like(ann.deltas_m)              # straight through: the forecast collision
     unsafe = replace(ann, deltas_m=zero, digest=cs.plan_digest(ann.epoch, ann.ids, ann.status,
                                                                ann.positions_m, ann.targets_m, zero))

@@ -9,7 +9,9 @@ from fcfca_uav.core import guidance as g
 
 
 def fly(cfg: g.GuidanceConfig, start_m, new_targets_m, *, dt_s=0.02, t_end_s=300.0, accel_mps2=None,
-        noise_m=0.0, seed=0, plan_at_s=0.0):
+        noise_m=0.0, seed=0, plan_at_s=0.0, drift_mps=None):
+    """``drift_mps``: optional (n, 2) velocity disturbance the vehicles cannot see
+    coming (wind, a biased autopilot), added to what they fly after the plan."""
     rng = np.random.default_rng(seed)
     n = cfg.params.n
     amax = np.asarray(accel_mps2 if accel_mps2 is not None else cfg.max_accel_mps2, float)
@@ -35,7 +37,8 @@ def fly(cfg: g.GuidanceConfig, start_m, new_targets_m, *, dt_s=0.02, t_end_s=300
         lim = amax * dt_s
         dv *= np.where(nrm > lim, lim / np.maximum(nrm, 1e-12), 1.0)[:, None]
         vel = vel + dv
-        pos = pos + vel * dt_s + (rng.normal(0.0, noise_m, pos.shape) if noise_m else 0.0)
+        drift = np.asarray(drift_mps, float) if (drift_mps is not None and planned) else 0.0
+        pos = pos + (vel + drift) * dt_s + (rng.normal(0.0, noise_m, pos.shape) if noise_m else 0.0)
         t += dt_s
         d = np.linalg.norm(pos[:, None] - pos[None], axis=-1)
         np.fill_diagonal(d, np.inf)

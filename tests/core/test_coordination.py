@@ -88,3 +88,50 @@ def test_batch_evaluation_equals_one_by_one():
         one = evaluate(pos, tgt, batch[b], p)
         assert np.array_equal(one.ok, ev.ok[b])
         assert np.allclose(one.clearance_m, ev.clearance_m[b])
+
+
+def _brute_restoration_clear(pos, tgt, d, p, lam, samples=4001):
+    """Independent check of the restoration legs from R(λ): sample each segment densely."""
+    s = np.linspace(0.0, 1.0, samples)[:, None]
+    n = len(tgt)
+    for i in range(n):
+        for j in range(n):
+            if i == j:
+                continue
+            q, c = pos[j] - pos[i], tgt[j] - tgt[i]
+            cp = (tgt[j] + d[j]) - (tgt[i] + d[i])
+            r = cp - lam * (cp - q)
+            dist = np.linalg.norm(r + s * (c - r), axis=1)
+            if dist.min() <= p.clearance_required_m[i, j] and dist[1] < dist[0]:
+                return False
+    return True
+
+
+@pytest.mark.parametrize("case", ["six", "outfield"])
+def test_early_restoration_point_is_the_last_clear_one_of_the_checked_leg(case):
+    from fcfca_uav.core.coordination import pair_restoration_fraction, restoration_ratio
+    from fcfca_uav.core.forecast import pairwise
+    from fcfca_uav.core.solver import plan
+
+    p, pos, tgt = six_missile() if case == "six" else outfield()
+    pl = plan(pos, tgt, p)
+    d = pl.transition_m
+    rho = restoration_ratio(pos, tgt, d, p)
+    lam_r = float(pair_restoration_fraction(pairwise(pos), pairwise(tgt), pairwise(tgt + d),
+                                            p.formed_radius_m).min())
+    lam_e = rho * lam_r
+    # far earlier than the transition target: most of the leg is saved
+    assert rho > 3.0 and lam_e > 0.2
+    for lam in np.linspace(lam_r, lam_e, 9):
+        assert _brute_restoration_clear(pos, tgt, d, p, lam)
+    # a little earlier than λ_e (2 % of the leg) the restoration is no longer clear
+    assert not _brute_restoration_clear(pos, tgt, d, p, min(1.0, lam_e + 0.02))
+
+
+def test_early_restoration_is_safe_mode_only_and_one_without_a_transition():
+    from fcfca_uav.core.coordination import restoration_ratio
+
+    p, pos, tgt = outfield()
+    d = np.array([[0.0, 0.0], [0.0, 80.0]])
+    assert restoration_ratio(pos, tgt, d, p, mode="paper") == 1.0
+    assert restoration_ratio(pos, tgt, np.zeros((2, 2)), p) == 1.0

@@ -97,3 +97,43 @@ def test_step_rejects_non_finite_positions():
     cfg = g.GuidanceConfig(p, (35.0, 35.0), (18.0, 18.0), (4.0, 4.0), ref_velocity_mps=(27.5, 0.0))
     with pytest.raises(ParameterError):
         g.step(g.initial_state(pos), cfg, np.array([[0, 0], [np.nan, 0]]), 0.0, 0.05)
+
+
+@pytest.mark.parametrize("early", [True, False])
+def test_early_restoration_keeps_the_clearance_and_forms_sooner(early):
+    cfg, pos, tgt = missile_cfg()
+    cfg = g.GuidanceConfig(**{**cfg.__dict__, "early_restoration": early})
+    r = fly(cfg, pos, tgt, t_end_s=200.0)
+    assert r["formed_at"] is not None
+    off = ~np.eye(6, dtype=bool)
+    assert np.all(r["dmin"][off] >= 650.0 - 0.5)
+    ratio = r["state"].restore_ratio
+    assert (ratio > 3.0) if early else (ratio == 1.0)
+    if early:
+        late = fly(g.GuidanceConfig(**{**cfg.__dict__, "early_restoration": False}), pos, tgt, t_end_s=200.0)
+        assert r["formed_at"] < late["formed_at"] - 5.0
+
+
+def test_path_tracking_halves_what_an_unseen_drift_takes_off_the_clearance():
+    """v5 drifts east at 3 m/s (wind, a biased autopilot) through the whole swap.
+    Target seeking alone lets the drift carry the pair 14–15 m inside the checked
+    650 m; tracking the checked leg holds it to about half of that."""
+    cfg, pos, tgt = missile_cfg()
+    drift = np.zeros((6, 2))
+    drift[4] = (0.0, 3.0)
+    lost = {}
+    for gain in (0.0, None):
+        c = g.GuidanceConfig(**{**cfg.__dict__, "track_gain_per_s": gain})
+        r = fly(c, pos, tgt, t_end_s=200.0, drift_mps=drift)
+        assert r["formed_at"] is not None
+        lost[gain] = 650.0 - r["dmin"][1, 4]
+    assert lost[0.0] > 10.0
+    assert 0.0 < lost[None] < 0.6 * lost[0.0]
+
+
+def test_track_gain_default_and_validation():
+    cfg, _, _ = missile_cfg()
+    # min(k_qp, sqrt(a_min / (4 k_c sigma_max))) = sqrt(40 / 1000)
+    assert cfg.track_gain == pytest.approx(0.2, rel=1e-3)
+    with pytest.raises(ParameterError, match="track_gain_per_s"):
+        g.GuidanceConfig(**{**cfg.__dict__, "track_gain_per_s": float("nan")})

@@ -60,6 +60,8 @@ def test_minimal_file_and_defaults():
     assert sc.vehicles[0].noise.position_sigma_m == pytest.approx(0.6 * HOLD_SIGMA_FRACTION)
     assert sc.cruise_velocity_mps == (5.0, 0.0)
     assert sc.max_accel_mps2 == (5.0, 5.0)      # multirotor: min(along-track, lateral)
+    # guidance defaults: the paper's priority baseline, early restoration, automatic tracking gain
+    assert sc.avoidance.value == "priority" and sc.early_restoration and sc.track_gain_per_s is None
 
 
 def test_rotation_moves_each_to_the_next_slot():
@@ -105,6 +107,9 @@ def test_unknown_keys_are_named_with_their_line(edit, key, marker):
      "fault[0].probability", "< 1"),
     (("swap = [1, 2]", "swap = [1, 2]\n\n[[fault]]\nkind = \"latency\""), "fault[0].latency_s", "missing"),
     (("swap = [1, 2]", "swap = [1, 2]\n\n[[fault]]\nkind = \"meteor\""), "fault[0].kind", "must be one of"),
+    (("seed = 3", "seed = 3\n[guidance]\navoidance = \"dodge\""), "guidance.avoidance", "must be one of"),
+    (("seed = 3", "seed = 3\n[guidance]\nearly_restoration = 1"), "guidance.early_restoration", "true or false"),
+    (("seed = 3", "seed = 3\n[guidance]\ntrack_gain_per_s = -0.1"), "guidance.track_gain_per_s", ">= 0"),
 ])
 def test_impossible_values_are_refused_naming_the_key(edit, key, words):
     e = err(MINI.replace(*edit))

@@ -2,14 +2,15 @@
 
 What is asserted is what the paper claims (and our design guarantees), computed from
 the runs: FCFCA forms with no breach of d_s and no chain effect; the baseline breaches,
-shows the repeated approach–retreat and (six missiles) takes longer and spends far more
-control effort. The numbers themselves are printed by ``fcfca scenario compare``.
+shows the repeated approach–retreat, takes longer and spends far more control effort. The numbers themselves are printed by ``fcfca scenario compare``.
 """
+
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from fcfca_uav.scenario import load_scenario
+from fcfca_uav.scenario import compute, load_scenario, run
 from fcfca_uav.scenario.compare import compare, rows
 
 from scenario_paths import SCENARIOS
@@ -66,9 +67,37 @@ def test_outfield_fcfca_goes_around_without_breach(outfield):
     assert m.pair_min_distance_m[(0, 1)] > 26.0
 
 
-def test_outfield_baseline_cuts_inside_d_s(outfield):
-    b = outfield.baseline[1]
+def test_outfield_baseline_cuts_inside_d_s_retreats_and_takes_longer(outfield):
+    f, b = outfield.fcfca[1], outfield.baseline[1]
     assert b.breaches and b.pair_min_distance_m[(0, 1)] < 26.0
+    assert b.approach_retreat[(0, 1)] >= 2                # draws closely, separately, again
+    assert (not b.formed) or b.forming_time_s > 2 * f.forming_time_s
+    assert b.control_effort_mps > 2 * f.control_effort_mps
+
+
+def test_six_missile_fcfca_restores_early_and_forms_in_the_papers_time(six):
+    """Early restoration (docs/core.md): the restore command comes well before the
+    transition target is reached, and the swap forms within 15 % of the paper's 56.7 s."""
+    res, m = six.fcfca
+    ev = dict((e, t) for t, e, _ in res.guidance_events)
+    plan_t, restore_t = ev["plan"], ev["restore"]
+    assert abs(m.forming_time_s - 56.7) < 0.15 * 56.7
+    late_res = run(replace(six.scenario, early_restoration=False), "fcfca")
+    late = compute(late_res)
+    assert late.formed and not late.breaches
+    assert late.forming_time_s > m.forming_time_s + 10.0
+    late_ev = dict((e, t) for t, e, _ in late_res.guidance_events)
+    assert restore_t - plan_t < 0.8 * (late_ev["restore"] - plan_t)
+
+
+def test_steer_baseline_is_kept_for_comparison_and_slides_around_at_once(outfield):
+    """The stronger "steer" avoidance (docs/scenarios.md) keeps the part of the
+    command perpendicular to the line of sight: it forms far sooner than the paper's
+    priority rule, still cutting inside d_s."""
+    steer = compute(run(replace(outfield.scenario, avoidance="steer"), "baseline"))
+    prio = outfield.baseline[1]
+    assert steer.formed and steer.breaches
+    assert steer.forming_time_s < prio.forming_time_s
 
 
 def test_three_way_rotation_cascade_reaches_more_than_the_movers():
@@ -82,8 +111,6 @@ def test_three_way_rotation_cascade_reaches_more_than_the_movers():
 
 
 def test_same_seed_same_run_and_another_seed_another_run():
-    from fcfca_uav.scenario import compute, run
-
     sc = load_scenario(SCENARIOS / "quad_column_swap.toml")
     a, b, c = run(sc, seed=4), run(sc, seed=4), run(sc, seed=5)
     assert np.array_equal(a.pos_m, b.pos_m)
