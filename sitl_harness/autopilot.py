@@ -21,7 +21,12 @@ What it implements (see docs/sitl.md for the full list and what is left out):
 * SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT honouring ``type_mask``, with the
   profile's offboard-loss failsafe;
 * rejection of garbage, bad CRC, messages for other systems, NaN or out-of-range
-  setpoints: counted in :attr:`Autopilot.stats` and logged (rate-limited).
+  setpoints: counted in :attr:`Autopilot.stats` and logged (rate-limited);
+* MAVLink 2 signing as the profile's autopilot does it (docs/signing.md): a key from
+  SETUP_SIGNING (refused while armed; with a key set only a signed one, or on
+  ArduPilot's first channel) or from ``VehicleSpec.signing_key`` (the key stored on the
+  vehicle); then every link signs its output and drops unsigned (except the profile's
+  allowlist), wrongly signed, replayed and stale packets, counted per reason.
 
 The flight itself is :func:`sitl_harness.dynamics.step`, fed with one
 :class:`~sitl_harness.dynamics.Command` derived from (armed, mode, setpoint).
@@ -41,6 +46,7 @@ import numpy as np
 from fcfca_uav.mavlink import codec
 from fcfca_uav.mavlink.codec import mav
 from fcfca_uav.mavlink.frames import FastGeodetic, GeoPoint, geodetic_to_ned_m
+from fcfca_uav.mavlink.signing import SIGNING_EPOCH_UNIX_S, Verdict, Verifier
 from fcfca_uav.mavlink.modes import (
     AutopilotFamily,
     FlightMode,
@@ -158,6 +164,9 @@ class VehicleSpec:
     * ``mode``: initial mode (default: the profile's boot mode on the ground,
       HOLD in the air; OFFBOARD in the air holds until setpoints arrive).
     * ``telemetry_hz``: overrides of :data:`DEFAULT_TELEMETRY_HZ` (0 disables).
+    * ``signing_key`` / ``signing_timestamp``: a MAVLink 2 signing key the vehicle boots
+      with (PX4's key file on the SD card, ArduPilot's key in its storage) and the
+      stored timestamp (10 µs units since 2015-01-01); None: no key (signing off).
     """
 
     profile: Profile
@@ -170,6 +179,8 @@ class VehicleSpec:
     airborne: bool = False
     mode: FlightMode | None = None
     telemetry_hz: Mapping[str, float] = field(default_factory=dict)
+    signing_key: bytes | None = None
+    signing_timestamp: int = 0
 
     def __post_init__(self) -> None:
         if isinstance(self.profile, str):
@@ -221,6 +232,12 @@ class VehicleSpec:
             if hz < 0 or not math.isfinite(hz):
                 raise AutopilotError(f"telemetry_hz.{name}: must be >= 0, got {hz!r}")
         object.__setattr__(self, "telemetry_hz", dict(self.telemetry_hz))
+        if self.signing_key is not None and (not isinstance(self.signing_key, (bytes, bytearray))
+                                             or len(self.signing_key) != 32):
+            raise AutopilotError("signing_key: must be 32 bytes or None")
+        ts = self.signing_timestamp
+        if isinstance(ts, bool) or not isinstance(ts, int) or not 0 <= ts < 2 ** 48:
+            raise AutopilotError(f"signing_timestamp: must be an integer in [0, 2**48), got {ts!r}")
         # the dynamics validate the initial state; surface its error with the key
         try:
             dyn.initial_state(
@@ -409,8 +426,16 @@ class Autopilot:
             "MISSION_ACK": self._on_ignored,
             "SYSTEM_TIME": self._on_ignored,
         }
+        self._msg_handlers["SETUP_SIGNING"] = self._on_setup_signing
         self.gcs_heartbeats = 0
         self._heartbeat_pending = False
+        # MAVLink 2 signing: one key and one replay state for all links (as both autopilots)
+        self._sign_key: bytes | None = None
+        self._sign_ts = 0                 # 10 us units since 2015; see _sign_unix_s
+        self._verifier: Verifier | None = None
+        self._rx_signed = False           # the packet being dispatched passed the check
+        if spec.signing_key is not None:
+            self._set_signing(bytes(spec.signing_key), spec.signing_timestamp)
 
     # ------------------------------------------------------------------ public
 
@@ -447,7 +472,10 @@ class Autopilot:
         before = (lk.parser.stats.bad_crc, lk.parser.stats.garbage_bytes,
                   lk.parser.stats.unknown_msgid, lk.parser.stats.truncated_bytes,
                   lk.parser.stats.other_errors)
-        msgs = lk.parser.feed_datagram(data)
+        if self._verifier is None:
+            msgs = [(m, False) for m in lk.parser.feed_datagram(data)]
+        else:
+            msgs = self._verify_datagram(lk, data)
         st = lk.parser.stats
         for key, old, new in zip(
             ("rx_bad_crc", "rx_garbage_bytes", "rx_unknown_msgid", "rx_truncated_bytes", "rx_parse_errors"),
@@ -458,8 +486,9 @@ class Autopilot:
                 self.stats[key] += new - old
                 self._reject(key, f"on link {link}: {'; '.join(lk.parser.last_errors)[:200]}",
                              count=False)
-        for m in msgs:
+        for m, signed in msgs:
             self.stats["rx_messages"] += 1
+            self._rx_signed = signed
             try:
                 self._dispatch(m, link)
             except _Rejected as r:
@@ -468,6 +497,95 @@ class Autopilot:
                 self.stats["rx_handler_errors"] += 1
                 log.exception("vehicle %d: error handling %s on link %s", self.sysid, m.get_type(), link)
         self._flush_heartbeat()
+
+    @property
+    def signing_active(self) -> bool:
+        """A signing key is set: output signed, input checked."""
+        return self._sign_key is not None
+
+    def _verify_datagram(self, lk: _Link, data: bytes) -> list[tuple[codec.Message, bool]]:
+        """Split a datagram, check every packet's signature before decoding it.
+
+        Accepted: signed with the key (new timestamp per stream), or unsigned when the
+        profile lets it through (allowlisted message; ArduPilot's first link). The rest
+        is counted as ``rx_signing_<reason>`` and never decoded."""
+        packets, garbage, truncated = codec.split_packets(data)
+        lk.parser.stats.garbage_bytes += garbage
+        lk.parser.stats.truncated_bytes += truncated
+        out: list[tuple[codec.Message, bool]] = []
+        first_link = next(iter(self._links)) == lk.name
+        for pkt in packets:
+            verdict = self._verifier.check(pkt, self._sign_unix_s())
+            signed = verdict is Verdict.OK
+            if signed:
+                self._sign_ts = max(self._sign_ts, int.from_bytes(pkt[-12:-6], "little"))
+            elif verdict is Verdict.UNSIGNED and (
+                    (first_link and self.profile.signing_first_link_unsigned)
+                    or self._header_name(pkt) in self.profile.signing_unsigned_allowlist):
+                self.stats["rx_signing_unsigned_accepted"] += 1
+            else:
+                self.stats[f"rx_signing_{verdict.value}"] += 1
+                self._reject("rx_signing_rejected", f"{self._header_name(pkt) or '?'} on link {lk.name}: "
+                                                    f"{verdict.value}")
+                continue
+            out.extend((m, signed) for m in lk.parser.feed_datagram(pkt))
+        return out
+
+    @staticmethod
+    def _header_name(pkt: bytes) -> str | None:
+        if pkt[0] == 0xFD and len(pkt) >= 10:
+            return codec.message_name(int.from_bytes(pkt[7:10], "little"))
+        if pkt[0] == 0xFE and len(pkt) >= 6:
+            return codec.message_name(pkt[5])
+        return None
+
+    def _sign_unix_s(self) -> float:
+        """The signing clock as a Unix time. The simulator has no wall clock (time is
+        passed in as simulated seconds, which run faster than real time at a speedup),
+        so the timestamp is kept as the MAVLink C library keeps it without GPS time:
+        it starts at the stored / provisioned timestamp, rises to every accepted
+        packet's timestamp, and each signed packet sent takes the next 10 us."""
+        return SIGNING_EPOCH_UNIX_S + self._sign_ts / 100_000
+
+    def _set_signing(self, key: bytes | None, timestamp: int) -> None:
+        """Set (or, with None, remove) the key on every link, as both autopilots do."""
+        self._sign_key = key
+        self._sign_ts = timestamp
+        self._verifier = Verifier(key, require_signed=True) if key is not None else None
+        for i, lk in enumerate(self._links.values()):
+            lk.encoder = codec.Encoder(self.sysid, self.compid, signing_key=key, link_id=i)
+
+    def _encode(self, lk: _Link, msg: codec.Message) -> bytes:
+        if self._sign_key is None:
+            return lk.encoder.encode(msg)
+        return lk.encoder.encode(msg, now_unix_s=self._sign_unix_s())
+
+    def _on_setup_signing(self, msg: codec.Message, link: str) -> None:
+        """SETUP_SIGNING as PX4 and ArduPilot take it (docs/signing.md): addressed to us
+        or broadcast; refused while armed; with a key set only a signed one reaches this
+        point (or an unsigned one on ArduPilot's first link); all-zero key and timestamp
+        removes the key. The key is kept for the vehicle's life (no storage here)."""
+        if not self._for_us(msg, "SETUP_SIGNING"):
+            return
+        if self.armed:
+            self.stats["signing_setup_refused"] += 1
+            self._statustext(mav.MAV_SEVERITY_WARNING, self.profile.signing_armed_text)
+            return
+        key = bytes(msg.secret_key)
+        ts = int(msg.initial_timestamp)
+        if len(key) != 32 or not 0 <= ts < 2 ** 48:
+            self.stats["signing_setup_refused"] += 1
+            self._reject("rx_rejected", f"SETUP_SIGNING with a {len(key)}-byte key / timestamp {ts}")
+            return
+        if key == bytes(32) and ts == 0:
+            self._set_signing(None, 0)
+            self.stats["signing_setup_disabled"] += 1
+            log.warning("vehicle %d: signing key cleared via SETUP_SIGNING on link %s", self.sysid, link)
+            return
+        self._set_signing(key, ts)
+        self.stats["signing_setup_accepted"] += 1
+        log.warning("vehicle %d: signing key set via SETUP_SIGNING on link %s (%s)", self.sysid, link,
+                    "signed" if self._rx_signed else "unsigned")
 
     def _flush_heartbeat(self) -> None:
         """An extra HEARTBEAT on every link once a mode or arming change is acknowledged."""
@@ -518,11 +636,12 @@ class Autopilot:
             self._log_suppressed[key] += 1
 
     def _send(self, link: str, msg: codec.Message) -> None:
-        self._link(link).out.append(self._link(link).encoder.encode(msg))
+        lk = self._link(link)
+        lk.out.append(self._encode(lk, msg))
 
     def _send_all(self, msg: codec.Message) -> None:
         for lk in self._links.values():
-            lk.out.append(lk.encoder.encode(msg))
+            lk.out.append(self._encode(lk, msg))
 
     def _statustext(self, severity: int, text: str) -> None:
         self._send_all(codec.build("STATUSTEXT", severity=severity, text=text[:50].encode()))
@@ -1273,7 +1392,7 @@ class Autopilot:
                     msg = cache.get(name)
                     if msg is None:
                         msg = cache[name] = self._producers[name]()
-                    lk.out.append(lk.encoder.encode(msg))
+                    lk.out.append(self._encode(lk, msg))
                     s.next_s += s.interval_s
                     if s.next_s <= t:
                         s.next_s = self.state.t_s + s.interval_s

@@ -130,6 +130,14 @@ class Profile:
     takeoff_requires_offboard_mode: bool
     #: the mode a multirotor ends a takeoff in (PX4 Hold; ArduPilot stays GUIDED)
     mode_after_takeoff: FlightMode
+    #: MAVLink 2 signing once a key is set (docs/signing.md has the sources): the
+    #: messages still accepted unsigned on every link
+    signing_unsigned_allowlist: frozenset[str] = frozenset()
+    #: ArduPilot accepts everything unsigned on its first MAVLink channel (channel 0,
+    #: "assumed to be secure": USB on a flight controller); here the vehicle's first link
+    signing_first_link_unsigned: bool = False
+    #: the STATUSTEXT answering a SETUP_SIGNING while armed (both refuse it then)
+    signing_armed_text: str = "signing: rejected while armed"
 
     def implemented(self, vehicle: VehicleClass) -> frozenset[FlightMode]:
         """Implemented modes that also have an encoding for this vehicle class."""
@@ -166,6 +174,10 @@ PX4 = Profile(
     offboard_loss_leaves_mode=True,
     takeoff_requires_offboard_mode=False,
     mode_after_takeoff=FlightMode.HOLD,
+    # PX4 docs (main, 2026): HEARTBEAT, RADIO_STATUS, ADSB_VEHICLE, COLLISION
+    signing_unsigned_allowlist=frozenset({"HEARTBEAT", "RADIO_STATUS", "ADSB_VEHICLE", "COLLISION"}),
+    signing_first_link_unsigned=False,
+    signing_armed_text="MAVLink signing: rejected while armed",
 )
 
 ARDUPILOT = Profile(
@@ -191,6 +203,10 @@ ARDUPILOT = Profile(
     offboard_loss_leaves_mode=False,
     takeoff_requires_offboard_mode=True,
     mode_after_takeoff=FlightMode.OFFBOARD,
+    # GCS_Signing.cpp accept_unsigned_callback: RADIO_STATUS, RADIO; channel 0 always
+    signing_unsigned_allowlist=frozenset({"RADIO_STATUS", "RADIO"}),
+    signing_first_link_unsigned=True,
+    signing_armed_text="ERROR: Won't setup signing when armed",
 )
 
 PROFILES: dict[str, Profile] = {PX4.name: PX4, ARDUPILOT.name: ARDUPILOT}
