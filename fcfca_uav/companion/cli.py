@@ -10,7 +10,7 @@ Stdout carries machine-readable lines only::
 
     FCFCA_COMPANION_READY id=0 autopilot=px4 vehicle=fixed-wing sysid=1 network=127.0.0.1:15600 rate_hz=20 time_scale=1
     FCFCA_COMPANION_ENGAGED id=0 mode=OFFBOARD
-    FCFCA_COMPANION_STOPPED id=0 setpoints=1234 signing_rejected=0
+    FCFCA_COMPANION_STOPPED id=0 setpoints=1234 signing_rejected=0 provisioning_refused=0
 
 Exit codes: 0 after SIGINT/SIGTERM, 2 bad arguments or configuration (message names the
 key or vehicle), 3 an endpoint cannot be opened or the autopilot does not answer.
@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import sys
 from dataclasses import replace
@@ -44,6 +45,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a ground station to send states and status to (repeatable)")
     p.add_argument("--key", metavar="FILE",
                    help="formation MAVLink 2 signing key (64 hex digits, mode 0600); overrides network.key_file")
+    p.add_argument("--accept-provisioning", action="store_true",
+                   help="take the formation key by SETUP_SIGNING from a ground station and store it in the "
+                        "--key / network.key_file file (which may then be missing at start); see docs/signing.md")
+    p.add_argument("--autopilot-key", metavar="FILE",
+                   help="the key the autopilot was provisioned with (64 hex digits, mode 0600): sign setpoints, "
+                        "accept only signed autopilot packets; overrides autopilot.key_file")
     p.add_argument("--log", metavar="FILE.tlog", help="tlog of every MAVLink packet in and out")
     p.add_argument("--event-log", metavar="FILE", help="readable event log (one line per event)")
     p.add_argument("--time-scale", type=float, help="formation clock speed (match fcfca-sitl --speedup)")
@@ -84,17 +91,32 @@ def main(argv: list[str] | None = None) -> int:
         if not 0 <= args.net_loss < 1:
             raise ConfigError("--net-loss", f"must be in [0, 1), got {args.net_loss}")
         key = None
-        if args.key:
-            key = load_key(args.key, "--key")
-        elif cfg.network.key_file:
-            key = load_key(cfg.network.key_file, "network.key_file")
+        key_path, key_name = (args.key, "--key") if args.key else (cfg.network.key_file, "network.key_file")
+        accept = args.accept_provisioning or cfg.network.accept_provisioning
+        if accept and not key_path:
+            raise ConfigError("--accept-provisioning", "needs --key FILE or network.key_file: the file the "
+                                                       "provisioned key is stored in")
+        if key_path and not (accept and not os.path.lexists(key_path)):
+            key = load_key(key_path, key_name)
+        ap_path, ap_name = ((args.autopilot_key, "--autopilot-key") if args.autopilot_key
+                            else (cfg.network.autopilot_key_file, "autopilot.key_file"))
+        ap_key = load_key(ap_path, ap_name) if ap_path else None
+        if ap_key is not None and args.autopilot.startswith("tcp"):
+            raise ConfigError(ap_name, f"signing needs a UDP autopilot link, not {args.autopilot}")
     except ConfigError as exc:
         print(f"fcfca-companion: error: {exc}", file=sys.stderr)
         return 2
 
-    if key is None:
+    if key is None and accept:
+        print(f"WARNING: formation network is UNAUTHENTICATED (no key in {key_path} yet): any host on the network "
+              f"can command vehicle {args.id}, and a ground station's SETUP_SIGNING sets the key",
+              file=sys.stderr, flush=True)
+    elif key is None:
         print(f"WARNING: formation network is UNAUTHENTICATED (no --key): any host on the network "
               f"can command vehicle {args.id}", file=sys.stderr, flush=True)
+    elif accept:
+        print(f"fcfca-companion: vehicle {args.id}: key rotation by signed SETUP_SIGNING enabled ({key_path})",
+              file=sys.stderr, flush=True)
     clock = Clock(cfg.companion.time_scale)
     tlog = events = None
     try:
@@ -103,7 +125,9 @@ def main(argv: list[str] | None = None) -> int:
             tlog = TlogWriter(open(args.log, "ab"))
         events = EventLog(open(args.event_log, "a", encoding="utf-8") if args.event_log else None, args.id)
         comp = Companion(cfg, args.id, args.autopilot, clock=clock, tlog=tlog, events=events,
-                         net_loss=args.net_loss, net_seed=args.net_seed, extra_gcs=gcs, key=key)
+                         net_loss=args.net_loss, net_seed=args.net_seed, extra_gcs=gcs, key=key,
+                         key_file=key_path if accept else None, accept_provisioning=accept,
+                         autopilot_key=ap_key)
     except (LinkError, OSError) as exc:
         print(f"fcfca-companion: error: vehicle {args.id}: {exc}", file=sys.stderr)
         return 3
@@ -129,7 +153,8 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     comp.close()
     print(f"FCFCA_COMPANION_STOPPED id={args.id} setpoints={comp.setpoints_sent} "
-          f"signing_rejected={comp.signing_rejected}", flush=True)
+          f"signing_rejected={comp.signing_rejected} provisioning_refused={comp.provisioning['refused']}",
+          flush=True)
     return 0
 
 

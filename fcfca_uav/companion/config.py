@@ -33,6 +33,14 @@ The file is a core formation file (``[params]``, ``[[vehicle]]``, see
     gcs = ["127.0.0.1:14600"]    # ground stations that get states and status
     key_file = "formation.key"   # MAVLink 2 signing key (64 hex digits, mode 0600),
                                  # relative to this file; --key overrides
+    accept_provisioning = false  # take the key by SETUP_SIGNING from a ground station
+                                 # (companion/provisioning.py has the policy); the key
+                                 # file may then be missing at start and is written
+
+    [autopilot]
+    key_file = "autopilot.key"   # the key the autopilot was provisioned with: sign the
+                                 # setpoints, accept only signed telemetry (UDP links);
+                                 # relative to this file; --autopilot-key overrides
 
     [[vehicle]]                  # core keys, plus optional:
     network_port = 15601         #   this vehicle's formation-network port
@@ -64,7 +72,7 @@ from fcfca_uav.core.tomlkeys import key_lines, loads
 from fcfca_uav.mavlink.frames import GeoPoint
 from fcfca_uav.mavlink.signing import SigningError, check_key_file_mode, key_from_file_bytes
 
-COMPANION_TABLES = ("companion", "origin", "network")
+COMPANION_TABLES = ("companion", "origin", "network", "autopilot")
 COMPANION_VEHICLE_KEYS = {"network_port", "max_speed_mps", "min_speed_mps", "max_accel_mps2", "altitude_m"}
 MAX_VEHICLES = 8  # array length of the dialect's formation messages
 
@@ -98,6 +106,9 @@ class NetworkSettings:
     base_port: int = 15600
     gcs: tuple[tuple[str, int], ...] = ()
     key_file: str | None = None
+    accept_provisioning: bool = False
+    #: ``[autopilot] key_file``: signing key of the autopilot link
+    autopilot_key_file: str | None = None
 
 
 @dataclass(frozen=True)
@@ -265,9 +276,9 @@ def parse_config(text: str, source: str = "<config>") -> CompanionConfig:
     if not isinstance(net, dict):
         raise ConfigError("network", "must be a table")
     for k in net:
-        if k not in ("host", "base_port", "gcs", "key_file"):
-            raise ConfigError(f"network.{k}", "unknown key (known: base_port, gcs, host, key_file)",
-                              _line(text, "network", k))
+        if k not in ("host", "base_port", "gcs", "key_file", "accept_provisioning"):
+            raise ConfigError(f"network.{k}", "unknown key (known: accept_provisioning, base_port, gcs, host, "
+                                              "key_file)", _line(text, "network", k))
     host = net.get("host", "127.0.0.1")
     if not isinstance(host, str) or not host:
         raise ConfigError("network.host", f"must be an IP address string, got {host!r}", _line(text, "network", "host"))
@@ -280,7 +291,21 @@ def parse_config(text: str, source: str = "<config>") -> CompanionConfig:
     if key_file is not None and (not isinstance(key_file, str) or not key_file):
         raise ConfigError("network.key_file", f"must be a file path string, got {key_file!r}",
                           _line(text, "network", "key_file"))
-    network = NetworkSettings(host, base, gcs, key_file)
+    accept = net.get("accept_provisioning", False)
+    if not isinstance(accept, bool):
+        raise ConfigError("network.accept_provisioning", f"must be true or false, got {accept!r}",
+                          _line(text, "network", "accept_provisioning"))
+    ap = data.get("autopilot", {})
+    if not isinstance(ap, dict):
+        raise ConfigError("autopilot", "must be a table")
+    for k in ap:
+        if k != "key_file":
+            raise ConfigError(f"autopilot.{k}", "unknown key (known: key_file)", _line(text, "autopilot", k))
+    ap_key_file = ap.get("key_file")
+    if ap_key_file is not None and (not isinstance(ap_key_file, str) or not ap_key_file):
+        raise ConfigError("autopilot.key_file", f"must be a file path string, got {ap_key_file!r}",
+                          _line(text, "autopilot", "key_file"))
+    network = NetworkSettings(host, base, gcs, key_file, accept, ap_key_file)
 
     # per-vehicle companion keys
     vehicles = []
@@ -336,6 +361,9 @@ def load_config(path: str | Path) -> CompanionConfig:
     kf = cfg.network.key_file
     if kf is not None and not Path(kf).is_absolute():
         cfg = replace(cfg, network=replace(cfg.network, key_file=str(p.parent / kf)))
+    akf = cfg.network.autopilot_key_file
+    if akf is not None and not Path(akf).is_absolute():
+        cfg = replace(cfg, network=replace(cfg.network, autopilot_key_file=str(p.parent / akf)))
     return cfg
 
 

@@ -27,6 +27,7 @@ import json
 import logging
 import math
 import select
+import sys
 import time
 from collections import deque
 from dataclasses import dataclass, replace
@@ -43,6 +44,7 @@ from fcfca_uav.mavlink.frames import geodetic_to_ned_m
 from fcfca_uav.mavlink.tlog import TlogWriter, packet_length
 
 from . import consensus as cs
+from . import provisioning as prov
 from .clock import Clock, SampleTimer
 from .config import CompanionConfig
 from .links import AutopilotLink, FormationNetwork
@@ -151,7 +153,9 @@ class Companion:
     def __init__(self, cfg: CompanionConfig, vehicle_id: int, autopilot_url: str, *,
                  clock: Clock | None = None, tlog: TlogWriter | None = None,
                  events: EventLog | None = None, net_loss: float = 0.0, net_seed: int = 0,
-                 extra_gcs: tuple[tuple[str, int], ...] = (), key: bytes | None = None) -> None:
+                 extra_gcs: tuple[tuple[str, int], ...] = (), key: bytes | None = None,
+                 key_file: str | None = None, accept_provisioning: bool = False,
+                 autopilot_key: bytes | None = None) -> None:
         self.cfg = cfg
         self.id = vehicle_id
         self.index = cfg.index_of(vehicle_id)
@@ -190,9 +194,19 @@ class Companion:
         # with a formation key every packet on the formation network and to the
         # ground station is signed, and only signed ones are accepted there.
         self.key = key
-        self.ap_parser = Parser()
+        # ``autopilot_key``: the autopilot was provisioned (SETUP_SIGNING); sign our
+        # setpoints and accept only its signed packets on that link.
+        self.ap_key = autopilot_key
+        self.ap_parser = Parser(signing=Verifier(autopilot_key, require_signed=True)
+                                if autopilot_key is not None else None)
         self.net_parser = Parser(signing=Verifier(key, require_signed=True) if key is not None else None)
-        self.ap_enc = Encoder(self.sysid, COMPID)
+        self.ap_enc = Encoder(self.sysid, COMPID, signing_key=autopilot_key, link_id=self.index & 0xFF)
+        # SETUP_SIGNING from a ground station (provisioning.py has the policy)
+        self.key_file = key_file
+        self.accept_provisioning = accept_provisioning
+        self.provisioning = {"accepted": 0, "refused": 0}
+        self._rejected_base = 0             # counted by verifiers a key change replaced
+        self._prov_log_t = -math.inf
         self.net_enc = Encoder(self.sysid, COMPID, signing_key=key, link_id=self.index & 0xFF)
         self._rejected_logged = 0
         self._rejected_log_t = -math.inf
@@ -244,7 +258,8 @@ class Companion:
             off += n
 
     def _send_ap(self, name: str, **fields) -> None:
-        data = self.ap_enc.message(name, **fields)
+        data = self.ap_enc.message(name, now_unix_s=self.clock.wall_s() if self.ap_key is not None else None,
+                                   **fields)
         if self.ap.send(data):
             self._log_packets(data)
 
@@ -277,7 +292,8 @@ class Companion:
     def _receive(self, now: float) -> None:
         for data in self.ap.receive():
             self._log_packets(data)
-            msgs = self.ap_parser.feed(data) if self.ap.stream else self.ap_parser.feed_datagram(data)
+            msgs = self.ap_parser.feed(data) if self.ap.stream else self.ap_parser.feed_datagram(
+                data, self.clock.wall_s() if self.ap_key is not None else None)
             for m in msgs:
                 self._on_autopilot(m, now)
         for data, addr in self.net.receive():
@@ -289,6 +305,9 @@ class Companion:
                 msgs = self.net_parser.feed_datagram(data, self.clock.wall_s())
                 if self.net_parser.stats.signing_rejected != before:
                     self._rejected_from = f"{addr[0]}:{addr[1]}"
+                    if prov.setup_signing_packets(data):
+                        self._provisioning_refused(now, addr, "SETUP_SIGNING failed the signing check "
+                                                   f"({self.net_parser.last_errors[-1]}): {prov.Refusal.UNSIGNED_ROTATION.value}")
             for m in msgs:
                 self._on_network(m, addr, now)
         if self.key is not None:
@@ -297,7 +316,8 @@ class Companion:
     @property
     def signing_rejected(self) -> int:
         """Formation-network packets dropped by the signing check so far."""
-        return self.net_parser.signing.stats.rejected if self.net_parser.signing is not None else 0
+        return self._rejected_base + (self.net_parser.signing.stats.rejected
+                                      if self.net_parser.signing is not None else 0)
 
     def _log_rejections(self, now: float) -> None:
         n = self.signing_rejected
@@ -379,6 +399,8 @@ class Companion:
             self._on_plan(m, now)
         elif t == "FCFCA_STATUS":
             self._on_peer_status(m, now)
+        elif t == "SETUP_SIGNING":
+            self._on_setup_signing(m, addr, now)
         elif t == "FCFCA_PLAN_ACK":
             if self.ann is not None and m.epoch == self.ann.epoch and m.digest == self.ann.digest \
                     and m.result == cs.AckResult.ACCEPTED and m.vehicle_id in self.ids:
@@ -388,6 +410,62 @@ class Companion:
                     self.events.write(now, "plan_ack", epoch=m.epoch, vehicle=m.vehicle_id)
             elif m.result != cs.AckResult.ACCEPTED:
                 self.events.write(now, "plan_nack", epoch=m.epoch, vehicle=m.vehicle_id, result=m.result)
+
+    # ------------------------------------------------------------------ provisioning
+    def _on_setup_signing(self, m, addr, now: float) -> None:
+        """SETUP_SIGNING: decided by :func:`provisioning.decide` (policy in its docstring);
+        with a key set, only packets that passed the verifier get here (signed with it)."""
+        key = bytes(m.secret_key)
+        if len(key) != 32:
+            self._provisioning_refused(now, addr, f"secret_key of {len(key)} bytes")
+            return
+        req = prov.Request(key, int(m.initial_timestamp), int(m.target_system), int(m.target_component),
+                           from_peer=addr in self._peer_addr, signed_with_current=self.key is not None)
+        in_manoeuvre = self.state.phase is not Phase.FORMED or self.pending is not None
+        d = prov.decide(req, prov.State(self.accept_provisioning, self.key_file, self.key, self.sysid,
+                                        in_manoeuvre))
+        if not d.accepted:
+            self._provisioning_refused(now, addr, d.refusal.value)
+            return
+        try:
+            if d.action is prov.Action.DISABLE:
+                prov.remove_key_file(self.key_file)
+            else:
+                prov.write_key_file(self.key_file, key)
+        except OSError as exc:
+            self._provisioning_refused(now, addr, f"cannot store the key in {self.key_file}: {exc.strerror or exc}")
+            return
+        new = None if d.action is prov.Action.DISABLE else key
+        old = self.net_parser.signing
+        if old is not None:
+            self._rejected_base += old.stats.rejected
+        self.key = new
+        self.net_parser = Parser(signing=Verifier(new, require_signed=True) if new is not None else None)
+        self.net_enc = Encoder(self.sysid, COMPID, signing_key=new, link_id=self.index & 0xFF)
+        self.provisioning["accepted"] += 1
+        fp = prov.fingerprint(new) if new is not None else None
+        self.events.write(now, "provisioning_accepted", action=d.action.value, by=f"{addr[0]}:{addr[1]}",
+                          key_file=self.key_file, key_fingerprint=fp)
+        log.warning("vehicle %s: formation signing key %s by %s:%s (key file %s, fingerprint %s)", self.id,
+                    {"set": "provisioned", "rotate": "rotated", "disable": "REMOVED"}[d.action.value],
+                    addr[0], addr[1], self.key_file, fp)
+        if new is None:
+            print(f"WARNING: formation network is UNAUTHENTICATED (signing disabled by SETUP_SIGNING from "
+                  f"{addr[0]}:{addr[1]}): any host on the network can command vehicle {self.id}",
+                  file=sys.stderr, flush=True)
+        self._statustext(f"FCFCA v{self.id}: signing key {d.action.value}", 5)
+        self._send_status(now, self.ap_last_rx_s is not None
+                          and now - self.ap_last_rx_s <= self.s.autopilot_timeout_s)
+
+    def _provisioning_refused(self, now: float, addr, reason: str) -> None:
+        """Counted always; logged at most once a second (a flood must not flood the log)."""
+        self.provisioning["refused"] += 1
+        if now - self._prov_log_t < 1.0:
+            return
+        self._prov_log_t = now
+        self.events.write(now, "provisioning_refused", by=f"{addr[0]}:{addr[1]}", reason=reason,
+                          total=self.provisioning["refused"])
+        log.warning("vehicle %s: SETUP_SIGNING from %s:%s refused: %s", self.id, addr[0], addr[1], reason)
 
     def _on_peer_status(self, m, now: float) -> None:
         """Restoration is one formation-wide switch: the first companion whose view says
@@ -778,7 +856,9 @@ class Companion:
                           setpoints=self.setpoints_sent, min_distance_m=round(self.min_distance_m, 2)
                           if math.isfinite(self.min_distance_m) else None, loop_latency=latency,
                           signing=(vars(self.net_parser.signing.stats) if self.net_parser.signing is not None
-                                   else "off"))
+                                   else "off"), provisioning=self.provisioning,
+                          autopilot_signing=(vars(self.ap_parser.signing.stats)
+                                             if self.ap_parser.signing is not None else "off"))
         self.ap.close()
         self.net.close()
         if self.tlog is not None:
