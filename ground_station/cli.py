@@ -2,7 +2,8 @@
 
 Subcommands: ``watch`` (live view), ``record`` (tlog of all links), ``replay``
 (re-stream a log to the view, then the forecast re-run), ``analyze`` (the same numbers
-without streaming), ``plot`` (PNG figures), ``command`` (new configuration or swap).
+without streaming), ``plot`` (PNG figures), ``command`` (new configuration or swap),
+``provision`` (the formation key to companions by SETUP_SIGNING).
 
 Exit codes: 0 success; 1 the job ran but its answer is "no" (a command not accepted by
 every companion); 2 bad input (the message names the option, key or file).
@@ -342,6 +343,50 @@ def cmd_command(args) -> int:
     return 0 if res.all_accepted else 1
 
 
+def cmd_provision(args) -> int:
+    from .provision import ZERO_KEY, run_provision
+
+    new = ZERO_KEY if args.disable else (load_key(args.key) if args.key else None)
+    if new is None:
+        raise ParameterError("--key", "give the key file to provision (or --disable with --current-key)")
+    current = None
+    if args.current_key:
+        try:
+            current = load_key(args.current_key)
+        except KeyFileError as exc:
+            raise KeyFileError(str(exc).replace("--key", "--current-key", 1)) from None
+    if args.disable and current is None:
+        raise ParameterError("--disable", "needs --current-key: only a SETUP_SIGNING signed with the current "
+                                          "key disables signing")
+    if current is not None and current == new:
+        raise ParameterError("--current-key", "is the key being provisioned")
+    links, fixed = [], []
+    try:
+        for c in args.companion:
+            host, sep, port = c.rpartition(":")
+            if not sep or not host or not port.isdigit():
+                raise ParameterError(f"--companion {c}", "must be HOST:PORT (e.g. 127.0.0.1:15600)")
+            lk = UdpLink(f"udpout:{host}:{port}", name=f"companion {host}:{port}")
+            links.append(lk)
+            fixed.append((lk, (lk.url.host, lk.url.port)))
+        for url in (args.link or ([] if args.companion else [DEFAULT_LINK])):
+            links.append(UdpLink(url, name=url))
+    except (LinkError, ParameterError):
+        for lk in links:
+            lk.close()
+        raise
+    res = run_provision(links, new, current_key=current, fixed=fixed, listen_s=args.listen, timeout_s=args.timeout)
+    if args.json:
+        print(json.dumps(res.as_dict()))
+    else:
+        print(f"{res.action}: {len(res.peers)} companions")
+        for p in res.peers:
+            who = f"vehicle {p.vehicle_id}" if p.vehicle_id is not None else "companion"
+            print(f"  {who} at {p.addr[0]}:{p.addr[1]} (sysid {p.sysid or '?'}): {res.describe(p)}")
+        print("all confirmed" if res.all_confirmed else "NOT confirmed by every companion")
+    return 0 if res.all_confirmed else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fcfca-gcs", description="FCFCA master ground station")
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -392,6 +437,21 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for every companion's answer")
     c.add_argument("--json", action="store_true")
     c.set_defaults(fn=cmd_command)
+
+    pv = sub.add_parser("provision", help="give companions the formation key (SETUP_SIGNING)")
+    pv.add_argument("--key", metavar="FILE", help="the key to provision (64 hex digits, mode 0600)")
+    pv.add_argument("--current-key", metavar="FILE",
+                    help="the key the companions have now: signs the SETUP_SIGNING (rotation, --disable)")
+    pv.add_argument("--disable", action="store_true",
+                    help="send the all-zero key: the companions stop signing (needs --current-key)")
+    pv.add_argument("--companion", action="append", default=[], metavar="HOST:PORT",
+                    help="a companion's formation-network address (repeatable)")
+    pv.add_argument("--link", action="append", metavar="URL",
+                    help="also provision every companion heard on this link (udpin:HOST:PORT / udpout:HOST:PORT)")
+    pv.add_argument("--listen", type=float, default=1.0, help="seconds to listen for companions before sending")
+    pv.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for every companion to confirm")
+    pv.add_argument("--json", action="store_true")
+    pv.set_defaults(fn=cmd_provision)
     return p
 
 
