@@ -1,0 +1,96 @@
+"""Command lines of provisioning: bad input is refused with exit 2 naming the option;
+an unkeyed companion waiting for a key says so loudly. No fleet needed."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import time
+from pathlib import Path
+
+from harness import PY, ROOT
+from fcfca_uav.mavlink.codec import Parser
+from fcfca_uav.mavlink.signing import Verdict, Verifier
+from sitl_harness.fleet import free_udp_port_range
+
+OUTFIELD = ROOT / "scenarios/formations/companion_outfield.toml"
+BIN = Path(PY).parent
+
+
+def _companion(tmp_path, *args):
+    cfg = tmp_path / "formation.toml"
+    if not cfg.exists():
+        cfg.write_text(OUTFIELD.read_text())
+    return subprocess.run([PY, "-m", "fcfca_uav.companion.cli", "--id", "0", "--autopilot", "udpout:127.0.0.1:9",
+                           "--config", str(cfg), "--network", f"udp:127.0.0.1:{free_udp_port_range(2)}",
+                           "--connect-timeout", "0.5", *args], capture_output=True, text=True, timeout=20, cwd=ROOT)
+
+
+def _key(path: Path, mode: int = 0o600) -> Path:
+    path.write_text(os.urandom(32).hex() + "\n")
+    os.chmod(path, mode)
+    return path
+
+
+def test_companion_provisioning_options(tmp_path):
+    out = _companion(tmp_path, "--accept-provisioning")
+    assert out.returncode == 2 and "--accept-provisioning" in out.stderr and "--key" in out.stderr
+    missing = tmp_path / "later.key"
+    out = _companion(tmp_path, "--accept-provisioning", "--key", str(missing))
+    assert out.returncode == 3, out.stderr                   # started; no autopilot at port 9
+    assert f"UNAUTHENTICATED (no key in {missing} yet)" in out.stderr and "SETUP_SIGNING" in out.stderr
+    out = _companion(tmp_path, "--key", str(missing))        # without the flag a missing key is an error
+    assert out.returncode == 2 and str(missing) in out.stderr
+    loose = _key(tmp_path / "loose.key", 0o644)              # an existing key file is still checked
+    out = _companion(tmp_path, "--accept-provisioning", "--key", str(loose))
+    assert out.returncode == 2 and "chmod 600" in out.stderr
+    ap = _key(tmp_path / "ap.key")
+    out = _companion(tmp_path, "--autopilot-key", str(ap), "--autopilot", "tcp:127.0.0.1:9")
+    assert out.returncode == 2 and "--autopilot-key" in out.stderr and "UDP" in out.stderr
+    out = _companion(tmp_path, "--autopilot-key", str(tmp_path / "none.key"))
+    assert out.returncode == 2 and "--autopilot-key" in out.stderr
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text(OUTFIELD.read_text().replace("[network]", "[network]\naccept_provisioning = \"yes\"", 1))
+    out = subprocess.run([PY, "-m", "fcfca_uav.companion.cli", "--id", "0", "--autopilot", "udpout:127.0.0.1:9",
+                          "--config", str(cfg)], capture_output=True, text=True, timeout=20, cwd=ROOT)
+    assert out.returncode == 2 and "network.accept_provisioning" in out.stderr
+
+
+def test_gcs_provision_options_and_what_it_sends(tmp_path):
+    key = _key(tmp_path / "k.key")
+    cur = _key(tmp_path / "cur.key")
+    for args, what in ((["--companion", "127.0.0.1:9"], "--key"),
+                       (["--disable", "--companion", "127.0.0.1:9"], "--current-key"),
+                       (["--key", str(key), "--current-key", str(key), "--companion", "127.0.0.1:9"], "--current-key"),
+                       (["--key", str(key), "--companion", "nohost"], "--companion"),
+                       (["--key", str(_key(tmp_path / "loose.key", 0o640)), "--companion", "127.0.0.1:9"],
+                        "loose.key")):
+        out = subprocess.run([str(BIN / "fcfca-gcs"), "provision", *args], capture_output=True, text=True,
+                             timeout=20)
+        assert out.returncode == 2 and what in out.stderr, (args, out.stderr)
+    # a rotation to a silent address: SETUP_SIGNING signed with the current key, to compid 191; exit 1
+    import socket
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.settimeout(3.0)
+    try:
+        p = subprocess.Popen([str(BIN / "fcfca-gcs"), "provision", "--key", str(key), "--current-key", str(cur),
+                              "--companion", f"127.0.0.1:{sock.getsockname()[1]}", "--listen", "0", "--timeout",
+                              "1", "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        got = []
+        end = time.monotonic() + 3
+        while time.monotonic() < end and not got:
+            data, _ = sock.recvfrom(65536)
+            got = [m for m in Parser().feed_datagram(data) if m.get_type() == "SETUP_SIGNING"]
+        out, _ = p.communicate(timeout=10)
+        assert p.returncode == 1
+        res = json.loads(out)
+        assert res["action"] == "rotate" and res["companions"][0]["result"] == "no answer"
+        (m,) = got
+        assert bytes(m.secret_key).hex() == key.read_text().strip()
+        assert m.target_component == 191 and m.target_system == 0
+        cur_key = bytes.fromhex(cur.read_text().strip())
+        assert Verifier(cur_key).check(data, time.time()) is Verdict.OK
+    finally:
+        sock.close()
