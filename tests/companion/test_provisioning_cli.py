@@ -1,5 +1,7 @@
 """Command lines of provisioning: bad input is refused with exit 2 naming the option;
-an unkeyed companion waiting for a key says so loudly. No fleet needed."""
+an unkeyed companion waiting for a key says so loudly. No fleet needed. The two CLIs'
+``main(argv)`` run in-process (they are the console scripts' entry points); the one
+run that sends is a real ``fcfca-gcs`` process."""
 
 from __future__ import annotations
 
@@ -18,13 +20,28 @@ OUTFIELD = ROOT / "scenarios/formations/companion_outfield.toml"
 BIN = Path(PY).parent
 
 
-def _companion(tmp_path, *args):
+class _Out:
+    def __init__(self, code: int, err: str) -> None:
+        self.returncode, self.stderr = code, err
+
+
+def _companion(tmp_path, capsys, *args, config=None):
+    from fcfca_uav.companion.cli import main
+
     cfg = tmp_path / "formation.toml"
     if not cfg.exists():
         cfg.write_text(OUTFIELD.read_text())
-    return subprocess.run([PY, "-m", "fcfca_uav.companion.cli", "--id", "0", "--autopilot", "udpout:127.0.0.1:9",
-                           "--config", str(cfg), "--network", f"udp:127.0.0.1:{free_udp_port_range(2)}",
-                           "--connect-timeout", "0.5", *args], capture_output=True, text=True, timeout=20, cwd=ROOT)
+    argv = ["--id", "0", "--autopilot", "udpout:127.0.0.1:9", "--config", str(config or cfg), "--network",
+            f"udp:127.0.0.1:{free_udp_port_range(2)}", "--connect-timeout", "0.3", *args]
+    code = main(argv)
+    return _Out(code, capsys.readouterr().err)
+
+
+def _gcs_main(capsys, *args):
+    from ground_station.cli import main
+
+    code = main(["provision", *args])
+    return _Out(code, capsys.readouterr().err)
 
 
 def _key(path: Path, mode: int = 0o600) -> Path:
@@ -33,31 +50,30 @@ def _key(path: Path, mode: int = 0o600) -> Path:
     return path
 
 
-def test_companion_provisioning_options(tmp_path):
-    out = _companion(tmp_path, "--accept-provisioning")
+def test_companion_provisioning_options(tmp_path, capsys):
+    out = _companion(tmp_path, capsys, "--accept-provisioning")
     assert out.returncode == 2 and "--accept-provisioning" in out.stderr and "--key" in out.stderr
     missing = tmp_path / "later.key"
-    out = _companion(tmp_path, "--accept-provisioning", "--key", str(missing))
+    out = _companion(tmp_path, capsys, "--accept-provisioning", "--key", str(missing))
     assert out.returncode == 3, out.stderr                   # started; no autopilot at port 9
     assert f"UNAUTHENTICATED (no key in {missing} yet)" in out.stderr and "SETUP_SIGNING" in out.stderr
-    out = _companion(tmp_path, "--key", str(missing))        # without the flag a missing key is an error
+    out = _companion(tmp_path, capsys, "--key", str(missing))        # without the flag a missing key is an error
     assert out.returncode == 2 and str(missing) in out.stderr
     loose = _key(tmp_path / "loose.key", 0o644)              # an existing key file is still checked
-    out = _companion(tmp_path, "--accept-provisioning", "--key", str(loose))
+    out = _companion(tmp_path, capsys, "--accept-provisioning", "--key", str(loose))
     assert out.returncode == 2 and "chmod 600" in out.stderr
     ap = _key(tmp_path / "ap.key")
-    out = _companion(tmp_path, "--autopilot-key", str(ap), "--autopilot", "tcp:127.0.0.1:9")
+    out = _companion(tmp_path, capsys, "--autopilot-key", str(ap), "--autopilot", "tcp:127.0.0.1:9")
     assert out.returncode == 2 and "--autopilot-key" in out.stderr and "UDP" in out.stderr
-    out = _companion(tmp_path, "--autopilot-key", str(tmp_path / "none.key"))
+    out = _companion(tmp_path, capsys, "--autopilot-key", str(tmp_path / "none.key"))
     assert out.returncode == 2 and "--autopilot-key" in out.stderr
     cfg = tmp_path / "bad.toml"
     cfg.write_text(OUTFIELD.read_text().replace("[network]", "[network]\naccept_provisioning = \"yes\"", 1))
-    out = subprocess.run([PY, "-m", "fcfca_uav.companion.cli", "--id", "0", "--autopilot", "udpout:127.0.0.1:9",
-                          "--config", str(cfg)], capture_output=True, text=True, timeout=20, cwd=ROOT)
+    out = _companion(tmp_path, capsys, config=cfg)
     assert out.returncode == 2 and "network.accept_provisioning" in out.stderr
 
 
-def test_gcs_provision_options_and_what_it_sends(tmp_path):
+def test_gcs_provision_options_and_what_it_sends(tmp_path, capsys):
     key = _key(tmp_path / "k.key")
     cur = _key(tmp_path / "cur.key")
     for args, what in ((["--companion", "127.0.0.1:9"], "--key"),
@@ -66,8 +82,7 @@ def test_gcs_provision_options_and_what_it_sends(tmp_path):
                        (["--key", str(key), "--companion", "nohost"], "--companion"),
                        (["--key", str(_key(tmp_path / "loose.key", 0o640)), "--companion", "127.0.0.1:9"],
                         "loose.key")):
-        out = subprocess.run([str(BIN / "fcfca-gcs"), "provision", *args], capture_output=True, text=True,
-                             timeout=20)
+        out = _gcs_main(capsys, *args)
         assert out.returncode == 2 and what in out.stderr, (args, out.stderr)
     # a rotation to a silent address: SETUP_SIGNING signed with the current key, to compid 191; exit 1
     import socket

@@ -18,7 +18,6 @@ import pytest
 from fcfca_uav.mavlink import codec
 from fcfca_uav.mavlink.codec import mav
 from fcfca_uav.mavlink.signing import Verdict, Verifier, signing_timestamp
-from sitl_harness import dynamics as dyn
 from sitl_harness.autopilot import AutopilotError, VehicleSpec
 from sitl_harness.fleet import Fleet, FleetConfig, PortConfig, free_udp_ports
 
