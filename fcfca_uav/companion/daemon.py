@@ -302,12 +302,20 @@ class Companion:
                 msgs = self.net_parser.feed_datagram(data)
             else:
                 before = self.net_parser.stats.signing_rejected
+                vst = self.net_parser.signing.stats
+                counts = (vst.unsigned, vst.bad_signature, vst.replayed, vst.stale, vst.malformed)
                 msgs = self.net_parser.feed_datagram(data, self.clock.wall_s())
                 if self.net_parser.stats.signing_rejected != before:
                     self._rejected_from = f"{addr[0]}:{addr[1]}"
                     if prov.setup_signing_packets(data):
-                        self._provisioning_refused(now, addr, "SETUP_SIGNING failed the signing check "
-                                                   f"({self.net_parser.last_errors[-1]}): {prov.Refusal.UNSIGNED_ROTATION.value}")
+                        # a dropped SETUP_SIGNING is a refused provisioning attempt (logged as one)
+                        now_counts = (vst.unsigned, vst.bad_signature, vst.replayed, vst.stale, vst.malformed)
+                        verdicts = [name for name, a, b in zip(("unsigned", "bad_signature", "replayed", "stale",
+                                                                "malformed"), counts, now_counts) if b != a]
+                        why = (prov.Refusal.UNSIGNED_ROTATION if self.accept_provisioning
+                               else prov.Refusal.NOT_ENABLED).value
+                        self._provisioning_refused(now, addr, f"SETUP_SIGNING failed the signing check "
+                                                   f"({', '.join(verdicts)}): {why}")
             for m in msgs:
                 self._on_network(m, addr, now)
         if self.key is not None:

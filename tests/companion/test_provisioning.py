@@ -179,7 +179,7 @@ def test_unkeyed_companion_provisioned_then_only_a_signed_rotation_is_taken(tmp_
         assert c.key == KEY and load_key(rig.key_file) == KEY
         assert c.provisioning == {"accepted": 1, "refused": 2} and c.signing_rejected == 2
         refused = rig.events("provisioning_refused")
-        assert refused and "failed the signing check (signing: unsigned)" in refused[0]
+        assert refused and "failed the signing check (unsigned)" in refused[0]
 
         rig.setup_signing(KEY2, sign_with=KEY)                        # signed with the current key
         assert c.key == KEY2 and load_key(rig.key_file) == KEY2
@@ -235,5 +235,31 @@ def test_a_flood_of_refused_setup_signing_is_counted_and_logged_once_a_second(tm
             rig.setup_signing(KEY)          # 0.05 s of formation time each
         assert rig.comp.provisioning["refused"] == 30
         assert 1 <= len(rig.events("provisioning_refused")) <= 3
+    finally:
+        rig.close()
+
+
+def test_a_rejected_setup_signing_sharing_a_datagram_with_a_good_packet(tmp_path):
+    """One datagram: a wrong-key SETUP_SIGNING, then a genuine signed HEARTBEAT. The
+    first is refused and counted, the second still accepted (the receive loop survives)."""
+    rig = Rig(tmp_path, key=KEY)
+    try:
+        now = time.time()
+        bad = Encoder(255, 190, signing_key=KEY3).message(
+            "SETUP_SIGNING", now_unix_s=now, target_system=0, target_component=191, secret_key=list(KEY2),
+            initial_timestamp=1)
+        good = Encoder(255, 190, signing_key=KEY).message(
+            "HEARTBEAT", now_unix_s=now, type=mav.MAV_TYPE_GCS, autopilot=mav.MAV_AUTOPILOT_INVALID, base_mode=0,
+            custom_mode=0, system_status=mav.MAV_STATE_ACTIVE, mavlink_version=3)
+        other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)     # a station not yet known
+        other.bind(("127.0.0.1", 0))
+        other.sendto(bad + good, rig.addr)
+        other.close()
+        time.sleep(0.05)
+        rig.comp._receive(rig.t)
+        assert rig.comp.key == KEY and rig.comp.signing_rejected == 1
+        assert rig.comp.provisioning["refused"] == 1
+        assert "signing check (bad_signature)" in rig.events("provisioning_refused")[0]
+        assert rig.events("gcs_added")                      # the genuine heartbeat was taken
     finally:
         rig.close()
