@@ -104,9 +104,12 @@ def run_provision(links: list[UdpLink], new_key: bytes, *, current_key: bytes | 
     if disable and current_key is None:
         raise ValueError("disabling signing needs the current key (--current-key)")
     action = "disable" if disable else ("rotate" if current_key is not None else "set")
+    # SETUP_SIGNING and our HEARTBEAT (which makes a companion reached by address add us
+    # as a ground station) go out as the companion can still verify them: with the
+    # current key, unsigned for a first key; only to companions not yet confirmed, so a
+    # confirmed one never hears a packet it would have to reject
     sender = Encoder(GCS_SYSID, GCS_COMPID, signing_key=current_key)
-    # our heartbeat: with the new key (the companions that took it add us as their GCS)
-    hb_enc = Encoder(GCS_SYSID, GCS_COMPID, signing_key=None if disable else new_key)
+    hb_enc = sender
     peers: dict[tuple[str, tuple[str, int]], _Peer] = {}
     for lk, addr in fixed:
         peers[(lk.name, addr)] = _Peer(lk, addr)
@@ -133,11 +136,12 @@ def _loop(linkset, peers, checks, parser, sender, hb_enc, new_key, current_key, 
         if now_m >= next_hb:
             next_hb = now_m + 1.0
             t = wall()
-            hb = hb_enc.message("HEARTBEAT", now_unix_s=None if disable else t, type=mav.MAV_TYPE_GCS,
-                                autopilot=mav.MAV_AUTOPILOT_INVALID, base_mode=0, custom_mode=0,
-                                system_status=mav.MAV_STATE_ACTIVE, mavlink_version=3)
+            hb = hb_enc.message("HEARTBEAT", now_unix_s=t if current_key is not None else None,
+                                type=mav.MAV_TYPE_GCS, autopilot=mav.MAV_AUTOPILOT_INVALID, base_mode=0,
+                                custom_mode=0, system_status=mav.MAV_STATE_ACTIVE, mavlink_version=3)
             for p in peers.values():
-                p.link.send(hb, p.addr)
+                if not p.confirmed:
+                    p.link.send(hb, p.addr)
         if now_m >= next_send:
             next_send = now_m + repeat_s
             t = wall()
