@@ -231,10 +231,18 @@ def test_refused_when_not_enabled_from_a_peer_or_for_another_system(tmp_path):
 def test_a_flood_of_refused_setup_signing_is_counted_and_logged_once_a_second(tmp_path):
     rig = Rig(tmp_path, accept=False)
     try:
+        pkt = Encoder(255, 190).message("SETUP_SIGNING", target_system=0, target_component=191,
+                                        secret_key=list(KEY), initial_timestamp=1)
         for _ in range(30):
-            rig.setup_signing(KEY)          # 0.05 s of formation time each
-        assert rig.comp.provisioning["refused"] == 30
-        assert 1 <= len(rig.events("provisioning_refused")) <= 3
+            rig.gcs.sendto(pkt, rig.addr)
+        end = time.monotonic() + 2.0
+        while rig.comp.provisioning["refused"] < 30 and time.monotonic() < end:
+            rig.t += 0.1                    # 0.1 s of formation time per read
+            rig.comp._receive(rig.t)
+            time.sleep(0.005)
+        assert rig.comp.provisioning["refused"] == 30 and rig.comp.key is None
+        span = rig.t - 100.0
+        assert 1 <= len(rig.events("provisioning_refused")) <= 1 + span
     finally:
         rig.close()
 
@@ -262,4 +270,49 @@ def test_a_rejected_setup_signing_sharing_a_datagram_with_a_good_packet(tmp_path
         assert "signing check (bad_signature)" in rig.events("provisioning_refused")[0]
         assert rig.events("gcs_added")                      # the genuine heartbeat was taken
     finally:
+        rig.close()
+
+
+def test_fuzz_hostile_setup_signing_never_changes_the_key(tmp_path):
+    """Hypothesis, bounded (60 examples, 1 s deadline each): a keyed companion that accepts
+    provisioning is sent SETUP_SIGNING with any key, timestamp and target, unsigned or
+    signed with a wrong key, with garbage around it. The key, the key file and the
+    formation state never change, and every attempt is counted as refused."""
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    rig = Rig(tmp_path, key=KEY)
+    prov.write_key_file(rig.key_file, KEY)
+    file_before = open(rig.key_file).read()
+    state_before = rig.comp.state
+    other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    other.bind(("127.0.0.1", 0))
+    sent = [0]
+
+    @settings(max_examples=60, deadline=1000, suppress_health_check=[HealthCheck.too_slow], database=None)
+    @given(key=st.binary(min_size=32, max_size=32), ts=st.integers(0, 2 ** 48 - 1),
+           target=st.tuples(st.integers(0, 255), st.integers(0, 255)),
+           wrong=st.one_of(st.none(), st.binary(min_size=32, max_size=32).filter(lambda k: k != KEY)),
+           before=st.binary(max_size=40), after=st.binary(max_size=40))
+    def attempt(key, ts, target, wrong, before, after):
+        enc = Encoder(255, 190, signing_key=wrong)
+        pkt = enc.message("SETUP_SIGNING", now_unix_s=time.time() if wrong else None, target_system=target[0],
+                          target_component=target[1], secret_key=list(key), initial_timestamp=ts)
+        other.sendto(before.replace(b"\xfd", b"\x00").replace(b"\xfe", b"\x00") + pkt
+                     + after.replace(b"\xfd", b"\x00").replace(b"\xfe", b"\x00"), rig.addr)
+        sent[0] += 1
+        end = time.monotonic() + 0.5
+        while rig.comp.provisioning["refused"] < sent[0] and time.monotonic() < end:
+            rig.t += 0.01
+            rig.comp._receive(rig.t)
+        assert rig.comp.provisioning["refused"] == sent[0]
+        assert rig.comp.key == KEY and rig.comp.provisioning["accepted"] == 0
+
+    try:
+        attempt()
+        assert sent[0] == 60
+        assert open(rig.key_file).read() == file_before and rig.comp.state is state_before
+        assert rig.comp.signing_rejected == 60
+    finally:
+        other.close()
         rig.close()
