@@ -206,6 +206,7 @@ class Companion:
         self.accept_provisioning = accept_provisioning
         self.provisioning = {"accepted": 0, "refused": 0}
         self._rejected_base = 0             # counted by verifiers a key change replaced
+        self._rejected_base_by: dict[str, int] = {}
         self._prov_log_t = -math.inf
         self.net_enc = Encoder(self.sysid, COMPID, signing_key=key, link_id=self.index & 0xFF)
         self._rejected_logged = 0
@@ -331,11 +332,11 @@ class Companion:
         n = self.signing_rejected
         if n == self._rejected_logged or now - self._rejected_log_t < 1.0:
             return                          # at most one line a second under a flood
-        st = self.net_parser.signing.stats
+        st = vars(self.net_parser.signing.stats)
+        by = {k: st[k] + self._rejected_base_by.get(k, 0)
+              for k in ("unsigned", "bad_signature", "replayed", "stale", "malformed")}
         self._rejected_logged, self._rejected_log_t = n, now
-        self.events.write(now, "signing_rejected", last_from=self._rejected_from, total=n,
-                          unsigned=st.unsigned, bad_signature=st.bad_signature, replayed=st.replayed,
-                          stale=st.stale, malformed=st.malformed)
+        self.events.write(now, "signing_rejected", last_from=self._rejected_from, total=n, **by)
 
     def _on_autopilot(self, m, now: float) -> None:
         t = m.get_type()
@@ -445,8 +446,10 @@ class Companion:
             return
         new = None if d.action is prov.Action.DISABLE else key
         old = self.net_parser.signing
-        if old is not None:
+        if old is not None:                 # the counts go on across a key change
             self._rejected_base += old.stats.rejected
+            for k, v in vars(old.stats).items():
+                self._rejected_base_by[k] = self._rejected_base_by.get(k, 0) + v
         self.key = new
         self.net_parser = Parser(signing=Verifier(new, require_signed=True) if new is not None else None)
         self.net_enc = Encoder(self.sysid, COMPID, signing_key=new, link_id=self.index & 0xFF)

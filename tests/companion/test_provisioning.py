@@ -184,6 +184,10 @@ def test_unkeyed_companion_provisioned_then_only_a_signed_rotation_is_taken(tmp_
         rig.setup_signing(KEY2, sign_with=KEY)                        # signed with the current key
         assert c.key == KEY2 and load_key(rig.key_file) == KEY2
         assert c.signing_rejected == 2                                # the count survives the new verifier
+        c._rejected_log_t = -1e9
+        c._log_rejections(rig.t)
+        last = rig.events("signing_rejected")[-1]
+        assert '"total": 2' in last and '"unsigned": 1' in last and '"bad_signature": 1' in last
         (status,) = rig.status_packets()
         assert Verifier(KEY2, require_signed=True).check(status, time.time()) is Verdict.OK
 
