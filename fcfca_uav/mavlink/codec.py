@@ -232,14 +232,17 @@ class Parser:
             self.stats.garbage_bytes += garbage
             self.stats.truncated_bytes += truncated
             out: list[Message] = []
+            errors: list[str] = []          # the whole datagram's, in order (feed() resets its own)
             for pkt in packets:
                 verdict = self.signing.check(pkt, now_unix_s)
                 if verdict is not Verdict.OK:
                     self.stats.signing_rejected += 1
                     self.stats.bytes_in += len(pkt)
-                    self.last_errors = [f"signing: {verdict.value}"]
+                    errors.append(f"signing: {verdict.value}")
                     continue
                 out.extend(self._feed_whole(pkt))
+                errors.extend(self.last_errors)
+            self.last_errors = errors
             return out
         return self._feed_whole(data)
 

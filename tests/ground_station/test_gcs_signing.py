@@ -51,3 +51,25 @@ def test_signed_station_drops_and_counts_unsigned_forged_and_replayed():
     finally:
         tx.close()
         st.close()
+
+
+def test_one_datagram_with_a_rejected_then_a_good_packet_is_counted_not_a_crash():
+    """A rejected packet followed by a genuine one in the same datagram: the station
+    counts the one, ingests the other and names the rejection (it used to index an
+    error list the good packet's decode had cleared, and the station died)."""
+    key = os.urandom(32)
+    g = free_port()
+    st = Station([UdpLink(f"udpin:127.0.0.1:{g}", name="gcs")], FleetModel(ModelConfig()), key=key)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        now = time.time()
+        bad = Encoder(201, 191).message("HEARTBEAT", **HB)
+        good = Encoder(200, 191, signing_key=key).message("HEARTBEAT", now_unix_s=now, **HB)
+        tx.sendto(bad + good, ("127.0.0.1", g))
+        snap = run_until(st, lambda s: st.model.messages >= 1, 3.0, "the genuine heartbeat ingested")
+        assert st.model.messages == 1
+        assert snap.links[0]["signing_rejected"] == 1
+        assert snap.links[0]["last_rejection"] == "signing: unsigned"
+    finally:
+        tx.close()
+        st.close()

@@ -125,3 +125,16 @@ def test_garbage_between_signed_packets_is_skipped_and_counted():
     data = b"\x01\x02\x03" + hb(enc, T0) + b"\x00" + hb(enc, T0 + 0.1)
     assert len(p.feed_datagram(data, T0 + 0.1)) == 2
     assert p.stats.garbage_bytes == 4
+
+
+def test_a_rejected_packet_before_a_good_one_in_one_datagram_keeps_its_error():
+    """The decode of a later good packet must not clear the datagram's earlier
+    rejection (the ground station reads the last one to name it in its alert)."""
+    good = codec.Encoder(3, 1, signing_key=KEY)
+    plain = codec.Encoder(3, 1)
+    p = codec.Parser(signing=Verifier(KEY))
+    msgs = p.feed_datagram(hb(plain, T0) + hb(good, T0), T0)
+    assert [m.get_type() for m in msgs] == ["HEARTBEAT"]
+    assert p.stats.signing_rejected == 1
+    assert p.last_errors == ["signing: unsigned"]
+
