@@ -164,6 +164,8 @@ def verify(state: GuidanceState, config: GuidanceConfig, ann: Announcement, ids
     """
     if tuple(ann.ids) != tuple(ids) or ann.positions_m.shape != (len(ids), 2):
         return AckResult.BAD, None, f"plan vehicle ids {ann.ids} do not match the formation {tuple(ids)}"
+    if not all(np.all(np.isfinite(a)) for a in (ann.positions_m, ann.targets_m, ann.deltas_m)):
+        return AckResult.BAD, None, "non-finite positions, targets or transition vectors in the plan"
     if plan_digest(ann.epoch, ann.ids, ann.status, ann.positions_m, ann.targets_m, ann.deltas_m) != ann.digest:
         return AckResult.MISMATCH, None, "digest does not match the announced content"
     if not ann.flown:

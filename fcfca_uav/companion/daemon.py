@@ -135,6 +135,10 @@ class EventLog:
             self._f.close()
 
 
+def _on_globe(lat_e7: int, lon_e7: int) -> bool:
+    return -900_000_000 <= lat_e7 <= 900_000_000 and -1_800_000_000 <= lon_e7 <= 1_800_000_000
+
+
 def _jsonable(o):
     if isinstance(o, np.ndarray):
         return np.round(o, 3).tolist()
@@ -197,6 +201,8 @@ class Companion:
         self._rejected_logged = 0
         self._rejected_log_t = -math.inf
         self._rejected_from: str | None = None
+        self.rx_rejected: dict[str, int] = {}       # impossible values dropped on receive, by kind
+        self._rx_rejected_log_t: dict[str, float] = {}
         # autopilot
         self.family: modes.AutopilotFamily | None = None
         self.vclass: modes.VehicleClass | None = None
@@ -318,6 +324,8 @@ class Companion:
             vc = modes.vehicle_class_from_mav_type(m.type)
             if vc is None:
                 return
+            if self.ap_sysid is not None and m.get_srcSystem() != self.ap_sysid:
+                return                      # another vehicle heard on the link: not ours
             if self.family is None:
                 self.family, self.vclass, self.ap_sysid = fam, vc, m.get_srcSystem()
                 self.events.write(now, "autopilot_detected", autopilot=fam.value, vehicle=vc.value,
@@ -330,6 +338,11 @@ class Companion:
             self.ap_last_rx_s = now
         elif t == "GLOBAL_POSITION_INT":
             if self.ap_sysid is not None and m.get_srcSystem() != self.ap_sysid:
+                return
+            if m.lat == 0 and m.lon == 0:
+                return                      # no fix yet (ArduPilot before its EKF has an origin)
+            if not _on_globe(m.lat, m.lon):
+                self._rx_reject(now, "autopilot GLOBAL_POSITION_INT", f"lat/lon {m.lat}/{m.lon} off the globe")
                 return
             ned = geodetic_to_ned_m(m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3, self.cfg.origin)
             vel = np.array([m.vx, m.vy, m.vz], float) * 0.01
@@ -349,6 +362,9 @@ class Companion:
         elif t == "LOCAL_POSITION_NED":
             if self.ap_sysid is not None and m.get_srcSystem() != self.ap_sysid:
                 return
+            if not all(math.isfinite(x) for x in (m.z, m.vx, m.vy, m.vz)):
+                self._rx_reject(now, "autopilot LOCAL_POSITION_NED", "non-finite z/vx/vy/vz")
+                return
             self.local_z_m = float(m.z)
             self.local_vel = (now, np.array([m.vx, m.vy, m.vz], float))
         elif t == "COMMAND_ACK":
@@ -356,6 +372,14 @@ class Companion:
         elif t == "STATUSTEXT":
             txt = m.text if isinstance(m.text, str) else bytes(m.text).decode(errors="replace")
             self.events.write(now, "autopilot_text", text=txt.rstrip("\x00"))
+
+    def _rx_reject(self, now: float, what: str, reason: str) -> None:
+        """Count an input with impossible values (dropped, nothing changed); one event
+        line per kind a second at most, so a flood cannot fill the log."""
+        total = self.rx_rejected[what] = self.rx_rejected.get(what, 0) + 1
+        if now - self._rx_rejected_log_t.get(what, -math.inf) >= 1.0:
+            self._rx_rejected_log_t[what] = now
+            self.events.write(now, "input_rejected", what=what, reason=reason, total=total)
 
     def _on_network(self, m, addr, now: float) -> None:
         t = m.get_type()
@@ -370,6 +394,10 @@ class Companion:
             prev = self.peers.get(vid)
             if prev is not None and t_s <= prev.t_s:
                 return                      # reordered or duplicate
+            if not _on_globe(m.lat, m.lon) or not all(math.isfinite(x) for x in (m.vn, m.ve, m.vd)):
+                self._rx_reject(now, f"FCFCA_PEER_STATE of vehicle {vid}",
+                                f"lat/lon {m.lat}/{m.lon}, velocity {m.vn}/{m.ve}/{m.vd}: not a state")
+                return
             ned = geodetic_to_ned_m(m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3, self.cfg.origin)
             self.peers[vid] = Track(min(t_s, now), np.asarray(ned, float), np.array([m.vn, m.ve, m.vd], float),
                                     m.lat, m.lon, m.alt, m.epoch, m.phase, m.flags)
@@ -416,6 +444,11 @@ class Companion:
             tgt = np.zeros((self.n, 2))
             for row, vid in enumerate(ids):
                 tgt[self.ids.index(vid)] = (m.target_n[row], m.target_e[row])
+            if not np.all(np.isfinite(tgt)):
+                bad = [vid for vid in ids if not np.all(np.isfinite(tgt[self.ids.index(vid)]))]
+                self.events.write(now, "command_rejected", epoch=e, reason=f"non-finite targets for vehicles {bad}")
+                self._statustext(f"FCFCA v{self.id} cmd {e}: non-finite targets", 4)
+                return
             cmd["targets_m"] = tgt
         elif m.command == mav.FCFCA_COMMAND_SWAP:
             if m.swap_a not in self.ids or m.swap_b not in self.ids or m.swap_a == m.swap_b:
