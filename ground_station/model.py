@@ -323,6 +323,9 @@ class FleetModel:
         """
         if kind == "FCFCA_PLAN":
             n = int(msg.count)
+            if n > len(msg.vehicle_ids):
+                self.bad_packets += 1       # more vehicles than the message holds: not a plan
+                return
             self.plans[int(msg.epoch)] = {
                 "epoch": int(msg.epoch), "coordinator": int(msg.coordinator),
                 "status": _PLAN_NAMES.get(int(msg.status), f"status {msg.status}"),
@@ -334,6 +337,12 @@ class FleetModel:
             self.max_epoch = max(self.max_epoch, int(msg.epoch))
             return
         if kind not in ("FCFCA_STATUS", "FCFCA_PEER_STATE", "FCFCA_PLAN_ACK"):
+            return
+        if kind == "FCFCA_STATUS" and not math.isfinite(msg.min_distance_m):
+            self.bad_packets += 1           # a companion sends 0 when it has no distance yet
+            return
+        if kind == "FCFCA_PEER_STATE" and not (-90e7 <= msg.lat <= 90e7 and -180e7 <= msg.lon <= 180e7):
+            self.bad_packets += 1           # off the globe: no position to tie it to a vehicle
             return
         c = self._companion(int(msg.vehicle_id), sysid, now_s)
         if kind == "FCFCA_STATUS":
