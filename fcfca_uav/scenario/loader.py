@@ -320,6 +320,8 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
         dyn.periods_per_tick(rate)
     except ValueError as exc:
         raise ctx.err("rate_hz", str(exc).split(":", 1)[-1].strip()) from None
+    except OverflowError:       # a denormal rate (1e-320 Hz): physics periods per tick overflow
+        raise ctx.err("rate_hz", f"{rate!r} Hz does not divide the physics rate {dyn.PHYSICS_RATE_HZ} Hz") from None
     hold = ctx.number(data.get("formed_hold_s", 5.0), "formed_hold_s", lo=0.0)
     gap = ctx.number(data.get("formed_gap_s", 1.0), "formed_gap_s", lo=0.0)
     if gap > hold:

@@ -22,6 +22,7 @@ from fuzzkit import fuzz_settings, load_or_named_error, shipped, toml_mutants
 
 SCENARIO_FILES = shipped("*.toml")
 COMPANION_FILES = shipped("formations/companion_*.toml")
+assert "rate_hz = 10.0" in SCENARIO_FILES[0]      # the line the rate_hz regression example edits
 
 
 def _finite(*xs) -> bool:
@@ -56,6 +57,7 @@ def check_companion(c: CompanionConfig) -> None:
 @fuzz_settings(120, deadline_ms=5000)
 @given(text=toml_mutants(SCENARIO_FILES))
 @example(text=SCENARIO_FILES[0])
+@example(text=SCENARIO_FILES[0].replace("rate_hz = 10.0", "rate_hz = 1e-320"))  # OverflowError (fixed)
 def test_mutated_scenarios_load_or_name_the_key(text):
     load_or_named_error(parse_scenario, text, check_scenario)
 
