@@ -39,6 +39,7 @@ import select
 import socket
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -236,8 +237,9 @@ def must_reject(rig: Rig, m, link: str) -> str | None:
     all of them with finite targets; a plan only when it verifies; an ack or status
     only from a formation vehicle; autopilot data only from the autopilot's sysid,
     with a position on the globe (lat = lon = 0 is no fix) and finite local values.
+    Judged against the state before the input (``rig.base``).
     """
-    c = rig.comp
+    c = SimpleNamespace(**rig.base, id=rig.comp.id, ids=rig.comp.ids)
     t = m.get_type()
     if link == "ap":
         src = m.get_srcSystem()
