@@ -546,3 +546,45 @@ def test_raw_autopilot_datagrams(rig, blob):
     vz = NaN to the autopilot (LOCAL_POSITION_NED of sysid 1, every float NaN)."""
     before, after = rig.deliver(blob, "ap")
     assert_rejected_changes_nothing(rig, blob, "ap", before, after)
+
+
+# ---------------------------------------------------------------------- autopilot over TCP (a stream)
+
+@pytest.fixture(scope="module")
+def tcp_rig(tmp_path_factory):
+    """A companion whose autopilot link is ``tcp:`` (the stream parser), and the server end."""
+    server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    server.bind(("127.0.0.1", 0))
+    server.listen(1)
+    base = free_udp_port_range(2)
+    cfg = with_network(parse_config(CONFIG.read_text(), str(CONFIG)), "127.0.0.1", base)
+    comp = Companion(cfg, 1, f"tcp:127.0.0.1:{server.getsockname()[1]}",
+                     events=EventLog(open(tmp_path_factory.mktemp("tcp") / "events", "w"), 1))
+    conn, _ = server.accept()
+    yield comp, conn
+    comp.close()
+    conn.close()
+    server.close()
+
+
+HB = Encoder(2, 1).message("HEARTBEAT", type=mav.MAV_TYPE_FIXED_WING, autopilot=mav.MAV_AUTOPILOT_PX4,
+                           base_mode=0, custom_mode=0, system_status=mav.MAV_STATE_ACTIVE, mavlink_version=3)
+
+
+@fuzz_settings(60)
+@given(garbage=st.lists(st.one_of(st.binary(max_size=80),
+                                  st.sampled_from((b"\xfd", b"\xfe", b"\xfd\xff", b"\xfe\xff"))),
+                        max_size=4).map(b"".join))
+def test_garbage_on_a_tcp_autopilot_link_never_wedges_it(tcp_rig, garbage):
+    """After any garbage, the stream resynchronises: a HEARTBEAT is decoded within one
+    maximum-length packet's worth (280 bytes) of valid ones."""
+    comp, conn = tcp_rig
+    ok = comp.ap_parser.stats.packets_ok
+    conn.sendall(garbage + HB * (280 // len(HB) + 2))
+    deadline = time.monotonic() + 1.0
+    while comp.ap_parser.stats.packets_ok == ok and time.monotonic() < deadline:
+        select.select([comp.ap.sock], [], [], 0.05)
+        comp._receive(T0)
+    assert comp.ap_parser.stats.packets_ok > ok, f"the stream never resynchronised after {garbage!r}"
+    while select.select([comp.ap.sock], [], [], 0.01)[0]:    # take the rest, so examples do not mix
+        comp._receive(T0)
