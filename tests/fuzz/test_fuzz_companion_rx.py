@@ -21,6 +21,8 @@ Properties, per input:
   peer table, the own track and the autopilot view are compared before/after
   ``_receive``; which inputs must be rejected is decided by :func:`must_reject`
   from the decoded message (the rules the daemon documents);
+* a plan is held only if ``verify`` accepts it, and whatever plan is going to be
+  flown passes the exact check, however it was tampered with;
 * nothing non-finite ever leaves the companion: every setpoint to the autopilot and
   every FCFCA_PEER_STATE / FCFCA_STATUS it sends has finite fields;
 * with a formation key: an unsigned, wrongly signed or replayed message changes
@@ -43,12 +45,13 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from hypothesis import example, given
+from hypothesis import event, example, given
 from hypothesis import strategies as st
 
 from fcfca_uav.companion import consensus as cs
 from fcfca_uav.companion.config import parse_config, with_network
 from fcfca_uav.companion.daemon import Companion, Engage, EventLog
+from fcfca_uav.core.coordination import evaluate
 from fcfca_uav.mavlink import modes
 from fcfca_uav.mavlink.codec import Encoder, Parser, build, mav
 from fcfca_uav.mavlink.frames import GeoPoint, ned_to_geodetic
@@ -293,6 +296,7 @@ def must_reject(rig: Rig, m, link: str) -> str | None:
 def assert_rejected_changes_nothing(rig: Rig, data: bytes, link: str, before, after) -> None:
     msgs = Parser().feed_datagram(data)      # what the input decodes to
     reasons = [must_reject(rig, m, link) for m in msgs]
+    event("does not decode" if not msgs else "must be rejected" if all(reasons) else "may be acted on")
     if all(reasons):
         assert after == before, f"rejected input ({reasons}) changed the companion's state: {msgs}"
 
@@ -353,9 +357,53 @@ def ap_input(draw, rig: Rig) -> bytes:
     return draw(mutate_packet(data)) if kind == "mutated" else data
 
 
+def genuine_plan(rig: Rig) -> cs.Announcement:
+    """The plan the coordinator would announce for a swap of the two vehicles (epoch 1),
+    starting in 5 s (so that it is still pending after the two ticks of ``deliver``)."""
+    if not hasattr(rig, "_genuine"):
+        c = rig.comp
+        base = rig.base["state"]
+        pos = np.array([SLOTS[v] for v in c.ids], float)
+        rig._genuine, _, _ = cs.compute(base, c.gcfg, epoch=1, coordinator=0, ids=c.ids, positions_m=pos,
+                                        targets_m=cs.swap_targets(base.targets_m, c.ids, 0, 1),
+                                        stale=[False] * len(c.ids), t_snap_s=rig.t, t_start_s=rig.t + 5.0)
+        assert rig._genuine.flown, rig._genuine
+    return rig._genuine
+
+
+@st.composite
+def tampered_plan(draw, rig: Rig) -> bytes:
+    """The genuine plan with one value replaced (or none), re-digested as an attacker
+    can (the digest is no signature) or left with the genuine digest."""
+    g = genuine_plan(rig)
+    arrays = [g.positions_m.copy(), g.targets_m.copy(), g.deltas_m.copy()]
+    status, epoch = int(g.status), g.epoch
+    what = draw(st.sampled_from(("none", "value", "value", "value", "status", "epoch")))
+    if what == "value":
+        a = draw(st.integers(0, 2))
+        arrays[a][draw(st.integers(0, len(g.ids) - 1)), draw(st.integers(0, 1))] = draw(
+            float_field((0.0, 1.0, -1.0, 26.0, -60.0, 100.0)))
+    elif what == "status":
+        status = draw(int_field(0, 255, (0, 1, 2, 3)))
+    elif what == "epoch":
+        epoch = draw(int_field(0, 2**32 - 1, (0, 2)))
+    p32 = [cs.f32(a) for a in arrays]
+    digest = cs.plan_digest(epoch, g.ids, status, *p32) if draw(st.booleans()) or what == "none" else g.digest
+    n = len(g.ids)
+    pad = lambda a, k: [float(x) for x in a[:, k]] + [0.0] * (8 - n)  # noqa: E731
+    fields = dict(t_snap_usec=int(g.t_snap_s * 1e6), t_start_usec=int(g.t_start_s * 1e6), digest=digest,
+                  epoch=epoch, pos_n=pad(p32[0], 0), pos_e=pad(p32[0], 1), target_n=pad(p32[1], 0),
+                  target_e=pad(p32[1], 1), delta_n=pad(p32[2], 0), delta_e=pad(p32[2], 1),
+                  coordinator=0, status=status, count=n, vehicle_ids=list(g.ids) + [0] * (8 - n))
+    return encode(Encoder(200, 191), "FCFCA_PLAN", fields)
+
+
 @st.composite
 def plan_input(draw, rig: Rig) -> tuple[bytes, bool]:
-    """An FCFCA_PLAN with hostile content and (usually) the digest that matches it."""
+    """An FCFCA_PLAN with hostile content and (usually) the digest that matches it, or
+    the genuine plan tampered with."""
+    if draw(st.booleans()):
+        return draw(tampered_plan(rig)), True
     n = draw(st.sampled_from((2, 2, 2, 0, 1, 3, 8)))
     ids = draw(st.sampled_from(((0, 1), (0, 1), (1, 0), (0, 2), (0, 0))))[:n] + (0,) * max(0, n - 2)
     pos = [[draw(float_field((0.0, -60.0, 30.0))) for _ in range(2)] for _ in range(n)]
@@ -432,7 +480,9 @@ def test_plans_that_do_not_verify_change_nothing(rig, data):
     before, after = rig.deliver(blob, "net")
     ann = c.ann
     if ann is None or fingerprint((ann, c.pending, c.state, c.acks)) == before_ann:
+        event("plan not held")
         return
+    event("plan held" + (" and flown" if c.pending is not None else ""))
     # something was taken: it must be this plan, for a new epoch, and verify must accept it
     assert ann.epoch == m.epoch > rig.base["state"].epoch
     assert ann.digest == m.digest
@@ -440,6 +490,10 @@ def test_plans_that_do_not_verify_change_nothing(rig, data):
     assert res is cs.AckResult.ACCEPTED
     assert np.all(np.isfinite(ann.positions_m)) and np.all(np.isfinite(ann.targets_m))
     assert np.all(np.isfinite(ann.deltas_m))
+    if c.pending is not None:        # what will be flown passed the exact check (DESIGN: no plan without it)
+        flown = c.pending[1]
+        ev = evaluate(ann.positions_m, flown.targets_m, flown.transition_m, c.gcfg.params, c.gcfg.mode)
+        assert bool(ev.all_ok), f"an accepted plan fails the exact check: {ann}"
 
 
 @fuzz_settings(100)
