@@ -58,13 +58,15 @@ def fuzz_settings(default_examples: int, deadline_ms: float = 2000.0) -> setting
 # ---------------------------------------------------------------------- loaders
 
 
-def load_or_named_error(parse: Callable[[str], object], text: str, check: Callable[[object], None]) -> str | None:
-    """Run ``parse(text)``: either ``check(result)`` passes, or a ParameterError with a
-    non-empty key and reason is raised (returned as its message). Any other
-    exception propagates and fails the fuzz target."""
+def load_or_named_error(parse: Callable[[str], object], text: str, check: Callable[[object], None],
+                        error: type[ParameterError] = ParameterError) -> str | None:
+    """Run ``parse(text)``: either ``check(result)`` passes, or an ``error`` (a
+    ParameterError) with a non-empty key and reason is raised (returned as its
+    message). Any other exception propagates and fails the fuzz target."""
     try:
         out = parse(text)
     except ParameterError as exc:
+        assert isinstance(exc, error), f"expected {error.__name__}, got {type(exc).__name__}: {exc}"
         assert isinstance(exc.key, str) and exc.key.strip(), f"error without a key: {exc!r}"
         assert isinstance(exc.reason, str) and exc.reason.strip(), f"error without a reason: {exc!r}"
         assert str(exc).startswith(exc.key), str(exc)

@@ -15,7 +15,7 @@ import math
 from hypothesis import example, given
 from hypothesis import strategies as st
 
-from fcfca_uav.companion.config import CompanionConfig, parse_config
+from fcfca_uav.companion.config import CompanionConfig, ConfigError, parse_config
 from fcfca_uav.scenario.loader import Scenario, parse_scenario
 
 from fuzzkit import fuzz_settings, load_or_named_error, shipped, toml_mutants
@@ -66,11 +66,11 @@ def test_mutated_scenarios_load_or_name_the_key(text):
 @given(text=toml_mutants(COMPANION_FILES))
 @example(text=COMPANION_FILES[0])
 def test_mutated_companion_configs_load_or_name_the_key(text):
-    load_or_named_error(parse_config, text, check_companion)
+    load_or_named_error(parse_config, text, check_companion, ConfigError)
 
 
 @fuzz_settings(100)
 @given(text=st.text(max_size=300))
 def test_arbitrary_text_never_crashes_either_loader(text):
     load_or_named_error(parse_scenario, text, check_scenario)
-    load_or_named_error(parse_config, text, check_companion)
+    load_or_named_error(parse_config, text, check_companion, ConfigError)
