@@ -515,7 +515,9 @@ class Companion:
             return
         if (self.state.phase is Phase.TRANSITION and m.epoch == self.state.epoch
                 and m.phase == PHASE_CODE[Phase.RESTORATION]):
-            self.state = replace(self.state, phase=Phase.RESTORATION, scale=0.0)
+            # the restoration leg begins where the vehicles are now: the next guidance
+            # step takes it from the positions it sees (leg_origin_m=None)
+            self.state = replace(self.state, phase=Phase.RESTORATION, scale=0.0, leg_origin_m=None)
             self.events.write(now, "restore", epoch=self.state.epoch, t_s=now, by=int(m.vehicle_id))
 
     def _on_command(self, m, now: float) -> None:

@@ -322,6 +322,10 @@ def step(state: GuidanceState, config: GuidanceConfig, positions_m, t_s: float,
     vmax = np.asarray(config.max_speed_mps)
     amax = np.asarray(config.max_accel_mps2)
 
+    if state.phase in (Phase.TRANSITION, Phase.RESTORATION) and state.leg_origin_m is None:
+        # a leg whose origin was not given (a switch made outside this function, e.g. a
+        # companion following a peer's restoration) begins where the formation is now
+        state = replace(state, leg_origin_m=x.copy())
     rho = transition_progress(state, config, x) if state.phase is Phase.TRANSITION else 0.0
     if state.phase is Phase.TRANSITION and rho <= state.restore_ratio:
         state = replace(state, phase=_advance(state.phase, Phase.RESTORATION), scale=0.0,
@@ -376,21 +380,27 @@ def path_tracking(a: np.ndarray, x0: np.ndarray, x: np.ndarray, gain: float, cmd
     error, and during a long transition β is small (the acceleration limit), so a
     pair pushed toward each other by position-holding noise can cut inside d_s
     before the corner. Here f is the least-squares common progress of the
-    measured positions, δ_i = x_i − (a_i − f (a_i − x0_i)) with the formation-wide
-    mean removed (a common translation changes no relative path), and the
+    measured positions and δ_i = x_i − (a_i − f (a_i − x0_i)), both computed with
+    the formation-wide means removed (a common translation changes no relative
+    path, and the result must not depend on the reference point), and the
     correction is −gain·δ_i, scaled down where it would leave a speed envelope.
     It is a decision of this project (docs/core.md "Path tracking"); gain 0 flies
     the plain law.
     """
     if gain <= 0:
         return np.zeros_like(x)
+    # Everything in formation-centred coordinates (each array minus its mean over the
+    # vehicles): the result does not depend on where the reference point is, which
+    # the companion re-anchors every step at mean(q − a).
     span = a - x0
+    span = span - span.mean(axis=0, keepdims=True)
+    err = a - x
+    err = err - err.mean(axis=0, keepdims=True)
     den = float(np.einsum("ij,ij->", span, span))
     if den <= 0:
         return np.zeros_like(x)
-    f = min(max(float(np.einsum("ij,ij->", a - x, span)) / den, 0.0), 1.0)
-    dev = x - (a - f * span)
-    dev -= dev.mean(axis=0, keepdims=True)
+    f = min(max(float(np.einsum("ij,ij->", err, span)) / den, 0.0), 1.0)
+    dev = f * span - err                       # x − (a − f·span), centred
     u = -gain * dev
     v = cmd + u
     sp = np.linalg.norm(v, axis=1)

@@ -121,8 +121,10 @@ def test_outfield_swap_fcfca(tmp_path):
 
 
 def test_outfield_swap_baseline_breaches(tmp_path):
-    """The traditional control (Reynolds separation) on the same swap: UAV1 flies
-    through UAV0's d_s disc -- what FCFCA avoids."""
+    """The traditional control (Reynolds separation, the paper's priority rule) on the
+    same swap: UAV1 runs into UAV0's d_s disc -- what FCFCA avoids. (It forms only
+    after repeated approach and retreat, ~100 s in process: the test stops at the
+    breach.)"""
     sc = _outfield(tmp_path)
     try:
         _engage(sc, "--algorithm", "baseline")
@@ -130,7 +132,8 @@ def test_outfield_swap_baseline_breaches(tmp_path):
         t_cmd = time.monotonic()
         sc.send_command(1, ids=[0, 1], targets=[(0.0, 0.0), (100.0, 0.0)])
         p0 = sc.procs[0]
-        sc.wait_until(lambda: p0.events("formed"), 120 / K * 1.5, "formed (baseline)")
+        sc.wait_until(lambda: sc.min_distance(t_cmd) <= D_S, 60 / K * 1.5, "UAV1 inside d_s (baseline)")
+        sc.sleep_sim(3.0)
         assert not p0.events("forecast") and not p0.events("plan")   # baseline never forecasts
         dmin = sc.min_distance(t_cmd)
         print(f"\noutfield baseline: min distance {dmin:.2f} m (d_s = {D_S} m)")

@@ -137,3 +137,43 @@ def test_track_gain_default_and_validation():
     assert cfg.track_gain == pytest.approx(0.2, rel=1e-3)
     with pytest.raises(ParameterError, match="track_gain_per_s"):
         g.GuidanceConfig(**{**cfg.__dict__, "track_gain_per_s": float("nan")})
+
+
+def test_path_tracking_does_not_depend_on_the_reference_point():
+    """The companion re-anchors the reference at mean(q − a) every step: shifting the
+    positions and the leg's origin by any translations must not change a command."""
+    from fcfca_uav.core.guidance import path_tracking
+
+    rng = np.random.default_rng(7)
+    vmin, vmax = np.full(6, 900.0), np.full(6, 1100.0)
+    cmd = np.tile([1000.0, 0.0], (6, 1))
+    for _ in range(20):
+        a, x0 = rng.normal(size=(6, 2)) * 1000, rng.normal(size=(6, 2)) * 1000
+        x = x0 + rng.uniform() * (a - x0) + rng.normal(size=(6, 2)) * 30
+        u = path_tracking(a, x0, x, 0.2, cmd, vmin, vmax)
+        moved = path_tracking(a, x0 + rng.normal(size=2) * 500, x + rng.normal(size=2) * 500, 0.2, cmd, vmin, vmax)
+        np.testing.assert_allclose(moved, u, atol=1e-9)
+        assert np.abs(u).max() > 0.1            # there is a deviation to correct
+        # on the nominal leg (any common progress, any translation) there is nothing to correct
+        f = rng.uniform()
+        on_leg = a - f * (a - x0) + rng.normal(size=2) * 100
+        np.testing.assert_allclose(path_tracking(a, x0, on_leg, 0.2, cmd, vmin, vmax), 0.0, atol=1e-9)
+
+
+def test_a_restoration_switched_from_outside_tracks_the_leg_from_where_the_formation_is():
+    """A companion following a peer's restoration replaces the phase itself: the leg it
+    then tracks must start at the positions of its next step, not at the plan's
+    snapshot (that leg is the straight path the forecast flagged)."""
+    from dataclasses import replace
+
+    cfg, pos, tgt = missile_cfg()
+    st = g.new_configuration(g.initial_state(pos), cfg, pos, 0.0, tgt).state
+    assert st.phase is g.Phase.TRANSITION
+    np.testing.assert_array_equal(st.leg_origin_m, pos)
+    here = pos + st.transition_m * 0.4
+    switched = replace(st, phase=g.Phase.RESTORATION, scale=0.0, leg_origin_m=None)
+    out = g.step(switched, cfg, here, 0.0, 0.02)
+    np.testing.assert_allclose(out.state.leg_origin_m, here)
+    # ... so at that point there is nothing to correct: the command is the plain law's
+    plain = g.step(switched, g.GuidanceConfig(**{**cfg.__dict__, "track_gain_per_s": 0.0}), here, 0.0, 0.02)
+    np.testing.assert_allclose(out.velocity_cmd_mps, plain.velocity_cmd_mps, atol=1e-9)
