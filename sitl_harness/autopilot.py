@@ -91,6 +91,12 @@ MAX_DATAGRAM_BYTES = 65507
 #: Setpoint components beyond these are out of range (rejected, not flown).
 MAX_SETPOINT_POS_M = 1.0e7
 MAX_SETPOINT_SPEED_FACTOR = 10.0  # x max_speed_mps
+#: What :meth:`Autopilot.freeze_telemetry` freezes: every message that carries the
+#: vehicle's position, velocity or attitude.
+FROZEN_TELEMETRY: frozenset[str] = frozenset(
+    {"GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "GPS_RAW_INT", "ATTITUDE", "ATTITUDE_QUATERNION",
+     "ALTITUDE", "VFR_HUD"})
+
 #: A position setpoint this far (m) below the ground plane is rejected.
 MAX_BELOW_GROUND_M = 0.5
 
@@ -411,6 +417,7 @@ class Autopilot:
         }
         self.gcs_heartbeats = 0
         self._heartbeat_pending = False
+        self._frozen: dict[str, codec.Message] | None = None
 
     # ------------------------------------------------------------------ public
 
@@ -1262,8 +1269,19 @@ class Autopilot:
 
     # --- telemetry -------------------------------------------------------------------------
 
+    def freeze_telemetry(self) -> None:
+        """Fault injection: from now on the navigation telemetry (:data:`FROZEN_TELEMETRY`)
+        repeats, on every link and at its usual rate, the values of its first emission
+        after this call -- ``time_boot_ms`` included, as from a hung estimator whose last
+        output is re-sent -- while the vehicle keeps flying and HEARTBEAT, status and
+        command handling go on. Counted in ``stats["telemetry_frozen"]``. Safe to call
+        from another thread while the fleet runs (one attribute assignment)."""
+        if self._frozen is None:
+            self._frozen = {}
+
     def _emit_due(self) -> None:
         t = self.state.t_s + 1e-9
+        frozen = self._frozen
         cache = self._tick_cache
         cache.clear()
         self._meas = None
@@ -1271,8 +1289,15 @@ class Autopilot:
             for name, s in lk.streams.items():
                 if s.next_s <= t:
                     msg = cache.get(name)
+                    if msg is None and frozen is not None and name in FROZEN_TELEMETRY:
+                        msg = frozen.get(name)
+                        if msg is None:
+                            msg = frozen[name] = self._producers[name]()
+                        cache[name] = msg
                     if msg is None:
                         msg = cache[name] = self._producers[name]()
+                    if frozen is not None and name in FROZEN_TELEMETRY:
+                        self.stats["telemetry_frozen"] += 1
                     lk.out.append(lk.encoder.encode(msg))
                     s.next_s += s.interval_s
                     if s.next_s <= t:
