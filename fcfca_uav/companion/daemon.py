@@ -55,6 +55,11 @@ PLAN_REPEAT_S = 0.1
 PLAN_REPEAT_AFTER_START_S = 2.0
 MODE_RETRY_S = 1.0
 MAX_CLIMB_MPS = 3.0
+# A silent peer is dead-reckoned from its last state for at most this long, then held
+# there: with its stream stopped its autopilot's own failsafe stops it (PX4 after
+# COM_OF_LOSS_T = 1 s, ArduPilot after GUID_TIMEOUT = 3 s). Extrapolated without a bound,
+# the formation chased the ghost and flew into the stopped vehicle (docs/faults.md).
+STALE_PREDICT_S = 3.0
 
 # the dialect's enums (fcfca.xml) are the one source of these numbers
 PHASE_CODE = {Phase.FORMED: mav.FCFCA_PHASE_FORMED, Phase.FORECAST: mav.FCFCA_PHASE_FORECAST,
@@ -112,8 +117,8 @@ class Track:
     phase: int = PHASE_IDLE
     flags: int = 0
 
-    def predict_ne(self, t_s: float) -> np.ndarray:
-        return self.pos_ned_m[:2] + self.vel_ned_mps[:2] * max(0.0, t_s - self.t_s)
+    def predict_ne(self, t_s: float, horizon_s: float = math.inf) -> np.ndarray:
+        return self.pos_ned_m[:2] + self.vel_ned_mps[:2] * min(max(0.0, t_s - self.t_s), horizon_s)
 
 
 class EventLog:
@@ -229,6 +234,7 @@ class Companion:
         self.stale_ids: set[int] = set()
         self._stop = False
         self._tick_no = 0
+        self._holding = False                     # a peer is stale during a transition: hold
 
     # ------------------------------------------------------------------ I/O helpers
     def _log_packets(self, data: bytes) -> None:
@@ -508,7 +514,7 @@ class Companion:
             p = self.peers.get(vid)
             if p is None:
                 return None                 # never heard of: cannot guide the formation yet
-            q[k] = p.predict_ne(now)
+            q[k] = p.predict_ne(now, STALE_PREDICT_S)
             if now - p.t_s > self.s.peer_timeout_s:
                 stale.add(vid)
         if stale != self.stale_ids:
@@ -714,6 +720,21 @@ class Companion:
         if self.engage not in STREAMING or not link_ok or self.local_z_m is None:
             return
         v = out.velocity_cmd_mps[self.index]
+        # A peer that goes stale mid-transition has stopped on its own failsafe somewhere on
+        # its path, where the others' remaining legs were checked against a vehicle that
+        # moves on: flying on hit it (docs/faults.md). While a peer is stale during a
+        # transition or restoration, every companion that sees it holds (the reference
+        # velocity: no relative motion), and goes on along the same relative paths when
+        # it is fresh again.
+        hold = bool(self.stale_ids) and self.state.phase in (Phase.TRANSITION, Phase.RESTORATION)
+        if hold != self._holding:
+            self._holding = hold
+            self.events.write(now, "hold" if hold else "hold_released", epoch=self.state.epoch,
+                              phase=self.state.phase.value, stale=sorted(self.stale_ids))
+            if hold:
+                self._statustext(f"FCFCA v{self.id}: peer stale mid-plan, holding", 4)
+        if hold:
+            v = np.asarray(self.gcfg.ref_velocity_mps, float)
         vz = float(np.clip(self.s.altitude_gain * (self.z_target_m - self.local_z_m), -MAX_CLIMB_MPS, MAX_CLIMB_MPS))
         if not np.all(np.isfinite(v)):
             self.events.write(now, "setpoint_skipped", reason="non-finite command")
