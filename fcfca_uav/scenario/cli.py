@@ -1,4 +1,4 @@
-"""``fcfca scenario run|compare|sweep``: thin — parse, load, build, run, print.
+"""``fcfca scenario run|compare|sweep|faults``: thin — parse, load, build, run, print.
 
 Exit codes: 0 success; 1 the run did not achieve its goal (not formed, a breach of
 d_s, no safe plan; for a sweep: any FCFCA breach); 2 bad input (the message names
@@ -164,6 +164,24 @@ def cmd_sweep(args) -> int:
     return 0 if not any(r.breaches for r in fs) else 1
 
 
+def cmd_faults(args) -> int:
+    from .faultmatrix import full_matrix, quick_matrix, render, run_matrix
+
+    faults = quick_matrix() if args.quick else full_matrix()
+    try:
+        res = run_matrix(faults, jobs=args.jobs, speedup=args.speedup, seed=args.seed, workdir=args.workdir,
+                         progress=None if args.json else (lambda m: print(m, file=sys.stderr, flush=True)))
+    except (ValueError, RuntimeError) as exc:
+        print(f"fcfca scenario faults: {exc}", file=sys.stderr)
+        return 3
+    if args.json:
+        json.dump([r.as_dict() for r in res], sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        render(res)
+    return 0 if all(r.ok for r in res) else 1
+
+
 def add_parser(sub) -> None:
     """Add ``scenario`` and its subcommands to the ``fcfca`` subparsers."""
     sp = sub.add_parser("scenario", help="run scenario files: one run, FCFCA vs baseline, Monte Carlo")
@@ -207,3 +225,13 @@ def add_parser(sub) -> None:
     w.add_argument("--plot", default=None, metavar="PNG", help="write the forming-time histograms")
     w.add_argument("--json", action="store_true")
     w.set_defaults(func=cmd_sweep)
+
+    f = ss.add_parser("faults", help="the fault matrix over the six-vehicle swap, full stack (docs/faults.md)")
+    f.add_argument("--quick", action="store_true",
+                   help="one companion kill, the ground station kill, loss + latency, frozen telemetry")
+    f.add_argument("--jobs", type=int, default=1, choices=[1, 2], help="runs at a time (default 1)")
+    f.add_argument("--speedup", type=float, default=2.0, help="fleet speedup = companions' time scale")
+    f.add_argument("--seed", type=int, default=1)
+    f.add_argument("--workdir", default=None, help="keep every run's logs here (default a new temporary directory)")
+    f.add_argument("--json", action="store_true")
+    f.set_defaults(func=cmd_faults)
