@@ -1,0 +1,258 @@
+"""Hostile network on loopback with signing configured: a garbage flood and a replayed
+old plan (issue 5, "Hostile and broken input").
+
+Two sitl fixed-wings, two companions started with ``--key``. Companion 0 reaches its
+autopilot through :class:`SetpointTap`, a UDP relay on loopback that timestamps every
+SET_POSITION_TARGET_LOCAL_NED on its way to the vehicle: the setpoint stream is
+measured as the vehicle receives it, not as the companion reports it.
+
+A genuine signed swap (epoch 1) is flown and its FCFCA_PLAN captured from companion
+0's tlog. Then a separate process floods companion 0's formation-network port -- the
+one socket that takes peer states and ground-station commands -- from two source
+ports (one posing as the peer, one as a ground station) with random bytes,
+bit-flipped copies of genuine signed frames and unsigned well-formed FCFCA messages
+(swap commands, peer states on top of vehicle 0), paced at ``FLOOD_RATE`` packets/s;
+in the middle of it the epoch-1 plan is replayed byte for byte to both companions.
+
+Checked: the setpoint rate over the flood window is >= 90 % of nominal (20 Hz x the
+time scale) with no gap above 3 periods (or, if the machine stalled both loops, above
+the unflooded companion's largest gap + 1 period: companion 1's tap is the control); nothing changes what either vehicle does
+(epoch, no plan received or started, the relative position held within 8 m, as in
+test_signing_e2e); the rejections are counted per kind in the event log and
+FCFCA_FLAG_SIGNING_REJECTED is set; the replayed plan is counted ``replayed`` by the
+companion that had received it and changes nothing on either.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from harness import PY, ROOT, Scenario, fixed_wing_spec
+from fcfca_uav.mavlink import codec
+from fcfca_uav.mavlink.codec import Encoder, mav
+from fcfca_uav.mavlink.signing import Verdict, Verifier
+from fcfca_uav.mavlink.tlog import iter_records
+
+pytestmark = pytest.mark.e2e
+
+OUTFIELD = ROOT / "scenarios/formations/companion_outfield.toml"
+K = 3.0
+RATE_HZ = 20.0
+D_S = 26.0
+FLOOD_RATE = 6000          # packets/s asked of the flooder (it reports what it reached)
+FLOOD_WALL_S = 4.0
+SP_ID = codec.message_id("SET_POSITION_TARGET_LOCAL_NED")
+
+FLOODER = r'''
+import json, os, random, socket, sys, time
+targets = [tuple(t) for t in json.loads(sys.argv[1])]
+rate, duration, seed = float(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4])
+samples = [bytes.fromhex(h) for h in json.loads(open(sys.argv[5]).read())]
+rng = random.Random(seed)
+socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2)]
+for s in socks:
+    s.bind(("127.0.0.1", 0))
+kinds = {"random": 0, "bitflip": 0, "unsigned": 0}
+signed = [p for p in samples if p[0] == 0xFD and p[2] & 1]
+unsigned = [p for p in samples if not (p[0] == 0xFD and p[2] & 1)]
+t0 = time.monotonic(); sent = 0; errors = 0
+while True:
+    now = time.monotonic()
+    if now - t0 >= duration:
+        break
+    due = int((now - t0) * rate) - sent
+    for _ in range(max(0, min(due, 200))):
+        k = sent % 3
+        if k == 0:
+            pkt = rng.randbytes(rng.randint(1, 280)); kinds["random"] += 1
+        elif k == 1:
+            b = bytearray(rng.choice(signed)); i = rng.randrange(len(b)); b[i] ^= 1 << rng.randrange(8)
+            pkt = bytes(b); kinds["bitflip"] += 1
+        else:
+            pkt = rng.choice(unsigned); kinds["unsigned"] += 1
+        try:
+            socks[sent % 2].sendto(pkt, targets[(sent // 2) % len(targets)])
+        except OSError:
+            errors += 1
+        sent += 1
+    time.sleep(0.0005)
+el = time.monotonic() - t0
+print(json.dumps({"sent": sent, "seconds": el, "rate": sent / el, "kinds": kinds, "errors": errors}))
+'''
+
+
+class SetpointTap:
+    """UDP relay between a companion and its vehicle's API link, on loopback: every
+    datagram from the companion goes on to the vehicle; the vehicle's answers go back
+    to the companion. Setpoint arrivals are timestamped (``time.monotonic``)."""
+
+    def __init__(self, vehicle: tuple[str, int]) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.05)
+        self.port = self.sock.getsockname()[1]
+        self.vehicle = vehicle
+        self.companion: tuple[str, int] | None = None
+        self.setpoints: list[float] = []
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self._run, daemon=True)
+        self._t.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data, addr = self.sock.recvfrom(65536)
+            except (socket.timeout, OSError):
+                continue
+            if addr == self.vehicle:
+                if self.companion is not None:
+                    self.sock.sendto(data, self.companion)
+                continue
+            self.companion = addr
+            if data[:1] == b"\xfd" and len(data) > 10 and int.from_bytes(data[7:10], "little") == SP_ID:
+                self.setpoints.append(time.monotonic())
+            self.sock.sendto(data, self.vehicle)
+
+    def window(self, t0: float, t1: float) -> tuple[float, float]:
+        """(setpoints per wall second, largest gap in s) over [t0, t1]."""
+        ts = np.array([t for t in self.setpoints if t0 <= t <= t1])
+        if len(ts) < 2:
+            return 0.0, t1 - t0
+        gaps = np.diff(np.concatenate([[t0], ts, [t1]]))
+        return len(ts) / (t1 - t0), float(gaps.max())
+
+    def close(self) -> None:
+        self._stop.set()
+        self._t.join(1.0)
+        self.sock.close()
+
+
+def _rejections(proc) -> dict:
+    ev = proc.events("signing_rejected")
+    return ev[-1][2] if ev else {"total": 0, "unsigned": 0, "bad_signature": 0, "replayed": 0, "malformed": 0}
+
+
+def _swap(epoch: int, a: int, b: int) -> dict:
+    return dict(epoch=epoch, target_n=[0.0] * 8, target_e=[0.0] * 8, command=mav.FCFCA_COMMAND_SWAP, count=0,
+                vehicle_ids=[0] * 8, swap_a=a, swap_b=b)
+
+
+def test_garbage_flood_and_replayed_plan_change_nothing(tmp_path):
+    key = os.urandom(32)
+    kf = tmp_path / "formation.key"
+    kf.write_text(key.hex() + "\n")
+    os.chmod(kf, 0o600)
+    specs = [fixed_wing_spec("px4", 0.0), fixed_wing_spec("px4", -60.0)]
+    sc = Scenario(tmp_path, specs, OUTFIELD.read_text(), speedup=K)
+    tap = SetpointTap(("127.0.0.1", sc.fleet.endpoint(0, "api").local_port))
+    control = SetpointTap(("127.0.0.1", sc.fleet.endpoint(1, "api").local_port))     # not flooded
+    try:
+        sc.start(0, 0, "--key", str(kf), url=f"udpout:127.0.0.1:{tap.port}")
+        sc.start(1, 1, "--key", str(kf), url=f"udpout:127.0.0.1:{control.port}")
+        for k in (0, 1):
+            sc.procs[k].wait_line("FCFCA_COMPANION_READY", 20)
+            sc.procs[k].wait_line("FCFCA_COMPANION_ENGAGED", 30)
+        p0, p1 = sc.procs[0], sc.procs[1]
+        sc.sleep_sim(3.0)
+
+        # a genuine signed swap (the station's encoder with the key): epoch 1, flown
+        station = Encoder(255, 190, signing_key=key)
+        data = station.message("FCFCA_FORMATION_COMMAND", now_unix_s=time.time(), **_swap(1, 0, 1))
+        for _ in range(3):
+            for k in range(2):
+                sc.gcs.sock.sendto(data, sc.net_addr(k))
+            time.sleep(0.02)
+        sc.wait_until(lambda: p0.events("formed") and p1.events("formed"), 150 / K, "epoch 1 formed")
+        sc.sleep_sim(3.0)
+        plan_id = codec.message_id("FCFCA_PLAN")
+        check = Verifier(key, require_signed=True)
+        plans = [r.packet for r in iter_records(p0.tlog_path.read_bytes())
+                 if r.packet[0] == 0xFD and int.from_bytes(r.packet[7:10], "little") == plan_id
+                 and check.check(r.packet, r.t_s) is Verdict.OK]
+        assert plans, "no signed FCFCA_PLAN of epoch 1 in companion 0's tlog"
+        # flood material: genuine signed frames to flip bits in, unsigned well-formed FCFCA messages
+        genuine = [m for _, m in sc.gcs.of("FCFCA_PEER_STATE")]
+        me = [m for m in genuine if m.vehicle_id == 0][-1]
+        other = [m for m in genuine if m.vehicle_id == 1][-1]
+        forger = Encoder(201, other.get_srcComponent())
+        unsigned = [forger.message("FCFCA_PEER_STATE", time_usec=other.time_usec + 100_000 * i, lat=me.lat,
+                                   lon=me.lon, alt=me.alt, vn=me.vn, ve=me.ve, vd=me.vd, epoch=other.epoch,
+                                   vehicle_id=1, phase=other.phase, flags=other.flags) for i in range(1, 50)]
+        unsigned += [Encoder(255, 190).message("FCFCA_FORMATION_COMMAND", **_swap(e, 0, 1)) for e in range(2, 50)]
+        recent = list(iter_records(p0.tlog_path.read_bytes()))[-400:]
+        signed = plans[:5] + [r.packet for r in recent if r.packet[0] == 0xFD and r.packet[2] & 1][:200]
+        samples = tmp_path / "samples.json"
+        samples.write_text(json.dumps([p.hex() for p in signed + unsigned]))
+        script = tmp_path / "flooder.py"
+        script.write_text(FLOODER)
+
+        rel0 = sc.latest_positions()
+        north0 = rel0[2][0] - rel0[1][0]
+        before = {k: _rejections(sc.procs[k]) for k in (0, 1)}
+        n_recv0 = len(p0.events("plan_received")) + len(p0.events("plan_started"))
+        n_recv1 = len(p1.events("plan_received")) + len(p1.events("plan_started"))
+        t_base0 = time.monotonic()
+        time.sleep(FLOOD_WALL_S)
+        t_base1 = time.monotonic()
+        base_rate, base_gap = tap.window(t_base0, t_base1)
+
+        targets = [list(sc.net_addr(0))]
+        fl = subprocess.Popen([PY, str(script), json.dumps(targets), str(FLOOD_RATE), str(FLOOD_WALL_S), "7",
+                               str(samples)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        t_fl0 = time.monotonic()
+        time.sleep(FLOOD_WALL_S / 2)
+        for pkt in plans[:3]:                                   # the old plan, replayed mid-flood
+            for k in (0, 1):
+                sc.gcs.sock.sendto(pkt, sc.net_addr(k))
+        out, err = fl.communicate(timeout=FLOOD_WALL_S + 20)
+        t_fl1 = time.monotonic()
+        assert fl.returncode == 0, err
+        flood = json.loads(out)
+        rate, gap = tap.window(t_fl0 + 0.2, t_fl1 - 0.2)
+        c_rate, c_gap = control.window(t_fl0 + 0.2, t_fl1 - 0.2)
+        nominal = RATE_HZ * K
+        print(f"\nflood: {flood['sent']} packets in {flood['seconds']:.2f} s = {flood['rate']:.0f}/s "
+              f"({flood['kinds']}); setpoints at the flooded vehicle {rate:.1f}/s (nominal {nominal:g}/s), "
+              f"largest gap {gap * 1e3:.0f} ms; the other vehicle meanwhile {c_rate:.1f}/s, gap {c_gap * 1e3:.0f} ms; "
+              f"before the flood {base_rate:.1f}/s, gap {base_gap * 1e3:.0f} ms")
+        assert flood["rate"] > 3000
+        assert rate >= 0.9 * nominal, (rate, nominal)
+        # no gap above 3 periods -- unless the machine itself stalled both loops at that
+        # time (the unflooded companion is the control: 2 shared cores stall both)
+        assert gap <= max(3.0, c_gap * nominal + 1.0) / nominal, (gap, c_gap)
+
+        # the rejections were counted (the event log writes at most one line a second)
+        sc.sleep_sim(1.5)
+        r0, r1 = _rejections(p0), _rejections(p1)
+        got = r0["total"] - before[0]["total"]
+        print(f"companion 0 rejected {got} packets: {r0}; companion 1: {r1}")
+        assert r0["unsigned"] - before[0]["unsigned"] >= 0.5 * flood["kinds"]["unsigned"]
+        assert r0["bad_signature"] - before[0]["bad_signature"] > 0.3 * flood["kinds"]["bitflip"]
+        # the replayed plan: companion 1 had received it, so it is counted as replayed there;
+        # companion 0 sent it and never received its own stream, so for its verifier it is
+        # a new stream within the spec's one-minute window (accepted as a repeat of the plan
+        # it holds: re-acknowledged, nothing else). Neither receives or starts a plan again.
+        assert r1["replayed"] - before[1]["replayed"] >= 3
+        assert len(p0.events("plan_received")) + len(p0.events("plan_started")) == n_recv0
+        assert len(p1.events("plan_received")) + len(p1.events("plan_started")) == n_recv1
+        assert not [e for p in (p0, p1) for e in p.events("command") if e[2]["epoch"] != 1]
+        st = [m for _, m in sc.gcs.of("FCFCA_STATUS", t_fl0) if m.vehicle_id == 0]
+        assert st and all(m.epoch == 1 for m in st) and st[-1].flags & mav.FCFCA_FLAG_SIGNING_REJECTED
+        # what the vehicles do: the same slots, no pair below d_s
+        rel = sc.latest_positions()
+        assert rel[2][0] - rel[1][0] == pytest.approx(north0, abs=8.0)
+        assert sc.min_distance(t_base0) > D_S
+        assert p0.popen.poll() is None and p1.popen.poll() is None
+    finally:
+        sc.close()
+        tap.close()
+        control.close()
