@@ -1,13 +1,15 @@
 """``fcfca scenario run|compare|sweep|faults``: thin — parse, load, build, run, print.
 
 Exit codes: 0 success; 1 the run did not achieve its goal (not formed, a breach of
-d_s, no safe plan; for a sweep: any FCFCA breach); 2 bad input (the message names
-the key and the line); 3 a component of the full stack is missing.
+d_s, no safe plan; for a sweep: any FCFCA breach; for the fault matrix: any run not
+ok); 2 bad input (the message names the key and the line); 3 a component of the full
+stack is missing or does not start.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -168,6 +170,9 @@ def cmd_faults(args) -> int:
     from .faultmatrix import full_matrix, quick_matrix, render, run_matrix
 
     faults = quick_matrix() if args.quick else full_matrix()
+    if not (math.isfinite(args.speedup) and 0 < args.speedup <= 10):
+        print(f"fcfca scenario faults: --speedup: must be in (0, 10], got {args.speedup!r}", file=sys.stderr)
+        return 2
     try:
         res = run_matrix(faults, jobs=args.jobs, speedup=args.speedup, seed=args.seed, workdir=args.workdir,
                          progress=None if args.json else (lambda m: print(m, file=sys.stderr, flush=True)))

@@ -138,6 +138,16 @@ def test_matrix_lists_every_fault_of_the_issue():
         fm.run_matrix(fm.quick_matrix(), jobs=3)
 
 
+def test_cli_refuses_a_bad_speedup():
+    import subprocess
+    import sys
+
+    for bad in ("0", "-2", "nan", "50"):
+        out = subprocess.run([sys.executable, "-m", "fcfca_uav.cli", "scenario", "faults", "--quick", "--speedup", bad],
+                             capture_output=True, text=True, timeout=60)
+        assert out.returncode == 2 and "--speedup" in out.stderr, (bad, out.stderr)
+
+
 @pytest.mark.e2e
 def test_quick_fault_matrix_full_stack(tmp_path):
     results = fm.run_matrix(fm.quick_matrix(), jobs=1, workdir=tmp_path)
