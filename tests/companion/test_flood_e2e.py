@@ -8,8 +8,8 @@ measured as the vehicle receives it, not as the companion reports it.
 
 A genuine signed swap (epoch 1) is flown and its FCFCA_PLAN captured from companion
 0's tlog. Then a separate process floods companion 0's formation-network port -- the
-one socket that takes peer states and ground-station commands -- from two source
-ports (one posing as the peer, one as a ground station) with random bytes,
+one socket that takes peer states and ground-station commands -- and the port of a
+real ``fcfca-gcs watch --key`` the companions report to, from two source ports (one posing as the peer, one as a ground station) with random bytes,
 bit-flipped copies of genuine signed frames and unsigned well-formed FCFCA messages
 (swap commands, peer states on top of vehicle 0), paced at ``FLOOD_RATE`` packets/s;
 in the middle of it the epoch-1 plan is replayed byte for byte to both companions.
@@ -41,6 +41,7 @@ from fcfca_uav.mavlink import codec
 from fcfca_uav.mavlink.codec import Encoder, mav
 from fcfca_uav.mavlink.signing import Verdict, Verifier
 from fcfca_uav.mavlink.tlog import iter_records
+from sitl_harness.fleet import free_udp_port_range
 
 pytestmark = pytest.mark.e2e
 
@@ -48,7 +49,7 @@ OUTFIELD = ROOT / "scenarios/formations/companion_outfield.toml"
 K = 3.0
 RATE_HZ = 20.0
 D_S = 26.0
-FLOOD_RATE = 6000          # packets/s asked of the flooder (it reports what it reached)
+FLOOD_RATE = 10000         # packets/s asked of the flooder, half to each target (it reports what it reached)
 FLOOD_WALL_S = 4.0
 SP_ID = codec.message_id("SET_POSITION_TARGET_LOCAL_NED")
 
@@ -155,9 +156,10 @@ def test_garbage_flood_and_replayed_plan_change_nothing(tmp_path):
     sc = Scenario(tmp_path, specs, OUTFIELD.read_text(), speedup=K)
     tap = SetpointTap(("127.0.0.1", sc.fleet.endpoint(0, "api").local_port))
     control = SetpointTap(("127.0.0.1", sc.fleet.endpoint(1, "api").local_port))     # not flooded
+    g2 = free_udp_port_range(1)                            # a real fcfca-gcs watch --key listens here
     try:
-        sc.start(0, 0, "--key", str(kf), url=f"udpout:127.0.0.1:{tap.port}")
-        sc.start(1, 1, "--key", str(kf), url=f"udpout:127.0.0.1:{control.port}")
+        sc.start(0, 0, "--key", str(kf), "--gcs", f"udp:127.0.0.1:{g2}", url=f"udpout:127.0.0.1:{tap.port}")
+        sc.start(1, 1, "--key", str(kf), "--gcs", f"udp:127.0.0.1:{g2}", url=f"udpout:127.0.0.1:{control.port}")
         for k in (0, 1):
             sc.procs[k].wait_line("FCFCA_COMPANION_READY", 20)
             sc.procs[k].wait_line("FCFCA_COMPANION_ENGAGED", 30)
@@ -200,12 +202,17 @@ def test_garbage_flood_and_replayed_plan_change_nothing(tmp_path):
         before = {k: _rejections(sc.procs[k]) for k in (0, 1)}
         n_recv0 = len(p0.events("plan_received")) + len(p0.events("plan_started"))
         n_recv1 = len(p1.events("plan_received")) + len(p1.events("plan_started"))
+        added_before = len(p0.events("gcs_added"))
         t_base0 = time.monotonic()
         time.sleep(FLOOD_WALL_S)
         t_base1 = time.monotonic()
         base_rate, base_gap = tap.window(t_base0, t_base1)
 
-        targets = [list(sc.net_addr(0))]
+        watch = subprocess.Popen([str(Path(PY).parent / "fcfca-gcs"), "watch", "--json", "--key", str(kf), "--link",
+                                  f"udpin:127.0.0.1:{g2}", "--duration", str(FLOOD_WALL_S + 4.0), "--interval", "0.5"],
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        time.sleep(1.0)
+        targets = [list(sc.net_addr(0)), ["127.0.0.1", g2]]     # the companion's one socket, the station
         fl = subprocess.Popen([PY, str(script), json.dumps(targets), str(FLOOD_RATE), str(FLOOD_WALL_S), "7",
                                str(samples)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         t_fl0 = time.monotonic()
@@ -217,6 +224,9 @@ def test_garbage_flood_and_replayed_plan_change_nothing(tmp_path):
         t_fl1 = time.monotonic()
         assert fl.returncode == 0, err
         flood = json.loads(out)
+        w_out, w_err = watch.communicate(timeout=30)
+        assert watch.returncode == 0, w_err
+        snaps = [json.loads(line) for line in w_out.strip().splitlines()]
         rate, gap = tap.window(t_fl0 + 0.2, t_fl1 - 0.2)
         c_rate, c_gap = control.window(t_fl0 + 0.2, t_fl1 - 0.2)
         nominal = RATE_HZ * K
@@ -224,7 +234,7 @@ def test_garbage_flood_and_replayed_plan_change_nothing(tmp_path):
               f"({flood['kinds']}); setpoints at the flooded vehicle {rate:.1f}/s (nominal {nominal:g}/s), "
               f"largest gap {gap * 1e3:.0f} ms; the other vehicle meanwhile {c_rate:.1f}/s, gap {c_gap * 1e3:.0f} ms; "
               f"before the flood {base_rate:.1f}/s, gap {base_gap * 1e3:.0f} ms")
-        assert flood["rate"] > 3000
+        assert flood["rate"] > 6000                             # > 3000/s at each of the two targets
         assert rate >= 0.9 * nominal, (rate, nominal)
         # no gap above 3 periods -- unless the machine itself stalled both loops at that
         # time (the unflooded companion is the control: 2 shared cores stall both)
@@ -235,8 +245,8 @@ def test_garbage_flood_and_replayed_plan_change_nothing(tmp_path):
         r0, r1 = _rejections(p0), _rejections(p1)
         got = r0["total"] - before[0]["total"]
         print(f"companion 0 rejected {got} packets: {r0}; companion 1: {r1}")
-        assert r0["unsigned"] - before[0]["unsigned"] >= 0.5 * flood["kinds"]["unsigned"]
-        assert r0["bad_signature"] - before[0]["bad_signature"] > 0.3 * flood["kinds"]["bitflip"]
+        assert r0["unsigned"] - before[0]["unsigned"] >= 0.5 * flood["kinds"]["unsigned"] / 2
+        assert r0["bad_signature"] - before[0]["bad_signature"] > 0.3 * flood["kinds"]["bitflip"] / 2
         # the replayed plan: companion 1 had received it, so it is counted as replayed there;
         # companion 0 sent it and never received its own stream, so for its verifier it is
         # a new stream within the spec's one-minute window (accepted as a repeat of the plan
@@ -252,6 +262,16 @@ def test_garbage_flood_and_replayed_plan_change_nothing(tmp_path):
         assert rel[2][0] - rel[1][0] == pytest.approx(north0, abs=8.0)
         assert sc.min_distance(t_base0) > D_S
         assert p0.popen.poll() is None and p1.popen.poll() is None
+        assert len(p0.events("gcs_added")) == added_before      # no flooding source became a destination
+        # the station under the same flood: the rejections counted and alerted, both companions
+        # still heard and fresh in its last view (the flood never reached its model)
+        last = snaps[-1]
+        print(f"station: {last['links'][0]['signing_rejected']} rejected, {last['bad_packets']} bad packets, "
+              f"companions {[(c['id'], c['age_s']) for c in last['companions']]}")
+        assert last["links"][0]["signing_rejected"] >= 0.5 * flood["kinds"]["unsigned"] / 2
+        assert any(a["kind"] == "signing_rejected" for a in last["alerts"]), last["alerts"]
+        assert sorted(c["id"] for c in last["companions"]) == [0, 1]
+        assert all(not c["stale"] for c in last["companions"]), last["companions"]
     finally:
         sc.close()
         tap.close()
