@@ -679,6 +679,10 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
 
     counters: dict = {"fault_after_command_s": None if t_fault is None else round((t_fault - t_cmd) * speedup, 2),
                       "completed_after_command_s": None if t_done is None else round((t_done - t_cmd) * speedup, 2)}
+    counters["plan_digests"] = len({e[2]["digest"] for v in ids for e in ev(v, "plan_received") + ev(v, "plan_announced")
+                                    if e[2].get("epoch") == 1})
+    counters["holds"] = sum(len(ev(v, "hold")) for v in ids)
+    counters["peer_stale_events"] = sum(len(ev(v, "peer_stale")) for v in ids)
     if t_fault is not None:
         after = mono >= t_fault
         counters["min_distance_after_fault_m"] = round(float(pairs[after].min()), 2) if after.any() else None

@@ -167,5 +167,6 @@ def test_quick_fault_matrix_full_stack(tmp_path):
     assert gcs.counters["fault_after_command_s"] > fm.FAULT_AFTER_S
     assert 0.25 < net.counters["relay_dropped"] / net.counters["relay_received"] < 0.35
     assert net.counters["relay_foreign"] == 0
+    assert net.counters["plan_digests"] == 1 and gcs.counters["plan_digests"] == 1   # one plan everywhere
     assert frozen.counters["telemetry_frozen"] > 100
     assert frozen.counters["faulted_speed_end_mps"] < fm.HOLD_SPEED_MPS
