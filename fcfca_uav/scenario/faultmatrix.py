@@ -568,6 +568,7 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
             procs[f"c{fault.vehicle}"].kill()
         elif fault.kind == "kill_gcs":
             t_fault = time.monotonic()
+            t_fault_unix = time.time()
             procs["gcs"].kill()
         elif fault.kind == "freeze_telemetry":
             t_fault = time.monotonic()
@@ -674,11 +675,14 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
         if g:
             audit.notes.append(f"station.tlog: {g} packets of v{ids[k]} missing")
     if fault.kind == "kill_gcs" and t_fault is not None:
-        late = [p for p in pk if p[0] == 0xFD]
-        audit.notes.append(f"station.tlog: {len(late)} records up to the kill")
+        audit.notes.append(f"station.tlog: {len(pk)} records up to the kill")
+        recs = _records(gcs_tlog)
+        gcs_log_end = round(t_fault_unix - int.from_bytes(recs[-1][:8], "big") * 1e-6, 3) if recs else None
 
     counters: dict = {"fault_after_command_s": None if t_fault is None else round((t_fault - t_cmd) * speedup, 2),
                       "completed_after_command_s": None if t_done is None else round((t_done - t_cmd) * speedup, 2)}
+    if fault.kind == "kill_gcs" and t_fault is not None:
+        counters["log_end_before_kill_s"] = gcs_log_end
     counters["plan_digests"] = len({e[2]["digest"] for v in ids for e in ev(v, "plan_received") + ev(v, "plan_announced")
                                     if e[2].get("epoch") == 1})
     counters["holds"] = sum(len(ev(v, "hold")) for v in ids)
@@ -692,9 +696,11 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
         j = ids.index(fault.vehicle)
         counters["faulted_speed_end_mps"] = round(float(spd[-1, j]), 3)
         if fault.kind == "kill_companion" and t_fault is not None:
-            sp = [int.from_bytes(r[:8], "big") * 1e-6 for r in _records(work / f"v{fault.vehicle}.tlog")
-                  if _msgid(r[8:]) == 84]
+            recs = _records(work / f"v{fault.vehicle}.tlog")
+            sp = [int.from_bytes(r[:8], "big") * 1e-6 for r in recs if _msgid(r[8:]) == 84]
             counters["setpoints_logged_after_kill"] = sum(1 for t in sp if t > t_fault_unix + 0.05)
+            # the log runs up to the kill: its last record is within a few ticks of it
+            counters["log_end_before_kill_s"] = round(t_fault_unix - int.from_bytes(recs[-1][:8], "big") * 1e-6, 3)
     if relay is not None:
         counters.update(relay_received=relay.received, relay_dropped=relay.dropped, relay_delivered=relay.delivered,
                         relay_foreign=relay.foreign, relay_delay_wall_s=relay.delay_wall_s)

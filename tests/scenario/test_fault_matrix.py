@@ -161,6 +161,8 @@ def test_quick_fault_matrix_full_stack(tmp_path):
     kill, gcs, net, frozen = results
     assert kill.counters["fault_after_command_s"] > fm.FAULT_AFTER_S           # injected mid-transition
     assert kill.counters["setpoints_logged_after_kill"] == 0
+    for r in (kill, gcs):                      # each killed process's log runs up to its kill
+        assert 0.0 <= r.counters["log_end_before_kill_s"] < 0.5, r.counters
     assert kill.counters["faulted_speed_end_mps"] < fm.HOLD_SPEED_MPS          # its failsafe stopped it
     assert kill.counters["held_by"] == [1, 2, 4, 5, 6]                          # every other companion held
     assert frozen.counters["held_by"] == [1, 2, 4, 5, 6]
