@@ -64,7 +64,6 @@ from __future__ import annotations
 import heapq
 import json
 import math
-import os
 import random
 import re
 import selectors
