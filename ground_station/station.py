@@ -21,6 +21,7 @@ never reach the model; they are counted per link (``signing_rejected``) and rais
 from __future__ import annotations
 
 import time
+from collections import OrderedDict
 from typing import BinaryIO, Callable
 
 from fcfca_uav.mavlink.codec import Encoder, Message, Parser, mav
@@ -34,6 +35,8 @@ __all__ = ["Station", "split_packets", "GCS_SYSID", "GCS_COMPID"]
 
 GCS_SYSID = 255
 GCS_COMPID = 190  # MAV_COMP_ID_MISSIONPLANNER, as MAVProxy
+#: Sender addresses a station keeps a parser for (a flood from many ports cannot grow it)
+MAX_SENDERS = 256
 
 
 def split_packets(datagram: bytes) -> tuple[list[bytes], int]:
@@ -70,7 +73,11 @@ class Station:
         self.writer = TlogWriter(record) if record is not None else None
         self.key = key
         self.encoder = Encoder(GCS_SYSID, GCS_COMPID, signing_key=key)
-        self._parsers: dict[tuple[str, tuple[str, int]], Parser] = {}
+        # One parser per sender address (bounded, least recently heard dropped first), but
+        # one signing verifier per link: replay protection is per signed stream (sysid,
+        # compid, link id), so a genuine packet re-sent from another port is a replay.
+        self._parsers: OrderedDict[tuple[str, tuple[str, int]], Parser] = OrderedDict()
+        self._verifiers: dict[str, Verifier] = {}
         self._hb_period = 1.0 / heartbeat_hz if heartbeat_hz > 0 else None
         self._next_hb = 0.0
         self.listeners: list[Callable[[Message, tuple[str, str], float], None]] = []
@@ -112,8 +119,15 @@ class Station:
                 self._record(pk, t)
             parser = self._parsers.get((lk.name, addr))
             if parser is None:
-                parser = Parser(signing=Verifier(self.key, require_signed=True) if self.key is not None else None)
+                verifier = None
+                if self.key is not None:
+                    verifier = self._verifiers.setdefault(lk.name, Verifier(self.key, require_signed=True))
+                parser = Parser(signing=verifier)
                 self._parsers[(lk.name, addr)] = parser
+                while len(self._parsers) > MAX_SENDERS:
+                    self._parsers.popitem(last=False)
+            else:
+                self._parsers.move_to_end((lk.name, addr))
             st = parser.stats
             before = st.bad_crc + st.unknown_msgid + st.other_errors
             rejected_before = st.signing_rejected

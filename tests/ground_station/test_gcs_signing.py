@@ -73,3 +73,40 @@ def test_one_datagram_with_a_rejected_then_a_good_packet_is_counted_not_a_crash(
     finally:
         tx.close()
         st.close()
+
+
+def test_a_genuine_packet_replayed_from_another_port_is_a_replay():
+    """Replay protection is per signed stream, not per sender address: the same
+    signed packet re-sent from a second socket is dropped and counted as replayed."""
+    key = os.urandom(32)
+    g = free_port()
+    st = Station([UdpLink(f"udpin:127.0.0.1:{g}", name="gcs")], FleetModel(ModelConfig()), key=key)
+    a, b = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+    try:
+        good = Encoder(200, 191, signing_key=key).message("HEARTBEAT", now_unix_s=time.time(), **HB)
+        a.sendto(good, ("127.0.0.1", g))
+        run_until(st, lambda s: st.model.messages >= 1, 3.0, "genuine heartbeat ingested")
+        b.sendto(good, ("127.0.0.1", g))
+        snap = run_until(st, lambda s: s.links[0]["signing_rejected"] >= 1, 3.0, "replay counted")
+        assert st.model.messages == 1
+        assert snap.links[0]["last_rejection"] == "signing: replayed"
+    finally:
+        a.close()
+        b.close()
+        st.close()
+
+
+def test_a_flood_from_many_ports_keeps_the_parser_table_bounded():
+    from ground_station.station import MAX_SENDERS
+
+    g = free_port()
+    st = Station([UdpLink(f"udpin:127.0.0.1:{g}", name="gcs")], FleetModel(ModelConfig()), key=os.urandom(32))
+    try:
+        for _ in range(MAX_SENDERS + 40):
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                s.sendto(b"\xfd\x09garbage", ("127.0.0.1", g))
+            st.step(0.0)
+        run_until(st, lambda s: True, 0.2, "drain")
+        assert len(st._parsers) <= MAX_SENDERS
+    finally:
+        st.close()
