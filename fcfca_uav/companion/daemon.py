@@ -256,6 +256,7 @@ class Companion:
         self._stop = False
         self._tick_no = 0
         self._holding = False                     # a peer is stale during a transition: hold
+        self._own_stale = False                   # our autopilot's position stopped updating
 
     # ------------------------------------------------------------------ I/O helpers
     def _log_packets(self, data: bytes) -> None:
@@ -627,7 +628,17 @@ class Companion:
 
     def positions(self, now: float) -> np.ndarray | None:
         """(n, 2) shared-frame positions at ``now`` (dead-reckoned), or None without our own."""
-        if self.own is None or now - self.own.t_s > self.s.autopilot_timeout_s:
+        own_stale = self.own is not None and now - self.own.t_s > self.s.autopilot_timeout_s
+        if own_stale != self._own_stale:
+            # frozen or lost position telemetry (samples stop, or repeat one time_boot_ms):
+            # no guidance and no setpoints until it moves again -- say so, once
+            self._own_stale = own_stale
+            if own_stale:
+                self.events.write(now, "autopilot_position_stale", age_s=round(now - self.own.t_s, 3))
+                self._statustext(f"FCFCA v{self.id}: autopilot position stale, no setpoints", 4)
+            else:
+                self.events.write(now, "autopilot_position_fresh")
+        if self.own is None or own_stale:
             return None
         q = np.empty((self.n, 2))
         stale = set()
@@ -774,7 +785,7 @@ class Companion:
         return PHASE_CODE[self.state.phase] if self.engage in STREAMING else PHASE_IDLE
 
     def _flags(self, link_ok: bool) -> int:
-        f = FLAG_AUTOPILOT_OK if link_ok else 0
+        f = FLAG_AUTOPILOT_OK if link_ok and not self._own_stale else 0
         f |= FLAG_STREAMING if self.engage in STREAMING else 0
         f |= FLAG_OFFBOARD if self.ap_mode is modes.FlightMode.OFFBOARD else 0
         f |= FLAG_PLAN_OK if self.ann is not None and self.ann.flown else 0

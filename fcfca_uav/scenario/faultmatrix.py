@@ -705,6 +705,8 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
                         relay_foreign=relay.foreign, relay_delay_wall_s=relay.delay_wall_s)
     if fault.kind == "freeze_telemetry":
         counters["telemetry_frozen"] = vstats[ids.index(fault.vehicle)].get("telemetry_frozen", 0)
+        # the faulted vehicle's own companion says it has no fresh position (and stops)
+        counters["own_position_stale_logged"] = len(ev(fault.vehicle, "autopilot_position_stale"))
     if relay is not None:
         inputs = (f"{relay.received} peer datagrams: {relay.dropped} dropped, {relay.delivered} delayed "
                   f"{fault.latency_s * 1e3:.0f} ms")

@@ -171,4 +171,5 @@ def test_quick_fault_matrix_full_stack(tmp_path):
     assert net.counters["relay_foreign"] == 0
     assert net.counters["plan_digests"] == 1 and gcs.counters["plan_digests"] == 1   # one plan everywhere
     assert frozen.counters["telemetry_frozen"] > 100
+    assert frozen.counters["own_position_stale_logged"] >= 1
     assert frozen.counters["faulted_speed_end_mps"] < fm.HOLD_SPEED_MPS
