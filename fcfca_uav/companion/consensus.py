@@ -35,8 +35,8 @@ import numpy as np
 
 from fcfca_uav.core.coordination import evaluate
 from fcfca_uav.core.errors import ParameterError
-from fcfca_uav.core.guidance import (Algorithm, GuidanceConfig, GuidanceState, Phase,
-                                     new_configuration, planned_restore_ratio)
+from fcfca_uav.core.guidance import (Algorithm, GuidanceConfig, GuidanceState, Phase, flying_state,
+                                     new_configuration)
 
 #: A stale vehicle "would have to move" when its commanded slot differs by more (m).
 STALE_MOVE_TOL_M = 1e-3
@@ -182,10 +182,7 @@ def verify(state: GuidanceState, config: GuidanceConfig, ann: Announcement, ids
         if not bool(ev.all_ok):
             return AckResult.MISMATCH, None, "recomputed plan differs and the announced one fails the exact check"
     phase = Phase.TRANSITION if ann.status is PlanStatus.TRANSITION else Phase.RESTORATION
-    ratio = planned_restore_ratio(config, ann.positions_m, ann.targets_m, ann.deltas_m) \
-        if phase is Phase.TRANSITION else 1.0
-    st2 = GuidanceState(phase, ann.targets_m.copy(), ann.deltas_m.copy(), 0.0, ann.epoch,
-                        restore_ratio=ratio, leg_origin_m=np.array(ann.positions_m, float))
+    st2 = flying_state(config, phase, ann.positions_m, ann.targets_m, ann.deltas_m, ann.epoch)
     return AckResult.ACCEPTED, st2, "recomputed plan differs; announced plan passes the exact check"
 
 

@@ -244,9 +244,17 @@ def new_configuration(state: GuidanceState, config: GuidanceConfig, positions_m,
     events.append(("plan", {"epoch": epoch, "transition_m": p.transition_m.tolist(),
                             "group_cost_m": p.group_cost_m}))
     nxt = Phase.TRANSITION if p.needs_transition else Phase.RESTORATION
-    ratio = planned_restore_ratio(config, x, tgt, p.transition_m) if p.needs_transition else 1.0
-    st = GuidanceState(_advance(phase, nxt), tgt, p.transition_m.copy(), 0.0, epoch, p, ratio, x.copy())
+    st = flying_state(config, _advance(phase, nxt), x, tgt, p.transition_m, epoch, p)
     return StepOutput(st, None, tuple(events))
+
+
+def flying_state(config: GuidanceConfig, phase: Phase, x, targets_m, transition_m, epoch: int,
+                 plan: Plan | None = None) -> GuidanceState:
+    """The state that flies a checked plan from relative positions ``x``: its early
+    restoration point (TRANSITION only) and the leg origin the path tracking holds."""
+    ratio = planned_restore_ratio(config, x, targets_m, transition_m) if phase is Phase.TRANSITION else 1.0
+    return GuidanceState(phase, np.array(targets_m, float), np.array(transition_m, float), 0.0, int(epoch),
+                         plan, ratio, np.array(x, float))
 
 
 def planned_restore_ratio(config: GuidanceConfig, x, targets_m, transition_m) -> float:
