@@ -212,6 +212,14 @@ def test_companions_plan_acknowledge_and_fly_the_command(tmp_path):
                     all(v["fcfca_state"] == "formed" for v in s.vehicles):
                 break
         assert all({"transition", "restoration", "formed"} <= p for p in phases.values()), phases
+        # formed is eq. (5): within k_c sigma_ij = 7.07 m of the slot (plus telemetry timing) ...
+        assert s.pair(1, 2).horizontal_m == pytest.approx(100.0, abs=7.07 + 1.0)
+        # ... and the formation then settles on it
+        end = time.monotonic() + 4.0
+        while time.monotonic() < end:
+            st.step(0.05)
+            s = st.model.snapshot(st.clock())
+            min_d = min(min_d, s.pair(1, 2).horizontal_m)
         assert s.pair(1, 2).horizontal_m == pytest.approx(100.0, abs=3.0)
         assert min_d > 26.0
         assert not [a for a in s.alerts]
