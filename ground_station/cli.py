@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import signal
 import sys
 from pathlib import Path
@@ -69,16 +68,12 @@ class KeyFileError(ValueError):
 
 def load_key(path: str) -> bytes:
     """The formation key in ``path``; refused when unreadable, group/other-readable or malformed."""
-    from fcfca_uav.mavlink.signing import SigningError, check_key_file_mode, key_from_file_bytes
+    from fcfca_uav.mavlink.signing import SigningError, read_key_file
 
     try:
-        with open(path, "rb") as f:
-            check_key_file_mode(os.fstat(f.fileno()).st_mode, path)
-            return key_from_file_bytes(f.read(), path)
+        return read_key_file(path)
     except SigningError as exc:
         raise KeyFileError(f"--key {exc}") from None
-    except OSError as exc:
-        raise KeyFileError(f"--key {path}: {exc.strerror or exc}") from None
 
 
 def _open_station(args, record=None):

@@ -58,7 +58,6 @@ Errors are :class:`ConfigError` naming the key (``companion.rate_hz``,
 from __future__ import annotations
 
 import math
-import os
 import re
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -70,7 +69,7 @@ from fcfca_uav.core.formation_file import Formation, parse_formation
 from fcfca_uav.core.guidance import Algorithm
 from fcfca_uav.core.tomlkeys import key_lines, loads
 from fcfca_uav.mavlink.frames import GeoPoint
-from fcfca_uav.mavlink.signing import SigningError, check_key_file_mode, key_from_file_bytes
+from fcfca_uav.mavlink.signing import SigningError, read_key_file
 
 COMPANION_TABLES = ("companion", "origin", "network", "autopilot")
 COMPANION_VEHICLE_KEYS = {"network_port", "max_speed_mps", "min_speed_mps", "max_accel_mps2", "altitude_m"}
@@ -370,14 +369,8 @@ def load_config(path: str | Path) -> CompanionConfig:
 def load_key(path: str | Path, key: str = "--key") -> bytes:
     """The formation signing key in ``path``: refused (naming the file) when it
     cannot be read, group/other may read it, or it is not 64 hex digits / 32 bytes."""
-    p = Path(path)
     try:
-        st = os.stat(p)
-        check_key_file_mode(st.st_mode, str(p))
-        data = p.read_bytes()
-        return key_from_file_bytes(data, str(p))
-    except OSError as exc:
-        raise ConfigError(key, f"cannot read key file {p}: {exc.strerror}") from None
+        return read_key_file(Path(path))
     except SigningError as exc:
         raise ConfigError(key, str(exc)) from None
 

@@ -21,6 +21,7 @@ done here and pymavlink only decodes packets that passed.
 from __future__ import annotations
 
 import hashlib
+import os
 import stat
 from dataclasses import dataclass, field
 from enum import Enum
@@ -63,6 +64,17 @@ def key_from_file_bytes(data: bytes, name: str) -> bytes:
     if len(data) == 32:
         return bytes(data)
     raise SigningError(f"{name}: a signing key file holds 64 hex digits or 32 raw bytes")
+
+
+def read_key_file(path) -> bytes:
+    """The 32-byte key in the key file ``path``; :class:`SigningError` naming the file
+    when it cannot be read, group/other may read or write it, or it is malformed."""
+    try:
+        with open(path, "rb") as f:
+            check_key_file_mode(os.fstat(f.fileno()).st_mode, str(path))
+            return key_from_file_bytes(f.read(), str(path))
+    except OSError as exc:
+        raise SigningError(f"cannot read key file {path}: {exc.strerror or exc}") from None
 
 
 def sign(packet_without_signature: bytes, key: bytes, link_id: int, timestamp: int) -> bytes:
