@@ -12,8 +12,11 @@ import logging
 import signal
 import sys
 import threading
+import time
+from dataclasses import replace
 
 from fcfca_uav.mavlink.frames import GeoPoint
+from fcfca_uav.mavlink.signing import SigningError, read_key_file, signing_timestamp
 from sitl_harness import dynamics as dyn
 from sitl_harness.autopilot import AutopilotError
 from sitl_harness.fleet import DEFAULT_HOME, Fleet, FleetConfig, FleetConfigError, PortConfig
@@ -53,6 +56,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="telemetry rate of a message on every link, e.g. GLOBAL_POSITION_INT=20 "
                         "(0 disables; repeatable)")
     p.add_argument("--duration", type=float, default=None, help="stop after this many simulated s")
+    p.add_argument("--key", metavar="FILE", default=None,
+                   help="boot every vehicle with this MAVLink 2 signing key (64 hex digits or 32 bytes, "
+                        "mode 0600): as a provisioned autopilot, it then wants signed packets "
+                        "(docs/signing.md)")
     p.add_argument("--log-level", default="WARNING")
     return p
 
@@ -80,8 +87,15 @@ def main(argv: list[str] | None = None) -> int:
             ports=PortConfig(gcs_local_base=args.gcs_local_base, gcs_remote_port=args.gcs_port,
                              api_local_base=args.api_local_base, api_remote_base=args.api_remote_base),
             faults=faults, seed=args.seed, tick_hz=args.tick_hz)
+        if args.key is not None:
+            # booted with a stored key; its signing clock starts at the wall time, as an
+            # autopilot that has GPS time (clients refuse a new stream far in their past)
+            key = read_key_file(args.key)
+            ts = signing_timestamp(time.time())
+            config = replace(config, vehicles=tuple(replace(v, signing_key=key, signing_timestamp=ts)
+                                                    for v in config.vehicles))
         fleet = Fleet(config)
-    except (FleetConfigError, ProfileError, LinkFaultError, AutopilotError, ValueError) as exc:
+    except (FleetConfigError, ProfileError, LinkFaultError, AutopilotError, SigningError, ValueError) as exc:
         print(f"fcfca-sitl: error: {exc}", file=sys.stderr)
         return 2
     stop = threading.Event()

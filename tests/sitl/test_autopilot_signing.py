@@ -242,3 +242,60 @@ def test_pymavlink_provisions_a_vehicle_over_udp_unsigned_setpoint_dropped_signe
         api.close()
         fleet.stop()
         fleet.close()
+
+
+def test_fcfca_sitl_key_boots_a_signing_vehicle_and_refuses_an_open_key_file(tmp_path):
+    """``fcfca-sitl --key FILE``: the vehicle signs what it sends (pymavlink verifies it),
+    drops an unsigned client's setpoints and takes signed ones (its SITL_STATS line
+    counts both); a key file others may read is refused naming it (exit 2)."""
+    import signal
+    import subprocess
+    import sys
+
+    from pymavlink import mavutil
+
+    from sitlproc import Lines, sitl_env
+
+    os.environ.setdefault("MAVLINK20", "1")
+    key = os.urandom(32)
+    kf = tmp_path / "vehicle.key"
+    kf.write_text(key.hex() + "\n")
+    kf.chmod(0o644)
+    bad = subprocess.run([sys.executable, "-m", "sitl_harness.cli", "--key", str(kf), "--duration", "1"],
+                         capture_output=True, text=True, env=sitl_env(), timeout=30)
+    assert bad.returncode == 2 and str(kf) in bad.stderr and "chmod 600" in bad.stderr
+    kf.chmod(0o600)
+    gport, aport = free_udp_ports(2)
+    sitl = subprocess.Popen([sys.executable, "-m", "sitl_harness.cli", "--key", str(kf), "--speedup", "2",
+                             "--gcs-port", str(gport), "--gcs-local-base", "0", "--api-local-base", "0",
+                             "--api-remote-base", str(aport)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=sitl_env())
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gport}", source_system=255, source_component=190,
+                                     dialect="ardupilotmega")
+    api = mavutil.mavlink_connection(f"udpin:127.0.0.1:{aport}", source_system=254, source_component=190,
+                                     dialect="ardupilotmega")
+    try:
+        out = Lines(sitl)
+        out.wait_for(r"^SITL_READY count=1", 15.0)
+        gcs.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=None,
+                          initial_timestamp=signing_timestamp(time.time()))
+        m = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=5)
+        assert m is not None and m._signed and gcs.mav.signing.goodsig_count > 0
+        assert api.wait_heartbeat(timeout=5) is not None       # unsigned client hears, cannot check
+        for conn in (api, gcs):
+            for _ in range(5):
+                conn.mav.set_position_target_local_ned_send(0, 1, 1, mav.MAV_FRAME_LOCAL_NED, MASK_VEL,
+                                                            0, 0, 0, 1.0, 0, 0, 0, 0, 0, 0, 0)
+                time.sleep(0.05)
+        time.sleep(0.5)
+        sitl.send_signal(signal.SIGINT)
+        stats = out.wait_for(r"^SITL_STATS sysid=1 .*", 10.0).group(0)
+        assert sitl.wait(timeout=10) == 0
+        counts = dict(kv.split("=") for kv in stats.split()[1:])
+        assert int(counts["rx_signing_unsigned"]) >= 5
+        assert int(counts["setpoints_accepted"]) == 5
+    finally:
+        gcs.close()
+        api.close()
+        if sitl.poll() is None:
+            sitl.kill()
