@@ -67,7 +67,6 @@ import math
 import random
 import re
 import selectors
-import signal
 import socket
 import subprocess
 import sys
@@ -79,6 +78,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from .fullstack import ChildProcess
 
 ROOT = Path(__file__).resolve().parents[2]
 SIX_SCALED = ROOT / "scenarios/formations/companion_six_scaled.toml"
@@ -285,47 +286,6 @@ class NetemRelay:
 
 
 # ---------------------------------------------------------------------------- helpers
-class _Proc:
-    def __init__(self, name: str, cmd: list[str]) -> None:
-        self.name = name
-        self.popen = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
-        self.out: list[str] = []
-        self.err: list[str] = []
-        for stream, sink in ((self.popen.stdout, self.out), (self.popen.stderr, self.err)):
-            threading.Thread(target=self._read, args=(stream, sink), daemon=True).start()
-
-    @staticmethod
-    def _read(stream, sink) -> None:
-        for line in stream:
-            sink.append(line.rstrip("\n"))
-
-    def wait_line(self, prefix: str, timeout_s: float) -> str:
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            for line in list(self.out):
-                if line.startswith(prefix):
-                    return line
-            if self.popen.poll() is not None:
-                break
-            time.sleep(0.02)
-        raise RuntimeError(f"{self.name}: no '{prefix}' within {timeout_s:g} s (exit {self.popen.poll()}): "
-                           + " | ".join(self.err[-5:]))
-
-    def kill(self) -> None:
-        if self.popen.poll() is None:
-            self.popen.send_signal(signal.SIGKILL)
-            self.popen.wait(5)
-
-    def stop(self) -> None:
-        if self.popen.poll() is None:
-            self.popen.send_signal(signal.SIGTERM)
-            try:
-                self.popen.wait(10)
-            except subprocess.TimeoutExpired:
-                self.popen.kill()
-                self.popen.wait(5)
-
-
 def read_events(path: Path) -> tuple[list[tuple[float, str, dict]], int]:
     """Every event of an event log, and the number of lines that do not parse (a line
     cut short by a crash, or garbage). A last line without its newline counts as bad."""
@@ -516,26 +476,26 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
                                                api_remote_base=0)))
     py = sys.executable
     gcs_tlog = work / "station.tlog"
-    procs: dict[str, _Proc] = {}
+    procs: dict[str, ChildProcess] = {}
     truth = None
     notes: list[str] = []
     say = progress or (lambda _m: None)
     t_cmd = t_fault = None
     try:
-        procs["gcs"] = _Proc("fcfca-gcs record", [py, "-m", "ground_station.cli", "record", str(gcs_tlog),
-                                                  "--link", f"udpin:127.0.0.1:{tele_port}",
-                                                  "--link", f"udpin:127.0.0.1:{rec_port}"])
+        procs["gcs"] = ChildProcess("fcfca-gcs record", [py, "-m", "ground_station.cli", "record", str(gcs_tlog),
+                                                         "--link", f"udpin:127.0.0.1:{tele_port}",
+                                                         "--link", f"udpin:127.0.0.1:{rec_port}"], ROOT)
         time.sleep(0.5)
         fleet.start_background(speedup)
         truth = _Truth(fleet, specs, origin)
         for k, vid in enumerate(ids):
             ep = fleet.endpoint(k, "api")
-            procs[f"c{vid}"] = _Proc(f"fcfca-companion {vid}", [
+            procs[f"c{vid}"] = ChildProcess(f"fcfca-companion {vid}", [
                 py, "-m", "fcfca_uav.companion.cli", "--id", str(vid), "--autopilot",
                 f"udpout:127.0.0.1:{ep.local_port}", "--config", str(cfg_path),
                 "--network", f"udp:127.0.0.1:{net_bases[k]}", "--gcs", f"udp:127.0.0.1:{rec_port}",
                 "--gcs", f"udp:127.0.0.1:{cmd_port}", "--log", str(work / f"v{vid}.tlog"),
-                "--event-log", str(work / f"v{vid}.events"), "--time-scale", str(speedup)])
+                "--event-log", str(work / f"v{vid}.events"), "--time-scale", str(speedup)], ROOT)
         for vid in ids:
             procs[f"c{vid}"].wait_line("FCFCA_COMPANION_READY", 30)
         for vid in ids:

@@ -93,7 +93,10 @@ def companion_config(sc: Scenario, algorithm: Algorithm, base_port: int, targets
     return "\n".join(lines)
 
 
-class _Proc:
+class ChildProcess:
+    """A child process whose stdout/stderr lines are collected by threads (also used by
+    :mod:`.faultmatrix`)."""
+
     def __init__(self, name: str, cmd: list[str], cwd: Path) -> None:
         self.name = name
         self.cmd = cmd
@@ -119,6 +122,11 @@ class _Proc:
             time.sleep(0.02)
         raise FullStackUnavailable(f"{self.name}: no '{prefix}' line within {timeout_s:g} s "
                                    f"(exit {self.popen.poll()}): {' | '.join(self.err[-5:])}")
+
+    def kill(self) -> None:
+        if self.popen.poll() is None:
+            self.popen.send_signal(signal.SIGKILL)
+            self.popen.wait(5)
 
     def stop(self) -> None:
         if self.popen.poll() is None:
@@ -188,10 +196,10 @@ def run_full_stack(sc: Scenario, algorithm=None, seed=None, *, speedup: float = 
                                                api_remote_base=0)))
     py = sys.executable
     root = Path(__file__).resolve().parents[2]
-    procs: list[_Proc] = []
+    procs: list[ChildProcess] = []
     loss = max((f.probability for f in sc.faults if f.kind == "packet_loss"), default=0.0)
     try:
-        rec = _Proc("fcfca-gcs record", [py, "-m", "ground_station.cli", "record", str(tlog_path),
+        rec = ChildProcess("fcfca-gcs record", [py, "-m", "ground_station.cli", "record", str(tlog_path),
                                          "--link", f"udpin:127.0.0.1:{tele_port}",
                                          "--link", f"udpin:127.0.0.1:{rec_port}"], root)
         procs.append(rec)
@@ -209,7 +217,7 @@ def run_full_stack(sc: Scenario, algorithm=None, seed=None, *, speedup: float = 
                    "--algorithm", alg.value]
             if loss > 0:
                 cmd += ["--net-loss", str(loss), "--net-seed", str(seed + k)]
-            p = _Proc(f"fcfca-companion {v.id}", cmd, root)
+            p = ChildProcess(f"fcfca-companion {v.id}", cmd, root)
             procs.append(p)
             comps.append(p)
         for p in comps:
