@@ -3,7 +3,8 @@
 Subcommands: ``watch`` (live view), ``record`` (tlog of all links), ``replay``
 (re-stream a log to the view, then the forecast re-run), ``analyze`` (the same numbers
 without streaming), ``plot`` (PNG figures), ``command`` (new configuration or swap),
-``provision`` (the formation key to companions by SETUP_SIGNING).
+``provision`` (the formation key to companions by SETUP_SIGNING), ``serve`` (the live
+map in a browser, or a replay of a log with a time slider).
 
 Exit codes: 0 success; 1 the job ran but its answer is "no" (a command not accepted by
 every companion); 2 bad input (the message names the option, key or file).
@@ -382,6 +383,55 @@ def cmd_provision(args) -> int:
     return 0 if res.all_confirmed else 1
 
 
+def cmd_serve(args) -> int:
+    import ipaddress
+
+    from .web.frames import FrameBuilder
+    from .web.server import LiveSource, MapImage, ReplaySource, WebOptions, new_token, parse_map_bounds, run_server
+
+    host = args.bind or "127.0.0.1"
+    try:
+        ipaddress.ip_address(host)
+    except ValueError:
+        raise ParameterError("--bind", f"must be an IP address, got {host!r}") from None
+    if not 0 <= args.port <= 65535:
+        raise ParameterError("--port", f"must be 0..65535, got {args.port}")
+    map_image = None
+    if (args.map_image is None) != (args.map_bounds is None):
+        raise ParameterError("--map-image", "give --map-image FILE and --map-bounds S,W,N,E together")
+    if args.map_image is not None:
+        path = Path(args.map_image)
+        if not path.is_file():
+            raise ParameterError("--map-image", f"{path}: no such file")
+        map_image = MapImage(path, *parse_map_bounds(args.map_bounds))
+    options = WebOptions(host=host, port=args.port, token=new_token() if args.bind else None,
+                         map_image=map_image, title="fcfca-gcs " + (f"replay {Path(args.replay).name}"
+                                                                    if args.replay else "serve"))
+    params = _params(args)
+    if args.replay:
+        source = ReplaySource(_read_log(args.replay), params, stale_s=args.stale_s, name=Path(args.replay).name)
+    else:
+        station = _open_station(args, open(args.record, "ab") if args.record else None)
+        initial = None
+        if params.formation is not None:
+            f = params.formation
+            initial = {int(i): (float(p[0]), float(p[1])) for i, p in zip(f.ids, f.positions_m)}
+        source = LiveSource(station, FrameBuilder(station.model, initial_slots=initial),
+                            command_timeout_s=args.command_timeout)
+
+    def announce(url: str) -> None:
+        print(f"fcfca-gcs serve: open {url}", flush=True)
+        if options.token:
+            print(f"fcfca-gcs serve: bound to {host}: the page, its stream and every command need the token "
+                  f"{options.token}", file=sys.stderr, flush=True)
+
+    try:
+        run_server(source, options, announce)
+    except OSError as exc:
+        raise ParameterError("--port", f"cannot listen on {host}:{args.port}: {exc.strerror or exc}") from None
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fcfca-gcs", description="FCFCA master ground station")
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -447,6 +497,25 @@ def build_parser() -> argparse.ArgumentParser:
     pv.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for every companion to confirm")
     pv.add_argument("--json", action="store_true")
     pv.set_defaults(fn=cmd_provision)
+
+    sv = sub.add_parser("serve", help="the live map of the formation in a browser (or --replay LOG)")
+    _add_links(sv)
+    _add_params(sv)
+    sv.add_argument("--port", type=int, default=8765, help="HTTP port (8765; 0: any free port, printed)")
+    sv.add_argument("--bind", metavar="ADDR", default=None,
+                    help="listen on this address instead of 127.0.0.1; then a token printed at start is "
+                         "required for the page, its stream and every command")
+    sv.add_argument("--replay", metavar="LOG.tlog", default=None,
+                    help="serve a recording with a time slider instead of the live links")
+    sv.add_argument("--record", metavar="OUT.tlog", help="also record everything to this tlog (appends)")
+    sv.add_argument("--map-image", metavar="FILE", default=None, help="background picture (PNG/JPEG)")
+    sv.add_argument("--map-bounds", metavar="S,W,N,E", default=None,
+                    help="the picture's south, west, north, east edges in degrees")
+    sv.add_argument("--stale-s", type=float, default=3.0, help="heartbeat age that makes a vehicle stale")
+    sv.add_argument("--link-timeout-s", type=float, default=5.0, help="silence that makes a link lost")
+    sv.add_argument("--command-timeout", type=float, default=10.0,
+                    help="seconds a command from the page waits for every companion's answer")
+    sv.set_defaults(fn=cmd_serve)
     return p
 
 
