@@ -420,10 +420,10 @@ def cmd_serve(args) -> int:
                             command_timeout_s=args.command_timeout)
 
     def announce(url: str) -> None:
-        print(f"fcfca-gcs serve: open {url}", flush=True)
         if options.token:
             print(f"fcfca-gcs serve: bound to {host}: the page, its stream and every command need the token "
-                  f"{options.token}", file=sys.stderr, flush=True)
+                  f"{options.token}", flush=True)
+        print(f"fcfca-gcs serve: open {url}", flush=True)
 
     try:
         run_server(source, options, announce)

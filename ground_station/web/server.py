@@ -241,8 +241,11 @@ class LiveSource:
                 raise ParameterError("formation_text", "must be the text of a formation file")
             if len(text.encode()) > MAX_FORMATION_BYTES:
                 raise ParameterError(name, f"larger than {MAX_FORMATION_BYTES // 1024} KiB: not a formation file")
-            form = load_formation(text, name)
-            build_command(1, formation=form)
+            try:
+                form = load_formation(text, name)
+                build_command(1, formation=form)
+            except ParameterError as exc:  # the file's name first: the key alone does not say which file
+                raise ParameterError(name, str(exc)) from None
             job = _Job(len(self.jobs) + 1, f"configuration {name} ({len(form.ids)} vehicles)", formation=form)
             job.expected = [int(i) for i in form.ids]
         else:

@@ -36,6 +36,7 @@ class Serve:
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.lines: queue.Queue[str] = queue.Queue()
         self.stderr: list[str] = []
+        self.out: list[str] = []
         threading.Thread(target=self._read, args=(self.proc.stdout, self.lines.put), daemon=True).start()
         threading.Thread(target=self._read, args=(self.proc.stderr, self.stderr.append), daemon=True).start()
         end = time.monotonic() + timeout_s
@@ -47,6 +48,7 @@ class Serve:
                 if self.proc.poll() is not None:
                     break
                 continue
+            self.out.append(line)
             if "open http" in line:
                 self.url = line.split("open ", 1)[1].strip()
         if self.url is None:

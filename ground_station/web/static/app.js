@@ -319,14 +319,14 @@ async function post(body) {
   });
   const j = await r.json();
   if (!r.ok) showError(j.error || `HTTP ${r.status}`);
+  else q("#cmderror").hidden = true;
   return j;
 }
 
 function showError(msg) {
-  const ul = q("#commands");
-  const li = document.createElement("li");
-  li.className = "failed"; li.dataset.state = "rejected"; li.textContent = "refused: " + msg;
-  ul.prepend(li);
+  const el = q("#cmderror");
+  el.textContent = "refused: " + msg;
+  el.hidden = false;
 }
 
 q("#swapbtn").onclick = async () => {
@@ -364,7 +364,7 @@ function updateChart(cursorT) {
       const [a, b] = k.split("-").map(Number);
       series.push({ label: k, stroke: pairColor(a, b), width: 2, value: (u, v) => (v === null ? "-" : v.toFixed(1) + " m") });
     }
-    series.push({ label: "d_s", stroke: "#ff5c5c", width: 1.5, dash: [6, 4], value: () => S.dS + " m" });
+    series.push({ label: "d_s", stroke: "#ff5c5c", width: 1.5, dash: [6, 4], points: { show: false }, value: () => S.dS + " m" });
     S.chart = new uPlot({
       width, height: 190, series, legend: { live: true },
       scales: { x: { time: false }, y: { range: (u, lo, hi) => [0, Math.max(hi || 0, S.dS * 2) * 1.08] } },
