@@ -162,12 +162,14 @@ class FrameBuilder:
         for r in rows:
             p = pos.get(r["sysid"])
             leg = by_id.get(r["formation_id"]) if r["formation_id"] is not None else None
+            vs = self.model.vehicles.get(r["sysid"])
+            vel = None if vs is None or vs.vel_ned_mps is None else [_r(vs.vel_ned_mps[0]), _r(vs.vel_ned_mps[1])]
             vehicles.append({
                 "sysid": r["sysid"], "formation_id": r["formation_id"], "type": r["type"],
                 "autopilot": r["autopilot"], "mode": r["mode"], "armed": r["armed"],
                 "pos_ne_m": None if p is None else [_r(p[0]), _r(p[1])],
                 "relative_alt_m": _r(r["relative_alt_m"], 1), "heading_deg": _r(r["heading_deg"], 1),
-                "speed_mps": _r(r["speed_mps"]), "heartbeat_age_s": _r(r["heartbeat_age_s"]),
+                "speed_mps": _r(r["speed_mps"]), "vel_ne_mps": vel, "heartbeat_age_s": _r(r["heartbeat_age_s"]),
                 "packet_loss": r["packet_loss"], "stale": r["stale"], "duplicate": r["duplicate"],
                 "phase": r["fcfca_state"], "plan_ack": r["plan_ack"], "epoch": r["epoch"],
                 "digest": self.digest_of(r["formation_id"], latest),

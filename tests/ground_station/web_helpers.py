@@ -104,3 +104,16 @@ def screenshot(page, tmp_path: Path, name: str) -> Path:
 
 def cell(page, sysid: int, field: str) -> str:
     return page.locator(f'#vehicles tr[data-sysid="{sysid}"] td[data-field="{field}"]').inner_text()
+
+
+def wait_js(page, expression: str, what: str, timeout_s: float = 30.0) -> None:
+    """Wait for ``expression`` to hold on the page; on time-out, say what the page showed."""
+    from playwright.sync_api import TimeoutError as PwTimeout
+
+    try:
+        page.wait_for_function(expression, timeout=timeout_s * 1000)
+    except PwTimeout:
+        shown = page.evaluate("JSON.stringify(S.frame && {vehicles: S.frame.vehicles.map((v) => "
+                              "({...v, trail_ne_m: v.trail_ne_m ? v.trail_ne_m.length : null})), "
+                              "alerts: S.frame.alerts, companions: S.frame.companions, plan: S.frame.plan})")
+        raise AssertionError(f"timed out after {timeout_s} s waiting for {what}; the page showed {shown}") from None

@@ -275,7 +275,7 @@ function fillSelect(sel, ids, pick) {
   sel.textContent = "";
   for (const id of ids) { const o = document.createElement("option"); o.value = id; o.textContent = `id ${id}`; sel.appendChild(o); }
   sel.dataset.ids = want;
-  sel.value = ids.includes(Number(old)) ? old : (ids[pick] !== undefined ? String(ids[pick]) : "");
+  sel.value = old !== "" && ids.includes(Number(old)) ? old : (ids[pick] !== undefined ? String(ids[pick]) : "");
 }
 
 function renderCommands(f) {
@@ -402,6 +402,14 @@ function chartOverlay(u) {
 }
 
 // ------------------------------------------------------------------ map
+function label(ctx, text, x, y, fill, font) {
+  ctx.font = font;
+  ctx.lineJoin = "round"; ctx.lineWidth = 3.5; ctx.strokeStyle = "rgba(11,15,19,0.85)";
+  ctx.strokeText(text, x, y);
+  ctx.fillStyle = fill;
+  ctx.fillText(text, x, y);
+}
+
 function niceStep(span) {
   const raw = span / 8;
   const p = Math.pow(10, Math.floor(Math.log10(raw)));
@@ -505,8 +513,9 @@ function draw() {
       }
       ctx.lineWidth = 3;
       ctx.beginPath(); ctx.moveTo(x - 8, y - 8); ctx.lineTo(x + 8, y + 8); ctx.moveTo(x + 8, y - 8); ctx.lineTo(x - 8, y + 8); ctx.stroke();
-      ctx.fillStyle = "#ff8080"; ctx.font = "bold 12px DejaVu Sans, sans-serif"; ctx.textAlign = "right";
-      ctx.fillText(`forecast collision ${c.pair}: min ${fmt(c.predicted_min_m, 2)} m`, x - (S.dS / 2) * V.scale - 6, y + 4);
+      ctx.textAlign = "right";
+      label(ctx, `forecast collision ${c.pair}: min ${fmt(c.predicted_min_m, 2)} m`, x - (S.dS / 2) * V.scale - 6, y + 4,
+        "#ff8080", "bold 12px DejaVu Sans, sans-serif");
       ctx.textAlign = "left";
     }
   }
@@ -531,8 +540,7 @@ function draw() {
     ctx.lineWidth = 2;
     ctx.beginPath(); ctx.arc(x, y, 7, 0, 2 * Math.PI); ctx.stroke();
     ctx.beginPath(); ctx.moveTo(x - 4, y); ctx.lineTo(x + 4, y); ctx.moveTo(x, y - 4); ctx.lineTo(x, y + 4); ctx.stroke();
-    ctx.fillStyle = col; ctx.font = "11px DejaVu Sans, sans-serif";
-    ctx.fillText(`slot ${l.id}`, x + 10, y + 14);
+    label(ctx, `slot ${l.id}`, x + 10, y + 14, col, "11px DejaVu Sans, sans-serif");
   }
   // pairs: a line and the distance for pairs closer than 2 d_s, red when breached
   for (const p of f.pairs) {
@@ -541,8 +549,10 @@ function draw() {
     const [xa, ya] = P(a.pos_ne_m), [xb, yb] = P(b.pos_ne_m);
     ctx.strokeStyle = p.breach ? "#ff5c5c" : "rgba(200,210,220,0.35)"; ctx.lineWidth = p.breach ? 3 : 1;
     ctx.beginPath(); ctx.moveTo(xa, ya); ctx.lineTo(xb, yb); ctx.stroke();
-    ctx.fillStyle = p.breach ? "#ff8080" : "#9aa7b5"; ctx.font = (p.breach ? "bold " : "") + "12px DejaVu Sans, sans-serif";
-    ctx.fillText(`${fmt(p.horizontal_m)} m` + (p.breach ? " < d_s" : ""), (xa + xb) / 2 + 6, (ya + yb) / 2 - 6);
+    ctx.textAlign = "center";
+    label(ctx, `${fmt(p.horizontal_m)} m` + (p.breach ? " < d_s" : ""), (xa + xb) / 2, (ya + yb) / 2 + 28,
+      p.breach ? "#ff8080" : "#c3ccd6", (p.breach ? "bold " : "") + "12px DejaVu Sans, sans-serif");
+    ctx.textAlign = "left";
   }
   // vehicles: trail, d_s/2 disc, heading arrow, label
   for (const v of f.vehicles) {
@@ -562,16 +572,19 @@ function draw() {
     ctx.setLineDash([4, 4]); ctx.lineWidth = 1;
     ctx.beginPath(); ctx.arc(x, y, (S.dS / 2) * V.scale, 0, 2 * Math.PI); ctx.fill(); ctx.stroke();
     ctx.setLineDash([]);
+    if (v.vel_ne_mps && Math.hypot(v.vel_ne_mps[0], v.vel_ne_mps[1]) > 0.3) {
+      const [xv, yv] = P([v.pos_ne_m[0] + 3 * v.vel_ne_mps[0], v.pos_ne_m[1] + 3 * v.vel_ne_mps[1]]);
+      ctx.strokeStyle = col; ctx.lineWidth = 2;
+      ctx.beginPath(); ctx.moveTo(x, y); ctx.lineTo(xv, yv); ctx.stroke();
+    }
     const hd = ((v.heading_deg || 0) * Math.PI) / 180;
     ctx.save(); ctx.translate(x, y); ctx.rotate(hd);
     ctx.fillStyle = v.stale ? "#6b7785" : col; ctx.strokeStyle = "#0b0f13"; ctx.lineWidth = 1.5;
     ctx.beginPath(); ctx.moveTo(0, -13); ctx.lineTo(9, 10); ctx.lineTo(0, 5); ctx.lineTo(-9, 10); ctx.closePath();
     ctx.fill(); ctx.stroke(); ctx.restore();
-    ctx.fillStyle = "#e6edf5"; ctx.font = "bold 12px DejaVu Sans, sans-serif";
-    const label = `${v.sysid}` + (v.formation_id !== null ? ` · id ${v.formation_id}` : "");
-    ctx.fillText(label, x + 14, y - 4);
-    ctx.fillStyle = "#9aa7b5"; ctx.font = "11px DejaVu Sans, sans-serif";
-    ctx.fillText(`${v.phase || v.mode} · ${fmt(v.speed_mps)} m/s`, x + 14, y + 10);
+    label(ctx, `${v.sysid}` + (v.formation_id !== null ? ` · id ${v.formation_id}` : ""), x + 14, y - 4, "#e6edf5",
+      "bold 12px DejaVu Sans, sans-serif");
+    label(ctx, `${v.phase || v.mode} · ${fmt(v.speed_mps)} m/s`, x + 14, y + 10, "#b4bfcc", "11px DejaVu Sans, sans-serif");
   }
 }
 
