@@ -24,11 +24,15 @@ plan-demo: setup
 	$(BIN)/fcfca plan scenarios/formations/outfield_swap.toml
 	$(BIN)/fcfca plan scenarios/formations/six_missile_swap.toml
 
-# tmux: the ground station's terminal-session test drives a real terminal.
+# tmux: the ground station's terminal-session test drives a real terminal; chromium:
+# the web-page tests drive Debian's headless Chromium through Playwright (which never
+# downloads a browser of its own here).
 system-deps:
-	@command -v tmux >/dev/null 2>&1 || { \
-	  if [ "$$(id -u)" = 0 ]; then apt-get update -qq && apt-get install -y -qq tmux >/dev/null; \
-	  else sudo apt-get update -qq && sudo apt-get install -y -qq tmux >/dev/null; fi; }
+	@missing=""; command -v tmux >/dev/null 2>&1 || missing="$$missing tmux"; \
+	  [ -x /usr/bin/chromium ] || missing="$$missing chromium"; \
+	  if [ -n "$$missing" ]; then \
+	    if [ "$$(id -u)" = 0 ]; then apt-get update -qq && apt-get install -y -qq $$missing >/dev/null; \
+	    else sudo apt-get update -qq && sudo apt-get install -y -qq $$missing >/dev/null; fi; fi
 
 test: setup system-deps
 	$(BIN)/python -m pytest -q
