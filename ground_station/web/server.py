@@ -38,6 +38,7 @@ import secrets
 import signal
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -61,6 +62,8 @@ STATIC = Path(__file__).with_name("static")
 #: Seconds between frames (live) and of log time between replay frames.
 FRAME_S = 0.25
 MAX_FORMATION_BYTES = 256 * 1024
+#: Frames of pair distances kept for a page that opens late (5 min at FRAME_S).
+HISTORY_FRAMES = 1200
 
 
 def new_token() -> str:
@@ -172,6 +175,8 @@ class LiveSource:
         self._thread: threading.Thread | None = None
         self.command_timeout_s = command_timeout_s
         self.error: str | None = None
+        #: (t_s, [[a, b, horizontal_m or None when not fresh], ...]) per frame, for a page opened late
+        self.history: deque = deque(maxlen=HISTORY_FRAMES)
 
     @property
     def signed(self) -> bool:
@@ -261,6 +266,8 @@ class LiveSource:
             f = self.builder.frame(self.station.model.snapshot(now), now)
             f["commands"] = [j.as_dict(self.station.model) for j in self.jobs[-6:]]
         f["error"] = self.error
+        self.history.append((f["t_s"], [[p["a"], p["b"], p["horizontal_m"] if p["fresh"] else None]
+                                        for p in f["pairs"]]))
         return f
 
 
@@ -340,6 +347,7 @@ def make_app(source, options: WebOptions) -> web.Application:
             frames = [with_map(dict(f)) for f in source.frames]
             await sock.send_str(json.dumps({"type": "replay", "frames": frames, "forecasts": source.forecasts}))
         else:
+            await sock.send_str(json.dumps({"type": "history", "points": list(source.history)}))
             await sock.send_str(json.dumps({"type": "frame", "frame": with_map(source.frame())}))
         sockets.add(sock)
         try:
@@ -375,9 +383,9 @@ def make_app(source, options: WebOptions) -> web.Application:
         loop = asyncio.get_running_loop()
         while True:
             await asyncio.sleep(FRAME_S)
+            f = await loop.run_in_executor(None, source.frame)  # also when nobody looks: the history
             if not sockets:
                 continue
-            f = await loop.run_in_executor(None, source.frame)
             text = json.dumps({"type": "frame", "frame": with_map(f)})
             for sock in list(sockets):
                 try:

@@ -28,6 +28,7 @@ function connect() {
   ws.onmessage = (ev) => {
     const m = JSON.parse(ev.data);
     if (m.type === "hello") hello(m);
+    else if (m.type === "history") liveHistory(m.points);
     else if (m.type === "frame") liveFrame(m.frame);
     else if (m.type === "replay") replayData(m);
   };
@@ -52,19 +53,29 @@ function hello(m) {
 }
 
 // ------------------------------------------------------------------ live
-function liveFrame(f) {
-  S.frame = f;
-  if (S.t0 === null) S.t0 = f.t_s;
-  const t = f.t_s - S.t0;
-  S.series.t.push(t);
+// the distances the station kept before this page opened (a reconnect starts afresh)
+function liveHistory(points) {
+  S.t0 = null; S.series = { t: [], pairs: {} };
+  for (const [t, pairs] of points) addPoint(t, pairs.map(([a, b, d]) => ({ a, b, horizontal_m: d, fresh: d !== null })));
+}
+
+function addPoint(tAbs, pairs) {
+  if (S.t0 === null) S.t0 = tAbs;
+  if (S.series.t.length && tAbs - S.t0 <= S.series.t[S.series.t.length - 1]) return;
+  S.series.t.push(tAbs - S.t0);
   const seen = new Set();
-  for (const p of f.pairs) {
+  for (const p of pairs) {
     const k = `${p.a}-${p.b}`;
     seen.add(k);
     if (!(k in S.series.pairs)) S.series.pairs[k] = S.series.t.slice(0, -1).map(() => null);
     S.series.pairs[k].push(p.fresh ? p.horizontal_m : null);
   }
   for (const k in S.series.pairs) if (!seen.has(k)) S.series.pairs[k].push(null);
+}
+
+function liveFrame(f) {
+  S.frame = f;
+  addPoint(f.t_s, f.pairs);
   const MAX = 1200;
   if (S.series.t.length > MAX) {
     S.series.t.shift();
