@@ -174,7 +174,7 @@ def test_bind_needs_the_token_and_a_confirmed_upload_goes_out_signed(tmp_path):
     cfg.write_text(FORMATION)
     sink = SignedSink(key)
     serve = Serve(["--bind", "127.0.0.1", "--key", str(kf), "--link", f"udpout:127.0.0.1:{sink.port}",
-                   "--command-timeout", "1.5"])
+                   "--command-timeout", "1.5", "--link-timeout-s", "1.0"])
     try:
         tok = serve.token
         assert tok and len(tok) >= 20 and f"need the token {tok}" in "".join(serve.out)
@@ -204,6 +204,10 @@ def test_bind_needs_the_token_and_a_confirmed_upload_goes_out_signed(tmp_path):
             page.goto(serve.url)
             page.wait_for_selector("#conn.on")
             assert page.locator("#signed").inner_text() == "commands signed"
+            # the sink never answers: the link is lost, on the page as in the terminal view
+            lost = page.wait_for_selector(f'#alerts li[data-kind="link_lost"][data-subject="udpout:127.0.0.1:{sink.port}"]')
+            assert "no datagram yet for" in lost.inner_text()
+            assert page.locator("#links .chip.lost").count() == 1
             # a file the loader refuses: the page says which key, and nothing is sent
             page.set_input_files("#cfgfile", str(bad))
             page.click("#cfgbtn")

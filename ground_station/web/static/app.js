@@ -485,22 +485,21 @@ function draw() {
   ctx.fillStyle = "#5d6b7a";
   ctx.font = "10px DejaVu Sans Mono, monospace";
   const eA = V.ce - w / 2 / V.scale, eB = V.ce + w / 2 / V.scale, nA = V.cn - h / 2 / V.scale, nB = V.cn + h / 2 / V.scale;
-  for (let e = Math.ceil(eA / step) * step; e <= eB; e += step) {
-    ctx.beginPath(); ctx.moveTo(X(e), 0); ctx.lineTo(X(e), h); ctx.stroke();
-    ctx.fillText(`E ${Math.round(e)}`, X(e) + 3, h - 6);
-  }
-  for (let n = Math.ceil(nA / step) * step; n <= nB; n += step) {
-    ctx.beginPath(); ctx.moveTo(0, Y(n)); ctx.lineTo(w, Y(n)); ctx.stroke();
-    ctx.fillText(`N ${Math.round(n)}`, 4, Y(n) - 3);
-  }
+  const gridE = [], gridN = [];
+  for (let e = Math.ceil(eA / step) * step; e <= eB; e += step) gridE.push(e);
+  for (let n = Math.ceil(nA / step) * step; n <= nB; n += step) gridN.push(n);
+  for (const e of gridE) { ctx.beginPath(); ctx.moveTo(X(e), 0); ctx.lineTo(X(e), h); ctx.stroke(); }
+  for (const n of gridN) { ctx.beginPath(); ctx.moveTo(0, Y(n)); ctx.lineTo(w, Y(n)); ctx.stroke(); }
+  for (const e of gridE) label(ctx, `E ${Math.round(e)}`, X(e) + 3, h - 6, "#8a97a6", "10px DejaVu Sans Mono, monospace");
+  for (const n of gridN) if (Y(n) < h - 20) label(ctx, `N ${Math.round(n)}`, 4, Y(n) - 3, "#8a97a6", "10px DejaVu Sans Mono, monospace");
   // north arrow and scale bar
   ctx.fillStyle = "#9aa7b5"; ctx.strokeStyle = "#9aa7b5";
   ctx.beginPath(); ctx.moveTo(w - 24, 40); ctx.lineTo(w - 30, 56); ctx.lineTo(w - 24, 52); ctx.lineTo(w - 18, 56); ctx.closePath(); ctx.fill();
-  ctx.font = "bold 12px DejaVu Sans, sans-serif"; ctx.fillText("N", w - 28, 36);
+  label(ctx, "N", w - 28, 36, "#c3ccd6", "bold 12px DejaVu Sans, sans-serif");
   const bar = step * V.scale;
-  ctx.lineWidth = 2;
+  ctx.lineWidth = 2; ctx.strokeStyle = "#c3ccd6";
   ctx.beginPath(); ctx.moveTo(w - 20 - bar, h - 22); ctx.lineTo(w - 20, h - 22); ctx.stroke();
-  ctx.font = "11px DejaVu Sans, sans-serif"; ctx.fillText(`${step} m`, w - 20 - bar, h - 28);
+  label(ctx, `${step} m`, w - 20 - bar, h - 28, "#c3ccd6", "11px DejaVu Sans, sans-serif");
 
   const byId = {};
   for (const v of f.vehicles) byId[v.sysid] = v;
@@ -593,9 +592,17 @@ function draw() {
     ctx.fillStyle = v.stale ? "#6b7785" : col; ctx.strokeStyle = "#0b0f13"; ctx.lineWidth = 1.5;
     ctx.beginPath(); ctx.moveTo(0, -13); ctx.lineTo(9, 10); ctx.lineTo(0, 5); ctx.lineTo(-9, 10); ctx.closePath();
     ctx.fill(); ctx.stroke(); ctx.restore();
-    label(ctx, `${v.sysid}` + (v.formation_id !== null ? ` · id ${v.formation_id}` : ""), x + 14, y - 4, "#e6edf5",
+    // the label on the side with no other vehicle close by
+    const crowded = f.vehicles.some((o) => o !== v && o.pos_ne_m && (() => {
+      const [xo, yo] = P(o.pos_ne_m);
+      return xo > x && xo - x < 150 && Math.abs(yo - y) < 30;
+    })());
+    const lx = crowded ? x - 14 : x + 14;
+    ctx.textAlign = crowded ? "right" : "left";
+    label(ctx, `${v.sysid}` + (v.formation_id !== null ? ` · id ${v.formation_id}` : ""), lx, y - 4, "#e6edf5",
       "bold 12px DejaVu Sans, sans-serif");
-    label(ctx, `${v.phase || v.mode} · ${fmt(v.speed_mps)} m/s`, x + 14, y + 10, "#b4bfcc", "11px DejaVu Sans, sans-serif");
+    label(ctx, `${v.phase || v.mode} · ${fmt(v.speed_mps)} m/s`, lx, y + 10, "#b4bfcc", "11px DejaVu Sans, sans-serif");
+    ctx.textAlign = "left";
   }
 }
 
