@@ -387,7 +387,8 @@ def cmd_serve(args) -> int:
     import ipaddress
 
     from .web.frames import FrameBuilder
-    from .web.server import LiveSource, MapImage, ReplaySource, WebOptions, new_token, parse_map_bounds, run_server
+    from .web.server import (LiveSource, MapImage, ReplaySource, TileDir, WebOptions, new_token, parse_map_bounds,
+                             run_server)
 
     host = args.bind or "127.0.0.1"
     try:
@@ -404,8 +405,11 @@ def cmd_serve(args) -> int:
         if not path.is_file():
             raise ParameterError("--map-image", f"{path}: no such file")
         map_image = MapImage(path, *parse_map_bounds(args.map_bounds))
+    tiles = TileDir.open(Path(args.tiles), args.tiles_zoom) if args.tiles else None
+    if args.tiles_zoom is not None and not args.tiles:
+        raise ParameterError("--tiles-zoom", "needs --tiles DIR")
     options = WebOptions(host=host, port=args.port, token=new_token() if args.bind else None,
-                         map_image=map_image, title="fcfca-gcs " + (f"replay {Path(args.replay).name}"
+                         map_image=map_image, tiles=tiles, title="fcfca-gcs " + (f"replay {Path(args.replay).name}"
                                                                     if args.replay else "serve"))
     params = _params(args)
     if args.replay:
@@ -511,6 +515,10 @@ def build_parser() -> argparse.ArgumentParser:
     sv.add_argument("--map-image", metavar="FILE", default=None, help="background picture (PNG/JPEG)")
     sv.add_argument("--map-bounds", metavar="S,W,N,E", default=None,
                     help="the picture's south, west, north, east edges in degrees")
+    sv.add_argument("--tiles", metavar="DIR", default=None,
+                    help="local slippy-map tiles DIR/Z/X/Y.png (Web Mercator) drawn under the formation")
+    sv.add_argument("--tiles-zoom", type=int, default=None, metavar="Z",
+                    help="the zoom level of --tiles to draw (default: the highest in DIR)")
     sv.add_argument("--stale-s", type=float, default=3.0, help="heartbeat age that makes a vehicle stale")
     sv.add_argument("--link-timeout-s", type=float, default=5.0, help="silence that makes a link lost")
     sv.add_argument("--command-timeout", type=float, default=10.0,

@@ -19,9 +19,13 @@ Threads: the station (links, model, commands) runs in one thread, as ``watch`` r
 the web server's event loop takes snapshots under one lock (``Station.step`` and the
 model's ingest run under it, so a snapshot never sees a half-ingested message).
 
+Map background: a picture with its geodetic bounds (``--map-image``, ``--map-bounds``) or
+a local tile directory (``--tiles DIR``, ``DIR/Z/X/Y.png``, one zoom level drawn), both
+served by this server: the page needs no network.
+
 Security: the server binds 127.0.0.1 unless ``--bind`` is given. With ``--bind`` a random
 token (printed at start, in the page's address) is required for the page, the map
-image, the websocket and every command (query ``token=`` or header ``X-FCFCA-Token``);
+image and tiles, the websocket and every command (query ``token=`` or header ``X-FCFCA-Token``);
 the vendored library files under ``/static/`` are public. Commands also need a JSON body
 and, when the browser sends an ``Origin``, one equal to the server's own address: a
 form on another site cannot post one.
@@ -31,6 +35,7 @@ from __future__ import annotations
 
 import asyncio
 import hmac
+from html import escape as html_escape
 import json
 import math
 import queue
@@ -55,7 +60,7 @@ from ..params import StationParams, load_formation
 from ..replay import forecast_rerun, stream
 from .frames import FrameBuilder, forecast_markers
 
-__all__ = ["FRAME_S", "MapImage", "WebOptions", "LiveSource", "ReplaySource", "make_app", "run_server",
+__all__ = ["FRAME_S", "MapImage", "TileDir", "WebOptions", "LiveSource", "ReplaySource", "make_app", "run_server",
            "new_token", "parse_map_bounds"]
 
 STATIC = Path(__file__).with_name("static")
@@ -101,11 +106,44 @@ def parse_map_bounds(text: str) -> tuple[float, float, float, float]:
 
 
 @dataclass(frozen=True)
+class TileDir:
+    """A local slippy-map tile directory ``DIR/Z/X/Y.png`` (Web Mercator, as OpenStreetMap
+    and most tile tools write them); the page draws one zoom level, ``zoom``."""
+
+    path: Path
+    zoom: int
+    ext: str = "png"
+
+    @staticmethod
+    def open(path: Path, zoom: int | None) -> "TileDir":
+        if not path.is_dir():
+            raise ParameterError("--tiles", f"{path}: no such directory")
+        zooms = sorted(int(p.name) for p in path.iterdir() if p.is_dir() and p.name.isdigit())
+        if not zooms:
+            raise ParameterError("--tiles", f"{path}: no zoom directories (expected DIR/Z/X/Y.png)")
+        if zoom is None:
+            zoom = zooms[-1]
+        elif zoom not in zooms:
+            raise ParameterError("--tiles-zoom", f"{path} has zoom levels {zooms}, not {zoom}")
+        exts = {f.suffix.lstrip(".") for f in (path / str(zoom)).glob("*/*") if f.suffix in (".png", ".jpg", ".jpeg")}
+        if not exts:
+            raise ParameterError("--tiles", f"{path / str(zoom)}: no X/Y.png or X/Y.jpg tiles")
+        return TileDir(path, zoom, "png" if "png" in exts else sorted(exts)[0])
+
+    def file(self, z: str, x: str, y: str) -> Path | None:
+        if not (z.isdigit() and x.isdigit() and y.isdigit()) or int(z) != self.zoom:
+            return None  # digits only: no path outside the directory
+        f = self.path / z / x / f"{y}.{self.ext}"
+        return f if f.is_file() else None
+
+
+@dataclass(frozen=True)
 class WebOptions:
     host: str = "127.0.0.1"
     port: int = 8765
     token: str | None = None
     map_image: MapImage | None = None
+    tiles: TileDir | None = None
     title: str = "fcfca-gcs"
 
 
@@ -221,7 +259,7 @@ class LiveSource:
         try:
             res = run_command(proxy, formation=job.formation, swap=job.swap, epoch=job.epoch, listen_s=0.0,
                               timeout_s=self.command_timeout_s)
-        except ParameterError as exc:
+        except (ParameterError, OSError) as exc:  # shown on the page; the station loop goes on
             job.state, job.error = "failed", str(exc)
             return
         job.expected = res.expected
@@ -329,7 +367,7 @@ def make_app(source, options: WebOptions) -> web.Application:
         return f
 
     async def index(request: web.Request) -> web.Response:
-        html = (STATIC / "index.html").read_text().replace("{{TITLE}}", options.title)
+        html = (STATIC / "index.html").read_text().replace("{{TITLE}}", html_escape(options.title))
         return web.Response(text=html, content_type="text/html", headers={"Cache-Control": "no-store"})
 
     async def map_image(request: web.Request) -> web.StreamResponse:
@@ -337,11 +375,19 @@ def make_app(source, options: WebOptions) -> web.Application:
             raise web.HTTPNotFound(text="no --map-image given")
         return web.FileResponse(options.map_image.path)
 
+    async def tile(request: web.Request) -> web.StreamResponse:
+        f = options.tiles.file(request.match_info["z"], request.match_info["x"], request.match_info["y"]) \
+            if options.tiles is not None else None
+        if f is None:
+            raise web.HTTPNotFound(text="no such tile")
+        return web.FileResponse(f)
+
     async def ws(request: web.Request) -> web.WebSocketResponse:
         sock = web.WebSocketResponse(heartbeat=20.0, max_msg_size=1 << 20)
         await sock.prepare(request)
         hello = source.hello()
         hello["map"] = options.map_image is not None
+        hello["tiles"] = None if options.tiles is None else {"zoom": options.tiles.zoom}
         await sock.send_json(hello)
         if source.mode == "replay":
             frames = [with_map(dict(f)) for f in source.frames]
@@ -408,6 +454,7 @@ def make_app(source, options: WebOptions) -> web.Application:
     app.router.add_get("/", index)
     app.router.add_get("/ws", ws)
     app.router.add_get("/map/image", map_image)
+    app.router.add_get("/tiles/{z}/{x}/{y}", tile)
     app.router.add_post("/api/command", command)
     app.router.add_static("/static/", STATIC, show_index=False)
     app.on_startup.append(on_startup)

@@ -5,7 +5,13 @@ collision, and the breach of the flight is alerted at its moment."""
 
 from __future__ import annotations
 
+import math
+
+import numpy as np
 import pytest
+
+from fcfca_uav.mavlink.frames import GeoPoint, geodetic_to_ned_m_many
+from ground_station.logs import load_log
 
 from web_helpers import Serve, browser_page, cell, screenshot, wait_js
 
@@ -20,8 +26,43 @@ def _seek(page, t_rel_s: float) -> None:
     wait_js(page, f"S.index === {idx}", f"the page at frame {idx}", 5)
 
 
+ZOOM = 18
+
+
+def _tile_xy(lat: float, lon: float, z: int) -> tuple[int, int]:
+    n = 2 ** z
+    return (int((lon + 180.0) / 360.0 * n),
+            int((1.0 - math.asinh(math.tan(math.radians(lat))) / math.pi) / 2.0 * n))
+
+
+def _tiles(root, origin: GeoPoint, half_m: float = 400.0) -> list[tuple[int, int]]:
+    """A field of tiles around ``origin`` (two greens in a checkerboard, a darker edge)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    dlat = half_m / 111_000.0
+    dlon = half_m / (111_000.0 * math.cos(math.radians(origin.lat_deg)))
+    x0, y0 = _tile_xy(origin.lat_deg + dlat, origin.lon_deg - dlon, ZOOM)
+    x1, y1 = _tile_xy(origin.lat_deg - dlat, origin.lon_deg + dlon, ZOOM)
+    out = []
+    for x in range(x0, x1 + 1):
+        for y in range(y0, y1 + 1):
+            img = np.zeros((256, 256, 3))
+            img[:] = (0.36, 0.52, 0.33) if (x + y) % 2 else (0.42, 0.58, 0.36)
+            img[:3, :] = img[:, :3] = (0.25, 0.35, 0.22)
+            (root / str(ZOOM) / str(x)).mkdir(parents=True, exist_ok=True)
+            plt.imsave(root / str(ZOOM) / str(x) / f"{y}.png", img)
+            out.append((x, y))
+    return out
+
+
 def test_replay_slider_moves_the_vehicles_and_draws_the_forecast(tmp_path, shared_data):
-    serve = Serve(["--replay", str(shared_data / "arducopter-swap-straight.tlog")], timeout_s=120)
+    log_path = shared_data / "arducopter-swap-straight.tlog"
+    origin = load_log(log_path.read_bytes()).origin
+    tiles = _tiles(tmp_path / "tiles", origin)
+    serve = Serve(["--replay", str(log_path), "--tiles", str(tmp_path / "tiles")], timeout_s=120)
     try:
         with browser_page(tmp_path) as page:
             page.goto(serve.url)
@@ -54,6 +95,15 @@ def test_replay_slider_moves_the_vehicles_and_draws_the_forecast(tmp_path, share
             alert = page.locator('#alerts li[data-kind="breach"][data-subject="1-2"]')
             assert alert.count() == 1 and "vehicles 1 and 2 are" in alert.inner_text()
             screenshot(page, tmp_path, "web_replay_breach")
+            # the field's tiles are drawn under the formation, each where its corners are
+            wait_js(page, "S.tilesDrawn >= 4", "the local tiles drawn", 10)
+            x, y = tiles[len(tiles) // 2]
+            n = 2 ** ZOOM
+            lat = math.degrees(math.atan(math.sinh(math.pi * (1 - 2 * y / n))))
+            lon = x / n * 360.0 - 180.0
+            want = geodetic_to_ned_m_many([lat], [lon], [origin.alt_m], origin)[0]
+            got = page.evaluate(f"geoToNe(S.frame.origin, [{lat}, {lon}])")
+            assert got == pytest.approx([want[0], want[1]], abs=0.05)
             # and back: the slider goes backwards too
             _seek(page, 60.0)
             assert float(cell(page, 2, "n")) == pytest.approx(n2_before, abs=0.5)

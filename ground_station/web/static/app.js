@@ -15,6 +15,7 @@ function color(sysid) {
   if (!(sysid in S.colors)) S.colors[sysid] = PALETTE[Object.keys(S.colors).length % PALETTE.length];
   return S.colors[sysid];
 }
+const esc = (t) => String(t).replace(/[&<>"']/g, (c) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;", "'": "&#39;" })[c]);
 const fmt = (x, d = 1) => (x === null || x === undefined ? "-" : Number(x).toFixed(d));
 
 // ------------------------------------------------------------------ connection
@@ -45,6 +46,7 @@ function hello(m) {
     sg.textContent = m.signed ? "commands signed" : "UNSIGNED commands";
     sg.className = "badge " + (m.signed ? "signedok" : "unsigned");
   } else sg.style.display = "none";
+  S.tiles = m.tiles;
   if (m.map && !S.mapImg) {
     const img = new Image();
     img.onload = () => { S.mapImg = img; draw(); };
@@ -115,7 +117,7 @@ function replayData(m) {
     const hits = fc.collisions.map((c) => `FC(${c.pair}) at (${fmt(c.at_ne_m[0])}, ${fmt(c.at_ne_m[1])}) m`
       + (c.observed_min_m !== null && c.observed_min_m !== undefined ? `, flown ${fmt(c.observed_min_m, 2)} m` : ""));
     li.innerHTML = `<b>#${fc.index}</b> t = ${fmt(fc.t_rel_s)} s: ${hits.length ? hits.join("; ") : "no collision forecast"}`
-      + `<br><span class="muted">predicted min ${pm}; plan ${fc.plan_status}; `
+      + `<br><span class="muted">predicted min ${esc(pm)}; plan ${esc(fc.plan_status)}; `
       + `${fc.matches === true ? "matches the flight" : fc.matches === false ? "does NOT match the flight" : ""}</span>`;
     li.onclick = () => seekTime(fc.t_s);
     ul.appendChild(li);
@@ -263,10 +265,10 @@ function renderPlan(f) {
   const p = f.plan;
   if (!p) { el.className = "plan muted"; el.textContent = f.legs && f.legs.length ? "initial slots of the formation file" : "no plan announced"; return; }
   el.className = "plan";
-  const ans = Object.entries(p.answers).map(([k, v]) => `${k}: <span class="${v === "accepted" ? "ack-accepted" : "ack-other"}">${v}</span>`).join(", ");
+  const ans = Object.entries(p.answers).map(([k, v]) => `${k}: <span class="${v === "accepted" ? "ack-accepted" : "ack-other"}">${esc(v)}</span>`).join(", ");
   const legs = p.legs.map((l) => `${l.id}` + (l.via_ne_m ? ` via (${fmt(l.via_ne_m[0])}, ${fmt(l.via_ne_m[1])})` : "")
     + ` &rarr; slot (${fmt(l.slot_ne_m[0])}, ${fmt(l.slot_ne_m[1])})`).join("<br>");
-  el.innerHTML = `<b>epoch ${p.epoch}</b> by coordinator ${p.coordinator}: <b>${p.status}</b>`
+  el.innerHTML = `<b>epoch ${p.epoch}</b> by coordinator ${p.coordinator}: <b>${esc(p.status)}</b>`
     + (p.digest ? ` <span class="mono muted">${p.digest.substring(0, 8)}</span>` : "")
     + `<br>answers: ${ans || "none yet"}<br><span class="mono">${legs}</span>`;
 }
@@ -301,11 +303,11 @@ function renderCommands(f) {
     li.className = c.state === "done" ? (c.all_accepted ? "done-ok" : "done-no") : c.state;
     const acks = (c.expected || []).map((v) => {
       const a = c.acks[String(v)];
-      return `vehicle ${v}: <span class="${a === "accepted" ? "ack-accepted" : a ? "ack-other" : "muted"}">${a || "no answer"}</span>`;
+      return `vehicle ${v}: <span class="${a === "accepted" ? "ack-accepted" : a ? "ack-other" : "muted"}">${esc(a || "no answer")}</span>`;
     }).join(", ");
     const verdict = c.state === "done" ? (c.all_accepted ? " &mdash; <b class=\"ack-accepted\">all accepted</b>" : " &mdash; <b class=\"ack-other\">NOT accepted by every companion</b>")
-      : c.state === "failed" ? ` &mdash; ${c.error}` : " &mdash; sending&hellip;";
-    li.innerHTML = `<b>#${c.id}</b> ${c.what}` + (c.epoch ? ` <span class="muted">epoch ${c.epoch}</span>` : "")
+      : c.state === "failed" ? ` &mdash; ${esc(c.error)}` : " &mdash; sending&hellip;";
+    li.innerHTML = `<b>#${c.id}</b> ${esc(c.what)}` + (c.epoch ? ` <span class="muted">epoch ${c.epoch}</span>` : "")
       + verdict + `<br>${acks}`;
     ul.appendChild(li);
   }
@@ -413,6 +415,52 @@ function chartOverlay(u) {
 }
 
 // ------------------------------------------------------------------ map
+// Local tiles (Web Mercator) on the page's tangent plane: geodetic <-> metres by the
+// WGS-84 radii of curvature at the origin (exact enough over a field of a few km).
+const WGS_A = 6378137.0, WGS_E2 = 6.69437999014e-3;
+function radii(lat0) {
+  const s = Math.sin((lat0 * Math.PI) / 180), d = 1 - WGS_E2 * s * s;
+  return { m: (WGS_A * (1 - WGS_E2)) / Math.pow(d, 1.5), n: WGS_A / Math.sqrt(d) };
+}
+function neToGeo(o, ne) {
+  const r = radii(o[0]);
+  return [o[0] + (ne[0] / r.m) * (180 / Math.PI), o[1] + (ne[1] / (r.n * Math.cos((o[0] * Math.PI) / 180))) * (180 / Math.PI)];
+}
+function geoToNe(o, ll) {
+  const r = radii(o[0]);
+  return [((ll[0] - o[0]) * Math.PI / 180) * r.m, ((ll[1] - o[1]) * Math.PI / 180) * r.n * Math.cos((o[0] * Math.PI) / 180)];
+}
+const tileX = (lon, z) => ((lon + 180) / 360) * 2 ** z;
+const tileY = (lat, z) => { const r = (lat * Math.PI) / 180; return ((1 - Math.log(Math.tan(r) + 1 / Math.cos(r)) / Math.PI) / 2) * 2 ** z; };
+const tileLon = (x, z) => (x / 2 ** z) * 360 - 180;
+const tileLat = (y, z) => (Math.atan(Math.sinh(Math.PI * (1 - (2 * y) / 2 ** z))) * 180) / Math.PI;
+
+function drawTiles(ctx, f, P, box) {
+  const z = S.tiles.zoom, o = f.origin;
+  const nw = neToGeo(o, [box.n1, box.e0]), se = neToGeo(o, [box.n0, box.e1]);
+  const x0 = Math.floor(tileX(nw[1], z)), x1 = Math.floor(tileX(se[1], z));
+  const y0 = Math.floor(tileY(nw[0], z)), y1 = Math.floor(tileY(se[0], z));
+  if ((x1 - x0 + 1) * (y1 - y0 + 1) > 144) return;  // zoomed far out: too many tiles of this level
+  S.tileCache = S.tileCache || {};
+  S.tilesDrawn = 0;
+  for (let x = x0; x <= x1; x++) for (let y = y0; y <= y1; y++) {
+    const key = `${z}/${x}/${y}`;
+    let img = S.tileCache[key];
+    if (!img) {
+      img = new Image();
+      img.onload = () => draw();
+      img.onerror = () => { img.failed = true; };
+      img.src = `/tiles/${key}` + (token ? `?token=${encodeURIComponent(token)}` : "");
+      S.tileCache[key] = img;
+    }
+    if (!img.complete || img.failed || !img.naturalWidth) continue;
+    const [xa, ya] = P(geoToNe(o, [tileLat(y, z), tileLon(x, z)]));
+    const [xb, yb] = P(geoToNe(o, [tileLat(y + 1, z), tileLon(x + 1, z)]));
+    ctx.drawImage(img, xa, ya, xb - xa, yb - ya);
+    S.tilesDrawn++;
+  }
+}
+
 function label(ctx, text, x, y, fill, font) {
   ctx.font = font;
   ctx.lineJoin = "round"; ctx.lineWidth = 3.5; ctx.strokeStyle = "rgba(11,15,19,0.85)";
@@ -471,6 +519,8 @@ function draw() {
   const Y = (n) => h / 2 - (n - V.cn) * V.scale;
   const P = (ne) => [X(ne[1]), Y(ne[0])];
 
+  const eA = V.ce - w / 2 / V.scale, eB = V.ce + w / 2 / V.scale, nA = V.cn - h / 2 / V.scale, nB = V.cn + h / 2 / V.scale;
+  if (S.tiles && f.origin) drawTiles(ctx, f, P, { n0: nA, n1: nB, e0: eA, e1: eB });
   if (S.mapImg && f.map) {
     const [x0, y0] = P(f.map.ne_ne_m.length ? [f.map.ne_ne_m[0], f.map.sw_ne_m[1]] : [0, 0]);
     const [x1, y1] = P([f.map.sw_ne_m[0], f.map.ne_ne_m[1]]);
@@ -480,11 +530,10 @@ function draw() {
   }
   // grid
   const step = niceStep(w / V.scale);
-  ctx.strokeStyle = S.mapImg ? "rgba(255,255,255,0.15)" : "#1e2731";
+  ctx.strokeStyle = S.mapImg || S.tilesDrawn ? "rgba(255,255,255,0.15)" : "#1e2731";
   ctx.lineWidth = 1;
   ctx.fillStyle = "#5d6b7a";
   ctx.font = "10px DejaVu Sans Mono, monospace";
-  const eA = V.ce - w / 2 / V.scale, eB = V.ce + w / 2 / V.scale, nA = V.cn - h / 2 / V.scale, nB = V.cn + h / 2 / V.scale;
   const gridE = [], gridN = [];
   for (let e = Math.ceil(eA / step) * step; e <= eB; e += step) gridE.push(e);
   for (let n = Math.ceil(nA / step) * step; n <= nB; n += step) gridN.push(n);
@@ -523,8 +572,8 @@ function draw() {
       }
       ctx.lineWidth = 3;
       ctx.beginPath(); ctx.moveTo(x - 8, y - 8); ctx.lineTo(x + 8, y + 8); ctx.moveTo(x + 8, y - 8); ctx.lineTo(x - 8, y + 8); ctx.stroke();
-      ctx.textAlign = "right";
-      label(ctx, `forecast collision ${c.pair}: min ${fmt(c.predicted_min_m, 2)} m`, x - (S.dS / 2) * V.scale - 6, y + 4,
+      ctx.textAlign = "center";
+      label(ctx, `forecast collision ${c.pair}: min ${fmt(c.predicted_min_m, 2)} m`, x, y - (S.dS / 2) * V.scale - 8,
         "#ff8080", "bold 12px DejaVu Sans, sans-serif");
       ctx.textAlign = "left";
     }
