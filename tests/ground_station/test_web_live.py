@@ -82,7 +82,7 @@ def test_the_page_shows_the_vehicles_moving_and_a_breach(tmp_path):
     serve = None
     try:
         fleet.start_background(2.0)
-        serve = Serve(["--link", f"udpin:127.0.0.1:{g}", "--d-s", "26", "--map-image", str(tmp_path / "field.png"),
+        serve = Serve(["--link", f"udpin:127.0.0.1:{g}", "--d-s", "26", "--stale-s", "1.5", "--link-timeout-s", "2", "--map-image", str(tmp_path / "field.png"),
                        "--map-bounds", bounds])
         assert serve.token is None and serve.base.startswith("http://127.0.0.1:")  # loopback, no token
         with browser_page(tmp_path) as page:
@@ -117,6 +117,14 @@ def test_the_page_shows_the_vehicles_moving_and_a_breach(tmp_path):
             page.wait_for_function("S.frame.pairs[0].horizontal_m < 15")
             shot = screenshot(page, tmp_path, "web_live_breach")
             assert shot.stat().st_size > 20_000
+            # the fleet stops: both vehicles go stale and the link is lost, on the page
+            fleet.close()
+            page.wait_for_selector('#alerts li[data-kind="stale"][data-subject="1"]', timeout=15_000)
+            page.wait_for_selector('#alerts li[data-kind="stale"][data-subject="2"]')
+            page.wait_for_selector(f'#alerts li[data-kind="link_lost"][data-subject="udpin:127.0.0.1:{g}"]')
+            assert page.locator('#vehicles tr.stale').count() == 2
+            assert page.locator('#alerts li[data-kind="breach"]').count() == 0  # old fixes are no breach
+            screenshot(page, tmp_path, "web_live_stale")
     finally:
         tx.close()
         if serve is not None:
