@@ -235,6 +235,7 @@ def test_bind_needs_the_token_and_a_confirmed_upload_goes_out_signed(tmp_path):
             # then confirms: the command goes out, signed with the key, the file's targets in it
             page.click("#cfgbtn")
             page.wait_for_selector("#confirm[open]")
+            screenshot(page, tmp_path, "web_command_confirm")
             page.click("#confirm-ok")
             li = page.wait_for_selector('#commands li[data-state="done"]', timeout=15_000)
             assert "next.toml (2 vehicles)" in li.inner_text()

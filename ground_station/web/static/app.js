@@ -550,6 +550,12 @@ function draw() {
   ctx.beginPath(); ctx.moveTo(w - 20 - bar, h - 22); ctx.lineTo(w - 20, h - 22); ctx.stroke();
   label(ctx, `${step} m`, w - 20 - bar, h - 28, "#c3ccd6", "11px DejaVu Sans, sans-serif");
 
+  if (!f.vehicles.some((v) => v.pos_ne_m)) {
+    ctx.textAlign = "center";
+    label(ctx, S.mode === "live" ? "waiting for vehicle positions on the links\u2026" : "no vehicle position yet in the log",
+      w / 2, h / 2, "#9aa7b5", "14px DejaVu Sans, sans-serif");
+    ctx.textAlign = "left";
+  }
   const byId = {};
   for (const v of f.vehicles) byId[v.sysid] = v;
 
