@@ -398,19 +398,23 @@ class Readiness:
         for st in self._streams.values():
             if not st.ok:
                 out.append(self._stream_wait_text(st, now))
-        step = {
-            State.WAITING_AIRBORNE: f"an airborne vehicle (armed, at least {self.cfg.airborne_min_alt_m:g} m "
-                                    f"above home; this companion does not take off: takeoff_alt_m is not set)",
-            State.SETTING_TAKEOFF_ALT: f"the autopilot to confirm TKOFF_ALT = {self.cfg.takeoff_alt_m:g}",
-            State.SETTING_LAUNCH_MODE: f"mode {self._mode_label(self._launch_mode())}",
-            State.ARMING: "arming (the autopilot's reasons are in its STATUSTEXT)",
-            State.COMMANDING_TAKEOFF: "MAV_CMD_NAV_TAKEOFF to be accepted",
-            State.CLIMBING: f"the climb to {self.cfg.takeoff_alt_m} m above home (now "
-                            f"{'?' if self.v.rel_alt_m is None else f'{self.v.rel_alt_m:.1f}'} m)",
-            State.SETTING_JOIN_MODE: f"mode {self._mode_label(self._join_mode())}",
-        }.get(s)
-        if step is not None:
-            out.append(step)
+        alt = self.cfg.takeoff_alt_m
+        now_alt = "?" if self.v.rel_alt_m is None else f"{self.v.rel_alt_m:.1f}"
+        if s is State.WAITING_AIRBORNE:
+            out.append(f"an airborne vehicle (armed, at least {self.cfg.airborne_min_alt_m:g} m above home; "
+                       f"this companion does not take off: takeoff_alt_m is not set)")
+        elif s is State.SETTING_TAKEOFF_ALT:
+            out.append(f"the autopilot to confirm TKOFF_ALT = {alt:g}")
+        elif s is State.SETTING_LAUNCH_MODE:
+            out.append(f"mode {self._mode_label(self._launch_mode())}")
+        elif s is State.ARMING:
+            out.append("arming (the autopilot's reasons are in its STATUSTEXT)")
+        elif s is State.COMMANDING_TAKEOFF:
+            out.append("MAV_CMD_NAV_TAKEOFF to be accepted")
+        elif s is State.CLIMBING:
+            out.append(f"the climb to {alt:g} m above home (now {now_alt} m)")
+        elif s is State.SETTING_JOIN_MODE:
+            out.append(f"mode {self._mode_label(self._join_mode())}")
         return out
 
     def receive(self, msg: Message, now_s: float) -> None:
@@ -678,7 +682,7 @@ class Readiness:
             return []
         self._step_sent_t = now_s
         if s is State.SETTING_TAKEOFF_ALT:
-            return [build("PARAM_SET", target_system=v.sysid, target_component=v.compid, param_id="TKOFF_ALT",
+            return [build("PARAM_SET", target_system=v.sysid, target_component=v.compid, param_id=b"TKOFF_ALT",
                           param_value=float(c.takeoff_alt_m), param_type=mav.MAV_PARAM_TYPE_REAL32)]
         if s in (State.SETTING_LAUNCH_MODE, State.SETTING_JOIN_MODE):
             mode = self._launch_mode() if s is State.SETTING_LAUNCH_MODE else self._join_mode()
