@@ -9,12 +9,19 @@ Autopilot URLs (as pymavlink / MAVSDK spell them):
   from an ephemeral port (the autopilot answers the address it hears from);
 * ``udpin:HOST:PORT`` / ``udp://HOST:PORT`` -- listen on HOST:PORT and answer the
   address the autopilot sends from (MAVSDK's ``udp://:14540``);
-* ``tcp:HOST:PORT`` -- connect to a TCP server (a stream, parsed as such).
+* ``tcp:HOST:PORT`` -- connect to a TCP server (a stream, parsed as such), e.g.
+  ArduPilot SITL's own serial0 port ``tcp:127.0.0.1:5760`` (5760 + 10 x its ``-I``);
+* ``serial:DEVICE:BAUD`` -- a serial port, the way a companion computer is wired to
+  its flight controller (pyserial). DEVICE as the user names it: ``ttyACM0`` or
+  ``ttyUSB0`` mean ``/dev/ttyACM0`` / ``/dev/ttyUSB0``, ``/dev/serial/by-id/...`` is
+  taken as given, ``COM3`` on Windows. BAUD must match the autopilot's
+  ``SERIALn_BAUD`` (ArduPilot: 57 = 57600, 921 = 921600).
 """
 
 from __future__ import annotations
 
 import errno
+import os
 import random
 import socket
 from dataclasses import dataclass
@@ -26,10 +33,35 @@ class LinkError(OSError):
 
 @dataclass(frozen=True)
 class AutopilotUrl:
-    kind: str   # "udpout" | "udpin" | "tcp"
+    kind: str   # "udpout" | "udpin" | "tcp" | "serial"
     host: str
     port: int
     text: str
+    device: str = ""   # serial: the device path
+    baud: int = 0      # serial: bits per second
+
+
+#: baud rates a serial URL may name (the POSIX termios rates pyserial sets everywhere)
+SERIAL_BAUDS = frozenset({1200, 2400, 4800, 9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000,
+                          576000, 921600, 1000000, 1500000, 2000000})
+
+
+def serial_device_path(name: str) -> str:
+    """The device a user means by ``name``: ``ttyACM0`` -> ``/dev/ttyACM0``; a path or a
+    Windows ``COMn`` is kept."""
+    if name.startswith("/") or name.upper().startswith("COM"):
+        return name
+    return "/dev/" + name
+
+
+def _parse_serial(url: str, rest: str) -> AutopilotUrl:
+    device, sep, baud = rest.rpartition(":")
+    if not sep or not device:
+        raise LinkError(f"--autopilot {url!r}: expected serial:DEVICE:BAUD (e.g. serial:ttyACM0:921600)")
+    if not baud.isdigit() or int(baud) not in SERIAL_BAUDS:
+        raise LinkError(f"--autopilot {url!r}: bad baud rate {baud!r} (one of "
+                        f"{', '.join(str(b) for b in sorted(SERIAL_BAUDS))})")
+    return AutopilotUrl("serial", "", 0, url, device=serial_device_path(device), baud=int(baud))
 
 
 def parse_autopilot_url(url: str) -> AutopilotUrl:
@@ -40,9 +72,11 @@ def parse_autopilot_url(url: str) -> AutopilotUrl:
         kind, rest = "tcp", url[len("tcp://"):]
     else:
         scheme, sep, rest = url.partition(":")
+        if sep and scheme == "serial":
+            return _parse_serial(url, rest)
         if not sep or scheme not in ("udp", "udpout", "udpin", "tcp"):
             raise LinkError(f"--autopilot {url!r}: expected udpout:HOST:PORT, udpin:HOST:PORT, "
-                            f"udp://HOST:PORT or tcp:HOST:PORT")
+                            f"udp://HOST:PORT, tcp:HOST:PORT or serial:DEVICE:BAUD")
         kind = "udpout" if scheme == "udp" else scheme
     host, sep, port = rest.rpartition(":")
     if not sep or not port.isdigit() or not 0 < int(port) <= 65535:
@@ -59,7 +93,12 @@ class AutopilotLink:
         self.url = parse_autopilot_url(url)
         u = self.url
         self._remote: tuple[str, int] | None = None
-        self.stream = u.kind == "tcp"
+        self.stream = u.kind in ("tcp", "serial")
+        self.serial = None
+        if u.kind == "serial":
+            self._open_serial(u)
+            self.send_errors = 0
+            return
         try:
             if u.kind == "tcp":
                 self.sock = socket.create_connection((u.host, u.port), timeout=3.0)
@@ -77,10 +116,31 @@ class AutopilotLink:
             raise LinkError(f"--autopilot {u.text}: cannot open ({exc.strerror or exc})") from None
         self.send_errors = 0
 
+    def _open_serial(self, u: AutopilotUrl) -> None:
+        import serial  # pyserial; imported here so UDP-only users never need it
+
+        if not os.path.exists(u.device):
+            raise LinkError(f"--autopilot {u.text}: no serial device {u.device} (is the flight controller "
+                            f"plugged in? ls /dev/ttyACM* /dev/ttyUSB* /dev/serial/by-id/)")
+        try:
+            self.serial = serial.Serial(u.device, u.baud, timeout=0, write_timeout=0.5)
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise LinkError(f"--autopilot {u.text}: cannot open {u.device} at {u.baud} baud ({exc})") from None
+        self.sock = None
+
     def fileno(self) -> int:
+        if self.serial is not None:
+            return self.serial.fileno()
         return self.sock.fileno()
 
     def send(self, data: bytes) -> bool:
+        if self.serial is not None:
+            try:
+                self.serial.write(data)
+                return True
+            except Exception:          # pyserial's SerialTimeoutException / SerialException / OSError
+                self.send_errors += 1
+                return False
         try:
             if self.stream:
                 self.sock.sendall(data)
@@ -94,6 +154,8 @@ class AutopilotLink:
             return False
 
     def receive(self) -> list[bytes]:
+        if self.serial is not None:
+            return self._receive_serial()
         out = []
         while True:
             try:
@@ -115,7 +177,23 @@ class AutopilotLink:
                 raise
             out.append(data)
 
+    def _receive_serial(self) -> list[bytes]:
+        import serial
+
+        out = []
+        try:
+            while True:
+                data = self.serial.read(self.serial.in_waiting or 1)
+                if not data:
+                    return out
+                out.append(data)
+        except (serial.SerialException, OSError) as exc:
+            raise LinkError(f"--autopilot {self.url.text}: serial device {self.url.device} failed ({exc})") from None
+
     def close(self) -> None:
+        if self.serial is not None:
+            self.serial.close()
+            return
         self.sock.close()
 
 
