@@ -246,7 +246,7 @@ class ReadinessConfig:
     fallback_after_tries: int = 3
     rate_window_s: float = 2.0
     min_rate_fraction: float = 0.6
-    stale_after_s: float = 3.0
+    rerequest_s: float = 5.0
     report_every_s: float = 5.0
     text_repeat_s: float = 10.0
     airborne_min_alt_m: float = 2.0
@@ -259,7 +259,7 @@ class ReadinessConfig:
                 isinstance(self.takeoff_alt_m, (int, float)) and math.isfinite(self.takeoff_alt_m)
                 and 0 < self.takeoff_alt_m <= 1000):
             raise ReadinessError(f"{self.vehicle}: takeoff_alt_m must be in (0, 1000] m, got {self.takeoff_alt_m!r}")
-        for k in ("command_retry_s", "arm_retry_s", "rate_window_s", "stale_after_s", "report_every_s",
+        for k in ("command_retry_s", "arm_retry_s", "rate_window_s", "rerequest_s", "report_every_s",
                   "text_repeat_s"):
             v = getattr(self, k)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -313,7 +313,7 @@ class _Stream:
         self.arrivals: deque[float] = deque()
         self.window_s = window_s
         self.ok = False            # at its rate, last evaluated
-        self.ever_ok = False
+        self.announced = False     # the first request was reported
         self.last_result: int | None = None
 
     def arrived(self, now_s: float) -> None:
@@ -520,6 +520,7 @@ class Readiness:
             st.last_result = res
             if res in _ACCEPTED_RESULTS:
                 st.state = StreamState.ACCEPTED
+                st.tries = 0
             else:
                 self._fallback(st, now_s, f"SET_MESSAGE_INTERVAL refused ({_result_name(res)})")
             return
@@ -551,7 +552,6 @@ class Readiness:
             st.ok = len(st.arrivals) >= expected and now_s - st.last_t() < 2.0 / st.need.rate_hz + 0.5 and \
                 st.rate_hz(now_s) >= c.min_rate_fraction * st.need.rate_hz
             if st.ok and not was_ok:
-                st.ever_ok = True
                 if st.state is StreamState.REQUESTED:
                     st.state = StreamState.ACCEPTED      # arriving: its ACK was lost
                 self._event(now_s, "telemetry_ok", f"{self.cfg.vehicle}: {st.need.name} arriving at "
@@ -567,11 +567,10 @@ class Readiness:
                     self._fallback(st, now_s, f"no answer to {st.tries} SET_MESSAGE_INTERVAL requests")
                 else:
                     out.append(self._interval_request(st, now_s))
-            elif st.ever_ok and not st.ok and now_s - st.last_t() >= c.stale_after_s \
-                    and now_s - st.sent_t >= c.stale_after_s:
-                # it flowed and stopped: the autopilot may have rebooted with its rates at 0
-                st.state, st.tries = StreamState.UNREQUESTED, 0
-                st.ever_ok = False
+            elif st.state is StreamState.ACCEPTED and not st.ok and now_s - st.sent_t >= c.rerequest_s:
+                # accepted but not at its rate: ArduCopter forgets an interval set before
+                # "ArduPilot Ready" (measured), and a rebooted autopilot starts at 0 again
+                out.append(self._interval_request(st, now_s))
         for group in sorted({STREAM_GROUP[s.need.name] for s in self._streams.values()
                              if s.state is StreamState.FALLBACK and not s.ok}):
             if now_s - self._fallback_groups_sent.get(group, -math.inf) >= c.command_retry_s:
@@ -586,7 +585,8 @@ class Readiness:
         st.state = StreamState.REQUESTED
         st.tries += 1
         st.sent_t = now_s
-        if st.tries == 1:
+        if not st.announced:
+            st.announced = True
             self._event(now_s, "telemetry_requested", f"{self.cfg.vehicle}: requesting {st.need.name} at "
                         f"{st.need.rate_hz:g} Hz (SET_MESSAGE_INTERVAL)", message=st.need.name,
                         rate_hz=st.need.rate_hz)
