@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 import os
 import signal
+import socket
 import subprocess
 import tempfile
 import time
@@ -40,6 +41,7 @@ __all__ = [
     "Fleet",
     "find_binary_dir",
     "offset_home",
+    "free_instances",
     "ENV_VAR",
 ]
 
@@ -102,6 +104,33 @@ def offset_home(home: tuple[float, float, float, float], north_m: float, east_m:
     dlat = math.degrees(north_m / r)
     dlon = math.degrees(east_m / (r * math.cos(math.radians(lat))))
     return lat + dlat, lon + dlon, alt, hdg
+
+
+def _port_free(kind: int, port: int) -> bool:
+    s = socket.socket(socket.AF_INET, kind)
+    try:
+        s.bind(("0.0.0.0", port))
+        return True
+    except OSError:
+        return False
+    finally:
+        s.close()
+
+
+def free_instances(n: int, start: int = 10, stop: int = 200) -> list[int]:
+    """``n`` instance numbers whose fixed ports are free now: ArduPilot SITL instance I
+    serves TCP on 5760 + 10 I (serial0; serial1 and serial2 on +2, +3, measured) and reads RC
+    input on UDP 5501 + 10 I.
+    Several test runs on one machine then do not collide (a race remains between this
+    check and the start, as with any port probe)."""
+    out: list[int] = []
+    for i in range(start, stop):
+        if all(_port_free(socket.SOCK_STREAM, 5760 + 10 * i + k) for k in (0, 2, 3)) and \
+                _port_free(socket.SOCK_DGRAM, 5501 + 10 * i):
+            out.append(i)
+            if len(out) == n:
+                return out
+    raise SitlError(f"no {n} free ArduPilot SITL instance numbers in {start}..{stop - 1}")
 
 
 @dataclass(frozen=True)

@@ -115,3 +115,27 @@ class ApLoop:
 
     def of_type(self, name: str, since_s: float = -math.inf) -> list[Sample]:
         return [s for s in self.log if s.t_s >= since_s and s.msg.get_type() == name]
+
+
+def latest(lp: ApLoop, name: str) -> Message:
+    for s in reversed(lp.log):
+        if s.msg.get_type() == name:
+            return s.msg
+    raise AssertionError(f"no {name} received")
+
+
+def fly(lp: ApLoop, readiness: Readiness, seconds: float, step=None, rate_hz: float = 10.0) -> None:
+    """Keep the link alive for ``seconds`` (loop clock), feeding ``readiness``; every
+    1/rate_hz call ``step(now_s)`` and send the messages it returns."""
+    t_end = lp.now_s() + seconds
+    next_step = lp.now_s()
+    while lp.now_s() < t_end:
+        lp.heartbeat()
+        for s in lp.pump(0.02 / lp.speedup):
+            readiness.receive(s.msg, s.t_s)
+        for m in readiness.tick(lp.now_s()):
+            lp.send(m)
+        if step is not None and lp.now_s() >= next_step:
+            next_step += 1.0 / rate_hz
+            for m in step(lp.now_s()):
+                lp.send(m)
