@@ -57,6 +57,12 @@ Decisions (and why):
   measured) sends the plan back to the mode step.
 * A vehicle that disarms after take-off (landed, crashed, pilot) is never launched
   again on the companion's own: the machine goes to WAITING_AIRBORNE and says so.
+* Telemetry that falters never sends the machine back to the start of its plan: that
+  would command ArduPlane's TAKEOFF mode again in flight after a 2 s dip in the
+  position stream on a loaded machine (the ArduPlane suite once saw all three
+  GUIDED_CHANGE_* refused at one instant, as they are outside GUIDED, with the first
+  version of this table). READY falls back to CHECKING_TELEMETRY, and a take-off step
+  pauses, sending nothing, until the altitude above home flows again.
 * Messages from other system ids, and from the same system's other components than
   the autopilot's, are ignored (a GCS or a camera on the same sysid).
 """
@@ -118,7 +124,6 @@ class State(str, Enum):
 class Trigger(str, Enum):
     HEARTBEAT = "heartbeat"
     WATCH_TELEMETRY = "watch_telemetry"      # GLOBAL_POSITION_INT arriving
-    WATCH_LOST = "watch_lost"
     STEP_DONE = "step_done"
     MODE_LOST = "mode_lost"                  # the launch mode reverted before take-off
     DISARMED = "disarmed"
@@ -165,9 +170,6 @@ def _transition_table(plan: tuple[State, ...] | None) -> dict[tuple[State, Trigg
         (S.READY, T.TELEMETRY_LOST): S.CHECKING_TELEMETRY,
         (S.CHECKING_TELEMETRY, T.LANDED): S.WAITING_AIRBORNE,
         (S.READY, T.LANDED): S.WAITING_AIRBORNE,
-        (S.CHECKING_TELEMETRY, T.WATCH_LOST): S.REQUESTING_TELEMETRY,
-        (S.READY, T.WATCH_LOST): S.REQUESTING_TELEMETRY,
-        (S.WAITING_AIRBORNE, T.WATCH_LOST): S.REQUESTING_TELEMETRY,
         (S.WAITING_AIRBORNE, T.AIRBORNE): S.CHECKING_TELEMETRY,
     }
     if plan is None:
@@ -176,8 +178,6 @@ def _transition_table(plan: tuple[State, ...] | None) -> dict[tuple[State, Trigg
     t[(S.REQUESTING_TELEMETRY, T.WATCH_TELEMETRY)] = plan[0]
     for a, b in zip(plan, plan[1:] + (S.CHECKING_TELEMETRY,)):
         t[(a, T.STEP_DONE)] = b
-    for s in plan:
-        t[(s, T.WATCH_LOST)] = S.REQUESTING_TELEMETRY
     before_climb = plan[:plan.index(S.CLIMBING)]
     if S.SETTING_LAUNCH_MODE in before_climb:
         for s in before_climb[before_climb.index(S.SETTING_LAUNCH_MODE) + 1:]:
@@ -645,8 +645,6 @@ class Readiness:
         watch = self._watch_ok(now_s)
         if s is State.REQUESTING_TELEMETRY:
             return Trigger.WATCH_TELEMETRY if watch else None
-        if not watch and self._can(Trigger.WATCH_LOST):
-            return Trigger.WATCH_LOST
         if s is State.READY:
             if not v.armed:
                 return Trigger.LANDED
@@ -657,6 +655,8 @@ class Readiness:
             return Trigger.ALL_TELEMETRY if self._all_ok() else None
         if s is State.WAITING_AIRBORNE:
             return Trigger.AIRBORNE if self._airborne() else None
+        if not watch:
+            return None      # a take-off step pauses, and sends nothing, while it cannot watch
         if not v.armed and self._can(Trigger.DISARMED):
             return Trigger.DISARMED
         launch = self._launch_mode()
@@ -678,7 +678,8 @@ class Readiness:
     def _step_action(self, now_s: float) -> list[Message]:
         s, v, c = self._state, self.v, self.cfg
         retry = c.arm_retry_s if s is State.ARMING else c.command_retry_s
-        if s not in _TAKEOFF_STEPS or s is State.CLIMBING or now_s - self._step_sent_t < retry:
+        if s not in _TAKEOFF_STEPS or s is State.CLIMBING or now_s - self._step_sent_t < retry \
+                or not self._watch_ok(now_s):
             return []
         self._step_sent_t = now_s
         if s is State.SETTING_TAKEOFF_ALT:

@@ -166,9 +166,7 @@ def test_arduplane_follows_course_speed_and_altitude_commands(plane):
         cog_err = np.array([((math.degrees(math.atan2(s.msg.vy, s.msg.vx)) - asked_at(s.t_s)[1] + 180.0) % 360.0)
                             - 180.0 for s in lp.of_type("LOCAL_POSITION_NED", since_s=settle)])
         as_err = np.array([s.msg.airspeed - asked_at(s.t_s)[2] for s in lp.of_type("VFR_HUD", since_s=settle)])
-        cog = [(s.t_s, math.atan2(s.msg.vy, s.msg.vx)) for s in lp.of_type("LOCAL_POSITION_NED", since_s=t0)]
-        rates = [abs(((b[1] - a[1] + math.pi) % (2 * math.pi)) - math.pi) / (b[0] - a[0])
-                 for a, b in zip(cog[::5], cog[5::5]) if b[0] > a[0]]
+        yaw_rate_dps = max(abs(math.degrees(s.msg.yawspeed)) for s in lp.of_type("ATTITUDE", since_s=t0))
         t_turned = next((s.t_s - t0 for s in lp.of_type("LOCAL_POSITION_NED", since_s=t0)
                          if abs(((math.degrees(math.atan2(s.msg.vy, s.msg.vx)) - course_deg + 180) % 360) - 180)
                          < 10.0), math.inf)
@@ -180,7 +178,7 @@ def test_arduplane_follows_course_speed_and_altitude_commands(plane):
                             cog_vs_command_median_deg=round(float(np.median(np.abs(cog_err))), 1),
                             airspeed_vs_command_median_mps=round(float(np.median(as_err)), 2),
                             within_10deg_of_course_after_s=round(t_turned, 1),
-                            max_turn_rate_dps=round(math.degrees(max(rates)), 1),
+                            max_yaw_rate_dps=round(yaw_rate_dps, 1),
                             along_track_end_m=round(float(e @ u), 1),
                             cross_track_end_m=round(float(abs(e[0] * u[1] - e[1] * u[0])), 1),
                             below_path_alt_end_m=round(float(lo.z - p0[2]), 1))
@@ -192,7 +190,50 @@ def test_arduplane_follows_course_speed_and_altitude_commands(plane):
         else:
             assert results[leg]["cross_track_end_m"] < 0.5 * cross_start, results[leg]
     acks = [s.msg for s in lp.of_type("COMMAND_ACK", since_s=t_first) if s.msg.command in (43000, 43001, 43002)]
-    assert acks and all(a.result == mav.MAV_RESULT_ACCEPTED for a in acks), [(a.command, a.result) for a in acks]
+    hbs = [(s.t_s, s.msg.custom_mode) for s in lp.of_type("HEARTBEAT", since_s=t_first - 5)
+           if s.msg.get_srcComponent() == 1]
+    # readiness stayed out of the way in flight: no mode, arm or take-off command
+    assert not [m for t, m in lp.sent if t >= t_first and m.get_type() == "COMMAND_LONG" and m.command in (
+        mav.MAV_CMD_DO_SET_MODE, mav.MAV_CMD_COMPONENT_ARM_DISARM, mav.MAV_CMD_NAV_TAKEOFF)]
+    refused = [(round(s.t_s - t_first, 2), s.msg.command, s.msg.result,
+                next((m for t, m in reversed(hbs) if t <= s.t_s), None))
+               for s in lp.of_type("COMMAND_ACK", since_s=t_first) if s.msg.command in (43000, 43001, 43002)
+               and s.msg.result != mav.MAV_RESULT_ACCEPTED]
+    assert acks and not refused, (refused, len(acks), sorted({m for _, m in hbs}),
+                                  [s.msg.text for s in lp.of_type("STATUSTEXT", since_s=t_first)])
     assert {a.command for a in acks} == {43000, 43001, 43002}
     report("arduplane course/speed/altitude", speedup=plane.speedup, clock_rate=round(lp.clock_rate(), 2),
            commands_acked=len(acks), **{f"leg{k}": v for k, v in results.items()})
+
+
+def test_arduplane_after_the_companion_dies_keeps_the_last_course(plane):
+    """What a dead companion leaves behind on ArduPlane: the GUIDED_CHANGE_HEADING target
+    has no timeout in ArduPlane (``Plane::calc_nav_roll`` reads it while in GUIDED), so
+    the plane flies the last course on, straight, until the pilot or a failsafe (fence,
+    RC, GCS) acts. Measured here: 30 s with nothing sent after a north leg."""
+    lp, r = plane.lp, plane.r
+    lim = sp.AirframeLimits(max_speed_mps=28.0, min_speed_mps=14.0, max_accel_mps2=2.0, max_climb_mps=3.0,
+                            lateral_accel_mps2=6.0)
+    strat = sp.ArduPlaneGuided(lim, target_system=2, path_gain_per_s=0.0)
+    loc = latest(lp, "LOCAL_POSITION_NED")
+    oa = latest(lp, "GLOBAL_POSITION_INT").alt / 1000 + loc.z
+    v = np.array([-20.0, 0.0, 0.0])                          # south at 20 m/s
+
+    def step(now):
+        lo = latest(lp, "LOCAL_POSITION_NED")
+        return strat.commands(now, sp.Desired(v, [lo.x, lo.y, loc.z]),
+                              sp.VehicleState([lo.x, lo.y, lo.z], [lo.vx, lo.vy, lo.vz], origin_alt_amsl_m=oa))
+
+    fly(lp, r, 30.0, step)
+    t_dead = lp.now_s()
+    fly(lp, r, 30.0)
+    cog = np.array([math.degrees(math.atan2(s.msg.vy, s.msg.vx)) % 360.0
+                    for s in lp.of_type("LOCAL_POSITION_NED", since_s=t_dead)])
+    a = latest(lp, "LOCAL_POSITION_NED")
+    b = next(s.msg for s in lp.of_type("LOCAL_POSITION_NED", since_s=t_dead))
+    run_m = math.hypot(a.x - b.x, a.y - b.y)
+    assert _hb(lp).custom_mode == 15
+    assert np.max(np.abs(((cog - 180.0 + 180.0) % 360.0) - 180.0)) < 10.0   # straight on, south
+    assert run_m > 20.0 * 30.0 * 0.8
+    report("arduplane dead companion", seconds=30, course_spread_deg=round(float(np.ptp(cog)), 1),
+           straight_run_m=round(run_m, 1), mode="GUIDED")

@@ -315,3 +315,41 @@ def test_bad_configuration_is_refused_naming_the_key(kw, match):
 def test_a_message_without_a_stream_group_is_refused():
     with pytest.raises(ReadinessError, match="telemetry HIL_STATE: no REQUEST_DATA_STREAM group"):
         StreamNeed("HIL_STATE", 10.0)
+
+
+def test_a_telemetry_dip_in_flight_never_restarts_the_takeoff_plan():
+    r = Readiness(ReadinessConfig(vehicle="vehicle 0", takeoff_alt_m=40.0))
+    s = Script(r, PLANE)
+    _fly_plan(r, s, modes.PlaneMode.TAKEOFF, modes.PlaneMode.GUIDED, 40.0, param=True)
+    assert r.state is State.READY
+    n_sent = len(s.sent)
+    for _ in range(40):                      # 4 s with no telemetry at all, heartbeats only
+        s.step(streams=False)
+    assert r.state is State.CHECKING_TELEMETRY
+    for _ in range(40):
+        s.step()
+    assert r.state is State.READY
+    after = [m for _, m in s.sent[n_sent:]]
+    assert not [m for m in after if m.get_type() == "PARAM_SET" or (m.get_type() == "COMMAND_LONG" and m.command in (
+        mav.MAV_CMD_DO_SET_MODE, mav.MAV_CMD_COMPONENT_ARM_DISARM, mav.MAV_CMD_NAV_TAKEOFF))]
+    # it asked for the telemetry again, and nothing else
+    assert after and all(m.get_type() == "COMMAND_LONG" and m.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL
+                         for m in after)
+
+
+def test_a_takeoff_step_sends_nothing_while_it_cannot_watch_the_altitude():
+    r = Readiness(ReadinessConfig(vehicle="vehicle 0", takeoff_alt_m=10.0))
+    s = Script(r, COPTER)
+    s.heartbeat()
+    while r.state is not State.ARMING:
+        out = s.step()
+        answer_intervals(s, out)
+        for m in s.commands(out, mav.MAV_CMD_DO_SET_MODE):
+            s.custom_mode = int(m.param2)
+    n_sent = len(s.sent)
+    for _ in range(50):
+        s.step(streams=False)
+    assert r.state is State.ARMING
+    assert not [m for _, m in s.sent[n_sent:] if m.get_type() == "COMMAND_LONG"
+                and m.command == mav.MAV_CMD_COMPONENT_ARM_DISARM]
+    assert any(w.startswith("GLOBAL_POSITION_INT") for w in r.waiting_for(s.t))
