@@ -55,6 +55,9 @@ Decisions (and why):
 * Arming is attempted every ``arm_retry_s`` (each failed attempt makes the autopilot
   say why); a mode that reverts (ArduCopter drops a mode set before "ArduPilot Ready",
   measured) sends the plan back to the mode step.
+* A vehicle already airborne when the altitude first arrives (a companion restarted in
+  flight) skips the take-off plan: commanding ArduPlane's TAKEOFF mode or a
+  NAV_TAKEOFF to a flying vehicle is never right.
 * A vehicle that disarms after take-off (landed, crashed, pilot) is never launched
   again on the companion's own: the machine goes to WAITING_AIRBORNE and says so.
 * Telemetry that falters never sends the machine back to the start of its plan: that
@@ -171,6 +174,8 @@ def _transition_table(plan: tuple[State, ...] | None) -> dict[tuple[State, Trigg
         (S.CHECKING_TELEMETRY, T.LANDED): S.WAITING_AIRBORNE,
         (S.READY, T.LANDED): S.WAITING_AIRBORNE,
         (S.WAITING_AIRBORNE, T.AIRBORNE): S.CHECKING_TELEMETRY,
+        # a companion started (or restarted) over a vehicle already flying: no take-off
+        (S.REQUESTING_TELEMETRY, T.AIRBORNE): S.CHECKING_TELEMETRY,
     }
     if plan is None:
         t[(S.REQUESTING_TELEMETRY, T.WATCH_TELEMETRY)] = S.WAITING_AIRBORNE
@@ -644,7 +649,9 @@ class Readiness:
         s, v = self._state, self.v
         watch = self._watch_ok(now_s)
         if s is State.REQUESTING_TELEMETRY:
-            return Trigger.WATCH_TELEMETRY if watch else None
+            if not watch:
+                return None
+            return Trigger.AIRBORNE if self._airborne() else Trigger.WATCH_TELEMETRY
         if s is State.READY:
             if not v.armed:
                 return Trigger.LANDED

@@ -353,3 +353,18 @@ def test_a_takeoff_step_sends_nothing_while_it_cannot_watch_the_altitude():
     assert not [m for _, m in s.sent[n_sent:] if m.get_type() == "COMMAND_LONG"
                 and m.command == mav.MAV_CMD_COMPONENT_ARM_DISARM]
     assert any(w.startswith("GLOBAL_POSITION_INT") for w in r.waiting_for(s.t))
+
+
+@pytest.mark.parametrize("kind", [COPTER, PLANE, PX4_QUAD])
+def test_a_companion_restarted_in_flight_never_commands_a_takeoff(kind):
+    r = Readiness(ReadinessConfig(vehicle="vehicle 0", takeoff_alt_m=40.0))
+    s = Script(r, kind)
+    s.armed, s.rel_alt_m, s.custom_mode = True, 55.0, 15 if kind is PLANE else 4
+    s.heartbeat()
+    for _ in range(40):
+        answer_intervals(s, s.step())
+    assert r.state is State.READY
+    assert [new for _, _, _, new in r.transitions] == [State.REQUESTING_TELEMETRY, State.CHECKING_TELEMETRY,
+                                                       State.READY]
+    assert not [m for _, m in s.sent if m.get_type() == "PARAM_SET" or (m.get_type() == "COMMAND_LONG" and m.command in (
+        mav.MAV_CMD_DO_SET_MODE, mav.MAV_CMD_COMPONENT_ARM_DISARM, mav.MAV_CMD_NAV_TAKEOFF))]
