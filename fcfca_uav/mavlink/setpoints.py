@@ -22,9 +22,12 @@ and returns the MAVLink messages to send now (built, not encoded), within
   PX4 ``MulticopterPositionControl`` with both set). Why not velocity alone: when the
   companion dies, the last setpoint stays. Velocity-only leaves the vehicle flying its
   last velocity until the autopilot's own timeout (ArduCopter GUID_TIMEOUT, 3 s; PX4
-  COM_OF_LOSS_T), 7-13 m off the checked path in the project's fault matrix; with a
-  position on the path, ArduCopter's timeout zeroes the velocity and the vehicle
-  stops *at the path point* (measured in tests/ardupilot).
+  COM_OF_LOSS_T), 7-13 m off the checked path in the project's fault matrix, and a
+  vehicle off its path stays off it. With a position on the path, ArduCopter moves
+  the last target on along the velocity until GUID_TIMEOUT, then zeroes the velocity
+  and holds: the vehicle stops *on the path line*, GUID_TIMEOUT x speed past the last
+  point (measured in tests/ardupilot: 9.0 m past it at 3 m/s, 0.02 m off the line;
+  velocity-only kept a 4 m offset from the path).
 * :class:`Px4FixedWingOffboard`: SET_POSITION_TARGET_LOCAL_NED with position + velocity
   (PX4 fixed-wing offboard flies the path through the position tangent to the
   velocity; velocity-only is not supported: PX4 user guide, Offboard mode, Fixed-wing),
