@@ -6,6 +6,8 @@ goes through:
 * :class:`Parser` -- ``feed(bytes) -> list[Message]`` (stream) and
   ``feed_datagram(bytes)`` (UDP: a datagram never continues into the next),
   counting bad CRCs, garbage bytes and unknown message ids instead of raising;
+  it checks every frame's CRC itself, so pymavlink's process-wide ``MAV_IGNORE_CRC``
+  environment switch cannot let a corrupted frame through;
 * :class:`Encoder` -- one per (sysid, compid) and per link, because the MAVLink
   sequence number belongs to a link; ``encode(msg) -> bytes``;
 * :func:`build` -- construct a message object by its MAVLink name;
@@ -173,6 +175,19 @@ class ParserStats:
         )
 
 
+def _crc_ok(m: Message) -> bool:
+    """Check a decoded message's checksum ourselves (X.25 over the frame after its
+    magic byte, plus the message's CRC_EXTRA), independent of pymavlink's
+    ``MAV_IGNORE_CRC`` environment switch."""
+    buf = m.get_msgbuf()
+    sig_len = _dialect.MAVLINK_SIGNATURE_BLOCK_LEN if (
+        buf[0] == _dialect.PROTOCOL_MARKER_V2 and buf[2] & _dialect.MAVLINK_IFLAG_SIGNED) else 0
+    body = bytearray(buf[1:len(buf) - 2 - sig_len])
+    body.append(m.crc_extra)
+    (crc,) = struct.unpack_from("<H", buf, len(buf) - 2 - sig_len)
+    return _dialect.x25crc(body).crc == crc
+
+
 class Parser:
     """MAVLink 1/2 parser that never raises on bad input.
 
@@ -216,6 +231,12 @@ class Parser:
             elif _UNKNOWN is not None and isinstance(m, _UNKNOWN):
                 self.stats.unknown_msgid += 1
                 self.last_errors.append(f"unknown MAVLink message ID {m.get_msgId()}")
+            elif not _crc_ok(m):
+                # pymavlink skips its own CRC check when the process environment
+                # has MAV_IGNORE_CRC set (read once, when the dialect is imported);
+                # this parser never accepts a corrupted frame, whatever the environment.
+                self.stats.bad_crc += 1
+                self.last_errors.append(f"invalid MAVLink CRC in msgID {m.get_msgId()}")
             else:
                 self.stats.packets_ok += 1
                 out.append(m)
