@@ -64,7 +64,7 @@ from fcfca_uav.mavlink.frames import FastGeodetic
 from fcfca_uav.mavlink.modes import FlightMode, decode_mode, mode_name
 from fcfca_uav.mavlink.signing import Verifier
 from sitl_harness import dynamics as dyn
-from sitl_harness.base import _Cmd, _Link, _Rejected, _Setpoint, _Stream, log
+from sitl_harness.base import GuidedOverrides, _Cmd, _Link, _Rejected, _Setpoint, _Stream, log
 from sitl_harness.commands import CommandMixin
 from sitl_harness.flightmodes import FlightModeMixin
 from sitl_harness.profiles import AIRFRAMES, ParamDef, param_table
@@ -176,7 +176,8 @@ class Autopilot(FlightModeMixin, CommandMixin, SetpointMixin, ServicesMixin, Tel
                 parser=codec.Parser(),
                 encoder=codec.Encoder(self.sysid, self.compid),
                 streams={
-                    m: _Stream(1.0 / hz, t_s) for m, hz in rates.items() if hz > 0
+                    m: _Stream(1.0 / hz, t_s) for m, hz in rates.items()
+                    if hz > 0 and (m == "HEARTBEAT" or not self._streams_off_at_boot())
                 },
             )
         self._producers: dict[str, Callable[[], codec.Message]] = {
@@ -208,6 +209,13 @@ class Autopilot(FlightModeMixin, CommandMixin, SetpointMixin, ServicesMixin, Tel
             mav.MAV_CMD_GET_MESSAGE_INTERVAL: self._cmd_get_message_interval,
             mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_request_capabilities,
         }
+        if self.setpoint_rules.guided_change_commands:
+            self._handlers.update({
+                mav.MAV_CMD_GUIDED_CHANGE_SPEED: self._cmd_guided_change_speed,
+                mav.MAV_CMD_GUIDED_CHANGE_ALTITUDE: self._cmd_guided_change_altitude,
+                mav.MAV_CMD_GUIDED_CHANGE_HEADING: self._cmd_guided_change_heading,
+            })
+        self._guided = GuidedOverrides()
         self._msg_handlers: dict[str, Callable[[codec.Message, str], None]] = {
             "COMMAND_LONG": self._on_command_long,
             "COMMAND_INT": self._on_command_int,
@@ -226,7 +234,8 @@ class Autopilot(FlightModeMixin, CommandMixin, SetpointMixin, ServicesMixin, Tel
             "PING": self._on_ping,
             "TIMESYNC": self._on_timesync,
             "HEARTBEAT": self._on_heartbeat,
-            "REQUEST_DATA_STREAM": self._on_ignored,
+            "REQUEST_DATA_STREAM": (self._on_request_data_stream if self._streams_off_at_boot()
+                                    else self._on_ignored),
             "MISSION_ACK": self._on_ignored,
             "SYSTEM_TIME": self._on_ignored,
         }
@@ -257,6 +266,10 @@ class Autopilot(FlightModeMixin, CommandMixin, SetpointMixin, ServicesMixin, Tel
             return self._param_values[self._param_index[name]]
         except KeyError:
             raise KeyError(f"vehicle {self.sysid}: no parameter {name!r}") from None
+
+    def _streams_off_at_boot(self) -> bool:
+        """Strict ArduPilot: only HEARTBEAT until a client asks (SRn_* rates are 0)."""
+        return self.strict and self.profile.streams_off_until_requested
 
     def _param_opt(self, name: str) -> float | None:
         """Current value of ``name``, None when the table has no such parameter."""
@@ -336,7 +349,11 @@ class Autopilot(FlightModeMixin, CommandMixin, SetpointMixin, ServicesMixin, Tel
 
     def _dispatch(self, msg: codec.Message, link: str) -> None:
         name = msg.get_type()
-        if msg.get_srcSystem() == self.sysid:
+        if msg.get_srcSystem() == self.sysid and (
+                not self.strict or msg.get_srcComponent() == self.compid):
+            # lenient: every packet with our sysid; strict (ArduPilot's rule, and the
+            # MAVLink convention that a companion shares its vehicle's sysid): only
+            # our own sysid *and* compid
             self._reject("rx_own_sysid", f"{name} with our own sysid ignored (loop?)")
             return
         handler = self._msg_handlers.get(name)

@@ -41,6 +41,17 @@ class _Setpoint:
     t_s: float
 
 
+@dataclass
+class GuidedOverrides:
+    """ArduPlane GUIDED's slew targets from GUIDED_CHANGE_SPEED / _ALTITUDE / _HEADING
+    (strict only); cleared when GUIDED is entered. Speed m/s, altitude m above home,
+    heading rad from north (NED course)."""
+
+    speed_mps: float | None = None
+    alt_m: float | None = None
+    heading_rad: float | None = None
+
+
 class _Rejected(Exception):
     def __init__(self, reason: str) -> None:
         super().__init__(reason)

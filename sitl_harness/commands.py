@@ -269,3 +269,58 @@ class CommandMixin(AutopilotBase):
         return mav.MAV_RESULT_ACCEPTED, [
             codec.build("MESSAGE_INTERVAL", message_id=int(msg_id), interval_us=interval_us)
         ]
+
+    # --- ArduPlane GUIDED slew commands (strict ArduPlane only) ------------------------
+
+    def _guided_slew_ok(self, cmd: _Cmd) -> int | None:
+        """ArduPlane takes these as COMMAND_INT only, and only in GUIDED."""
+        if not cmd.is_int:
+            self._reject("cmd_unsupported", f"command {cmd.command} as COMMAND_LONG (ArduPlane: COMMAND_INT)")
+            return mav.MAV_RESULT_UNSUPPORTED
+        if self.mode is not FlightMode.OFFBOARD:
+            return mav.MAV_RESULT_FAILED
+        return None
+
+    def _cmd_guided_change_speed(self, cmd: _Cmd) -> int:
+        """MAV_CMD_GUIDED_CHANGE_SPEED: param2 the target airspeed, m/s."""
+        bad = self._guided_slew_ok(cmd)
+        if bad is not None:
+            return bad
+        speed = cmd.p[1]
+        if not (math.isfinite(speed) and speed > 0):
+            raise _Rejected(f"GUIDED_CHANGE_SPEED speed {speed!r}")
+        self._guided.speed_mps = float(speed)
+        self.stats["guided_change_speed"] += 1
+        return mav.MAV_RESULT_ACCEPTED
+
+    def _cmd_guided_change_altitude(self, cmd: _Cmd) -> int:
+        """MAV_CMD_GUIDED_CHANGE_ALTITUDE: z the target altitude in the command's frame
+        (GLOBAL: AMSL; GLOBAL_RELATIVE_ALT: above home)."""
+        bad = self._guided_slew_ok(cmd)
+        if bad is not None:
+            return bad
+        z = cmd.p[6]
+        if cmd.frame in (mav.MAV_FRAME_GLOBAL, mav.MAV_FRAME_GLOBAL_INT):
+            alt = z - self.home.alt_m
+        elif cmd.frame in (mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+            alt = z
+        else:
+            raise _Rejected(f"GUIDED_CHANGE_ALTITUDE frame {cmd.frame}")
+        if not (math.isfinite(alt) and 0.0 < alt <= dyn.MAX_TAKEOFF_ALT_M):
+            raise _Rejected(f"GUIDED_CHANGE_ALTITUDE altitude {alt!r} m above home")
+        self._guided.alt_m = float(alt)
+        self.stats["guided_change_altitude"] += 1
+        return mav.MAV_RESULT_ACCEPTED
+
+    def _cmd_guided_change_heading(self, cmd: _Cmd) -> int:
+        """MAV_CMD_GUIDED_CHANGE_HEADING: param2 the heading, degrees from north (the
+        simulated plane flies it as its course)."""
+        bad = self._guided_slew_ok(cmd)
+        if bad is not None:
+            return bad
+        hdg = cmd.p[1]
+        if not (math.isfinite(hdg) and -360.0 <= hdg <= 360.0):
+            raise _Rejected(f"GUIDED_CHANGE_HEADING heading {hdg!r} deg")
+        self._guided.heading_rad = math.radians(hdg)
+        self.stats["guided_change_heading"] += 1
+        return mav.MAV_RESULT_ACCEPTED

@@ -8,7 +8,7 @@ import math
 from fcfca_uav.mavlink.codec import mav
 from fcfca_uav.mavlink.modes import FlightMode
 from sitl_harness import dynamics as dyn
-from sitl_harness.base import AutopilotBase, _Rejected, log
+from sitl_harness.base import AutopilotBase, GuidedOverrides, _Rejected, log
 
 
 
@@ -24,6 +24,7 @@ class FlightModeMixin(AutopilotBase):
         if mode is FlightMode.OFFBOARD and self.profile.offboard_entry_clears_setpoint:
             # entering GUIDED starts from "hold here": old targets do not carry over
             self._setpoint = None
+            self._guided = GuidedOverrides()
         if mode is FlightMode.RTL:
             self._rtl_landing = False
         log.info("vehicle %d: mode %s -> %s%s", self.sysid, old.value, mode.value,
@@ -129,6 +130,8 @@ class FlightModeMixin(AutopilotBase):
 
     def _fly_offboard(self, on_ground: bool) -> dyn.Command:
         sp = self._setpoint
+        if sp is None and not on_ground and self._guided.heading_rad is not None:
+            return self._fly_heading(self._guided, None)   # ArduPlane: a heading, no target
         if sp is None:
             return dyn.Command.idle() if on_ground else dyn.Command.hold()
         if on_ground and self.profile.offboard_targets_wait_for_takeoff:

@@ -4,6 +4,7 @@ ignored as the profile's autopilot does."""
 
 from __future__ import annotations
 
+import logging
 import math
 
 from fcfca_uav.mavlink import codec
@@ -11,7 +12,8 @@ from fcfca_uav.mavlink.codec import mav
 from fcfca_uav.mavlink.frames import geodetic_to_ned_m
 from fcfca_uav.mavlink.modes import FlightMode
 from sitl_harness import dynamics as dyn
-from sitl_harness.base import AutopilotBase, _Rejected, _Setpoint
+from sitl_harness.base import AutopilotBase, GuidedOverrides, _Rejected, _Setpoint
+from sitl_harness.profiles import SetpointFlight
 from sitl_harness.spec import MAX_BELOW_GROUND_M, MAX_SETPOINT_POS_M, MAX_SETPOINT_SPEED_FACTOR
 
 _TYPE_MASK_POS = 0b0000_0000_0111
@@ -20,6 +22,16 @@ _TYPE_MASK_ACC = 0b0001_1100_0000
 _TYPE_MASK_FORCE = 0b0010_0000_0000
 _TYPE_MASK_YAW = 0b0100_0000_0000
 _TYPE_MASK_YAW_RATE = 0b1000_0000_0000
+
+
+class _Ignored(_Rejected):
+    """A well-formed setpoint the real autopilot ignores on this airframe (strict)."""
+
+
+#: PX4 fixed-wing path following: cross-track gain (1/s) and the largest share of the
+#: path speed spent on closing the cross-track error
+_PATH_GAIN_1_S = 0.3
+_PATH_MAX_CORRECTION = 0.7
 
 
 class SetpointMixin(AutopilotBase):
@@ -41,6 +53,9 @@ class SetpointMixin(AutopilotBase):
             raise _Rejected(f"type_mask 0x{type_mask:x}: partial velocity masks are not supported")
         use_pos, use_vel = pos_bits == 0, vel_bits == 0
         if acc_bits != _TYPE_MASK_ACC and not (use_pos or use_vel):
+            if self.setpoint_rules.flight is not SetpointFlight.DIRECT:
+                # PX4 fixed-wing offboard and ArduPlane GUIDED: not supported, ignored
+                raise _Ignored("acceleration_only")
             raise _Rejected(f"type_mask 0x{type_mask:x}: acceleration/force setpoints are not supported")
         if not (use_pos or use_vel):
             raise _Rejected(f"type_mask 0x{type_mask:x} ignores both position and velocity")
@@ -59,6 +74,12 @@ class SetpointMixin(AutopilotBase):
                 raise _Rejected(f"{what} velocity {vel!r} faster than {vmax:g} m/s")
         if yaw is not None and not math.isfinite(yaw):
             raise _Rejected(f"{what} yaw {yaw!r} not finite")
+        rules = self.setpoint_rules
+        if vel is not None and pos is None and not rules.accepts_velocity_only:
+            raise _Ignored("velocity_only")
+        if vel is not None and pos is not None and not rules.uses_velocity_with_position:
+            self.stats["setpoints_velocity_dropped"] += 1   # ArduPlane: position only
+            vel = None
         if self.profile.setpoints_only_in_offboard and self.mode is not FlightMode.OFFBOARD:
             self.stats["setpoints_ignored_not_guided"] += 1
             return  # ArduPilot only takes targets in GUIDED
@@ -93,6 +114,10 @@ class SetpointMixin(AutopilotBase):
             else:
                 raise _Rejected(f"coordinate_frame {frame} not supported")
             self._accept_setpoint(pos, vel, yaw, "SET_POSITION_TARGET_LOCAL_NED")
+        except _Ignored as ig:
+            self.stats[f"setpoints_ignored_{ig.reason}"] += 1
+            self._reject("setpoints_ignored", f"{ig.reason} setpoint ignored "
+                         f"({self.setpoint_rules.source})", count=False, level=logging.INFO)
         except _Rejected as r:
             self._reject("setpoint_rejected", r.reason)
 
@@ -122,10 +147,63 @@ class SetpointMixin(AutopilotBase):
             vel = (float(msg.vx), float(msg.vy), float(msg.vz)) if use_vel else None
             yaw = float(msg.yaw) if use_yaw else None
             self._accept_setpoint(pos, vel, yaw, "SET_POSITION_TARGET_GLOBAL_INT")
+        except _Ignored as ig:
+            self.stats[f"setpoints_ignored_{ig.reason}"] += 1
+            self._reject("setpoints_ignored", f"{ig.reason} setpoint ignored "
+                         f"({self.setpoint_rules.source})", count=False, level=logging.INFO)
         except _Rejected as r:
             self._reject("setpoint_rejected", r.reason)
 
     def _fly_setpoint(self, sp: _Setpoint) -> dyn.Command:
         """The command the dynamics fly for an accepted setpoint, as the profile's
         autopilot flies it on this airframe (:attr:`setpoint_rules`)."""
+        flight = self.setpoint_rules.flight
+        if flight is SetpointFlight.PATH and sp.pos_ned_m is not None and sp.vel_ned_mps is not None:
+            return self._fly_path(sp.pos_ned_m, sp.vel_ned_mps)
+        if flight is SetpointFlight.LOITER:
+            g = self._guided
+            if g.heading_rad is not None:
+                return self._fly_heading(g, sp)
+            pos = sp.pos_ned_m
+            if pos is not None and g.alt_m is not None:
+                pos = (pos[0], pos[1], -g.alt_m)
+            # position only: the dynamics fly to it and loiter at the loiter radius
+            return dyn.Command.goto(pos_ned_m=pos)
         return dyn.Command.goto(pos_ned_m=sp.pos_ned_m, vel_ned_mps=sp.vel_ned_mps, yaw_rad=sp.yaw_rad)
+
+    def _fly_path(self, p: tuple[float, float, float], v: tuple[float, float, float]) -> dyn.Command:
+        """PX4 fixed-wing offboard, position + velocity: follow the line through ``p``
+        along the horizontal velocity, at the velocity's speed (within the airframe's
+        limits), closing the cross-track error but not the along-track one; hold the
+        altitude of ``p``. A velocity below the stall speed is no direction: fly to
+        ``p`` and loiter."""
+        L = self.limits
+        speed = math.hypot(v[0], v[1])
+        if speed < 1e-3:
+            return dyn.Command.goto(pos_ned_m=p)
+        ux, uy = v[0] / speed, v[1] / speed
+        s = min(max(speed, L.min_speed_mps), L.max_speed_mps)
+        x = self.state.pos_ned_m
+        cross = -(x[0] - p[0]) * uy + (x[1] - p[1]) * ux     # left of the line > 0
+        corr = max(-_PATH_MAX_CORRECTION, min(_PATH_MAX_CORRECTION, _PATH_GAIN_1_S * cross / s))
+        along = math.sqrt(1.0 - corr * corr)
+        nx, ny = uy, -ux                                      # unit normal pointing right
+        vx = s * (along * ux + corr * nx)
+        vy = s * (along * uy + corr * ny)
+        vz = max(-L.max_climb_mps, min(L.max_descent_mps, L.alt_gain_1_s * (p[2] - x[2]) + v[2]))
+        return dyn.Command.goto(vel_ned_mps=(vx, vy, vz))
+
+    def _fly_heading(self, g: GuidedOverrides, sp: _Setpoint | None) -> dyn.Command:
+        """ArduPlane GUIDED with a GUIDED_CHANGE_HEADING: fly the heading at the
+        commanded airspeed (else cruise), climbing to the commanded altitude (else the
+        target's, else the current one)."""
+        L = self.limits
+        s = g.speed_mps if g.speed_mps is not None else L.cruise_speed_mps
+        s = min(max(s, L.min_speed_mps), L.max_speed_mps)
+        alt = g.alt_m
+        if alt is None:
+            alt = -(sp.pos_ned_m if sp is not None and sp.pos_ned_m is not None
+                    else self.state.pos_ned_m)[2]
+        err = -alt - self.state.pos_ned_m[2]
+        vz = max(-L.max_climb_mps, min(L.max_descent_mps, L.alt_gain_1_s * err))
+        return dyn.Command.goto(vel_ned_mps=(s * math.cos(g.heading_rad), s * math.sin(g.heading_rad), vz))

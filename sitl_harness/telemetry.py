@@ -9,8 +9,8 @@ from fcfca_uav.mavlink import codec
 from fcfca_uav.mavlink.codec import mav
 from fcfca_uav.mavlink.modes import FlightMode, encode_mode
 from sitl_harness import dynamics as dyn
-from sitl_harness.base import AutopilotBase
-from sitl_harness.profiles import ParamEncoding
+from sitl_harness.base import AutopilotBase, _Stream
+from sitl_harness.profiles import ARDUPILOT_DATA_STREAMS, ParamEncoding
 from sitl_harness.spec import FROZEN_TELEMETRY
 
 _LANDED_UNDEFINED = 0
@@ -268,3 +268,33 @@ class TelemetryMixin(AutopilotBase):
             flight_custom_version=list(b"fcfcasim"), middleware_custom_version=[0] * 8,
             os_custom_version=[0] * 8, vendor_id=self.profile.vendor_id,
             product_id=self.profile.product_id, uid=self.uid, uid2=uid2)
+
+    def _on_request_data_stream(self, msg: codec.Message, link: str) -> None:
+        """REQUEST_DATA_STREAM as ArduPilot takes it (strict ArduPilot only; the lenient
+        simulator reads and ignores it): ``req_stream_id`` names a group of messages
+        (:data:`sitl_harness.profiles.ARDUPILOT_DATA_STREAMS`; 0 = all of them), sent
+        on this link at ``req_message_rate`` Hz; ``start_stop`` 0 or a rate of 0 stops
+        the group. No reply (ArduPilot sends none)."""
+        if not self._for_us(msg, "REQUEST_DATA_STREAM"):
+            return
+        sid, hz = int(msg.req_stream_id), float(msg.req_message_rate)
+        if sid == 0:
+            names = frozenset().union(*ARDUPILOT_DATA_STREAMS.values())
+        else:
+            names = ARDUPILOT_DATA_STREAMS.get(sid)
+            if names is None:
+                self.stats["data_stream_unknown"] += 1
+                return
+        lk = self._link(link)
+        self.stats["data_stream_requests"] += 1
+        for name in names:
+            if not msg.start_stop or hz <= 0:
+                lk.streams.pop(name, None)
+                continue
+            interval = max(1.0 / hz, 1.0 / dyn.PHYSICS_RATE_HZ)
+            st = lk.streams.get(name)
+            if st is None:
+                lk.streams[name] = _Stream(interval, self.state.t_s)
+            else:
+                st.interval_s = interval
+                st.next_s = min(st.next_s, self.state.t_s + interval)
