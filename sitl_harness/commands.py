@@ -282,45 +282,51 @@ class CommandMixin(AutopilotBase):
         return None
 
     def _cmd_guided_change_speed(self, cmd: _Cmd) -> int:
-        """MAV_CMD_GUIDED_CHANGE_SPEED: param2 the target airspeed, m/s."""
+        """MAV_CMD_GUIDED_CHANGE_SPEED: param1 the speed type (airspeed 0 only), param2
+        the target airspeed within [ARSPD_FBW_MIN, ARSPD_FBW_MAX], m/s."""
         bad = self._guided_slew_ok(cmd)
         if bad is not None:
             return bad
-        speed = cmd.p[1]
-        if not (math.isfinite(speed) and speed > 0):
-            raise _Rejected(f"GUIDED_CHANGE_SPEED speed {speed!r}")
+        if int(cmd.p[0]) != 0:
+            raise _Rejected(f"GUIDED_CHANGE_SPEED speed type {cmd.p[0]!r} (only airspeed 0)")
+        speed, lo, hi = cmd.p[1], self.param("ARSPD_FBW_MIN"), self.param("ARSPD_FBW_MAX")
+        if not (math.isfinite(speed) and lo <= speed <= hi):
+            raise _Rejected(f"GUIDED_CHANGE_SPEED {speed!r} m/s outside [{lo:g}, {hi:g}]")
         self._guided.speed_mps = float(speed)
         self.stats["guided_change_speed"] += 1
         return mav.MAV_RESULT_ACCEPTED
 
     def _cmd_guided_change_altitude(self, cmd: _Cmd) -> int:
         """MAV_CMD_GUIDED_CHANGE_ALTITUDE: z the target altitude in the command's frame
-        (GLOBAL: AMSL; GLOBAL_RELATIVE_ALT: above home)."""
+        (GLOBAL: AMSL; GLOBAL_RELATIVE_ALT or TERRAIN_ALT: above home, flat ground);
+        z = 0 or -1 refused."""
         bad = self._guided_slew_ok(cmd)
         if bad is not None:
             return bad
         z = cmd.p[6]
-        if cmd.frame in (mav.MAV_FRAME_GLOBAL, mav.MAV_FRAME_GLOBAL_INT):
-            alt = z - self.home.alt_m
-        elif cmd.frame in (mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
-            alt = z
-        else:
-            raise _Rejected(f"GUIDED_CHANGE_ALTITUDE frame {cmd.frame}")
-        if not (math.isfinite(alt) and 0.0 < alt <= dyn.MAX_TAKEOFF_ALT_M):
-            raise _Rejected(f"GUIDED_CHANGE_ALTITUDE altitude {alt!r} m above home")
-        self._guided.alt_m = float(alt)
+        if z in (0.0, -1.0) or not math.isfinite(z):
+            raise _Rejected(f"GUIDED_CHANGE_ALTITUDE z={z!r}")
+        alt = self._plane_alt_above_home(z, cmd.frame, "GUIDED_CHANGE_ALTITUDE")
+        self._guided.alt_m = alt
+        self._plane_guided_target()
         self.stats["guided_change_altitude"] += 1
         return mav.MAV_RESULT_ACCEPTED
 
     def _cmd_guided_change_heading(self, cmd: _Cmd) -> int:
-        """MAV_CMD_GUIDED_CHANGE_HEADING: param2 the heading, degrees from north (the
-        simulated plane flies it as its course)."""
+        """MAV_CMD_GUIDED_CHANGE_HEADING: param1 the heading type (0 course over ground,
+        1 heading, both flown here as the course; 2 back to the target), param2 the
+        heading in [0, 360) degrees."""
         bad = self._guided_slew_ok(cmd)
         if bad is not None:
             return bad
-        hdg = cmd.p[1]
-        if not (math.isfinite(hdg) and -360.0 <= hdg <= 360.0):
-            raise _Rejected(f"GUIDED_CHANGE_HEADING heading {hdg!r} deg")
-        self._guided.heading_rad = math.radians(hdg)
+        kind, hdg = int(cmd.p[0]), cmd.p[1]
+        if not (math.isfinite(hdg) and 0.0 <= hdg < 360.0):
+            raise _Rejected(f"GUIDED_CHANGE_HEADING heading {hdg!r} deg outside [0, 360)")
+        if kind == 2:
+            self._guided.heading_rad = None
+        elif kind in (0, 1):
+            self._guided.heading_rad = math.radians(hdg)
+        else:
+            raise _Rejected(f"GUIDED_CHANGE_HEADING heading type {cmd.p[0]!r}")
         self.stats["guided_change_heading"] += 1
         return mav.MAV_RESULT_ACCEPTED

@@ -258,6 +258,9 @@ class SetpointRules:
     uses_velocity_with_position: bool = True
     #: GUIDED_CHANGE_SPEED / _ALTITUDE / _HEADING are handled (ArduPlane)
     guided_change_commands: bool = False
+    #: SET_POSITION_TARGET_* set a horizontal target (else they change the altitude
+    #: only, as ArduPlane's handlers do; its horizontal target is DO_REPOSITION's)
+    horizontal_targets: bool = True
     #: the source the behaviour follows (docs/sitl.md has the lines)
     source: str = ""
 
@@ -460,8 +463,10 @@ class ArduPilotProfile(Profile):
             return SetpointRules(
                 SetpointFlight.LOITER, accepts_velocity_only=False,
                 uses_velocity_with_position=False, guided_change_commands=True,
-                source="ArduPlane mode_guided.cpp: navigate() = update_loiter(0) "
-                       "(WP_LOITER_RAD); GUIDED_CHANGE_SPEED/_ALTITUDE/_HEADING")
+                horizontal_targets=False,
+                source="ArduPlane: mode_guided.cpp navigate() = update_loiter(0) "
+                       "(WP_LOITER_RAD); GCS_MAVLink_Plane.cpp: SET_POSITION_TARGET_* "
+                       "change the altitude only; GUIDED_CHANGE_SPEED/_ALTITUDE/_HEADING")
         return SetpointRules(SetpointFlight.DIRECT, source="ArduCopter mode_guided.cpp")
 
 

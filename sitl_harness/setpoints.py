@@ -89,6 +89,9 @@ class SetpointMixin(AutopilotBase):
     def _on_sp_local(self, msg: codec.Message, link: str) -> None:
         if not self._for_us(msg, "SET_POSITION_TARGET_LOCAL_NED"):
             return
+        if not self.setpoint_rules.horizontal_targets:
+            self._plane_sp(msg, local=True)
+            return
         try:
             use_pos, use_vel, use_yaw = self._parse_mask(int(msg.type_mask))
             frame = int(msg.coordinate_frame)
@@ -124,6 +127,9 @@ class SetpointMixin(AutopilotBase):
     def _on_sp_global(self, msg: codec.Message, link: str) -> None:
         if not self._for_us(msg, "SET_POSITION_TARGET_GLOBAL_INT"):
             return
+        if not self.setpoint_rules.horizontal_targets:
+            self._plane_sp(msg, local=False)
+            return
         try:
             use_pos, use_vel, use_yaw = self._parse_mask(int(msg.type_mask))
             frame = int(msg.coordinate_frame)
@@ -153,6 +159,66 @@ class SetpointMixin(AutopilotBase):
                          f"({self.setpoint_rules.source})", count=False, level=logging.INFO)
         except _Rejected as r:
             self._reject("setpoint_rejected", r.reason)
+
+    # --- ArduPlane GUIDED (strict): SET_POSITION_TARGET_* change the altitude only -----
+
+    def _plane_sp(self, msg: codec.Message, local: bool) -> None:
+        """ArduPlane's ``handle_set_position_target_local_ned`` / ``_global_int``: only
+        in GUIDED; LOCAL_NED only in frame LOCAL_OFFSET_NED, and then the target's
+        altitude moves by ``-z`` (type_mask not read); GLOBAL_INT only the altitude
+        (unless masked), in its frame. Horizontal position, velocity and acceleration
+        are ignored and counted; a horizontal target comes from MAV_CMD_DO_REPOSITION."""
+        if self.mode is not FlightMode.OFFBOARD:
+            self.stats["setpoints_ignored_not_guided"] += 1
+            return
+        mask = int(msg.type_mask)
+        if not mask & _TYPE_MASK_VEL == _TYPE_MASK_VEL:
+            self.stats["setpoints_ignored_velocity"] += 1
+        if not mask & 0b011 == 0b011:
+            self.stats["setpoints_ignored_horizontal_position"] += 1
+        try:
+            if local:
+                if int(msg.coordinate_frame) != mav.MAV_FRAME_LOCAL_OFFSET_NED:
+                    self.stats["setpoints_ignored_frame"] += 1
+                    return
+                dz = float(msg.z)
+                if not math.isfinite(dz):
+                    raise _Rejected(f"altitude offset {dz!r}")
+                sp = self._plane_guided_target()
+                alt = -sp.pos_ned_m[2] - dz
+            else:
+                if mask & 0b100:
+                    return
+                alt = self._plane_alt_above_home(float(msg.alt), int(msg.coordinate_frame),
+                                                 "SET_POSITION_TARGET_GLOBAL_INT")
+            if not 0.0 < alt <= dyn.MAX_TAKEOFF_ALT_M:
+                raise _Rejected(f"target altitude {alt:.1f} m above home out of range")
+        except _Rejected as r:
+            self._reject("setpoint_rejected", r.reason)
+            return
+        sp = self._plane_guided_target()
+        n, e, _ = sp.pos_ned_m
+        self._setpoint = _Setpoint((n, e, -alt), None, None, self.state.t_s)
+        self.stats["setpoints_altitude_changes"] += 1
+
+    def _plane_alt_above_home(self, z: float, frame: int, what: str) -> float:
+        if not math.isfinite(z):
+            raise _Rejected(f"{what} altitude {z!r}")
+        if frame in (mav.MAV_FRAME_GLOBAL, mav.MAV_FRAME_GLOBAL_INT):
+            return float(z - self.home.alt_m)
+        if frame in (mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                     mav.MAV_FRAME_GLOBAL_TERRAIN_ALT, mav.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT):
+            return float(z)  # flat ground at home altitude
+        raise _Rejected(f"{what} frame {frame} is not an altitude frame")
+
+    def _plane_guided_target(self) -> _Setpoint:
+        """The GUIDED target; ArduPlane enters GUIDED with the current location as its
+        target, which the simulator makes explicit here on first use."""
+        if self._setpoint is None or self._setpoint.pos_ned_m is None:
+            p = self.state.pos_ned_m
+            self._setpoint = _Setpoint((float(p[0]), float(p[1]), float(p[2])), None, None,
+                                       self.state.t_s)
+        return self._setpoint
 
     def _fly_setpoint(self, sp: _Setpoint) -> dyn.Command:
         """The command the dynamics fly for an accepted setpoint, as the profile's

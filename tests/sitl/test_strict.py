@@ -15,6 +15,7 @@ from dataclasses import replace
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as apm
 
+from fcfca_uav.mavlink.frames import ned_to_geodetic
 from fcfca_uav.mavlink.modes import FlightMode
 from sitl_harness.fleet import Fleet, FleetConfig
 
@@ -141,24 +142,56 @@ def test_px4_fixed_wing_position_only_flies_there_and_loiters():
 
 # --- ArduPlane GUIDED ------------------------------------------------------------------
 
-def test_arduplane_guided_loiters_around_its_target_and_drops_velocity():
+def _reposition(c: Client, north_m: float, east_m: float, alt_rel_m: float):
+    g = ned_to_geodetic((north_m, east_m, 0.0), c.ap.home)
+    return c.command_int(apm.MAV_CMD_DO_REPOSITION, p1=-1, p2=1, x=int(round(g.lat_deg * 1e7)),
+                         y=int(round(g.lon_deg * 1e7)), z=alt_rel_m)
+
+
+def test_arduplane_guided_loiters_around_its_target_at_wp_loiter_rad():
+    """The horizontal target comes from DO_REPOSITION; SET_POSITION_TARGET_GLOBAL_INT
+    changes only its altitude, its horizontal position and velocity ignored and counted."""
     c = Client("ardupilot", "fixed-wing", True, airborne_alt_m=60.0, mode=FlightMode.OFFBOARD)
-    _stream(c, c.sp_local(MASK_POS_VEL, pos=(500.0, 0.0, -60.0), vel=(0.0, 25.0, 0.0)), 100.0)
+    c.send(_reposition(c, 500.0, 0.0, 60.0))
+    assert c.acks(c.run(1.0), apm.MAV_CMD_DO_REPOSITION) == [apm.MAV_RESULT_ACCEPTED]
+    g = ned_to_geodetic((0.0, 2000.0, 0.0), c.ap.home)
+    sp = apm.MAVLink_set_position_target_global_int_message(
+        0, 1, 1, apm.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, MASK_POS_VEL,
+        int(round(g.lat_deg * 1e7)), int(round(g.lon_deg * 1e7)), 90.0, 0.0, 25.0, 0.0,
+        0, 0, 0, 0, 0)
+    _stream(c, sp, 80.0)
+    st = c.ap.stats
+    assert st["setpoints_ignored_velocity"] >= 750
+    assert st["setpoints_ignored_horizontal_position"] >= 750
+    assert st["setpoints_altitude_changes"] >= 750
     r = c.ap.param("WP_LOITER_RAD")
-    assert c.ap.stats["setpoints_velocity_dropped"] >= 900
     ds = []
     for _ in range(20):
-        c.run(1.0)      # ArduPilot GUIDED keeps a position target without a stream
+        c.run(1.0)     # ArduPilot GUIDED keeps its target without a stream
         p = c.ap.state.pos_ned_m
         ds.append(math.hypot(p[0] - 500.0, p[1]))
     assert all(0.6 * r < d < 1.4 * r for d in ds), (r, ds)
+    assert abs(-c.ap.state.pos_ned_m[2] - 90.0) < 3.0
 
 
 def test_arduplane_guided_ignores_velocity_targets():
     c = Client("ardupilot", "fixed-wing", True, airborne_alt_m=60.0, mode=FlightMode.OFFBOARD)
-    _stream(c, c.sp_local(MASK_VEL, vel=(0.0, 25.0, 0.0)), 5.0)
-    assert c.ap.stats["setpoints_ignored_velocity_only"] >= 45
-    assert c.ap.stats["setpoints_accepted"] == 0
+    _stream(c, c.sp_local(MASK_VEL, vel=(0.0, 25.0, 0.0)), 20.0)
+    st = c.ap.stats
+    assert st["setpoints_ignored_velocity"] >= 190
+    assert st["setpoints_ignored_frame"] >= 190        # LOCAL_NED: only LOCAL_OFFSET_NED is read
+    assert st["setpoints_accepted"] == 0
+    p = c.ap.state.pos_ned_m
+    assert math.hypot(p[0], p[1]) < 3 * c.ap.param("WP_LOITER_RAD")   # loitering where it was
+
+
+def test_arduplane_local_offset_moves_the_target_altitude():
+    c = Client("ardupilot", "fixed-wing", True, airborne_alt_m=60.0, mode=FlightMode.OFFBOARD)
+    c.send(apm.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, apm.MAV_FRAME_LOCAL_OFFSET_NED, MASK_POS, 0, 0, -20.0, 0, 0, 0, 0, 0, 0, 0, 0))
+    c.run(40.0)
+    assert c.ap.stats["setpoints_altitude_changes"] == 1
+    assert abs(-c.ap.state.pos_ned_m[2] - 80.0) < 3.0
 
 
 def test_arduplane_guided_change_heading_speed_and_altitude():
@@ -166,10 +199,12 @@ def test_arduplane_guided_change_heading_speed_and_altitude():
     c.send(c.command_int(apm.MAV_CMD_GUIDED_CHANGE_HEADING, p1=0, p2=90.0, p3=5.0))
     c.send(c.command_int(apm.MAV_CMD_GUIDED_CHANGE_SPEED, p1=0, p2=22.0, p3=2.0))
     c.send(c.command_int(apm.MAV_CMD_GUIDED_CHANGE_ALTITUDE, p3=2.0, z=90.0))
+    c.send(c.command_int(apm.MAV_CMD_GUIDED_CHANGE_SPEED, p1=0, p2=50.0))      # beyond ARSPD_FBW_MAX
+    c.send(c.command_int(apm.MAV_CMD_GUIDED_CHANGE_HEADING, p1=0, p2=360.0))   # outside [0, 360)
     got = c.run(60.0)
-    for cmd in (apm.MAV_CMD_GUIDED_CHANGE_HEADING, apm.MAV_CMD_GUIDED_CHANGE_SPEED,
-                apm.MAV_CMD_GUIDED_CHANGE_ALTITUDE):
-        assert c.acks(got, cmd) == [apm.MAV_RESULT_ACCEPTED]
+    for cmd in (apm.MAV_CMD_GUIDED_CHANGE_HEADING, apm.MAV_CMD_GUIDED_CHANGE_SPEED):
+        assert c.acks(got, cmd) == [apm.MAV_RESULT_ACCEPTED, apm.MAV_RESULT_DENIED]
+    assert c.acks(got, apm.MAV_CMD_GUIDED_CHANGE_ALTITUDE) == [apm.MAV_RESULT_ACCEPTED]
     v, p = c.ap.state.vel_ned_mps, c.ap.state.pos_ned_m
     course = math.degrees(math.atan2(v[1], v[0]))
     assert abs(course - 90.0) < 5.0
