@@ -231,10 +231,11 @@ class Parser:
             elif _UNKNOWN is not None and isinstance(m, _UNKNOWN):
                 self.stats.unknown_msgid += 1
                 self.last_errors.append(f"unknown MAVLink message ID {m.get_msgId()}")
-            elif not _crc_ok(m):
+            elif _dialect.MAVLINK_IGNORE_CRC and not _crc_ok(m):
                 # pymavlink skips its own CRC check when the process environment
                 # has MAV_IGNORE_CRC set (read once, when the dialect is imported);
-                # this parser never accepts a corrupted frame, whatever the environment.
+                # then this parser checks every CRC itself (otherwise pymavlink has
+                # checked it), so it never accepts a corrupted frame.
                 self.stats.bad_crc += 1
                 self.last_errors.append(f"invalid MAVLink CRC in msgID {m.get_msgId()}")
             else:
