@@ -15,6 +15,7 @@ import numpy as np
 
 from .core import ParameterError, plan
 from .core.formation_file import Formation, parse_formation
+from .inputs import InputFileError, int_range, read_text
 
 
 def _plan_json(form: Formation, p) -> dict:
@@ -80,9 +81,9 @@ def _print_plan(form: Formation, p, out) -> None:
 def cmd_plan(args) -> int:
     path = Path(args.file)
     try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        print(f"fcfca plan: cannot read {path}: {exc.strerror}", file=sys.stderr)
+        text = read_text(path)
+    except InputFileError as exc:
+        print(f"fcfca plan: {exc}", file=sys.stderr)
         return 2
     try:
         form = parse_formation(text, str(path))
@@ -107,7 +108,7 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("--json", action="store_true", help="print one JSON object")
     pp.add_argument("--solver", choices=["default", "ga", "grid"], default="default")
     pp.add_argument("--mode", choices=["safe", "paper"], default="safe")
-    pp.add_argument("--seed", type=int, default=0, help="seed of the genetic algorithm")
+    pp.add_argument("--seed", type=int_range(0), default=0, help="seed of the genetic algorithm")
     pp.set_defaults(func=cmd_plan)
     from .scenario import cli as scenario_cli
     scenario_cli.add_parser(sub)

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from fcfca_uav.core import ParameterError
+from fcfca_uav.inputs import finite_float, int_range, nonneg_float, positive_float, read_text
 
 from .links import LinkError, UdpLink
 from .logs import LogError, first_time_at_alt, load_log, pair_distance_series
@@ -40,10 +41,7 @@ def _sigterm(*_):
 def _params(args) -> StationParams:
     if getattr(args, "formation", None):
         path = Path(args.formation)
-        try:
-            text = path.read_text()
-        except OSError as exc:
-            raise ParameterError("--formation", f"cannot read {path}: {exc.strerror}") from None
+        text = read_text(path, "--formation")
         return load_station_params(text, str(path))
     return StationParams(d_s_m=args.d_s)
 
@@ -51,7 +49,7 @@ def _params(args) -> StationParams:
 def _add_params(p: argparse.ArgumentParser) -> None:
     p.add_argument("--formation", metavar="FILE.toml",
                    help="formation file whose [params] (d_s, sigma, k_c...) apply; default: the paper's outfield values")
-    p.add_argument("--d-s", type=float, default=26.0, help="safe distance d_s in metres when no --formation (26)")
+    p.add_argument("--d-s", type=positive_float(), default=26.0, help="safe distance d_s in metres when no --formation (26)")
 
 
 def _add_links(p: argparse.ArgumentParser) -> None:
@@ -311,10 +309,7 @@ def cmd_command(args) -> int:
         if len(args.what) != 1:
             raise ParameterError("command", "usage: fcfca-gcs command FORMATION.toml | swap A B")
         path = Path(args.what[0])
-        try:
-            text = path.read_text()
-        except OSError as exc:
-            raise ParameterError(str(path), f"cannot read: {exc.strerror}") from None
+        text = read_text(path)
         formation = load_formation(text, str(path))
     args.formation = None
     args.d_s = 26.0
@@ -391,16 +386,16 @@ def build_parser() -> argparse.ArgumentParser:
     _add_params(w)
     w.add_argument("--record", metavar="OUT.tlog", help="also record everything to this tlog (appends)")
     w.add_argument("--json", action="store_true", help="print one JSON snapshot per --interval instead of the view")
-    w.add_argument("--interval", type=float, default=1.0, help="seconds between JSON snapshots")
-    w.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
-    w.add_argument("--stale-s", type=float, default=3.0, help="heartbeat age that makes a vehicle stale")
-    w.add_argument("--link-timeout-s", type=float, default=5.0, help="silence that makes a link lost")
+    w.add_argument("--interval", type=positive_float(), default=1.0, help="seconds between JSON snapshots")
+    w.add_argument("--duration", type=positive_float(), default=None, help="stop after this many seconds")
+    w.add_argument("--stale-s", type=positive_float(), default=3.0, help="heartbeat age that makes a vehicle stale")
+    w.add_argument("--link-timeout-s", type=positive_float(), default=5.0, help="silence that makes a link lost")
     w.set_defaults(fn=cmd_watch)
 
     r = sub.add_parser("record", help="record every link to a tlog")
     r.add_argument("out", metavar="OUT.tlog")
     _add_links(r)
-    r.add_argument("--duration", type=float, default=None)
+    r.add_argument("--duration", type=positive_float(), default=None)
     r.add_argument("--json", action="store_true")
     r.set_defaults(fn=cmd_record, formation=None, d_s=26.0)
 
@@ -409,12 +404,12 @@ def build_parser() -> argparse.ArgumentParser:
         a = sub.add_parser(name, help=hlp)
         a.add_argument("log", metavar="LOG.tlog")
         _add_params(a)
-        a.add_argument("--after-alt", type=float, default=None, metavar="M",
+        a.add_argument("--after-alt", type=finite_float(), default=None, metavar="M",
                        help="pair minima only after every vehicle has reached M metres above home")
         a.add_argument("--json", action="store_true", help="print the analysis as one JSON object")
         if name == "replay":
-            a.add_argument("--speed", type=float, default=1.0, help="replay speed factor (0: as fast as possible)")
-            a.add_argument("--stale-s", type=float, default=3.0)
+            a.add_argument("--speed", type=nonneg_float(1000.0), default=1.0, help="replay speed factor (0: as fast as possible)")
+            a.add_argument("--stale-s", type=positive_float(), default=3.0)
         a.set_defaults(fn=fn)
 
     pl = sub.add_parser("plot", help="PNG figures of a log")
@@ -427,9 +422,9 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("command", help="send a new configuration (FORMATION.toml) or swap A B")
     c.add_argument("what", nargs="+", metavar="FORMATION.toml | swap A B")
     _add_links(c)
-    c.add_argument("--epoch", type=int, default=None)
-    c.add_argument("--listen", type=float, default=1.5, help="seconds to listen before sending")
-    c.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for every companion's answer")
+    c.add_argument("--epoch", type=int_range(1, 2 ** 32 - 1), default=None)
+    c.add_argument("--listen", type=nonneg_float(3600.0), default=1.5, help="seconds to listen before sending")
+    c.add_argument("--timeout", type=positive_float(3600.0), default=10.0, help="seconds to wait for every companion's answer")
     c.add_argument("--json", action="store_true")
     c.set_defaults(fn=cmd_command)
 
@@ -443,8 +438,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="a companion's formation-network address (repeatable)")
     pv.add_argument("--link", action="append", metavar="URL",
                     help="also provision every companion heard on this link (udpin:HOST:PORT / udpout:HOST:PORT)")
-    pv.add_argument("--listen", type=float, default=1.0, help="seconds to listen for companions before sending")
-    pv.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for every companion to confirm")
+    pv.add_argument("--listen", type=nonneg_float(3600.0), default=1.0, help="seconds to listen for companions before sending")
+    pv.add_argument("--timeout", type=positive_float(3600.0), default=10.0, help="seconds to wait for every companion to confirm")
     pv.add_argument("--json", action="store_true")
     pv.set_defaults(fn=cmd_provision)
     return p

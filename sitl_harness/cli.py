@@ -15,6 +15,7 @@ import threading
 import time
 from dataclasses import replace
 
+from fcfca_uav.inputs import exit_on_interrupt, finite_float, int_range, nonneg_float, port, positive_float, probability
 from fcfca_uav.mavlink.frames import GeoPoint
 from fcfca_uav.mavlink.signing import SigningError, read_key_file, signing_timestamp
 from sitl_harness import dynamics as dyn
@@ -34,28 +35,29 @@ def _home(text: str) -> GeoPoint:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fcfca-sitl", description=__doc__.splitlines()[0])
-    p.add_argument("--count", type=int, default=1, help="number of vehicles (sysid 1..N)")
+    p.add_argument("--count", type=int_range(1, 250), default=1, help="number of vehicles (sysid 1..N)")
     p.add_argument("--profile", choices=sorted(PROFILES), default="px4")
     p.add_argument("--type", dest="vehicle_type", choices=[t.value for t in dyn.VehicleType],
                    default=dyn.VehicleType.MULTIROTOR.value)
-    p.add_argument("--speedup", type=float, default=1.0, help="simulated seconds per wall second")
+    p.add_argument("--speedup", type=positive_float(1000.0), default=1.0, help="simulated seconds per wall second")
     p.add_argument("--home", type=_home, default=DEFAULT_HOME,
                    help="LAT,LON,ALT of vehicle 0's home (default PX4 SITL's)")
-    p.add_argument("--spacing", type=float, default=5.0, help="east spacing of the homes, m")
-    p.add_argument("--airborne", type=float, default=None, metavar="ALT_M",
+    p.add_argument("--spacing", type=finite_float(0.0, 10000.0), default=5.0, help="east spacing of the homes, m")
+    p.add_argument("--airborne", type=positive_float(10000.0), default=None, metavar="ALT_M",
                    help="spawn armed and flying at this altitude above home")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--tick-hz", type=float, default=20.0)
-    p.add_argument("--gcs-port", type=int, default=14550, help="port every vehicle's gcs link sends to")
-    p.add_argument("--gcs-local-base", type=int, default=18570)
-    p.add_argument("--api-remote-base", type=int, default=14540)
-    p.add_argument("--api-local-base", type=int, default=14580)
-    p.add_argument("--loss", type=float, default=0.0, help="packet loss probability on every link")
-    p.add_argument("--latency", type=float, default=0.0, help="one-way latency on every link, s")
+    p.add_argument("--seed", type=int_range(0), default=0)
+    p.add_argument("--tick-hz", type=positive_float(1000.0), default=20.0)
+    p.add_argument("--gcs-port", type=port, default=14550, help="port every vehicle's gcs link sends to")
+    p.add_argument("--gcs-local-base", type=int_range(0, 65535), default=18570,
+                   help="first local port of the gcs links (0: ephemeral)")
+    p.add_argument("--api-remote-base", type=int_range(0, 65535), default=14540)
+    p.add_argument("--api-local-base", type=int_range(0, 65535), default=14580)
+    p.add_argument("--loss", type=probability, default=0.0, help="packet loss probability on every link")
+    p.add_argument("--latency", type=nonneg_float(60.0), default=0.0, help="one-way latency on every link, s")
     p.add_argument("--rate", action="append", default=[], metavar="MESSAGE=HZ",
                    help="telemetry rate of a message on every link, e.g. GLOBAL_POSITION_INT=20 "
                         "(0 disables; repeatable)")
-    p.add_argument("--duration", type=float, default=None, help="stop after this many simulated s")
+    p.add_argument("--duration", type=positive_float(), default=None, help="stop after this many simulated s")
     p.add_argument("--key", metavar="FILE", default=None,
                    help="boot every vehicle with this MAVLink 2 signing key (64 hex digits or 32 bytes, "
                         "mode 0600): as a provisioned autopilot, it then wants signed packets "
@@ -75,9 +77,9 @@ def main(argv: list[str] | None = None) -> int:
             if not sep:
                 raise ValueError(f"--rate: expected MESSAGE=HZ, got {item!r}")
             try:
-                rates[name.strip().upper()] = float(hz)
-            except ValueError:
-                raise ValueError(f"--rate {name}: {hz!r} is not a number") from None
+                rates[name.strip().upper()] = nonneg_float(1000.0)(hz)
+            except argparse.ArgumentTypeError as exc:
+                raise ValueError(f"--rate {name}: {exc}") from None
         faults = {}
         if args.loss or args.latency:
             faults["*"] = LinkFaults(loss=args.loss, latency_s=args.latency)

@@ -26,6 +26,7 @@ import sys
 from dataclasses import replace
 
 from fcfca_uav.core.guidance import Algorithm
+from fcfca_uav.inputs import finite_float, int_range, positive_float, probability
 
 from .clock import Clock
 from .config import ConfigError, load_config, load_key, parse_hostport, with_network
@@ -35,7 +36,7 @@ from .links import LinkError
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fcfca-companion", description="FCFCA formation guidance companion (one per UAV)")
-    p.add_argument("--id", type=int, required=True, help="this vehicle's id in FORMATION.toml")
+    p.add_argument("--id", type=int_range(0), required=True, help="this vehicle's id in FORMATION.toml")
     p.add_argument("--autopilot", required=True, metavar="URL",
                    help="MAVLink connection: udpout:HOST:PORT, udpin:HOST:PORT, udp://HOST:PORT, tcp:HOST:PORT")
     p.add_argument("--config", required=True, metavar="FORMATION.toml")
@@ -53,14 +54,14 @@ def build_parser() -> argparse.ArgumentParser:
                         "accept only signed autopilot packets; overrides autopilot.key_file")
     p.add_argument("--log", metavar="FILE.tlog", help="tlog of every MAVLink packet in and out")
     p.add_argument("--event-log", metavar="FILE", help="readable event log (one line per event)")
-    p.add_argument("--time-scale", type=float, help="formation clock speed (match fcfca-sitl --speedup)")
-    p.add_argument("--rate", type=float, metavar="HZ", help="setpoint rate (overrides companion.rate_hz)")
+    p.add_argument("--time-scale", type=finite_float(0.0, 1000.0, lo_open=True, hi_open=True), help="formation clock speed (match fcfca-sitl --speedup)")
+    p.add_argument("--rate", type=positive_float(200.0), metavar="HZ", help="setpoint rate (overrides companion.rate_hz)")
     p.add_argument("--algorithm", choices=[a.value for a in Algorithm], help="overrides companion.algorithm")
-    p.add_argument("--connect-timeout", type=float, default=15.0, metavar="S",
+    p.add_argument("--connect-timeout", type=positive_float(3600.0), default=15.0, metavar="S",
                    help="wall seconds to wait for the autopilot's HEARTBEAT (default 15)")
-    p.add_argument("--net-loss", type=float, default=0.0, metavar="P",
+    p.add_argument("--net-loss", type=probability, default=0.0, metavar="P",
                    help="fault injection: drop outgoing formation-network datagrams with probability P")
-    p.add_argument("--net-seed", type=int, default=0, help="seed of --net-loss")
+    p.add_argument("--net-seed", type=int_range(0), default=0, help="seed of --net-loss")
     p.add_argument("--log-level", default="WARNING")
     return p
 

@@ -66,6 +66,7 @@ import numpy as np
 
 from fcfca_uav.core.errors import ParameterError
 from fcfca_uav.core.formation_file import Formation, parse_formation
+from fcfca_uav.inputs import InputFileError, read_text
 from fcfca_uav.core.guidance import Algorithm
 from fcfca_uav.core.tomlkeys import key_lines, loads
 from fcfca_uav.mavlink.frames import GeoPoint
@@ -353,9 +354,9 @@ def load_config(path: str | Path) -> CompanionConfig:
     """Read and parse ``path``; a missing file is a :class:`ConfigError` naming it."""
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError("--config", f"cannot read {p}: {exc.strerror}") from None
+        text = read_text(p)
+    except InputFileError as exc:
+        raise ConfigError(f"--config {p}", exc.reason) from None
     cfg = parse_config(text, str(p))
     kf = cfg.network.key_file
     if kf is not None and not Path(kf).is_absolute():

@@ -156,6 +156,9 @@ def parse_formation(text: str, source: str = "<formation>") -> Formation:
     except ParameterError as exc:
         key = exc.key
         m = re.match(r"vehicle\[(\d+)\]\.(\w+)", key)
+        if m and m.group(2) == "sigma_m" and "sigma_m" not in vehicles[int(m.group(1))]:
+            # the vehicle took σ from [params]: that is the key to fix
+            raise ParameterError("params.sigma_m", exc.reason, _line_of(text, "params", "sigma_m")) from None
         if m:
             line = _line_of(text, "vehicle", m.group(2), int(m.group(1))) or _header_line(text, "vehicle", int(m.group(1)))
             # report the vehicle's id, not only its position in the file

@@ -14,13 +14,26 @@ import sys
 from pathlib import Path
 
 from ..core import ParameterError
+from ..inputs import InputFileError, count, finite_float, int_range, positive_float, read_text
+
+#: the full stack's speedup: K in (0, 100] or ``auto`` (measured, :mod:`.calibrate`)
+SPEEDUP_MAX = 100.0
+
+
+def _speedup(text: str):
+    if text == "auto":
+        return text
+    return positive_float(SPEEDUP_MAX)(text)
+
+
+_speedup.__name__ = "speedup"
 
 
 def _load(path: str, prog: str):
     try:
-        text = Path(path).read_text(encoding="utf-8")
-    except OSError as exc:
-        print(f"{prog}: cannot read {path}: {exc.strerror}", file=sys.stderr)
+        text = read_text(path)
+    except InputFileError as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
         return None, None
     from .loader import parse_scenario
 
@@ -29,6 +42,17 @@ def _load(path: str, prog: str):
     except ParameterError as exc:
         print(f"{prog}: {path}: {exc}", file=sys.stderr)
         return None, None
+
+
+def _check_duration(sc, duration_s: float | None) -> None:
+    """``--duration`` must leave the run its first event: a run that ends before it has
+    nothing to measure (the file's own duration_s is checked by the loader)."""
+    if duration_s is None or not sc.events:
+        return
+    ev = sc.events[0]
+    if duration_s <= ev.t_s:
+        raise ParameterError("--duration", f"{duration_s:g} s ends before the first event ({ev.label}, at "
+                                           f"t = {ev.t_s:g} s): nothing to measure; give more than {ev.t_s:g} s")
 
 
 def _swap(sc, arg: str | None):
@@ -77,6 +101,7 @@ def cmd_run(args) -> int:
         return 2
     try:
         sc = _swap(sc, args.swap)
+        _check_duration(sc, args.duration)
         if args.speedup is not None and not args.full_stack:
             raise ParameterError("--speedup", "paces the full stack; the in-process run goes as fast as it can")
         if args.full_stack:
@@ -122,6 +147,7 @@ def cmd_compare(args) -> int:
 
     try:
         sc = _swap(sc, args.swap)
+        _check_duration(sc, args.duration)
         cmp = compare(sc, args.seed, args.duration)
     except ParameterError as exc:
         print(f"{prog}: {exc}", file=sys.stderr)
@@ -147,6 +173,7 @@ def cmd_sweep(args) -> int:
     from .sweep import render_sweep, sweep, sweep_json
 
     try:
+        _check_duration(sc, args.duration)
         rep = sweep(text, args.file, args.runs, seed0=args.seed0, algorithms=tuple(args.algorithms.split(",")),
                     random_swaps=not args.file_events, engine=args.engine, workers=args.workers,
                     scheduler=args.scheduler, duration_s=args.duration, progress=not args.no_progress)
@@ -195,12 +222,14 @@ def add_parser(sub) -> None:
     r = ss.add_parser("run", help="fly a scenario (in process by default, faster than real time)")
     r.add_argument("file", help="scenario file (TOML), e.g. scenarios/six_missile_swap.toml")
     r.add_argument("--algorithm", choices=["fcfca", "baseline"], default=None, help="override the file's algorithm")
-    r.add_argument("--seed", type=int, default=None, help="override the file's seed")
-    r.add_argument("--duration", type=float, default=None, help="override duration_s (simulated seconds)")
+    r.add_argument("--seed", type=int_range(0), default=None, help="override the file's seed")
+    r.add_argument("--duration", type=positive_float(), default=None, help="override duration_s (simulated seconds)")
     r.add_argument("--swap", default=None, metavar="A,B", help="replace the first event by swapping vehicles A and B")
     r.add_argument("--full-stack", action="store_true",
                    help="simulated autopilots + companion processes + ground station over MAVLink on loopback")
-    r.add_argument("--speedup", type=float, default=None, metavar="K", help="full stack: run K times faster than real time")
+    r.add_argument("--speedup", type=_speedup, default=None, metavar="K",
+                   help="full stack: run K times faster than real time, K in (0, 100]; auto: the speedup this "
+                        "machine holds now, measured before the run")
     r.add_argument("--tlog", default=None, help="full stack: where the ground station records (default: a new temporary directory)")
     r.add_argument("--plot", default=None, metavar="PNG", help="write the run's plots")
     r.add_argument("--json", action="store_true")
@@ -208,8 +237,8 @@ def add_parser(sub) -> None:
 
     c = ss.add_parser("compare", help="FCFCA and the baseline on the same seed, with the paper's figures")
     c.add_argument("file")
-    c.add_argument("--seed", type=int, default=None)
-    c.add_argument("--duration", type=float, default=None)
+    c.add_argument("--seed", type=int_range(0), default=None)
+    c.add_argument("--duration", type=positive_float(), default=None)
     c.add_argument("--swap", default=None, metavar="A,B")
     c.add_argument("--plot", default=None, metavar="PNG", help="write the comparison figure (paper Figs. 5–8)")
     c.add_argument("--json", action="store_true")
@@ -217,15 +246,15 @@ def add_parser(sub) -> None:
 
     w = ss.add_parser("sweep", help="Monte Carlo over noise seeds and random swaps, all cores")
     w.add_argument("file")
-    w.add_argument("--runs", type=int, required=True, help="number of seeds (each flown by every algorithm)")
-    w.add_argument("--seed0", type=int, default=0, help="first seed (runs use seed0 .. seed0+runs-1)")
+    w.add_argument("--runs", type=count, required=True, help="number of seeds (each flown by every algorithm)")
+    w.add_argument("--seed0", type=int_range(0), default=0, help="first seed (runs use seed0 .. seed0+runs-1)")
     w.add_argument("--algorithms", default="fcfca,baseline")
     w.add_argument("--file-events", action="store_true", help="fly the file's events instead of random swaps")
     w.add_argument("--engine", choices=["local", "dask", "serial"], default="local",
                    help="local: one process per core (default); dask: a dask.distributed cluster")
-    w.add_argument("--workers", type=int, default=None, help="processes (local) or local-cluster workers (dask)")
+    w.add_argument("--workers", type=int_range(1, 1024), default=None, help="processes (local) or local-cluster workers (dask)")
     w.add_argument("--scheduler", default=None, help="dask scheduler address (tcp://host:8786); default a local cluster")
-    w.add_argument("--duration", type=float, default=None)
+    w.add_argument("--duration", type=positive_float(), default=None)
     w.add_argument("--no-progress", action="store_true")
     w.add_argument("--plot", default=None, metavar="PNG", help="write the forming-time histograms")
     w.add_argument("--json", action="store_true")
@@ -235,8 +264,8 @@ def add_parser(sub) -> None:
     f.add_argument("--quick", action="store_true",
                    help="one companion kill, the ground station kill, loss + latency, frozen telemetry")
     f.add_argument("--jobs", type=int, default=1, choices=[1, 2], help="runs at a time (default 1)")
-    f.add_argument("--speedup", type=float, default=2.0, help="fleet speedup = companions' time scale")
-    f.add_argument("--seed", type=int, default=1)
+    f.add_argument("--speedup", type=positive_float(10.0), default=2.0, help="fleet speedup = companions' time scale")
+    f.add_argument("--seed", type=int_range(0), default=1)
     f.add_argument("--workdir", default=None, help="keep every run's logs here (default a new temporary directory)")
     f.add_argument("--json", action="store_true")
     f.set_defaults(func=cmd_faults)

@@ -531,6 +531,9 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
 
 
 def load_scenario(path: str | Path) -> Scenario:
-    """Read and parse a scenario file (``OSError`` if it cannot be read)."""
+    """Read and parse a scenario file (:class:`~fcfca_uav.inputs.InputFileError`, a
+    ParameterError naming the file, if it cannot be read or is not UTF-8 text)."""
+    from ..inputs import read_text
+
     p = Path(path)
-    return parse_scenario(p.read_text(encoding="utf-8"), str(p))
+    return parse_scenario(read_text(p), str(p))

@@ -61,7 +61,7 @@ def test_bad_input_exits_2_naming_it(tmp_path):
         (("watch", "--link", "tcp:1.2.3.4:5"), "--link 'tcp:1.2.3.4:5'"),
         (("watch", "--link", "udpin:127.0.0.1:notaport"), "PORT must be an integer"),
         (("plot", junk, "--out", tmp_path, "--formation", tmp_path / "nope.toml"), "--formation"),
-        (("watch", "--stale-s", "-1", "--duration", "0.1"), "stale_s"),
+        (("watch", "--stale-s", "-1", "--duration", "0.1"), "argument --stale-s: must be > 0"),
     ]
     for args, want in cases:
         out = gcs(*args)
