@@ -6,7 +6,8 @@ without streaming), ``plot`` (PNG figures), ``command`` (new configuration or sw
 ``provision`` (the formation key to companions by SETUP_SIGNING).
 
 Exit codes: 0 success; 1 the job ran but its answer is "no" (a command not accepted by
-every companion); 2 bad input (the message names the option, key or file).
+every companion; ``analyze --strict``: the log is damaged); 2 bad input (the message
+names the option, key or file); 130 / 143 stopped by Ctrl-C / SIGTERM.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from fcfca_uav.core import ParameterError
 from fcfca_uav.inputs import finite_float, int_range, nonneg_float, positive_float, read_text
 
 from .links import LinkError, UdpLink
-from .logs import LogError, first_time_at_alt, load_log, pair_distance_series
+from .logs import LogError, damage_of, first_time_at_alt, load_log, pair_distance_series
 from .model import FleetModel, ModelConfig, ModelConfigError
 from .params import StationParams, load_formation, load_station_params
 
@@ -187,7 +188,7 @@ def _analysis(path: str, data: bytes, params: StationParams, after_alt_m: float 
             pairs[f"{a}-{b}"] = entry
     return {
         "log": path, "records": log.records, "duration_s": round(log.t_end_s - log.t0_s, 3),
-        "vehicles": ids, "parser": log.parser_stats,
+        "vehicles": ids, "parser": log.parser_stats, "damage": damage_of(log.parser_stats),
         "origin": [log.origin.lat_deg, log.origin.lon_deg, log.origin.alt_m],
         "d_s_m": params.d_s_m, "after_alt_m": after_alt_m,
         "after_alt_t_rel_s": None if t_from is None else round(t_from - log.t0_s, 3),
@@ -200,6 +201,8 @@ def _analysis(path: str, data: bytes, params: StationParams, after_alt_m: float 
 def _print_analysis(a: dict, out=sys.stdout) -> None:
     print(f"{a['log']}: {a['records']} records, {a['duration_s']:.1f} s, vehicles {a['vehicles']}, "
           f"bad packets {a['parser']['bad_crc'] + a['parser']['unknown_msgid']}", file=out)
+    for d in a["damage"]:
+        print(f"DAMAGED: {d}", file=out)
     cond = f" after all reach {a['after_alt_m']} m (t = {a['after_alt_t_rel_s']} s)" if a["after_alt_m"] else ""
     for k, v in a["pair_min_distance"].items():
         w, ap = v.get("wgs84"), v.get("ardupilot")
@@ -242,6 +245,9 @@ def cmd_analyze(args) -> int:
         print(json.dumps(a))
     else:
         _print_analysis(a)
+    if args.strict and a["damage"]:
+        print(f"fcfca-gcs analyze: --strict: {args.log} is damaged: " + "; ".join(a["damage"]), file=sys.stderr)
+        return 1
     return 0
 
 
@@ -281,6 +287,8 @@ def cmd_plot(args) -> int:
 
     params = _params(args)
     log = load_log(_read_log(args.log))
+    for d in log.damage:
+        print(f"fcfca-gcs plot: WARNING: {args.log} is damaged: {d}", file=sys.stderr)
     data = write_figures(log, params, args.out, title=Path(args.log).stem)
     if args.json:
         print(json.dumps({"out": args.out, "figures": sorted(p.name for p in Path(args.out).glob("*.png")),
@@ -407,6 +415,9 @@ def build_parser() -> argparse.ArgumentParser:
         a.add_argument("--after-alt", type=finite_float(), default=None, metavar="M",
                        help="pair minima only after every vehicle has reached M metres above home")
         a.add_argument("--json", action="store_true", help="print the analysis as one JSON object")
+        if name == "analyze":
+            a.add_argument("--strict", action="store_true",
+                           help="exit 1 if the log is damaged (records dropped, bytes skipped, bad CRC)")
         if name == "replay":
             a.add_argument("--speed", type=nonneg_float(1000.0), default=1.0, help="replay speed factor (0: as fast as possible)")
             a.add_argument("--stale-s", type=positive_float(), default=3.0)

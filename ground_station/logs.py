@@ -36,10 +36,10 @@ import numpy as np
 
 from fcfca_uav.mavlink.codec import Parser, mav
 from fcfca_uav.mavlink.frames import GeoPoint, ardupilot_flat_ned_m, geodetic_to_ned_m_many, ned_to_geodetic
-from fcfca_uav.mavlink.tlog import iter_records
+from fcfca_uav.mavlink.tlog import TlogStats, iter_records
 
 __all__ = ["VehicleTrack", "TargetCommand", "Configuration", "FlightLog", "load_log",
-           "pair_distance_series", "first_time_at_alt", "LogError", "lateral_overload_g"]
+           "pair_distance_series", "first_time_at_alt", "LogError", "lateral_overload_g", "damage_of"]
 
 G0 = 9.80665
 _POS_IGNORE = (mav.POSITION_TARGET_TYPEMASK_X_IGNORE | mav.POSITION_TARGET_TYPEMASK_Y_IGNORE)
@@ -135,6 +135,26 @@ class FlightLog:
     def sysids(self) -> list[int]:
         return sorted(self.tracks)
 
+    @property
+    def damage(self) -> list[str]:
+        """What in the log is damaged (empty for a whole log): cut or damaged records,
+        skipped bytes, packets with a bad CRC or cut short."""
+        return damage_of(self.parser_stats)
+
+
+def damage_of(stats: dict[str, int]) -> list[str]:
+    """The damage a log's ``parser_stats`` report, one phrase each (empty if none)."""
+    out = []
+    if stats.get("records_dropped") or stats.get("bytes_skipped"):
+        out.append(f"{stats.get('records_dropped', 0)} records dropped, {stats.get('bytes_skipped', 0)} bytes "
+                   f"skipped in {stats.get('damaged_spans', 0)} damaged places")
+    if stats.get("bad_crc"):
+        out.append(f"{stats['bad_crc']} packets with a bad CRC")
+    if stats.get("truncated_bytes") or stats.get("garbage_bytes"):
+        out.append(f"{stats.get('truncated_bytes', 0) + stats.get('garbage_bytes', 0)} bytes of cut or "
+                   f"garbled packets")
+    return out
+
 
 def _is_vehicle_heartbeat(msg) -> bool:
     return int(msg.type) not in (int(mav.MAV_TYPE_GCS), int(mav.MAV_TYPE_ONBOARD_CONTROLLER))
@@ -163,7 +183,8 @@ def load_log(data: bytes, change_m: float = 1.0, group_s: float = 0.5, positions
     acks: list[dict] = []
     nrec = 0
     t0 = t_end = None
-    for rec in iter_records(data):
+    tstats = TlogStats()
+    for rec in iter_records(data, tstats):
         nrec += 1
         t = rec.t_s
         t0 = t if t0 is None else t0
@@ -245,7 +266,10 @@ def load_log(data: bytes, change_m: float = 1.0, group_s: float = 0.5, positions
     st = parser.stats
     stats = {"packets_ok": st.packets_ok, "bad_crc": st.bad_crc, "unknown_msgid": st.unknown_msgid,
              "garbage_bytes": st.garbage_bytes, "truncated_bytes": st.truncated_bytes,
-             "other_errors": st.other_errors}
+             "other_errors": st.other_errors,
+             # what the record reader skipped: damaged or cut records (fcfca_uav.mavlink.tlog)
+             "records_dropped": tstats.records_dropped, "bytes_skipped": tstats.bytes_skipped,
+             "damaged_spans": tstats.damaged_spans}
     return FlightLog(origin, t0, t_end, tracks, commands, configs, stats, nrec, counts, modes, plans, acks)
 
 

@@ -11,7 +11,9 @@ crash of the machine, at a cost per record.
 
 The reader walks records by the packet lengths in the MAVLink headers, so it needs
 no dialect to split them; a record whose header is damaged makes it scan forward
-for the next plausible record instead of stopping.
+for the next plausible record instead of stopping. Nothing is skipped silently:
+:class:`TlogStats` counts the bytes skipped, the damaged places and the records
+dropped (see :func:`iter_records` for how they are counted).
 """
 
 from __future__ import annotations
@@ -46,38 +48,112 @@ class Record:
         return self.t_us / 1e6
 
 
-def iter_records(data: bytes) -> Iterator[Record]:
+#: A record whose timestamp is this far from the previous record's is damaged, unless
+#: the next record agrees with it (a recording appended to the file later).
+MAX_JUMP_US = 3600 * 1_000_000
+
+
+@dataclass
+class TlogStats:
+    """What :func:`iter_records` accepted and what it skipped (a tally, mutable).
+
+    ``bytes_skipped``: bytes that belong to no accepted record; ``damaged_spans``: the
+    places where they are; ``records_dropped``: the records known to be lost there
+    (a record start with a plausible timestamp whose packet is cut or damaged, or an
+    intact packet whose timestamp is damaged). It is a lower bound: a record whose
+    first bytes are cut away leaves nothing to count it by. Garbage between whole
+    records skips bytes but drops no record.
+    """
+
+    records: int = 0
+    bytes_skipped: int = 0
+    damaged_spans: int = 0
+    records_dropped: int = 0
+
+    @property
+    def damaged(self) -> bool:
+        return bool(self.bytes_skipped or self.records_dropped)
+
+    def as_dict(self) -> dict[str, int]:
+        return {"records": self.records, "bytes_skipped": self.bytes_skipped,
+                "damaged_spans": self.damaged_spans, "records_dropped": self.records_dropped}
+
+
+def iter_records(data: bytes, stats: TlogStats | None = None) -> Iterator[Record]:
     """Split tlog bytes into records; resynchronises past damaged records.
 
-    A candidate record is accepted when the next record also looks valid, when it
-    ends the log, or when its packet passes the CRC check.
+    A candidate record (a timestamp, then a MAVLink header whose length fits) is
+    accepted when its timestamp is within :data:`MAX_JUMP_US` of the previous record's
+    (or the next record agrees with it), and when the next record also looks valid
+    (a MAVLink header and a timestamp within :data:`MAX_JUMP_US`), or it ends the log,
+    or its packet passes the CRC check. Anything else is skipped byte by byte and
+    counted in ``stats``.
     """
+    st = stats if stats is not None else TlogStats()
     mv = memoryview(data)
     i, n = 0, len(data)
     checker = None
+    prev_t = None
+    span = None                  # start of the bytes being skipped
+
+    def crc_ok(a: int, b: int) -> bool:
+        nonlocal checker
+        checker = checker or Parser()
+        return bool(checker.feed_datagram(bytes(mv[a:b])))
+
+    def agrees(nxt: int, t: int) -> bool:
+        return (nxt + 8 + 2 <= n and packet_length(mv, nxt + 8) is not None
+                and abs(_TS.unpack_from(mv, nxt)[0] - t) <= MAX_JUMP_US)
+
+    def close(a: int, b: int, ref_t: int | None) -> None:
+        st.bytes_skipped += b - a
+        st.damaged_spans += 1
+        starts = set()
+        for j in range(a, b):
+            if j + 8 + 2 <= b and packet_length(mv, j + 8) is not None:
+                if ref_t is not None and abs(_TS.unpack_from(mv, j)[0] - ref_t) <= MAX_JUMP_US:
+                    starts.add(j)             # a record began here; its packet is damaged
+            length = packet_length(mv, j)
+            if (length is not None and j + length <= b and (j - 8) not in starts
+                    and crc_ok(j, j + length)):
+                starts.add(j - 8)             # a whole packet whose timestamp is damaged
+        st.records_dropped += len(starts)
+
     while i + 8 + 2 <= n:
         length = packet_length(mv, i + 8)
         if length is not None and i + 8 + length <= n:
             nxt = i + 8 + length
-            ok = nxt + 8 + 2 > n or packet_length(mv, nxt + 8) is not None
-            if not ok:
-                checker = checker or Parser()
-                ok = bool(checker.feed_datagram(bytes(mv[i + 8:nxt])))
+            t = _TS.unpack_from(mv, i)[0]
+            nxt_ok = agrees(nxt, t)
+            ok = prev_t is None or abs(t - prev_t) <= MAX_JUMP_US or nxt_ok
             if ok:
-                yield Record(_TS.unpack_from(mv, i)[0], bytes(mv[i + 8:nxt]))
+                ok = nxt_ok or nxt + 8 + 2 > n or crc_ok(i + 8, nxt)
+            if ok:
+                if span is not None:
+                    close(span, i, prev_t if prev_t is not None else t)
+                    span = None
+                st.records += 1
+                yield Record(t, bytes(mv[i + 8:nxt]))
+                prev_t = t
                 i = nxt
                 continue
+        if span is None:
+            span = i
         i += 1
+    if span is None and i < n:
+        span = i
+    if span is not None:
+        close(span, n, prev_t)
 
 
-def read_messages(data: bytes) -> Iterator[tuple[float, Message]]:
+def read_messages(data: bytes, stats: TlogStats | None = None) -> Iterator[tuple[float, Message]]:
     """Decode every message of a tlog: yields (t_s since the Unix epoch, message).
 
     Packets that fail to decode (bad CRC, unknown id) are skipped; the parser's
-    counters tell how many.
+    counters tell how many, and ``stats`` what the record reader skipped.
     """
     parser = Parser()
-    for rec in iter_records(data):
+    for rec in iter_records(data, stats):
         for msg in parser.feed_datagram(rec.packet):
             yield rec.t_s, msg
 
