@@ -1,7 +1,8 @@
 """``fcfca``: the project's command line (thin: parse, load, build, run).
 
 Exit codes: 0 success, 1 the formation has no safe plan (``status: infeasible``),
-2 bad input (the message names the key and the line).
+2 bad input (the message names the key and the line); 130 / 143 stopped by Ctrl-C /
+SIGTERM (every command's workers and child processes stopped first).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import numpy as np
 
 from .core import ParameterError, plan
 from .core.formation_file import Formation, parse_formation
-from .inputs import InputFileError, int_range, read_text
+from .inputs import InputFileError, exit_on_interrupt, int_range, read_text
 
 
 def _plan_json(form: Formation, p) -> dict:
@@ -115,9 +116,13 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def main(argv: list[str] | None = None) -> int:
+def _main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     return args.func(args)
+
+
+#: Ctrl-C / SIGTERM: every command's cleanup runs, then exit 130 / 143 without a traceback
+main = exit_on_interrupt(_main, "fcfca")
 
 
 if __name__ == "__main__":

@@ -4,11 +4,20 @@ Every run is independent and fully determined by ``(scenario text, seed, swap)``
 a run can be repeated alone: the report names the worst case's seed and swap, and
 ``fcfca scenario run FILE --seed S --swap A,B`` flies it again.
 
-Engines: ``"local"`` (default) uses :class:`concurrent.futures.ProcessPoolExecutor`
-with one worker per core (no extra dependency); ``"dask"`` submits the same pure
-function to a ``dask.distributed`` cluster (``pip install 'fcfca-uav[distributed]'``;
-give a scheduler address, or a local cluster is started); ``"serial"`` runs in the
-calling process (tests, debugging).
+Engines: ``"local"`` (default) uses a :class:`multiprocessing.pool.Pool` with one
+worker per core (no extra dependency); ``"dask"`` submits the same pure function to a
+``dask.distributed`` cluster (``pip install 'fcfca-uav[distributed]'``; give a
+scheduler address, or a local cluster is started); ``"serial"`` runs in the calling
+process (tests, debugging).
+
+Ctrl-C (or SIGTERM, which the CLI turns into the same KeyboardInterrupt) stops a sweep
+at once: the local pool's workers ignore SIGINT (a terminal sends it to the whole
+process group; the sweep, not each worker, decides) and are terminated with the pool,
+queued runs are dropped; a worker whose parent is gone (killed with SIGKILL) exits by
+itself within half a second. With dask, every pending future is cancelled and the
+local cluster closed. ``multiprocessing.Pool`` rather than ``ProcessPoolExecutor``:
+the executor's shutdown waits for the running runs and has no public way to stop its
+workers.
 """
 
 from __future__ import annotations
@@ -16,8 +25,11 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import multiprocessing
 import os
-from concurrent.futures import ProcessPoolExecutor, as_completed
+import signal
+import threading
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -85,6 +97,70 @@ def run_one(text: str, source: str, seed: int, algorithm: str, swap: tuple[int, 
                       m.infeasible)
 
 
+def _run_job(job: tuple) -> RunSummary:
+    return run_one(*job)
+
+
+def _watch_parent(parent_pid: int) -> None:
+    while os.getppid() == parent_pid:
+        time.sleep(0.5)
+    os._exit(1)            # the sweep is gone: nobody wants this run
+
+
+def _worker_init(parent_pid: int) -> None:
+    """A local-pool worker: SIGINT ignored (the sweep stops the pool), SIGTERM kills
+    (the pool's terminate), and no life after its parent."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    threading.Thread(target=_watch_parent, args=(parent_pid,), daemon=True, name="parent-watch").start()
+
+
+class _signals_deferred:
+    """Within the block, SIGINT and SIGTERM are only recorded (``pending``: the exception
+    each would have raised); the caller raises the first once it can clean up."""
+
+    def __enter__(self) -> list:
+        self.pending: list[BaseException] = []
+        self.old = {}
+        if threading.current_thread() is not threading.main_thread():
+            return self.pending
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self.old[sig] = signal.signal(sig, self._record)
+        return self.pending
+
+    def _record(self, signum, frame) -> None:
+        from ..inputs import Interrupted
+
+        self.pending.append(KeyboardInterrupt() if signum == signal.SIGINT else Interrupted())
+
+    def __exit__(self, *exc) -> None:
+        for sig, h in self.old.items():
+            signal.signal(sig, h)
+
+
+def _stop_dask(client, cluster, futs) -> None:
+    """Stop a dask sweep now: our own local cluster's worker processes are killed (a
+    graceful close waits for the running runs); on a scheduler given by address, the
+    sweep's futures are cancelled and its workers stay up for others."""
+    import contextlib
+    import logging
+
+    logging.getLogger("distributed").setLevel(logging.CRITICAL)   # no noise about cancelled tasks
+    if cluster is not None:
+        for w in list(getattr(cluster, "workers", {}).values()):
+            pid = getattr(getattr(w, "process", None), "pid", None)
+            if pid:
+                with contextlib.suppress(OSError):
+                    os.kill(pid, signal.SIGKILL)
+    else:
+        with contextlib.suppress(Exception):
+            client.cancel(futs, force=True)
+    for close in (client.close, getattr(cluster, "close", None)):
+        if close is not None:
+            with contextlib.suppress(Exception):
+                close(timeout=1)
+
+
 @dataclass
 class SweepReport:
     scenario: str
@@ -138,8 +214,6 @@ def sweep(text: str, source: str, runs: int, *, seed0: int = 0, algorithms=("fcf
           random_swaps: bool = True, engine: str = "local", workers: int | None = None,
           scheduler: str | None = None, duration_s: float | None = None, progress: bool = True) -> SweepReport:
     """Run ``runs`` seeds × ``algorithms`` and collect :class:`RunSummary` rows."""
-    import time
-
     from tqdm import tqdm
 
     if runs < 1:
@@ -149,45 +223,71 @@ def sweep(text: str, source: str, runs: int, *, seed0: int = 0, algorithms=("fcf
     t0 = time.perf_counter()
     bar = tqdm(total=len(jobs), desc=f"sweep {sc.name}", unit="run", disable=not progress, leave=False)
     results: list[RunSummary] = []
+    try:
+        nw = _run_jobs(jobs, duration_s, engine, workers, scheduler, results, bar)
+    finally:
+        bar.close()
+    results.sort(key=lambda r: (r.seed, r.algorithm))
+    return SweepReport(sc.name, runs, engine, nw, time.perf_counter() - t0, results)
+
+
+def _run_jobs(jobs, duration_s, engine, workers, scheduler, results, bar) -> int:
+    """Run every job on ``engine``, appending to ``results``; the number of workers."""
     if engine == "serial":
-        nw = 1
         for j in jobs:
             results.append(run_one(*j, duration_s))
             bar.update()
-    elif engine == "local":
+        return 1
+    if engine == "local":
         nw = workers or os.cpu_count() or 1
-        with ProcessPoolExecutor(max_workers=nw) as ex:
-            futs = [ex.submit(run_one, *j, duration_s) for j in jobs]
-            for f in as_completed(futs):
-                results.append(f.result())
+        pool = multiprocessing.Pool(nw, initializer=_worker_init, initargs=(os.getpid(),))
+        try:
+            for r in pool.imap_unordered(_run_job, [(*j, duration_s) for j in jobs]):
+                results.append(r)
                 bar.update()
-    elif engine == "dask":
+            pool.close()
+        except BaseException:          # Ctrl-C, SIGTERM, a failed run: stop every worker now
+            pool.terminate()
+            raise
+        finally:
+            pool.join()
+        return nw
+    if engine == "dask":
         try:
             from dask.distributed import Client, LocalCluster, as_completed as das_completed
         except ImportError:
             raise ParameterError("engine", "dask is not installed: pip install 'fcfca-uav[distributed]'") from None
         cluster = None
-        if scheduler:
-            client = Client(scheduler)
-        else:
-            cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                                   processes=True, dashboard_address=None)
-            client = Client(cluster)
+        with _signals_deferred() as pending:   # a cluster half started cannot be stopped: start it whole
+            try:
+                if scheduler:
+                    client = Client(scheduler)
+                else:
+                    cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                                           processes=True, dashboard_address=None)
+                    client = Client(cluster)
+            except Exception:
+                if pending:     # Ctrl-C reached the starting workers too (one process group)
+                    raise pending[0] from None
+                raise
+        if pending:
+            _stop_dask(client, cluster, [])
+            raise pending[0]
+        futs = []
         try:
             nw = len(client.scheduler_info().get("workers", {})) or (workers or 1)
             futs = [client.submit(run_one, *j, duration_s, pure=True) for j in jobs]
             for f in das_completed(futs):
                 results.append(f.result())
                 bar.update()
-        finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
-    else:
-        raise ParameterError("engine", f"must be local, dask or serial, got {engine!r}")
-    bar.close()
-    results.sort(key=lambda r: (r.seed, r.algorithm))
-    return SweepReport(sc.name, runs, engine, nw, time.perf_counter() - t0, results)
+        except BaseException:
+            _stop_dask(client, cluster, futs)
+            raise
+        client.close()
+        if cluster is not None:
+            cluster.close()
+        return nw
+    raise ParameterError("engine", f"must be local, dask or serial, got {engine!r}")
 
 
 def render_sweep(rep: SweepReport, file_arg: str, file=None) -> None:
