@@ -56,11 +56,11 @@ def _cases(tmp: Path) -> dict:
                        (3, None), signal.SIGINT, True),
         "faults-term": (fcfca + ["scenario", "faults", "--quick", "--workdir", str(tmp / "faults2")],
                         (3, None), signal.SIGTERM, False),
-        "sitl-int": ([py, "-m", "sitl_harness.cli", "--count", "3", "--gcs-port", "0", "--gcs-local-base", "0",
+        "sitl-int": ([py, "-m", "sitl_harness.cli", "--count", "3", "--gcs-port", "9", "--gcs-local-base", "0",
                       "--api-local-base", "0", "--api-remote-base", "0"], (0, "SITL_READY"), signal.SIGINT, True),
-        "gcs-watch-int": (gcs + ["watch", "--json", "--link", "udpin:127.0.0.1:0"], (0, None), signal.SIGINT, True),
-        "gcs-replay-int": (gcs + ["replay", tlog, "--speed", "1"], (0, "pair"), signal.SIGINT, True),
-        "gcs-replay-term": (gcs + ["replay", tlog, "--speed", "1"], (0, "pair"), signal.SIGTERM, False),
+        "gcs-watch-int": (gcs + ["watch", "--json", "--link", "udpin:127.0.0.1:0"], (0, "{"), signal.SIGINT, True),
+        "gcs-replay-int": (gcs + ["replay", tlog, "--speed", "1"], (0, None), signal.SIGINT, True),
+        "gcs-replay-term": (gcs + ["replay", tlog, "--speed", "1"], (0, None), signal.SIGTERM, False),
     }
 
 
@@ -141,7 +141,7 @@ def main() -> int:
         for name in names:
             argv, ready, sig, group = cases[name]
             r = measure(argv, ready, sig, group, env, cwd=args.root or ROOT,
-                        busy_s=3.0 if "dask" in name else 1.0)
+                        busy_s=3.0 if "dask" in name or "replay" in name else 1.0)
             if "error" in r:
                 print(f"{name:18s} ERROR {r['error']}")
                 continue

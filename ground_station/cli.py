@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from fcfca_uav.core import ParameterError
-from fcfca_uav.inputs import finite_float, int_range, nonneg_float, positive_float, read_text
+from fcfca_uav.inputs import Interrupted, exit_on_interrupt, finite_float, int_range, nonneg_float, positive_float, read_text
 
 from .links import LinkError, UdpLink
 from .logs import LogError, damage_of, first_time_at_alt, load_log, pair_distance_series
@@ -31,7 +31,7 @@ from .params import StationParams, load_formation, load_station_params
 DEFAULT_LINK = "udpin:127.0.0.1:14550"
 
 
-class _Stop(Exception):
+class _Stop(Interrupted):
     pass
 
 
@@ -456,7 +456,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
+def _main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         signal.signal(signal.SIGTERM, _sigterm)
@@ -477,6 +477,10 @@ def main(argv: list[str] | None = None) -> int:
         name = exc.filename if exc.filename else "I/O"
         print(f"fcfca-gcs {args.cmd}: error: {name}: {exc.strerror or exc}", file=sys.stderr)
         return 2
+
+
+#: Ctrl-C outside a command's own handling (loading a log, the forecast re-run): exit 130, no traceback
+main = exit_on_interrupt(_main, "fcfca-gcs")
 
 
 if __name__ == "__main__":

@@ -60,9 +60,11 @@ class TlogStats:
     ``bytes_skipped``: bytes that belong to no accepted record; ``damaged_spans``: the
     places where they are; ``records_dropped``: the records known to be lost there
     (a record start with a plausible timestamp whose packet is cut or damaged, or an
-    intact packet whose timestamp is damaged). It is a lower bound: a record whose
-    first bytes are cut away leaves nothing to count it by. Garbage between whole
-    records skips bytes but drops no record.
+    intact packet whose timestamp is damaged), or, when more, the gap in the MAVLink
+    sequence numbers of the one stream (sysid, compid) whose packets come just before
+    and just after the damage: that also counts a record whose first bytes are cut
+    away. Still a lower bound: the records of other streams lost with them leave no
+    trace. Garbage between whole records skips bytes but drops no record.
     """
 
     records: int = 0
@@ -94,6 +96,7 @@ def iter_records(data: bytes, stats: TlogStats | None = None) -> Iterator[Record
     i, n = 0, len(data)
     checker = None
     prev_t = None
+    prev_pkt = None              # offset of the last accepted packet
     span = None                  # start of the bytes being skipped
 
     def crc_ok(a: int, b: int) -> bool:
@@ -104,6 +107,13 @@ def iter_records(data: bytes, stats: TlogStats | None = None) -> Iterator[Record
     def agrees(nxt: int, t: int) -> bool:
         return (nxt + 8 + 2 <= n and packet_length(mv, nxt + 8) is not None
                 and abs(_TS.unpack_from(mv, nxt)[0] - t) <= MAX_JUMP_US)
+
+    def stream_seq(off: int) -> tuple[tuple[int, int], int] | None:
+        if mv[off] == 0xFE and off + 6 <= n:
+            return (mv[off + 3], mv[off + 4]), mv[off + 2]
+        if mv[off] == 0xFD and off + 7 <= n:
+            return (mv[off + 5], mv[off + 6]), mv[off + 4]
+        return None
 
     def close(a: int, b: int, ref_t: int | None) -> None:
         st.bytes_skipped += b - a
@@ -117,7 +127,12 @@ def iter_records(data: bytes, stats: TlogStats | None = None) -> Iterator[Record
             if (length is not None and j + length <= b and (j - 8) not in starts
                     and crc_ok(j, j + length)):
                 starts.add(j - 8)             # a whole packet whose timestamp is damaged
-        st.records_dropped += len(starts)
+        dropped = len(starts)
+        if prev_pkt is not None and b + 8 < n:
+            before, after = stream_seq(prev_pkt), stream_seq(b + 8)
+            if before and after and before[0] == after[0]:
+                dropped = max(dropped, (after[1] - before[1] - 1) % 256)
+        st.records_dropped += dropped
 
     while i + 8 + 2 <= n:
         length = packet_length(mv, i + 8)
@@ -135,6 +150,7 @@ def iter_records(data: bytes, stats: TlogStats | None = None) -> Iterator[Record
                 st.records += 1
                 yield Record(t, bytes(mv[i + 8:nxt]))
                 prev_t = t
+                prev_pkt = i + 8
                 i = nxt
                 continue
         if span is None:

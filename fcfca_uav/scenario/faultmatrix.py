@@ -694,6 +694,8 @@ def run_matrix(faults: list[Fault], *, jobs: int = 1, speedup: float = 2.0, seed
         name = f"{i:02d}-{f.kind}" + (f"-v{f.vehicle}" if f.vehicle is not None else "")
         return run_fault(f, speedup=speedup, seed=seed + i, workdir=base / name, progress=progress)
 
+    if jobs == 1:      # in the calling thread: Ctrl-C / SIGTERM reach the run, whose finally stops it
+        return [one(x) for x in enumerate(faults)]
     with ThreadPoolExecutor(max_workers=jobs) as ex:
         return list(ex.map(one, enumerate(faults)))
 
