@@ -14,9 +14,15 @@ setup: $(BIN)/python
 
 # The main job: the paper's two-UAV outfield swap, full stack (simulated PX4
 # autopilots, one companion per UAV, the ground station recording a tlog).
+# SPEEDUP=auto (default) measures the speedup this machine holds now (at most 4);
+# SPEEDUP=2 forces one. out/outfield_swap/run.png (+ run.json) is the run's own
+# figure, with its summary's numbers; the other PNGs are the ground station's view
+# of the tlog (figures.json), both in flight seconds.
+SPEEDUP ?= auto
 demo: setup
-	mkdir -p out
-	$(BIN)/fcfca scenario run scenarios/outfield_swap.toml --full-stack --speedup 4 --tlog out/outfield_swap.tlog
+	mkdir -p out/outfield_swap
+	$(BIN)/fcfca scenario run scenarios/outfield_swap.toml --full-stack --speedup $(SPEEDUP) \
+	  --tlog out/outfield_swap.tlog --plot out/outfield_swap/run.png
 	$(BIN)/fcfca-gcs plot out/outfield_swap.tlog --out out/outfield_swap
 	@echo "figures in out/outfield_swap/; replay with: .venv/bin/fcfca-gcs replay out/outfield_swap.tlog --speed 4"
 

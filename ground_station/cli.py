@@ -298,7 +298,15 @@ def cmd_plot(args) -> int:
             print(Path(args.out) / name)
         for k, v in data["summary"]["distance"].items():
             if k != "d_s_m":
-                print(f"pair {k}: min distance {v['min_m']:.2f} m at {v['t_rel_s']:.1f} s")
+                print(f"pair {v['pair']}: min distance {v['min_m']:.2f} m at {v['t_flight_s']:.1f} s flight time")
+        after = data["summary"].get("after_first_configuration")
+        if after:
+            print(f"from the first new configuration (t = {after['first_configuration_t_flight_s']:.1f} s) to the end "
+                  f"of the companions' guidance (t = {after['guidance_end_t_flight_s']:.1f} s):")
+            for k, v in after["distance"].items():
+                print(f"  pair {k}: min distance {v['min_m']:.2f} m, {v['after_s']:.1f} s after it")
+            for k, g in after["max_abs_lateral_overload_g"].items():
+                print(f"  {k}: peak lateral overload " + ("-" if g is None else f"{g:.2f} g"))
     return 0
 
 

@@ -130,6 +130,40 @@ class FlightLog:
     modes: dict[int, list[tuple[float, int, int]]] = field(default_factory=dict)  # t, base, custom
     plans: list[dict] = field(default_factory=list)
     acks: list[dict] = field(default_factory=list)
+    #: track key -> formation vehicle id, where the log's companions could be tied to
+    #: its vehicles (tracks keyed by sysid), or the ids themselves (tracks from peer states)
+    vehicle_ids: dict[int, int] = field(default_factory=dict)
+    #: True when the tracks are keyed by formation vehicle id (FCFCA_PEER_STATE), not sysid
+    keyed_by_vehicle_id: bool = False
+    #: time of the last message of the fcfca dialect (the companions' guidance ran until
+    #: then; after it the autopilots fly their own failsafe), None without any
+    guidance_end_s: float | None = None
+
+    def vehicle_name(self, key: int) -> str:
+        """One naming everywhere: the formation id (``v0``) with the sysid beside it
+        (``v0 (sysid 1)``) where both are known; ``sysid 1`` where only the sysid is."""
+        if self.keyed_by_vehicle_id:
+            return f"v{key}"
+        vid = self.vehicle_ids.get(key)
+        return f"sysid {key}" if vid is None else f"v{vid} (sysid {key})"
+
+    def flight_time_s(self, t_s) -> np.ndarray:
+        """Flight time of log times ``t_s`` (Unix s): the reference vehicle's own clock
+        (``time_boot_ms`` of the lowest key's fixes, interpolated; simulated seconds
+        for a simulator run faster than real time), from the log's first record. Logs
+        without a boot clock (peer states) keep the log's time."""
+        t = np.asarray(t_s, dtype=float)
+        ref = self.tracks[self.sysids[0]]
+        boot, tt = ref.boot_s, ref.t_s
+        keep = np.isfinite(boot) & np.concatenate([[True], np.diff(tt) > 0])
+        if self.keyed_by_vehicle_id or np.count_nonzero(keep) < 2:
+            return t - self.t0_s
+        boot, tt = boot[keep], tt[keep]
+        slope = (boot[-1] - boot[0]) / max(tt[-1] - tt[0], 1e-9)     # flight s per log s (the speedup)
+        f = np.interp(t, tt, boot)
+        f = np.where(t < tt[0], boot[0] + (t - tt[0]) * slope, f)
+        f = np.where(t > tt[-1], boot[-1] + (t - tt[-1]) * slope, f)
+        return f - (boot[0] + (self.t0_s - tt[0]) * slope)
 
     @property
     def sysids(self) -> list[int]:
@@ -184,6 +218,7 @@ def load_log(data: bytes, change_m: float = 1.0, group_s: float = 0.5, positions
     nrec = 0
     t0 = t_end = None
     tstats = TlogStats()
+    t_guidance = None
     for rec in iter_records(data, tstats):
         nrec += 1
         t = rec.t_s
@@ -192,6 +227,8 @@ def load_log(data: bytes, change_m: float = 1.0, group_s: float = 0.5, positions
         for m in parser.feed_datagram(rec.packet):
             kind = m.get_type()
             counts[kind] = counts.get(kind, 0) + 1
+            if kind.startswith("FCFCA_"):
+                t_guidance = t
             sysid, compid = m.get_srcSystem(), m.get_srcComponent()
             if kind == "FCFCA_PLAN":
                 n = int(m.count)
@@ -270,7 +307,9 @@ def load_log(data: bytes, change_m: float = 1.0, group_s: float = 0.5, positions
              # what the record reader skipped: damaged or cut records (fcfca_uav.mavlink.tlog)
              "records_dropped": tstats.records_dropped, "bytes_skipped": tstats.bytes_skipped,
              "damaged_spans": tstats.damaged_spans}
-    return FlightLog(origin, t0, t_end, tracks, commands, configs, stats, nrec, counts, modes, plans, acks)
+    names = {k: k for k in tracks} if use_peer else {s: vid for vid, s in id_to_track.items()}
+    return FlightLog(origin, t0, t_end, tracks, commands, configs, stats, nrec, counts, modes, plans, acks,
+                     names, use_peer, t_guidance)
 
 
 def _commands(setpoints, origin: GeoPoint, homes, tracks) -> list[TargetCommand]:

@@ -15,7 +15,12 @@ and returns the data, so tests check what is drawn rather than pixels.
 * ``distance.png`` -- pairwise horizontal distance against time with the d_s line
   (Figs. 8(a), 12(c)).
 
-Times on the axes are seconds since the log's first record.
+Times on the axes are flight seconds since the log's first record: the reference
+vehicle's own clock (:meth:`~ground_station.logs.FlightLog.flight_time_s`), so a
+simulator run faster than real time shows its simulated seconds, not the wall seconds
+the tlog's timestamps count. ``figures.json`` gives both (``t_flight_s`` and
+``t_rel_s``). Vehicles are named as everywhere else: ``v0 (sysid 1)`` where the log's
+companions tie formation ids to sysids, else ``sysid 1``.
 """
 
 from __future__ import annotations
@@ -45,7 +50,9 @@ def _pairs(sysids):
 def figure_data(log: FlightLog, params: StationParams) -> dict[str, Any]:
     sysids = log.sysids
     t0 = log.t0_s
-    data: dict[str, Any] = {"t0_s": t0, "sysids": sysids}
+    data: dict[str, Any] = {"t0_s": t0, "sysids": sysids, "names": {s: log.vehicle_name(s) for s in sysids}}
+    fl = log.flight_time_s
+    data["guidance_end_flight_s"] = float(fl(log.guidance_end_s if log.guidance_end_s is not None else log.t_end_s))
     data["paths"] = {
         "tracks": {s: log.tracks[s].pos_ned_m[:, :2] for s in sysids},
         "slots": [{"t_rel_s": c.t_s - t0, "targets_m": {s: c.targets_m[s] for s in sysids if s in c.targets_m}}
@@ -55,13 +62,13 @@ def figure_data(log: FlightLog, params: StationParams) -> dict[str, Any]:
     for s in sysids:
         tr = log.tracks[s]
         tl, ov = lateral_overload_g(tr)
-        so[s] = {"t_rel_s": tr.t_s - t0, "speed_mps": tr.speed_mps, "overload_t_rel_s": tl - t0,
-                 "lateral_overload_g": ov}
+        so[s] = {"t_rel_s": tr.t_s - t0, "t_flight_s": fl(tr.t_s), "speed_mps": tr.speed_mps,
+                 "overload_t_rel_s": tl - t0, "overload_t_flight_s": fl(tl), "lateral_overload_g": ov}
     data["speed_overload"] = so
     dist = {}
     for a, b in _pairs(sysids):
         ts, d = pair_distance_series(log, a, b)
-        dist[(a, b)] = {"t_rel_s": ts - t0, "distance_m": d}
+        dist[(a, b)] = {"t_rel_s": ts - t0, "t_flight_s": fl(ts), "distance_m": d}
     data["distance"] = {"pairs": dist, "d_s_m": params.d_s_m}
     # c_ij from the setpoints where the log has them, else from the companions' plans
     # (relative targets: the plans' moving reference frame does not matter here)
@@ -86,8 +93,10 @@ def figure_data(log: FlightLog, params: StationParams) -> dict[str, Any]:
         c = np.array([[tg[b][0] - tg[a][0], tg[b][1] - tg[a][1]] for tg in targets])
         e = np.full(ts.shape, np.nan)
         e[use] = np.linalg.norm(c[k[use]] - q[use], axis=1)
-        err[(a, b)] = {"t_rel_s": ts - t0, "error_m": e, "formed_radius_m": params.formed_radius_m(a, b)}
-    data["config_error"] = {"pairs": err, "changes_rel_s": [c.t_s - t0 for c in cfgs]}
+        err[(a, b)] = {"t_rel_s": ts - t0, "t_flight_s": fl(ts), "error_m": e,
+                       "formed_radius_m": params.formed_radius_m(a, b)}
+    data["config_error"] = {"pairs": err, "changes_rel_s": [c.t_s - t0 for c in cfgs],
+                            "changes_flight_s": [float(fl(c.t_s)) for c in cfgs]}
     return data
 
 
@@ -97,6 +106,8 @@ def _summary(data: dict[str, Any]) -> dict[str, Any]:
         j = int(np.argmin(v["distance_m"]))
         out["distance"][f"{a}-{b}"] = {"min_m": round(float(v["distance_m"][j]), 3),
                                        "t_rel_s": round(float(v["t_rel_s"][j]), 3),
+                                       "t_flight_s": round(float(v["t_flight_s"][j]), 3),
+                                       "pair": f"{data['names'][a]} - {data['names'][b]}",
                                        "below_d_s_s": round(float(np.sum(np.diff(v["t_rel_s"], append=v["t_rel_s"][-1])
                                                                          * (v["distance_m"] < data["distance"]["d_s_m"]))), 3)}
     out["distance"]["d_s_m"] = data["distance"]["d_s_m"]
@@ -110,9 +121,32 @@ def _summary(data: dict[str, Any]) -> dict[str, Any]:
             formed = None if k.size == 0 else round(float(t[k[0]]), 3)
         out["config_error"][f"{a}-{b}"] = {"formed_radius_m": round(v["formed_radius_m"], 3),
                                            "formed_after_last_change_t_rel_s": formed}
+    # the window a run's summary measures (fcfca scenario run): from the first new
+    # configuration to the end of the companions' guidance; before and after it a
+    # simulated fixed-wing loiters at its own bank (about 1 g), which is not the run's
+    ch = data["config_error"]["changes_flight_s"]
+    if ch:
+        t_c, t_g = ch[0], data["guidance_end_flight_s"]
+        after: dict[str, Any] = {"first_configuration_t_flight_s": round(t_c, 3),
+                                 "guidance_end_t_flight_s": round(t_g, 3), "distance": {},
+                                 "max_abs_lateral_overload_g": {}}
+        for (a, b), v in data["distance"]["pairs"].items():
+            k = (v["t_flight_s"] >= t_c) & (v["t_flight_s"] <= t_g)
+            if np.any(k):
+                j = int(np.argmin(np.where(k, v["distance_m"], np.inf)))
+                after["distance"][f"{data['names'][a]} - {data['names'][b]}"] = {
+                    "min_m": round(float(v["distance_m"][j]), 3),
+                    "after_s": round(float(v["t_flight_s"][j] - t_c), 3)}
+        for s, v in data["speed_overload"].items():
+            tk = v["overload_t_flight_s"]
+            ov = np.where((tk >= t_c) & (tk <= t_g), np.abs(v["lateral_overload_g"]), np.nan)
+            after["max_abs_lateral_overload_g"][data["names"][s]] = (
+                None if np.all(np.isnan(ov)) else round(float(np.nanmax(ov)), 4))
+        out["after_first_configuration"] = after
     for s, v in data["speed_overload"].items():
         ov = v["lateral_overload_g"]
         out["speed_overload"][str(s)] = {
+            "name": data["names"][s],
             "max_speed_mps": round(float(np.max(v["speed_mps"])), 3),
             "max_abs_lateral_overload_g": None if np.all(np.isnan(ov)) else round(float(np.nanmax(np.abs(ov))), 4)}
     return out
@@ -127,13 +161,14 @@ def write_figures(log: FlightLog, params: StationParams, out_dir: str | Path, ti
 
     fig, ax = plt.subplots(figsize=(7, 7))
     for s, xy in data["paths"]["tracks"].items():
-        ax.plot(xy[:, 1], xy[:, 0], color=colours[s], label=f"vehicle {s}")
+        ax.plot(xy[:, 1], xy[:, 0], color=colours[s], label=data["names"][s])
         ax.plot(xy[0, 1], xy[0, 0], "o", color=colours[s])
         ax.plot(xy[-1, 1], xy[-1, 0], "s", color=colours[s])
     for n, slot in enumerate(data["paths"]["slots"]):
         for s, (tn, te) in slot["targets_m"].items():
             ax.plot(te, tn, "x", color=colours[s], markersize=10, mew=2)
-            ax.annotate(f"{s}@{slot['t_rel_s']:.0f}s", (te, tn), textcoords="offset points", xytext=(5, 5),
+            ax.annotate(f"{data['names'][s]}@{float(log.flight_time_s(slot['t_rel_s'] + log.t0_s)):.0f}s", (te, tn),
+                        textcoords="offset points", xytext=(5, 5),
                         fontsize=7)
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
@@ -148,30 +183,30 @@ def write_figures(log: FlightLog, params: StationParams, out_dir: str | Path, ti
                              sharex=True)
     for r, s in enumerate(sysids):
         v = data["speed_overload"][s]
-        axes[r, 0].plot(v["t_rel_s"], v["speed_mps"], color=colours[s])
+        axes[r, 0].plot(v["t_flight_s"], v["speed_mps"], color=colours[s])
         axes[r, 0].set_ylabel("speed (m/s)")
-        axes[r, 0].set_title(f"vehicle {s}: horizontal speed")
-        axes[r, 1].plot(v["overload_t_rel_s"], v["lateral_overload_g"], color=colours[s])
+        axes[r, 0].set_title(f"{data['names'][s]}: horizontal speed")
+        axes[r, 1].plot(v["overload_t_flight_s"], v["lateral_overload_g"], color=colours[s])
         axes[r, 1].set_ylabel("lateral overload (g)")
-        axes[r, 1].set_title(f"vehicle {s}: lateral overload")
+        axes[r, 1].set_title(f"{data['names'][s]}: lateral overload")
         if np.all(np.isnan(v["lateral_overload_g"])):
             axes[r, 1].text(0.5, 0.5, "speed below 1 m/s throughout: no direction of flight",
                             transform=axes[r, 1].transAxes, ha="center", va="center")
         for a in axes[r]:
             a.grid(True, alpha=0.3)
-            a.set_xlabel("time (s)")
+            a.set_xlabel("flight time (s)")
     fig.tight_layout()
     fig.savefig(out / "speed_overload.png", dpi=100)
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(9, 4.5))
     for (a, b), v in data["config_error"]["pairs"].items():
-        line, = ax.plot(v["t_rel_s"], v["error_m"], label=f"‖c{a}{b} − q{a}{b}‖")
+        line, = ax.plot(v["t_flight_s"], v["error_m"], label=f"‖c − q‖ {data['names'][a]} – {data['names'][b]}")
         ax.axhline(v["formed_radius_m"], color=line.get_color(), ls="--",
                    label=f"k_c σ{a}{b} = {v['formed_radius_m']:.2f} m")
-    for t in data["config_error"]["changes_rel_s"]:
+    for t in data["config_error"]["changes_flight_s"]:
         ax.axvline(t, color="grey", lw=0.8, ls=":")
-    ax.set_xlabel("time (s)")
+    ax.set_xlabel("flight time (s)")
     ax.set_ylabel("m")
     ax.grid(True, alpha=0.3)
     ax.legend()
@@ -182,9 +217,12 @@ def write_figures(log: FlightLog, params: StationParams, out_dir: str | Path, ti
 
     fig, ax = plt.subplots(figsize=(9, 4.5))
     for (a, b), v in data["distance"]["pairs"].items():
-        ax.plot(v["t_rel_s"], v["distance_m"], label=f"d{a}{b}")
+        line, = ax.plot(v["t_flight_s"], v["distance_m"], label=f"{data['names'][a]} – {data['names'][b]}")
+        j = int(np.argmin(v["distance_m"]))
+        ax.plot([v["t_flight_s"][j]], [v["distance_m"][j]], "o", color=line.get_color(),
+                label=f"min {v['distance_m'][j]:.1f} m at {v['t_flight_s'][j]:.1f} s")
     ax.axhline(data["distance"]["d_s_m"], color="red", ls="--", label=f"d_s = {data['distance']['d_s_m']:g} m")
-    ax.set_xlabel("time (s)")
+    ax.set_xlabel("flight time (s)")
     ax.set_ylabel("horizontal distance (m)")
     ax.grid(True, alpha=0.3)
     ax.legend()

@@ -107,8 +107,15 @@ def cmd_run(args) -> int:
         if args.full_stack:
             from .fullstack import FullStackUnavailable, run_full_stack
 
+            speedup = args.speedup or 1.0
+            if speedup == "auto":
+                from .calibrate import calibrate
+
+                cal = calibrate(sc)
+                print(f"{prog}: {cal.line()}", file=sys.stderr, flush=True)
+                speedup = cal.speedup
             try:
-                res = run_full_stack(sc, args.algorithm, args.seed, speedup=args.speedup or 1.0,
+                res = run_full_stack(sc, args.algorithm, args.seed, speedup=speedup,
                                      tlog=args.tlog, duration_s=args.duration)
             except FullStackUnavailable as exc:
                 print(f"{prog}: --full-stack: {exc}", file=sys.stderr)
@@ -129,12 +136,16 @@ def cmd_run(args) -> int:
         d = to_json(Comparison(sc, res.seed, (res, m), (res, m)))["fcfca"]
         json.dump({"scenario": sc.name, "algorithm": res.algorithm.value, "seed": res.seed, **d}, sys.stdout, indent=2)
         sys.stdout.write("\n")
-    else:
+    # the full stack's autopilots: vehicle k of the file is sysid k + 1 (fullstack.py)
+    sysids = {vid: k + 1 for k, vid in enumerate(sc.ids)} if args.full_stack else None
+    if not args.json:
         _print_metrics(m, res, sys.stdout)
+        if sysids:
+            print("autopilots: " + ", ".join(f"v{v} = sysid {s}" for v, s in sysids.items()), file=sys.stdout)
     if args.plot:
         from .plots import plot_compare
 
-        print(f"plot: {plot_compare([(res, m)], args.plot)}")
+        print(f"plot: {plot_compare([(res, m)], args.plot, sysids)}")
     return 0 if (m.formed and not m.breaches and not m.infeasible) else 1
 
 
