@@ -56,6 +56,8 @@ def _cases(tmp: Path) -> dict:
                        (3, None), signal.SIGINT, True),
         "faults-term": (fcfca + ["scenario", "faults", "--quick", "--workdir", str(tmp / "faults2")],
                         (3, None), signal.SIGTERM, False),
+        "faults2-term": (fcfca + ["scenario", "faults", "--quick", "--jobs", "2", "--workdir", str(tmp / "faults3")],
+                         (6, None), signal.SIGTERM, False),
         "sitl-int": ([py, "-m", "sitl_harness.cli", "--count", "3", "--gcs-port", "9", "--gcs-local-base", "0",
                       "--api-local-base", "0", "--api-remote-base", "0"], (0, "SITL_READY"), signal.SIGINT, True),
         "gcs-watch-int": (gcs + ["watch", "--json", "--link", "udpin:127.0.0.1:0"], (0, "{"), signal.SIGINT, True),

@@ -15,7 +15,7 @@ import threading
 import time
 from dataclasses import replace
 
-from fcfca_uav.inputs import exit_on_interrupt, finite_float, int_range, nonneg_float, port, positive_float, probability
+from fcfca_uav.inputs import finite_float, int_range, nonneg_float, port, positive_float, probability
 from fcfca_uav.mavlink.frames import GeoPoint
 from fcfca_uav.mavlink.signing import SigningError, read_key_file, signing_timestamp
 from sitl_harness import dynamics as dyn

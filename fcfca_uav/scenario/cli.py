@@ -11,10 +11,9 @@ from __future__ import annotations
 import json
 import math
 import sys
-from pathlib import Path
 
 from ..core import ParameterError
-from ..inputs import InputFileError, count, finite_float, int_range, positive_float, read_text
+from ..inputs import InputFileError, count, int_range, positive_float, read_text
 
 #: the full stack's speedup: K in (0, 100] or ``auto`` (measured, :mod:`.calibrate`)
 SPEEDUP_MAX = 100.0

@@ -73,7 +73,7 @@ import sys
 import tempfile
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -696,8 +696,30 @@ def run_matrix(faults: list[Fault], *, jobs: int = 1, speedup: float = 2.0, seed
 
     if jobs == 1:      # in the calling thread: Ctrl-C / SIGTERM reach the run, whose finally stops it
         return [one(x) for x in enumerate(faults)]
-    with ThreadPoolExecutor(max_workers=jobs) as ex:
-        return list(ex.map(one, enumerate(faults)))
+    # two at a time in daemon threads; Ctrl-C / SIGTERM (or a failed run) in this thread
+    # kills every child process they started and returns at once
+    futs = [Future() for _ in faults]
+    todo = iter(list(enumerate(faults)))
+    lock = threading.Lock()
+
+    def worker() -> None:
+        while True:
+            with lock:
+                nxt = next(todo, None)
+            if nxt is None:
+                return
+            try:
+                futs[nxt[0]].set_result(one(nxt))
+            except BaseException as exc:  # noqa: BLE001 - handed to the waiting thread
+                futs[nxt[0]].set_exception(exc)
+
+    for _ in range(jobs):
+        threading.Thread(target=worker, name="fault-run", daemon=True).start()
+    try:
+        return [f.result() for f in futs]
+    except BaseException:
+        ChildProcess.kill_all()
+        raise
 
 
 def render(results: list[FaultResult], out=None) -> None:

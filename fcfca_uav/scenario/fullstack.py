@@ -26,6 +26,7 @@ import sys
 import tempfile
 import threading
 import time
+import weakref
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -97,10 +98,14 @@ class ChildProcess:
     """A child process whose stdout/stderr lines are collected by threads (also used by
     :mod:`.faultmatrix`)."""
 
+    #: every child started (weakly): :meth:`kill_all` when the command is interrupted
+    _started: "weakref.WeakSet[ChildProcess]" = weakref.WeakSet()
+
     def __init__(self, name: str, cmd: list[str], cwd: Path) -> None:
         self.name = name
         self.cmd = cmd
         self.popen = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=cwd)
+        ChildProcess._started.add(self)
         self.out: list[str] = []
         self.err: list[str] = []
         threading.Thread(target=self._read, args=(self.popen.stdout, self.out), daemon=True).start()
@@ -122,6 +127,12 @@ class ChildProcess:
             time.sleep(0.02)
         raise FullStackUnavailable(f"{self.name}: no '{prefix}' line within {timeout_s:g} s "
                                    f"(exit {self.popen.poll()}): {' | '.join(self.err[-5:])}")
+
+    @classmethod
+    def kill_all(cls) -> None:
+        """Kill every child still running (another thread's run included)."""
+        for p in list(cls._started):
+            p.kill()
 
     def kill(self) -> None:
         if self.popen.poll() is None:
