@@ -21,7 +21,9 @@ MAVLink encoding and decoding, the recorder, the ground station and the other
 processes of the machine), and a setpoint loss timeout at least ``LATENESS_MARGIN``
 times the lateness: K ≤ COM_OF_LOSS_T / (LATENESS_MARGIN × lateness_s). K is rounded
 down to a multiple of 0.25, between ``K_MIN`` and ``K_MAX`` (the speedup the demo used
-before it measured).
+before it measured). A one-second probe cannot promise what the machine does later:
+``fcfca scenario run --speedup auto`` flies once more at half the speedup when the
+full stack reports a starved setpoint stream.
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ from dataclasses import dataclass
 from .loader import Scenario
 
 CPU_SHARE = 0.1
-LATENESS_MARGIN = 4.0
+LATENESS_MARGIN = 8.0      # a stall of 830 ms was seen where the probe had measured 104 ms
 SETPOINT_LOSS_S = 1.0           # PX4 COM_OF_LOSS_T default (sitl_harness.profiles)
 K_MIN, K_MAX = 0.25, 4.0
 

@@ -107,18 +107,27 @@ def cmd_run(args) -> int:
             from .fullstack import FullStackUnavailable, run_full_stack
 
             speedup = args.speedup or 1.0
-            if speedup == "auto":
-                from .calibrate import calibrate
+            auto = speedup == "auto"
+            if auto:
+                from .calibrate import K_MIN, calibrate
 
                 cal = calibrate(sc)
                 print(f"{prog}: {cal.line()}", file=sys.stderr, flush=True)
                 speedup = cal.speedup
-            try:
-                res = run_full_stack(sc, args.algorithm, args.seed, speedup=speedup,
-                                     tlog=args.tlog, duration_s=args.duration)
-            except FullStackUnavailable as exc:
-                print(f"{prog}: --full-stack: {exc}", file=sys.stderr)
-                return 3
+            while True:
+                try:
+                    res = run_full_stack(sc, args.algorithm, args.seed, speedup=speedup,
+                                         tlog=args.tlog, duration_s=args.duration)
+                    break
+                except FullStackUnavailable as exc:
+                    if auto and "starved" in str(exc) and speedup / 2 >= K_MIN:
+                        speedup /= 2     # measured, yet the machine got busier: once more, slower
+                        auto = False
+                        print(f"{prog}: --full-stack: {exc}; flying once more at --speedup {speedup:g}",
+                              file=sys.stderr, flush=True)
+                        continue
+                    print(f"{prog}: --full-stack: {exc}", file=sys.stderr)
+                    return 3
         else:
             from .runner import run
 

@@ -5,12 +5,13 @@ time axis, one naming of the vehicles (scenario ids, sysids beside them)."""
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from fcfca_uav.scenario.calibrate import K_MAX, K_MIN, choose
+from fcfca_uav.scenario.calibrate import K_MAX, K_MIN, LATENESS_MARGIN, choose
 from fcfca_uav.scenario.loader import load_scenario
 from fcfca_uav.scenario.metrics import compute
 from fcfca_uav.scenario.plots import plot_compare, plot_numbers
@@ -62,6 +63,6 @@ def test_auto_speedup_rule():
     k, cpu, late = choose(20.0, 20.0, 0.005)
     assert cpu == pytest.approx(0.1 / (2 / 20.0)) and k == 1.0
     # a machine that wakes processes 300 ms late: the setpoint-loss timeout bounds it
-    k, cpu, late = choose(200.0, 300.0, 0.3)
-    assert late == pytest.approx(1.0 / (4 * 0.3)) and k == 0.75
+    k, cpu, late = choose(200.0, 300.0, 0.15)
+    assert late == pytest.approx(1.0 / (LATENESS_MARGIN * 0.15)) and k == math.floor(4 * late) / 4
     assert choose(1.0, 1.0, 1.0)[0] == K_MIN
