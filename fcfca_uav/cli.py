@@ -1,7 +1,8 @@
 """``fcfca``: the project's command line (thin: parse, load, build, run).
 
 Exit codes: 0 success, 1 the formation has no safe plan (``status: infeasible``),
-2 bad input (the message names the key and the line).
+2 bad input (the message names the key and the line); 130 / 143 stopped by Ctrl-C /
+SIGTERM (every command's workers and child processes stopped first).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import numpy as np
 
 from .core import ParameterError, plan
 from .core.formation_file import Formation, parse_formation
+from .inputs import InputFileError, exit_on_interrupt, int_range, read_text
 
 
 def _plan_json(form: Formation, p) -> dict:
@@ -80,9 +82,9 @@ def _print_plan(form: Formation, p, out) -> None:
 def cmd_plan(args) -> int:
     path = Path(args.file)
     try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        print(f"fcfca plan: cannot read {path}: {exc.strerror}", file=sys.stderr)
+        text = read_text(path)
+    except InputFileError as exc:
+        print(f"fcfca plan: {exc}", file=sys.stderr)
         return 2
     try:
         form = parse_formation(text, str(path))
@@ -107,16 +109,20 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("--json", action="store_true", help="print one JSON object")
     pp.add_argument("--solver", choices=["default", "ga", "grid"], default="default")
     pp.add_argument("--mode", choices=["safe", "paper"], default="safe")
-    pp.add_argument("--seed", type=int, default=0, help="seed of the genetic algorithm")
+    pp.add_argument("--seed", type=int_range(0), default=0, help="seed of the genetic algorithm")
     pp.set_defaults(func=cmd_plan)
     from .scenario import cli as scenario_cli
     scenario_cli.add_parser(sub)
     return ap
 
 
-def main(argv: list[str] | None = None) -> int:
+def _main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     return args.func(args)
+
+
+#: Ctrl-C / SIGTERM: every command's cleanup runs, then exit 130 / 143 without a traceback
+main = exit_on_interrupt(_main, "fcfca")
 
 
 if __name__ == "__main__":

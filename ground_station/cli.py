@@ -7,7 +7,8 @@ without streaming), ``plot`` (PNG figures), ``command`` (new configuration or sw
 map in a browser, or a replay of a log with a time slider).
 
 Exit codes: 0 success; 1 the job ran but its answer is "no" (a command not accepted by
-every companion); 2 bad input (the message names the option, key or file).
+every companion; ``analyze --strict``: the log is damaged); 2 bad input (the message
+names the option, key or file); 130 / 143 stopped by Ctrl-C / SIGTERM.
 """
 
 from __future__ import annotations
@@ -21,16 +22,17 @@ from pathlib import Path
 import numpy as np
 
 from fcfca_uav.core import ParameterError
+from fcfca_uav.inputs import Interrupted, exit_on_interrupt, finite_float, int_range, nonneg_float, positive_float, read_text
 
 from .links import LinkError, UdpLink
-from .logs import LogError, first_time_at_alt, load_log, pair_distance_series
+from .logs import LogError, damage_of, first_time_at_alt, load_log, pair_distance_series
 from .model import FleetModel, ModelConfig, ModelConfigError
 from .params import StationParams, load_formation, load_station_params
 
 DEFAULT_LINK = "udpin:127.0.0.1:14550"
 
 
-class _Stop(Exception):
+class _Stop(Interrupted):
     pass
 
 
@@ -41,10 +43,7 @@ def _sigterm(*_):
 def _params(args) -> StationParams:
     if getattr(args, "formation", None):
         path = Path(args.formation)
-        try:
-            text = path.read_text()
-        except OSError as exc:
-            raise ParameterError("--formation", f"cannot read {path}: {exc.strerror}") from None
+        text = read_text(path, "--formation")
         return load_station_params(text, str(path))
     return StationParams(d_s_m=args.d_s)
 
@@ -52,7 +51,7 @@ def _params(args) -> StationParams:
 def _add_params(p: argparse.ArgumentParser) -> None:
     p.add_argument("--formation", metavar="FILE.toml",
                    help="formation file whose [params] (d_s, sigma, k_c...) apply; default: the paper's outfield values")
-    p.add_argument("--d-s", type=float, default=26.0, help="safe distance d_s in metres when no --formation (26)")
+    p.add_argument("--d-s", type=positive_float(), default=26.0, help="safe distance d_s in metres when no --formation (26)")
 
 
 def _add_links(p: argparse.ArgumentParser) -> None:
@@ -190,7 +189,7 @@ def _analysis(path: str, data: bytes, params: StationParams, after_alt_m: float 
             pairs[f"{a}-{b}"] = entry
     return {
         "log": path, "records": log.records, "duration_s": round(log.t_end_s - log.t0_s, 3),
-        "vehicles": ids, "parser": log.parser_stats,
+        "vehicles": ids, "parser": log.parser_stats, "damage": damage_of(log.parser_stats),
         "origin": [log.origin.lat_deg, log.origin.lon_deg, log.origin.alt_m],
         "d_s_m": params.d_s_m, "after_alt_m": after_alt_m,
         "after_alt_t_rel_s": None if t_from is None else round(t_from - log.t0_s, 3),
@@ -203,6 +202,8 @@ def _analysis(path: str, data: bytes, params: StationParams, after_alt_m: float 
 def _print_analysis(a: dict, out=sys.stdout) -> None:
     print(f"{a['log']}: {a['records']} records, {a['duration_s']:.1f} s, vehicles {a['vehicles']}, "
           f"bad packets {a['parser']['bad_crc'] + a['parser']['unknown_msgid']}", file=out)
+    for d in a["damage"]:
+        print(f"DAMAGED: {d}", file=out)
     cond = f" after all reach {a['after_alt_m']} m (t = {a['after_alt_t_rel_s']} s)" if a["after_alt_m"] else ""
     for k, v in a["pair_min_distance"].items():
         w, ap = v.get("wgs84"), v.get("ardupilot")
@@ -245,6 +246,9 @@ def cmd_analyze(args) -> int:
         print(json.dumps(a))
     else:
         _print_analysis(a)
+    if args.strict and a["damage"]:
+        print(f"fcfca-gcs analyze: --strict: {args.log} is damaged: " + "; ".join(a["damage"]), file=sys.stderr)
+        return 1
     return 0
 
 
@@ -284,6 +288,8 @@ def cmd_plot(args) -> int:
 
     params = _params(args)
     log = load_log(_read_log(args.log))
+    for d in log.damage:
+        print(f"fcfca-gcs plot: WARNING: {args.log} is damaged: {d}", file=sys.stderr)
     data = write_figures(log, params, args.out, title=Path(args.log).stem)
     if args.json:
         print(json.dumps({"out": args.out, "figures": sorted(p.name for p in Path(args.out).glob("*.png")),
@@ -293,7 +299,15 @@ def cmd_plot(args) -> int:
             print(Path(args.out) / name)
         for k, v in data["summary"]["distance"].items():
             if k != "d_s_m":
-                print(f"pair {k}: min distance {v['min_m']:.2f} m at {v['t_rel_s']:.1f} s")
+                print(f"pair {v['pair']}: min distance {v['min_m']:.2f} m at {v['t_flight_s']:.1f} s flight time")
+        after = data["summary"].get("after_first_configuration")
+        if after:
+            print(f"from the first new configuration (t = {after['first_configuration_t_flight_s']:.1f} s) to the end "
+                  f"of the companions' guidance (t = {after['guidance_end_t_flight_s']:.1f} s):")
+            for k, v in after["distance"].items():
+                print(f"  pair {k}: min distance {v['min_m']:.2f} m, {v['after_s']:.1f} s after it")
+            for k, g in after["max_abs_lateral_overload_g"].items():
+                print(f"  {k}: peak lateral overload " + ("-" if g is None else f"{g:.2f} g"))
     return 0
 
 
@@ -312,10 +326,7 @@ def cmd_command(args) -> int:
         if len(args.what) != 1:
             raise ParameterError("command", "usage: fcfca-gcs command FORMATION.toml | swap A B")
         path = Path(args.what[0])
-        try:
-            text = path.read_text()
-        except OSError as exc:
-            raise ParameterError(str(path), f"cannot read: {exc.strerror}") from None
+        text = read_text(path)
         formation = load_formation(text, str(path))
     args.formation = None
     args.d_s = 26.0
@@ -445,16 +456,16 @@ def build_parser() -> argparse.ArgumentParser:
     _add_params(w)
     w.add_argument("--record", metavar="OUT.tlog", help="also record everything to this tlog (appends)")
     w.add_argument("--json", action="store_true", help="print one JSON snapshot per --interval instead of the view")
-    w.add_argument("--interval", type=float, default=1.0, help="seconds between JSON snapshots")
-    w.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
-    w.add_argument("--stale-s", type=float, default=3.0, help="heartbeat age that makes a vehicle stale")
-    w.add_argument("--link-timeout-s", type=float, default=5.0, help="silence that makes a link lost")
+    w.add_argument("--interval", type=positive_float(), default=1.0, help="seconds between JSON snapshots")
+    w.add_argument("--duration", type=positive_float(), default=None, help="stop after this many seconds")
+    w.add_argument("--stale-s", type=positive_float(), default=3.0, help="heartbeat age that makes a vehicle stale")
+    w.add_argument("--link-timeout-s", type=positive_float(), default=5.0, help="silence that makes a link lost")
     w.set_defaults(fn=cmd_watch)
 
     r = sub.add_parser("record", help="record every link to a tlog")
     r.add_argument("out", metavar="OUT.tlog")
     _add_links(r)
-    r.add_argument("--duration", type=float, default=None)
+    r.add_argument("--duration", type=positive_float(), default=None)
     r.add_argument("--json", action="store_true")
     r.set_defaults(fn=cmd_record, formation=None, d_s=26.0)
 
@@ -463,12 +474,15 @@ def build_parser() -> argparse.ArgumentParser:
         a = sub.add_parser(name, help=hlp)
         a.add_argument("log", metavar="LOG.tlog")
         _add_params(a)
-        a.add_argument("--after-alt", type=float, default=None, metavar="M",
+        a.add_argument("--after-alt", type=finite_float(), default=None, metavar="M",
                        help="pair minima only after every vehicle has reached M metres above home")
         a.add_argument("--json", action="store_true", help="print the analysis as one JSON object")
+        if name == "analyze":
+            a.add_argument("--strict", action="store_true",
+                           help="exit 1 if the log is damaged (records dropped, bytes skipped, bad CRC)")
         if name == "replay":
-            a.add_argument("--speed", type=float, default=1.0, help="replay speed factor (0: as fast as possible)")
-            a.add_argument("--stale-s", type=float, default=3.0)
+            a.add_argument("--speed", type=nonneg_float(1000.0), default=1.0, help="replay speed factor (0: as fast as possible)")
+            a.add_argument("--stale-s", type=positive_float(), default=3.0)
         a.set_defaults(fn=fn)
 
     pl = sub.add_parser("plot", help="PNG figures of a log")
@@ -481,9 +495,9 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("command", help="send a new configuration (FORMATION.toml) or swap A B")
     c.add_argument("what", nargs="+", metavar="FORMATION.toml | swap A B")
     _add_links(c)
-    c.add_argument("--epoch", type=int, default=None)
-    c.add_argument("--listen", type=float, default=1.5, help="seconds to listen before sending")
-    c.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for every companion's answer")
+    c.add_argument("--epoch", type=int_range(1, 2 ** 32 - 1), default=None)
+    c.add_argument("--listen", type=nonneg_float(3600.0), default=1.5, help="seconds to listen before sending")
+    c.add_argument("--timeout", type=positive_float(3600.0), default=10.0, help="seconds to wait for every companion's answer")
     c.add_argument("--json", action="store_true")
     c.set_defaults(fn=cmd_command)
 
@@ -497,8 +511,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="a companion's formation-network address (repeatable)")
     pv.add_argument("--link", action="append", metavar="URL",
                     help="also provision every companion heard on this link (udpin:HOST:PORT / udpout:HOST:PORT)")
-    pv.add_argument("--listen", type=float, default=1.0, help="seconds to listen for companions before sending")
-    pv.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for every companion to confirm")
+    pv.add_argument("--listen", type=nonneg_float(3600.0), default=1.0, help="seconds to listen for companions before sending")
+    pv.add_argument("--timeout", type=positive_float(3600.0), default=10.0, help="seconds to wait for every companion to confirm")
     pv.add_argument("--json", action="store_true")
     pv.set_defaults(fn=cmd_provision)
 
@@ -527,7 +541,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
+def _main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         signal.signal(signal.SIGTERM, _sigterm)
@@ -548,6 +562,10 @@ def main(argv: list[str] | None = None) -> int:
         name = exc.filename if exc.filename else "I/O"
         print(f"fcfca-gcs {args.cmd}: error: {name}: {exc.strerror or exc}", file=sys.stderr)
         return 2
+
+
+#: Ctrl-C outside a command's own handling (loading a log, the forecast re-run): exit 130, no traceback
+main = exit_on_interrupt(_main, "fcfca-gcs")
 
 
 if __name__ == "__main__":

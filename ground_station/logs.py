@@ -36,10 +36,10 @@ import numpy as np
 
 from fcfca_uav.mavlink.codec import Parser, mav
 from fcfca_uav.mavlink.frames import GeoPoint, ardupilot_flat_ned_m, geodetic_to_ned_m_many, ned_to_geodetic
-from fcfca_uav.mavlink.tlog import iter_records
+from fcfca_uav.mavlink.tlog import TlogStats, iter_records
 
 __all__ = ["VehicleTrack", "TargetCommand", "Configuration", "FlightLog", "load_log",
-           "pair_distance_series", "first_time_at_alt", "LogError", "lateral_overload_g"]
+           "pair_distance_series", "first_time_at_alt", "LogError", "lateral_overload_g", "damage_of"]
 
 G0 = 9.80665
 _POS_IGNORE = (mav.POSITION_TARGET_TYPEMASK_X_IGNORE | mav.POSITION_TARGET_TYPEMASK_Y_IGNORE)
@@ -130,10 +130,64 @@ class FlightLog:
     modes: dict[int, list[tuple[float, int, int]]] = field(default_factory=dict)  # t, base, custom
     plans: list[dict] = field(default_factory=list)
     acks: list[dict] = field(default_factory=list)
+    #: track key -> formation vehicle id, where the log's companions could be tied to
+    #: its vehicles (tracks keyed by sysid), or the ids themselves (tracks from peer states)
+    vehicle_ids: dict[int, int] = field(default_factory=dict)
+    #: True when the tracks are keyed by formation vehicle id (FCFCA_PEER_STATE), not sysid
+    keyed_by_vehicle_id: bool = False
+    #: time of the last message of the fcfca dialect (the companions' guidance ran until
+    #: then; after it the autopilots fly their own failsafe), None without any
+    guidance_end_s: float | None = None
+
+    def vehicle_name(self, key: int) -> str:
+        """One naming everywhere: the formation id (``v0``) with the sysid beside it
+        (``v0 (sysid 1)``) where both are known; ``sysid 1`` where only the sysid is."""
+        if self.keyed_by_vehicle_id:
+            return f"v{key}"
+        vid = self.vehicle_ids.get(key)
+        return f"sysid {key}" if vid is None else f"v{vid} (sysid {key})"
+
+    def flight_time_s(self, t_s) -> np.ndarray:
+        """Flight time of log times ``t_s`` (Unix s): the reference vehicle's own clock
+        (``time_boot_ms`` of the lowest key's fixes, interpolated; simulated seconds
+        for a simulator run faster than real time), from the log's first record. Logs
+        without a boot clock (peer states) keep the log's time."""
+        t = np.asarray(t_s, dtype=float)
+        ref = self.tracks[self.sysids[0]]
+        boot, tt = ref.boot_s, ref.t_s
+        keep = np.isfinite(boot) & np.concatenate([[True], np.diff(tt) > 0])
+        if self.keyed_by_vehicle_id or np.count_nonzero(keep) < 2:
+            return t - self.t0_s
+        boot, tt = boot[keep], tt[keep]
+        slope = (boot[-1] - boot[0]) / max(tt[-1] - tt[0], 1e-9)     # flight s per log s (the speedup)
+        f = np.interp(t, tt, boot)
+        f = np.where(t < tt[0], boot[0] + (t - tt[0]) * slope, f)
+        f = np.where(t > tt[-1], boot[-1] + (t - tt[-1]) * slope, f)
+        return f - (boot[0] + (self.t0_s - tt[0]) * slope)
 
     @property
     def sysids(self) -> list[int]:
         return sorted(self.tracks)
+
+    @property
+    def damage(self) -> list[str]:
+        """What in the log is damaged (empty for a whole log): cut or damaged records,
+        skipped bytes, packets with a bad CRC or cut short."""
+        return damage_of(self.parser_stats)
+
+
+def damage_of(stats: dict[str, int]) -> list[str]:
+    """The damage a log's ``parser_stats`` report, one phrase each (empty if none)."""
+    out = []
+    if stats.get("records_dropped") or stats.get("bytes_skipped"):
+        out.append(f"{stats.get('records_dropped', 0)} records dropped, {stats.get('bytes_skipped', 0)} bytes "
+                   f"skipped in {stats.get('damaged_spans', 0)} damaged places")
+    if stats.get("bad_crc"):
+        out.append(f"{stats['bad_crc']} packets with a bad CRC")
+    if stats.get("truncated_bytes") or stats.get("garbage_bytes"):
+        out.append(f"{stats.get('truncated_bytes', 0) + stats.get('garbage_bytes', 0)} bytes of cut or "
+                   f"garbled packets")
+    return out
 
 
 def _is_vehicle_heartbeat(msg) -> bool:
@@ -163,7 +217,9 @@ def load_log(data: bytes, change_m: float = 1.0, group_s: float = 0.5, positions
     acks: list[dict] = []
     nrec = 0
     t0 = t_end = None
-    for rec in iter_records(data):
+    tstats = TlogStats()
+    t_guidance = None
+    for rec in iter_records(data, tstats):
         nrec += 1
         t = rec.t_s
         t0 = t if t0 is None else t0
@@ -171,6 +227,8 @@ def load_log(data: bytes, change_m: float = 1.0, group_s: float = 0.5, positions
         for m in parser.feed_datagram(rec.packet):
             kind = m.get_type()
             counts[kind] = counts.get(kind, 0) + 1
+            if kind.startswith("FCFCA_"):
+                t_guidance = t
             sysid, compid = m.get_srcSystem(), m.get_srcComponent()
             if kind == "FCFCA_PLAN":
                 n = int(m.count)
@@ -245,8 +303,13 @@ def load_log(data: bytes, change_m: float = 1.0, group_s: float = 0.5, positions
     st = parser.stats
     stats = {"packets_ok": st.packets_ok, "bad_crc": st.bad_crc, "unknown_msgid": st.unknown_msgid,
              "garbage_bytes": st.garbage_bytes, "truncated_bytes": st.truncated_bytes,
-             "other_errors": st.other_errors}
-    return FlightLog(origin, t0, t_end, tracks, commands, configs, stats, nrec, counts, modes, plans, acks)
+             "other_errors": st.other_errors,
+             # what the record reader skipped: damaged or cut records (fcfca_uav.mavlink.tlog)
+             "records_dropped": tstats.records_dropped, "bytes_skipped": tstats.bytes_skipped,
+             "damaged_spans": tstats.damaged_spans}
+    names = {k: k for k in tracks} if use_peer else {s: vid for vid, s in id_to_track.items()}
+    return FlightLog(origin, t0, t_end, tracks, commands, configs, stats, nrec, counts, modes, plans, acks,
+                     names, use_peer, t_guidance)
 
 
 def _commands(setpoints, origin: GeoPoint, homes, tracks) -> list[TargetCommand]:
