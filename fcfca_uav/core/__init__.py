@@ -8,11 +8,12 @@ from .coordination import CheckMode, Evaluation, constraints_26_literal, evaluat
 from .errors import FcfcaError, ParameterError
 from .forecast import Forecast, ForecastMode, forecast, forecast_reference, pairwise, theorem1_paper
 from .params import FormationParams
-from .solver import Coordination, Plan, PlanStatus, SolverKind, SolverOptions, plan
+from .solver import Assignment, Coordination, Plan, PlanStatus, SolverKind, SolverOptions, Strategy, plan
 
 __all__ = [
     "CheckMode", "Coordination", "Evaluation", "FcfcaError", "Forecast", "ForecastMode",
     "FormationParams", "ParameterError", "Plan", "PlanStatus", "SolverKind", "SolverOptions",
+    "Assignment", "Strategy",
     "constraints_26_literal", "evaluate", "forecast", "forecast_reference", "pair_cost",
     "pairwise", "plan", "theorem1_paper",
 ]

@@ -280,3 +280,74 @@ def constraints_26_literal(q_ij, c_ij, cp_ij, formed_r: float, d_s: float) -> bo
          and float(c @ cp) / ncp2 < 1.0
          and float(c @ c) - float(c @ e) ** 2 / ne ** 2 > d_s ** 2)
     return bool(a and b)
+
+
+@dataclass(frozen=True)
+class StagedEvaluation:
+    """Exact check of a plan in stages (:func:`evaluate_stages`).
+
+    ``leg_clearance_m`` is (L, n, n): the exact minimum distance of every pair on
+    each of the L = len(stages) + 1 legs (the last leg ends at the final targets);
+    ``leg_ok`` (L, n, n) the check per leg; ``fractions`` (L − 1,) the formation-wide
+    fraction λ_s of the error left at each stage switch; ``switch_m`` (L − 1, n, n, 2)
+    the relative positions where the switches happen.
+    """
+
+    ok: np.ndarray
+    leg_ok: np.ndarray
+    leg_clearance_m: np.ndarray
+    fractions: np.ndarray
+    switch_m: np.ndarray
+
+    @property
+    def all_ok(self) -> bool:
+        return bool(self.ok.all())
+
+    @property
+    def clearance_m(self) -> np.ndarray:
+        return self.leg_clearance_m.min(axis=0)
+
+
+def evaluate_stages(positions_m: np.ndarray, stages_m, targets_m: np.ndarray,
+                    params: FormationParams) -> StagedEvaluation:
+    """The exact (``"safe"``) check of a plan that flies through intermediate
+    formation targets T_1 … T_m (each (n, 2), absolute, in order) to ``targets_m``.
+
+    The same rule as one transition, applied at every stage switch: the formation
+    switches from T_s to the next configuration at one moment, when every pair
+    whose relative target changes at that switch is within k_c σ_ij of T_s,ij.
+    Under model (9) every pair's error shrinks by one common factor, so that
+    moment is the fraction λ_s = min_ij k_c σ_ij / ‖T_s,ij − R_{s−1,ij}‖ of the
+    leg's initial errors and the switch point is R_s = T_s − λ_s (T_s − R_{s−1})
+    (R_0 = q). Every leg [R_{s−1}, R_s] and the last one [R_m, c] must keep each
+    pair more than d_s + margin apart, or only open the distance (a pair already
+    inside). With no stages this is :func:`evaluate` in ``"safe"`` mode with
+    Δc = 0; with one stage T_1 = c + Δc it is :func:`evaluate` of that Δc
+    (tested equal).
+    """
+    tgt = np.asarray(targets_m, dtype=float)
+    n = tgt.shape[0]
+    configs = [np.asarray(s, dtype=float) for s in stages_m] + [tgt]
+    r = params.formed_radius_m
+    clear = params.clearance_required_m
+    eye = np.eye(n, dtype=bool)
+    start = pairwise(positions_m)
+    legs_ok, legs_clear, fracs, switches = [], [], [], []
+    for s, cfg in enumerate(configs):
+        rel = pairwise(cfg)
+        if s + 1 < len(configs):
+            nxt = pairwise(configs[s + 1])
+            lam = float(pair_restoration_fraction(start, nxt, rel, r).min())
+            end = rel - lam * (rel - start)
+            fracs.append(lam)
+            switches.append(end)
+        else:
+            end = rel
+        d = segment_min_distance(start, end)
+        ok = (d > clear) | opening(start, end) | eye
+        legs_ok.append(ok)
+        legs_clear.append(np.where(eye, np.inf, d))
+        start = end
+    leg_ok = np.array(legs_ok)
+    return StagedEvaluation(leg_ok.all(axis=0), leg_ok, np.array(legs_clear), np.array(fracs),
+                            np.array(switches).reshape(len(switches), n, n, 2))

@@ -29,13 +29,17 @@ return a plan that fails it — such a search ends in :class:`PlanStatus.INFEASI
 
 from __future__ import annotations
 
+import hashlib
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import Enum
 
 import numpy as np
+from scipy.optimize import linear_sum_assignment
 
-from .coordination import CheckMode, Evaluation, check_pair, evaluate, pair_cost
+from . import staging
+from .coordination import (CheckMode, Evaluation, StagedEvaluation, check_pair, evaluate, evaluate_stages,
+                           pair_cost)
 from .errors import ParameterError
 from .forecast import Forecast, ForecastMode, forecast, pairwise
 from .params import FormationParams
@@ -54,6 +58,26 @@ class SolverKind(str, Enum):
     DEFAULT = "default"
     GA = "ga"
     GRID = "grid"
+
+
+class Assignment(str, Enum):
+    """Who takes which slot: ``fixed`` keeps identities (the paper); ``free`` lets the
+    planner choose (minimum sum of squared distances, before the forecast)."""
+
+    FIXED = "fixed"
+    FREE = "free"
+
+
+class Strategy(str, Enum):
+    """What produced a plan (see :func:`plan`)."""
+
+    DIRECT = "direct"            # no collision forecast: straight to the slots
+    CASCADE = "cascade"          # the paper's coordination and cascade
+    BACKTRACKING = "backtracking"  # the cascade with backtracking over movers and sides
+    ROTATION = "rotation"        # stages: the slots turned about the centroid
+    BATCHES = "batches"          # stages: groups of vehicles move in turn
+    LANES = "lanes"              # stages: expansion, lanes, contraction (the complete fallback)
+    NONE = "none"                # infeasible
 
 
 @dataclass(frozen=True)
@@ -83,6 +107,12 @@ class Plan:
     reason: str = ""
     mode: CheckMode = CheckMode.SAFE
     solver: SolverKind = SolverKind.DEFAULT
+    targets_m: np.ndarray | None = None
+    stages_m: tuple[np.ndarray, ...] = ()
+    strategy: Strategy = Strategy.CASCADE
+    slots: tuple[int, ...] = ()
+    estimated_time_s: float = math.nan
+    staged_evaluation: StagedEvaluation | None = field(default=None, compare=False)
 
     @property
     def ok(self) -> bool:
@@ -91,6 +121,36 @@ class Plan:
     @property
     def needs_transition(self) -> bool:
         return self.ok and bool(np.any(self.transition_m != 0.0))
+
+    @property
+    def multi_stage(self) -> bool:
+        """More than one intermediate formation target."""
+        return self.ok and len(self.stages_m) > 1
+
+    def canonical(self) -> dict:
+        """A stable, deterministic representation of what is flown: status, the final
+        targets (after any free assignment) and the intermediate stage targets, in
+        order, every number rounded to the millimetre. Two plans that fly the same
+        stages give the same dict (and the same :meth:`digest`)."""
+        tg = np.zeros((0, 2)) if self.targets_m is None else np.asarray(self.targets_m, float)
+
+        def mm(a) -> list:
+            return [[round(float(v), 3) for v in row] for row in np.asarray(a, float)]
+
+        return {"status": self.status.value, "slots": list(self.slots), "targets_m": mm(tg),
+                "stages_m": [mm(st) for st in self.stages_m]}
+
+    def digest(self) -> str:
+        """SHA-256 (hex) of :meth:`canonical` packed as little-endian float64 in order."""
+        c = self.canonical()
+        h = hashlib.sha256()
+        h.update(c["status"].encode())
+        h.update(np.asarray(c["slots"], "<i8").tobytes())
+        h.update(np.asarray(c["targets_m"], "<f8").tobytes())
+        h.update(len(c["stages_m"]).to_bytes(4, "little"))
+        for st in c["stages_m"]:
+            h.update(np.asarray(st, "<f8").tobytes())
+        return h.hexdigest()
 
 
 @dataclass(frozen=True)
@@ -107,6 +167,8 @@ class SolverOptions:
     ga_generations: int = 20
     grid_points_1d: int = 20001
     grid_points_2d: int = 301
+    backtrack_nodes: int = 48
+    backtrack_max_collisions: int = 16
 
 
 @dataclass
@@ -393,28 +455,183 @@ def _cascade(prob, deltas, fixed, coordinated, solver, rng):
 
 def plan(positions_m, targets_m, params: FormationParams, *,
          mode: CheckMode | str = CheckMode.SAFE, solver: SolverKind | str = SolverKind.DEFAULT,
-         seed: int = 0, options: SolverOptions | None = None) -> Plan:
-    """Forecast, coordinate and cascade: the whole FCFCA plan for a new target configuration.
+         seed: int = 0, options: SolverOptions | None = None,
+         assignment: Assignment | str = Assignment.FIXED, speed_mps: float | None = None) -> Plan:
+    """The whole plan for a new target configuration.
 
     ``positions_m`` (current q_i) and ``targets_m`` (new c_i) are (n, 2) arrays,
     [north, east] metres in the shared frame. ``mode`` selects the forecast and the
     transition check together (``"safe"`` or ``"paper"``). Never raises for an
     infeasible geometry: that is a :class:`Plan` with status ``INFEASIBLE``.
+
+    Order (docs/core.md "Beyond one transition"):
+
+    1. ``assignment="free"``: vehicles take the slots that minimise the sum of
+       squared distances (``scipy.optimize.linear_sum_assignment``) before anything
+       else; ``"fixed"`` (default) keeps identities, as the paper does.
+    2. FCFCA: the paper's single transition and cascade; where it succeeds its
+       plan is returned unchanged (minimum group cost, the paper's objective).
+    3. ``"safe"`` mode only, when the cascade runs out: the cascade with
+       backtracking over movers and sides (a fixed vehicle may move again), then
+       plans in stages (:mod:`fcfca_uav.core.staging`), every one checked exactly
+       from the positions and from each stage formed; the one with the smallest
+       estimated forming time wins (:func:`staging.estimate_time_s` at
+       ``speed_mps``). ``"paper"`` mode stays the paper's single transition.
+    4. ``INFEASIBLE`` with a reason: two targets within d_s + margin of each other
+       (every plan ends there), or no staged construction inside the corridor.
     """
     mode = CheckMode(mode)
     solver = SolverKind(solver)
+    try:
+        assignment = Assignment(assignment)
+    except ValueError:
+        raise ParameterError("assignment", f"must be 'fixed' or 'free', got {assignment!r}") from None
     pos = np.asarray(positions_m, dtype=float)
     tgt = np.asarray(targets_m, dtype=float)
     n = params.n
     if pos.shape != (n, 2) or not np.all(np.isfinite(pos)):
         raise ParameterError("position_m", f"need {n} finite [north, east] positions, got shape {pos.shape}")
     params.check_targets(tgt)
+    slots = tuple(range(n))
+    if assignment is Assignment.FREE:
+        cost = np.sum((pos[:, None, :] - tgt[None, :, :]) ** 2, axis=-1)
+        _, cols = linear_sum_assignment(cost)
+        slots = tuple(int(c) for c in cols)
+        tgt = tgt[cols]
+    base = _plan_single(pos, tgt, params, mode, solver, seed, options)
+    if base.ok:
+        stages = (tgt + base.transition_m,) if base.needs_transition else ()
+        return _finish(base, tgt, slots, stages, base.strategy, speed_mps, pos, params)
+    if mode is not CheckMode.SAFE:
+        return replace(base, targets_m=tgt, slots=slots, strategy=Strategy.NONE)
+    # 3a. the cascade with backtracking
+    prob = _Problem(pos, tgt, params, mode, options or SolverOptions())
+    if len(base.forecast.collisions) <= (options or SolverOptions()).backtrack_max_collisions:
+        found = _backtrack(prob, solver, np.random.default_rng(seed), (options or SolverOptions()).backtrack_nodes)
+        if found is not None:
+            out, coord = found
+            ev = prob.evaluate(out)
+            if bool(ev.all_ok):
+                total, records = _total_cost(prob, out, coord)
+                p = Plan(PlanStatus.OK, out, base.forecast, tuple(records), total, ev, mode=mode, solver=solver)
+                return _finish(p, tgt, slots, (tgt + out,), Strategy.BACKTRACKING, speed_mps, pos, params)
+    # 4. (checked first) a reason that no plan can exist
+    c = pairwise(tgt)
+    dist = np.linalg.norm(c, axis=-1)
+    clear = params.clearance_required_m
+    bad = np.argwhere(np.triu(dist <= clear, 1))
+    if bad.size:
+        i, j = (int(x) for x in bad[0])
+        why = (f"targets of vehicles {i} and {j} are {dist[i, j]:.1f} m apart: every plan ends there, and "
+               f"the check needs more than d_s + margin = {clear[i, j]:.1f} m")
+        return replace(base, reason=why, targets_m=tgt, slots=slots, strategy=Strategy.NONE)
+    # 3b. plans in stages
+    best = None
+    tried_corridor = False
+    for kind, stages in _staged_candidates(pos, tgt, params):
+        stages = staging.dedupe(pos, stages, tgt)
+        if not stages:
+            continue
+        if not staging.inside_corridor(params, stages):
+            tried_corridor = True
+            continue
+        if not staging.robust_ok(pos, stages, tgt, params):
+            continue
+        t = staging.estimate_time_s(pos, stages, tgt, params, speed_mps)
+        if best is None or t < best[0] - 1e-9:
+            best = (t, kind, stages)
+    if best is None:
+        why = (base.reason + "; no plan in stages keeps every stage inside the corridor"
+               if tried_corridor else base.reason + "; no plan in stages passed the exact check")
+        return replace(base, reason=why, targets_m=tgt, slots=slots, strategy=Strategy.NONE)
+    t, kind, stages = best
+    sev = evaluate_stages(pos, stages, tgt, params)
+    ev = Evaluation(sev.ok, sev.leg_clearance_m[:-1].min(axis=0), sev.leg_clearance_m[-1],
+                    np.asarray(sev.fractions[-1]), sev.switch_m[-1])
+    delta0 = stages[0] - tgt
+    p = Plan(PlanStatus.OK, delta0, base.forecast, (), math.nan, ev, mode=mode, solver=solver,
+             staged_evaluation=sev)
+    return _finish(p, tgt, slots, tuple(stages), kind, speed_mps, pos, params)
+
+
+def _finish(p: Plan, tgt, slots, stages, strategy, speed_mps, pos, params) -> Plan:
+    stages = tuple(np.array(s, float) for s in stages)
+    for s in stages:
+        s.setflags(write=False)
+    t = staging.estimate_time_s(pos, list(stages), tgt, params, speed_mps)
+    return replace(p, targets_m=np.array(tgt, float), slots=tuple(slots), stages_m=stages,
+                   strategy=strategy, estimated_time_s=t)
+
+
+def _staged_candidates(pos, tgt, params):
+    for st in staging.rotation_candidates(pos, tgt, params):
+        yield Strategy.ROTATION, st
+    b = staging.batches_candidate(pos, tgt, params)
+    if b is not None:
+        yield Strategy.BATCHES, b
+    gap = staging.switch_clearance(params)
+    for factor in (1.0, 1.5, 2.25, 3.5):
+        for st in staging.lanes_candidates(pos, tgt, params, gap * factor):
+            yield Strategy.LANES, st
+
+
+def _backtrack(prob: _Problem, solver, rng, budget: int):
+    """Depth-first cascade over every mover and side, cheapest first, within ``budget``
+    nodes; a vehicle already coordinated may move again when both of a failing
+    pair's vehicles are (the exact check of all pairs runs at every node).
+    Returns (deltas, coordinated) of the cheapest complete plan found, or None."""
+    n = prob.params.n
+    best: list = []
+    count = [0]
+
+    def dfs(deltas, fixed, coord, depth):
+        if count[0] >= budget or depth > n + 1:
+            return
+        count[0] += 1
+        ev = prob.evaluate(deltas)
+        pair = _worst_failing(ev)
+        if pair is None:
+            total, _ = _total_cost(prob, deltas, coord)
+            if not best or total < best[0] - 1e-9:
+                best[:] = [total, deltas, coord]
+            return
+        k, l = pair
+        movers = [v for v in _mover_order(prob, (k, l)) if v not in fixed] or _mover_order(prob, (k, l))
+        kids = []
+        for mover in movers:
+            for cand in _candidates(prob, deltas, k, l, mover, solver, rng):
+                cost = float(_pair_costs(prob, deltas, k, l, mover, cand[None])[0])
+                kids.append((cost, len(kids), mover, cand))
+        kids.sort(key=lambda t: (t[0], t[1]))
+        for _, _, mover, cand in kids:
+            other = l if mover == k else k
+            d = deltas.copy()
+            d[mover] = d[other] + cand
+            dfs(d, fixed | {k, l}, coord + [(pair, mover)], depth + 1)
+            if best and count[0] >= budget:
+                return
+
+    dfs(np.zeros((n, 2)), set(), [], 0)
+    return (best[1], best[2]) if best else None
+
+
+def _plan_single(pos, tgt, params: FormationParams, mode: CheckMode, solver: SolverKind,
+                 seed: int, options: SolverOptions | None) -> Plan:
+    """Forecast, coordinate and cascade: the paper's single-transition FCFCA plan.
+
+    ``positions_m`` (current q_i) and ``targets_m`` (new c_i) are (n, 2) arrays,
+    [north, east] metres in the shared frame. ``mode`` selects the forecast and the
+    transition check together (``"safe"`` or ``"paper"``). Never raises for an
+    infeasible geometry: that is a :class:`Plan` with status ``INFEASIBLE``.
+    """
+    n = params.n
     prob = _Problem(pos, tgt, params, mode, options or SolverOptions())
     fc = forecast(pos, tgt, params, ForecastMode(mode.value))
     zero = np.zeros((n, 2))
     ev0 = prob.evaluate(zero)
     if bool(ev0.all_ok):
-        return Plan(PlanStatus.OK, zero, fc, (), 0.0, ev0, mode=mode, solver=solver)
+        return Plan(PlanStatus.OK, zero, fc, (), 0.0, ev0, mode=mode, solver=solver,
+                    strategy=Strategy.DIRECT)
 
     rng = np.random.default_rng(seed)
     first = _worst_failing(ev0)
