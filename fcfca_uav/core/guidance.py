@@ -51,8 +51,8 @@ import numpy as np
 from .errors import FcfcaError, ParameterError
 from .forecast import pairwise
 from .params import FormationParams
-from .solver import Plan, PlanStatus, SolverKind, plan as make_plan
-from .coordination import CheckMode, SAME_TARGET_TOL_M, restoration_ratio
+from .solver import Assignment, Plan, PlanStatus, SolverKind, plan as make_plan
+from .coordination import CheckMode, SAME_TARGET_TOL_M, evaluate_stages, restoration_ratio
 
 
 class Phase(str, Enum):
@@ -66,7 +66,7 @@ class Phase(str, Enum):
 PHASE_TRANSITIONS: dict[Phase, frozenset[Phase]] = {
     Phase.FORMED: frozenset({Phase.FORECAST}),
     Phase.FORECAST: frozenset({Phase.TRANSITION, Phase.RESTORATION, Phase.FORMED}),
-    Phase.TRANSITION: frozenset({Phase.RESTORATION, Phase.FORECAST}),
+    Phase.TRANSITION: frozenset({Phase.TRANSITION, Phase.RESTORATION, Phase.FORECAST}),  # T->T: next stage
     Phase.RESTORATION: frozenset({Phase.FORMED, Phase.FORECAST}),
 }
 
@@ -123,6 +123,7 @@ class GuidanceConfig:
     early_restoration: bool = True
     avoidance: Avoidance = Avoidance.PRIORITY
     track_gain_per_s: float | None = None
+    assignment: Assignment = Assignment.FIXED
 
     def __post_init__(self) -> None:
         n = self.params.n
@@ -148,9 +149,13 @@ class GuidanceConfig:
                     f"vehicle[{i}].max_speed_mps",
                     f"formation cruise speed {speed:.3g} m/s is outside the vehicle's envelope "
                     f"[{self.min_speed_mps[i]}, {self.max_speed_mps[i]}] m/s")
-        object.__setattr__(self, "algorithm", Algorithm(self.algorithm))
-        object.__setattr__(self, "scaling", Scaling(self.scaling))
-        object.__setattr__(self, "avoidance", Avoidance(self.avoidance))
+        for key, kind in (("algorithm", Algorithm), ("scaling", Scaling), ("avoidance", Avoidance),
+                          ("mode", CheckMode), ("solver", SolverKind), ("assignment", Assignment)):
+            try:
+                object.__setattr__(self, key, kind(getattr(self, key)))
+            except ValueError:
+                raise ParameterError(key, f"must be one of {', '.join(k.value for k in kind)}, "
+                                     f"got {getattr(self, key)!r}") from None
         if self.track_gain_per_s is not None and not (math.isfinite(self.track_gain_per_s)
                                                       and self.track_gain_per_s >= 0):
             raise ParameterError("track_gain_per_s", f"must be finite and >= 0, got {self.track_gain_per_s}")
@@ -167,8 +172,6 @@ class GuidanceConfig:
         r = float(np.max(self.params.formed_radius_m))
         a = float(min(self.max_accel_mps2))
         return min(self.params.k_qp, math.sqrt(a / (4.0 * r))) if r > 0 else self.params.k_qp
-        object.__setattr__(self, "mode", CheckMode(self.mode))
-        object.__setattr__(self, "solver", SolverKind(self.solver))
 
     def reference_m(self, t_s: float) -> np.ndarray:
         """Position of the formation reference point at ``t_s``, [north, east] m."""
@@ -187,11 +190,20 @@ class GuidanceState:
     plan: Plan | None = field(default=None, compare=False)
     restore_ratio: float = 1.0           # ρ_e: restore when the progress ratio ρ ≤ ρ_e
     leg_origin_m: np.ndarray | None = field(default=None, compare=False)   # (n, 2) x where the leg began
+    stages_m: tuple[np.ndarray, ...] = field(default=(), compare=False)    # intermediate targets T_1..T_m
+    stage: int = 0                       # index into stages_m of the stage flown (TRANSITION)
 
     @property
     def active_targets_m(self) -> np.ndarray:
         if self.phase is Phase.TRANSITION:
             return self.targets_m + self.transition_m
+        return self.targets_m
+
+    @property
+    def next_targets_m(self) -> np.ndarray:
+        """What the formation switches to after the present leg: the next stage, or the slots."""
+        if self.phase is Phase.TRANSITION and self.stage + 1 < len(self.stages_m):
+            return np.asarray(self.stages_m[self.stage + 1], float)
         return self.targets_m
 
 
@@ -233,7 +245,8 @@ def new_configuration(state: GuidanceState, config: GuidanceConfig, positions_m,
     if config.algorithm is Algorithm.BASELINE:
         st = GuidanceState(_advance(phase, Phase.RESTORATION), tgt, zero, 0.0, epoch)
         return StepOutput(st, None, (("configuration", {"epoch": epoch}),))
-    p = make_plan(x, tgt, config.params, mode=config.mode, solver=config.solver)
+    p = make_plan(x, tgt, config.params, mode=config.mode, solver=config.solver,
+                  assignment=config.assignment, speed_mps=_relative_speed(config))
     events = [("forecast", {"epoch": epoch, "collisions": [list(c) for c in p.forecast.collisions]})]
     if p.status is PlanStatus.INFEASIBLE:
         events.append(("infeasible", {"epoch": epoch, "reason": p.reason}))
@@ -241,20 +254,45 @@ def new_configuration(state: GuidanceState, config: GuidanceConfig, positions_m,
         # plan that was checked) goes on unchanged.
         st = replace(state, phase=_advance(phase, state.phase), epoch=epoch, plan=p)
         return StepOutput(st, None, tuple(events))
-    events.append(("plan", {"epoch": epoch, "transition_m": p.transition_m.tolist(),
-                            "group_cost_m": p.group_cost_m}))
+    tgt = np.array(p.targets_m, float) if p.targets_m is not None else tgt
+    info = {"epoch": epoch, "transition_m": p.transition_m.tolist(), "group_cost_m": p.group_cost_m}
+    if p.multi_stage:
+        info["stages_m"] = [np.asarray(s).tolist() for s in p.stages_m]
+        info["strategy"] = p.strategy.value
+    if not np.array_equal(tgt, np.asarray(targets_m, float)):
+        info["slots"] = list(p.slots)
+    events.append(("plan", info))
     nxt = Phase.TRANSITION if p.needs_transition else Phase.RESTORATION
-    st = flying_state(config, _advance(phase, nxt), x, tgt, p.transition_m, epoch, p)
+    st = flying_state(config, _advance(phase, nxt), x, tgt, p.transition_m, epoch, p,
+                      stages_m=p.stages_m if p.multi_stage else ())
     return StepOutput(st, None, tuple(events))
 
 
+def _relative_speed(config: GuidanceConfig) -> float:
+    """The speed a vehicle can move relative to the formation reference (for the
+    planner's forming-time estimate): the weakest vehicle's margin to its envelope."""
+    ref = float(np.linalg.norm(config.ref_velocity_mps))
+    up = min(v - ref for v in config.max_speed_mps)
+    down = min(ref - v for v in config.min_speed_mps) if ref > 0 else up
+    return max(min(up, down) if down > 0 else up, 1e-3)
+
+
 def flying_state(config: GuidanceConfig, phase: Phase, x, targets_m, transition_m, epoch: int,
-                 plan: Plan | None = None) -> GuidanceState:
+                 plan: Plan | None = None, stages_m=(), stage: int = 0) -> GuidanceState:
     """The state that flies a checked plan from relative positions ``x``: its early
-    restoration point (TRANSITION only) and the leg origin the path tracking holds."""
-    ratio = planned_restore_ratio(config, x, targets_m, transition_m) if phase is Phase.TRANSITION else 1.0
+    restoration point (TRANSITION only) and the leg origin the path tracking holds.
+
+    A plan in stages passes ``stages_m`` (the intermediate targets T_1..T_m) and the
+    stage flown; ``transition_m`` is then T_stage − c. Early restoration applies
+    to the last stage only (its restoration leg is the one
+    :func:`coordination.restoration_ratio` checks); an intermediate stage switches
+    at the formed point, where the exact check placed it."""
+    stages = tuple(np.array(s, float) for s in stages_m)
+    last = stage + 1 >= len(stages)
+    ratio = (planned_restore_ratio(config, x, targets_m, transition_m)
+             if phase is Phase.TRANSITION and last else 1.0)
     return GuidanceState(phase, np.array(targets_m, float), np.array(transition_m, float), 0.0, int(epoch),
-                         plan, ratio, np.array(x, float))
+                         plan, ratio, np.array(x, float), stages, int(stage))
 
 
 def planned_restore_ratio(config: GuidanceConfig, x, targets_m, transition_m) -> float:
@@ -284,7 +322,8 @@ def _envelope_scale(v: np.ndarray, w: np.ndarray, vmin: np.ndarray, vmax: np.nda
 
 
 def _moved_pairs(state: GuidanceState) -> np.ndarray:
-    dp = pairwise(state.transition_m)
+    """Pairs whose relative target changes at the coming switch (the next stage or the slots)."""
+    dp = pairwise(state.targets_m + state.transition_m) - pairwise(state.next_targets_m)
     return np.linalg.norm(dp, axis=-1) > SAME_TARGET_TOL_M
 
 
@@ -335,7 +374,21 @@ def step(state: GuidanceState, config: GuidanceConfig, positions_m, t_s: float,
         # companion following a peer's restoration) begins where the formation is now
         state = replace(state, leg_origin_m=x.copy())
     rho = transition_progress(state, config, x) if state.phase is Phase.TRANSITION else 0.0
-    if state.phase is Phase.TRANSITION and rho <= state.restore_ratio:
+    if (state.phase is Phase.TRANSITION and rho <= state.restore_ratio
+            and state.stage + 1 < len(state.stages_m)):
+        # A stage switch, formation-wide, only when the rest of the plan passes the
+        # exact check from where the formation is; otherwise it keeps converging on
+        # this stage (the planner checked the rest from the stage formed exactly).
+        rest = state.stages_m[state.stage + 1:]
+        if evaluate_stages(x, rest, state.targets_m, config.params).all_ok:
+            nxt = state.stage + 1
+            _advance(state.phase, Phase.TRANSITION)
+            state = replace(flying_state(config, Phase.TRANSITION, x, state.targets_m,
+                                         state.stages_m[nxt] - state.targets_m, state.epoch, state.plan,
+                                         state.stages_m, nxt), scale=0.0)
+            events.append(("stage", {"epoch": state.epoch, "stage": nxt, "t_s": t_s}))
+            rho = transition_progress(state, config, x)
+    elif state.phase is Phase.TRANSITION and rho <= state.restore_ratio:
         state = replace(state, phase=_advance(state.phase, Phase.RESTORATION), scale=0.0,
                         leg_origin_m=x.copy())
         events.append(("restore", {"epoch": state.epoch, "t_s": t_s}))
