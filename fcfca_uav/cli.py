@@ -43,6 +43,12 @@ def _plan_json(form: Formation, p) -> dict:
         "restoration_clearance_m": rest,
         "restoration_fraction": round(float(p.evaluation.restoration_fraction), 6),
         "reason": p.reason,
+        "strategy": p.strategy.value,
+        "stages_m": [{str(ids[i]): [round(float(x), 3) for x in st[i]] for i in range(n)} for st in p.stages_m],
+        "targets_m": ({str(ids[i]): [round(float(x), 3) for x in p.targets_m[i]] for i in range(n)}
+                      if p.targets_m is not None else {}),
+        "estimated_time_s": None if not np.isfinite(p.estimated_time_s) else round(float(p.estimated_time_s), 3),
+        "digest": p.digest(),
     }
 
 
@@ -55,7 +61,19 @@ def _print_plan(form: Formation, p, out) -> None:
         print("forecast collisions: " + ", ".join(f"FC{a},{b}" for a, b in d["collisions"]), file=out)
     else:
         print("forecast collisions: none", file=out)
-    if p.ok:
+    if p.ok and p.strategy.value in ("rotation", "batches", "lanes"):
+        print(f"plan in {len(p.stages_m)} stage{'s' if len(p.stages_m) > 1 else ''} ({d['strategy']}), "
+              f"then the slots; estimated forming time {d['estimated_time_s']}", file=out)
+        for k, st in enumerate(d["stages_m"], start=1):
+            print(f"  stage {k} targets [north, east] m: "
+                  + ", ".join(f"{vid}: ({v[0]:.1f}, {v[1]:.1f})" for vid, v in st.items()), file=out)
+        if form.assignment == "free":
+            print("  slots taken: " + ", ".join(f"{vid}: ({v[0]:.1f}, {v[1]:.1f})"
+                                                for vid, v in d["targets_m"].items()), file=out)
+    elif p.ok:
+        if form.assignment == "free":
+            print("slots taken: " + ", ".join(f"{vid}: ({v[0]:.1f}, {v[1]:.1f})"
+                                              for vid, v in d["targets_m"].items()), file=out)
         for c in d["coordinated"]:
             print(f"  coordinate ({c['pair'][0]}, {c['pair'][1]}): move vehicle {c['mover']}, "
                   f"pair cost {c['cost_m']:.1f} m", file=out)
@@ -63,15 +81,18 @@ def _print_plan(form: Formation, p, out) -> None:
         for vid, v in d["transition_m"].items():
             mark = "" if v != [0.0, 0.0] else "  (stays)"
             print(f"  vehicle {vid}: ({v[0]:.1f}, {v[1]:.1f}){mark}", file=out)
-        print(f"group cost: {d['group_cost_m']:.1f} m", file=out)
+        if d["group_cost_m"] is not None:
+            print(f"group cost: {d['group_cost_m']:.1f} m", file=out)
     else:
         print(f"status: INFEASIBLE — {p.reason}", file=out)
-    print("predicted minimum clearance per pair (transition / restoration) m:", file=out)
+    legs = "legs before the last / last leg" if p.multi_stage else "transition / restoration"
+    print(f"predicted minimum clearance per pair ({legs}) m:", file=out)
     ds = form.params.d_s_ij_m
     for i in range(len(ids)):
         for j in range(i + 1, len(ids)):
             key = f"{ids[i]}-{ids[j]}"
             flag = "" if p.evaluation.ok[i, j] else "  FAILS the check"
+
             print(f"  {key}: {d['transition_clearance_m'][key]:.1f} / "
                   f"{d['restoration_clearance_m'][key]:.1f}{flag}", file=out)
     print(f"status: {d['status']}", file=out)
@@ -87,7 +108,7 @@ def cmd_plan(args) -> int:
     try:
         form = parse_formation(text, str(path))
         p = plan(form.positions_m, form.targets_m, form.params, mode=args.mode, solver=args.solver,
-                 seed=args.seed)
+                 seed=args.seed, assignment=form.assignment)
     except ParameterError as exc:
         print(f"fcfca plan: {path}: {exc}", file=sys.stderr)
         return 2

@@ -14,6 +14,7 @@ The format (``fcfca plan FILE.toml``)::
     corridor_width_m = 6000.0  # optional: full width of the safe corridor
     corridor_center_m = [-500.0, 0.0]   # optional: a point on its centre line
     margin_m = 0.0             # optional: clearance a plan keeps beyond d_s
+    assignment = "fixed"       # optional: "free" lets the planner choose who takes which slot
 
     [[vehicle]]
     id = 1
@@ -39,7 +40,7 @@ from .params import FormationParams
 from .tomlkeys import key_lines, loads
 
 PARAM_KEYS = {"sigma_m", "k_c", "d_s_m", "mu_m", "t_c_s", "k_qp", "lateral_only",
-              "heading_deg", "corridor_width_m", "corridor_center_m", "margin_m"}
+              "heading_deg", "corridor_width_m", "corridor_center_m", "margin_m", "assignment"}
 REQUIRED_PARAMS = ("sigma_m", "k_c", "d_s_m", "mu_m", "t_c_s", "k_qp")
 VEHICLE_KEYS = {"id", "position_m", "target_m", "sigma_m"}
 
@@ -53,6 +54,7 @@ class Formation:
     positions_m: np.ndarray
     targets_m: np.ndarray
     name: str = ""
+    assignment: str = "fixed"
 
 
 def _line_of(text: str, table: str, key: str, index: int = 0) -> int | None:
@@ -114,6 +116,10 @@ def parse_formation(text: str, source: str = "<formation>") -> Formation:
         if corridor <= 0:
             raise ParameterError("params.corridor_width_m", "must be > 0", _line_of(text, "params", "corridor_width_m"))
     margin = _number(text, "params", 0, "margin_m", params.get("margin_m", 0.0), "params.margin_m")
+    assignment = params.get("assignment", "fixed")
+    if assignment not in ("fixed", "free"):
+        raise ParameterError("params.assignment", f"must be \"fixed\" or \"free\", got {assignment!r}",
+                             _line_of(text, "params", "assignment"))
     center = (0.0, 0.0)
     if "corridor_center_m" in params:
         v = params["corridor_center_m"]
@@ -163,4 +169,4 @@ def parse_formation(text: str, source: str = "<formation>") -> Formation:
         name = key.split(".")[-1]
         name = "corridor_width_m" if name == "corridor_m" else name
         raise ParameterError(f"params.{name}", exc.reason, _line_of(text, "params", name)) from None
-    return Formation(fp, tuple(ids), np.array(pos), np.array(tgt), str(data.get("name", "")))
+    return Formation(fp, tuple(ids), np.array(pos), np.array(tgt), str(data.get("name", "")), assignment)

@@ -26,7 +26,7 @@ from sitl_harness import dynamics as dyn
 from ..core import FormationParams, ParameterError
 from ..core.guidance import Algorithm, Avoidance, Scaling
 from ..core.coordination import CheckMode
-from ..core.solver import SolverKind
+from ..core.solver import Assignment, SolverKind
 from fcfca_uav.core.tomlkeys import key_lines, line_of, loads
 
 VEHICLE_TYPES = {
@@ -37,7 +37,8 @@ VEHICLE_TYPES = {
 TOP_KEYS = {"name", "description", "duration_s", "seed", "algorithm", "rate_hz", "formed_hold_s", "formed_gap_s",
             "formation", "guidance", "vehicles", "vehicle", "event", "fault", "paper"}
 FORMATION_KEYS = {"sigma_m", "k_c", "d_s_m", "mu_m", "t_c_s", "k_qp", "lateral_only", "heading_deg",
-                  "corridor_width_m", "corridor_center_m", "margin_m", "cruise_speed_mps", "altitude_m"}
+                  "corridor_width_m", "corridor_center_m", "margin_m", "cruise_speed_mps", "altitude_m",
+                  "assignment"}
 FORMATION_REQUIRED = ("sigma_m", "k_c", "d_s_m", "mu_m", "t_c_s", "k_qp", "cruise_speed_mps")
 GUIDANCE_KEYS = {"scaling", "mode", "solver", "separation_gain", "max_accel_mps2", "creep_periods",
                  "avoidance", "early_restoration", "track_gain_per_s"}
@@ -151,6 +152,7 @@ class Scenario:
     formed_hold_s: float
     formed_gap_s: float
     paper: PaperFigures
+    assignment: Assignment = Assignment.FIXED
 
     @property
     def n(self) -> int:
@@ -422,6 +424,7 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
     except ParameterError as exc:
         raise ctx.err(exc.key.replace("target_m", "slot_m"), exc.reason) from None
 
+    assignment = Assignment(ctx.choice(f.get("assignment", "fixed"), "formation.assignment", Assignment))
     g = ctx.table(data.get("guidance", {}), "guidance", GUIDANCE_KEYS)
     scaling = Scaling(ctx.choice(g.get("scaling", "common"), "guidance.scaling", Scaling))
     mode = CheckMode(ctx.choice(g.get("mode", "safe"), "guidance.mode", CheckMode))
@@ -527,7 +530,7 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
         solver=solver, separation_gain=sep, creep_periods=creep, avoidance=avoid,
         early_restoration=early, track_gain_per_s=track, max_accel_mps2=amax,
         events=tuple(events), faults=tuple(faults), duration_s=duration, rate_hz=rate, seed=seed,
-        formed_hold_s=hold, formed_gap_s=gap, paper=PaperFigures(**pkw))
+        formed_hold_s=hold, formed_gap_s=gap, paper=PaperFigures(**pkw), assignment=assignment)
 
 
 def load_scenario(path: str | Path) -> Scenario:

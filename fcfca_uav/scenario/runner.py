@@ -92,7 +92,7 @@ def guidance_config(sc: Scenario, algorithm: Algorithm | str | None = None) -> g
         algorithm=alg, scaling=sc.scaling, mode=sc.mode, solver=sc.solver,
         separation_gain=sc.separation_gain, creep_periods=sc.creep_periods,
         avoidance=sc.avoidance, early_restoration=sc.early_restoration,
-        track_gain_per_s=sc.track_gain_per_s)
+        track_gain_per_s=sc.track_gain_per_s, assignment=sc.assignment)
 
 
 class _Links:
