@@ -42,7 +42,7 @@ from enum import Enum
 import numpy as np
 
 from .forecast import pairwise, theorem1_paper
-from .geometry import opening, segment_min_distance
+from .geometry import opening, segment_min_distance, segment_min_distance_xy
 from .params import FormationParams
 
 #: Two relative targets closer than this (metres) are the same target.
@@ -97,18 +97,48 @@ def evaluate(positions_m: np.ndarray, targets_m: np.ndarray, deltas_m: np.ndarra
     if single:
         deltas = deltas[None]
     targets = np.asarray(targets_m, dtype=float)
+    pos = np.asarray(positions_m, dtype=float)
     n = targets.shape[0]
-    q = pairwise(positions_m)[None]                     # (1, n, n, 2)
-    c = pairwise(targets)[None]
-    cp = pairwise_batch(targets[None] + deltas)         # (B, n, n, 2)
     r = params.formed_radius_m
-    lam_r = pair_restoration_fraction(q, c, cp, r).min(axis=(-1, -2))   # (B,)
-    ok, trans, rest, reached = check_legs(q, c, cp, lam_r[:, None, None], r,
-                                          params.clearance_required_m, mode)
+    # components: q_ij, c_ij (n, n) and c'_ij (B, n, n)
+    qx = pos[None, :, 0] - pos[:, None, 0]
+    qy = pos[None, :, 1] - pos[:, None, 1]
+    cx = targets[None, :, 0] - targets[:, None, 0]
+    cy = targets[None, :, 1] - targets[:, None, 1]
+    ax = targets[None, :, 0] + deltas[:, :, 0]
+    ay = targets[None, :, 1] + deltas[:, :, 1]
+    cpx = ax[:, None, :] - ax[:, :, None]
+    cpy = ay[:, None, :] - ay[:, :, None]
+    mx = cpx - cx
+    my = cpy - cy
+    moved = mx * mx + my * my > SAME_TARGET_TOL_M * SAME_TARGET_TOL_M
+    ex = cpx - qx
+    ey = cpy - qy
+    e = np.sqrt(ex * ex + ey * ey)
+    big = moved & (e > r)
+    lam = np.ones_like(e)
+    np.divide(np.broadcast_to(r, e.shape), e, out=lam, where=big)
+    lam_r = lam.min(axis=(-1, -2))                                    # (B,)
+    lb = lam_r[:, None, None]
+    rx = cpx - lb * ex
+    ry = cpy - lb * ey
+    trans = segment_min_distance_xy(qx, qy, rx, ry)
+    rest = segment_min_distance_xy(rx, ry, cx, cy)
+    reached = np.stack([rx, ry], axis=-1)
+    clear = params.clearance_required_m
+    if mode is CheckMode.SAFE:
+        open_t = qx * (rx - qx) + qy * (ry - qy) >= 0.0
+        open_r = rx * (cx - rx) + ry * (cy - ry) >= 0.0
+        ok = ((trans > clear) | open_t) & ((rest > clear) | open_r)
+    else:
+        q = np.stack([qx, qy], axis=-1)[None]
+        c = np.stack([cx, cy], axis=-1)[None]
+        cp = np.stack([cpx, cpy], axis=-1)
+        ok, _, _, _ = check_legs(q, c, cp, lam_r[:, None, None], r, clear, mode)
     eye = np.eye(n, dtype=bool)
     ok = ok | eye
-    trans = np.where(eye, np.inf, trans)
-    rest = np.where(eye, np.inf, rest)
+    trans[:, eye] = np.inf
+    rest[:, eye] = np.inf
     if single:
         return Evaluation(ok[0], trans[0], rest[0], lam_r[0], reached[0])
     return Evaluation(ok, trans, rest, lam_r, reached)
@@ -118,20 +148,39 @@ def pair_restoration_fraction(q, c, cp, formed_r) -> np.ndarray:
     """Per pair, the fraction λ_ij = k_cσ_ij / ‖c'_ij − q_ij‖ (≤ 1) of the initial error
     left when the pair reaches its transition target; 1 for pairs whose target did
     not move. The formation restores at λ_r, the minimum over pairs."""
-    moved = np.linalg.norm(cp - c, axis=-1) > SAME_TARGET_TOL_M
-    e = np.linalg.norm(cp - q, axis=-1)
-    lam = np.where(e > formed_r, formed_r / np.where(e > 0, e, 1.0), 1.0)
-    return np.where(moved, lam, 1.0)
+    q = np.asarray(q, float)
+    c = np.asarray(c, float)
+    cp = np.asarray(cp, float)
+    mx = cp[..., 0] - c[..., 0]
+    my = cp[..., 1] - c[..., 1]
+    moved = mx * mx + my * my > SAME_TARGET_TOL_M * SAME_TARGET_TOL_M
+    ex = cp[..., 0] - q[..., 0]
+    ey = cp[..., 1] - q[..., 1]
+    e = np.sqrt(ex * ex + ey * ey)
+    r = np.asarray(formed_r, float)
+    big = moved & (e > r)
+    lam = np.ones(np.broadcast(e, r).shape)
+    np.divide(np.broadcast_to(r, lam.shape), e, out=lam, where=big)
+    return lam
 
 
 def check_legs(q, c, cp, lam_r, formed_r, d_s, mode: CheckMode):
     """Both legs of pairs (broadcasting): returns (ok, transition clearance,
     restoration clearance, reached point R = c' − λ_r (c' − q))."""
-    reached = cp - lam_r[..., None] * (cp - q)
-    trans = segment_min_distance(q, reached)
-    rest = segment_min_distance(reached, c)
+    q = np.asarray(q, float)
+    c = np.asarray(c, float)
+    cp = np.asarray(cp, float)
+    lam = np.asarray(lam_r, float)
+    qx, qy, cx, cy = q[..., 0], q[..., 1], c[..., 0], c[..., 1]
+    rx = cp[..., 0] - lam * (cp[..., 0] - qx)
+    ry = cp[..., 1] - lam * (cp[..., 1] - qy)
+    trans = segment_min_distance_xy(qx, qy, rx, ry)
+    rest = segment_min_distance_xy(rx, ry, cx, cy)
+    reached = np.stack([rx, ry], axis=-1)
     if mode is CheckMode.SAFE:
-        ok = ((trans > d_s) | opening(q, reached)) & ((rest > d_s) | opening(reached, c))
+        open_t = qx * (rx - qx) + qy * (ry - qy) >= 0.0
+        open_r = rx * (cx - rx) + ry * (cy - ry) >= 0.0
+        ok = ((trans > d_s) | open_t) & ((rest > d_s) | open_r)
     else:
         moved = np.linalg.norm(cp - c, axis=-1) > SAME_TARGET_TOL_M
         direct = ~theorem1_paper(q, c, formed_r, d_s)
@@ -144,34 +193,95 @@ def check_pair(positions_m, targets_m, base_deltas_m, mover: int, new_deltas_m: 
                pair: tuple[int, int], params: FormationParams, mode: CheckMode) -> np.ndarray:
     """The check of one pair for a batch of plans that differ only in Δc of ``mover``.
 
-    Same result as ``evaluate(...).ok[:, k, l]`` on those plans, in O(n) per plan
-    instead of O(n²): only pairs that involve the mover change λ_r.
+    Same result as ``evaluate(...).ok[:, k, l]`` on those plans. One call builds a
+    :class:`PairChecker` (O(n²), the base plan's pairs); a search that checks many
+    batches against one base plan should build the checker once and call it
+    (O(n) per plan of the batch).
     """
-    pos = np.asarray(positions_m, float)
-    tgt = np.asarray(targets_m, float)
-    base = np.asarray(base_deltas_m, float)
-    new = np.asarray(new_deltas_m, float)                           # (B, 2)
-    n = tgt.shape[0]
-    r = params.formed_radius_m
-    others = np.array([x for x in range(n) if x != mover])
-    q = pairwise(pos)
-    c = pairwise(tgt)
-    cp0 = pairwise(tgt + base)
-    lam0 = pair_restoration_fraction(q, c, cp0, r)
-    keep = np.ones((n, n), dtype=bool)
-    keep[mover, :] = keep[:, mover] = False
-    lam_fixed = float(np.where(keep, lam0, 1.0).min())
-    # pairs (mover, x): c'_mx = (c_x + Δc_x) − (c_m + Δc_m)
-    cp_m = (tgt[others] + base[others])[None] - (tgt[mover] + new)[:, None, :]   # (B, n-1, 2)
-    lam_m = pair_restoration_fraction(q[mover, others][None], c[mover, others][None], cp_m,
-                                      r[mover, others][None]).min(axis=-1)
-    lam_r = np.minimum(lam_fixed, lam_m)                                          # (B,)
-    k, l = pair
-    ck = tgt[k] + (new if k == mover else base[k][None])
-    cl = tgt[l] + (new if l == mover else base[l][None])
-    ok, _, _, _ = check_legs(q[k, l][None], c[k, l][None], cl - ck, lam_r, r[k, l],
-                             params.clearance_required_m[k, l], mode)
-    return ok
+    return PairChecker(positions_m, targets_m, base_deltas_m, mover, params, mode)(new_deltas_m, pair)
+
+
+class PairChecker:
+    """:func:`check_pair` with everything that does not depend on the mover's new
+    Δc computed once: the base plan's restoration fraction over the pairs without
+    the mover, and the mover's relative starts and targets. Each call is then O(n)
+    per plan: only the pairs that involve the mover change λ_r."""
+
+    def __init__(self, positions_m, targets_m, base_deltas_m, mover: int, params: FormationParams,
+                 mode: CheckMode) -> None:
+        pos = np.asarray(positions_m, float)
+        tgt = np.asarray(targets_m, float)
+        base = np.asarray(base_deltas_m, float)
+        n = tgt.shape[0]
+        r = params.formed_radius_m
+        self.mode = CheckMode(mode)
+        self.mover = mover
+        self.params = params
+        others = np.array([x for x in range(n) if x != mover])
+        q = pairwise(pos)
+        c = pairwise(tgt)
+        sub = np.ix_(others, others)
+        lam0 = pair_restoration_fraction(q[sub], c[sub], pairwise(tgt[others] + base[others]), r[sub])
+        self.lam_fixed = float(lam0.min()) if lam0.size else 1.0
+        self.q = q
+        self.c = c
+        self.others = others
+        self.q_m = q[mover, others]                       # (n-1, 2)
+        self.c_m = c[mover, others]
+        self.r_m = r[mover, others]
+        self.abs_o = tgt[others] + base[others]           # (n-1, 2) others' transition targets
+        self.tgt = tgt
+        self.base = base
+
+    def __call__(self, new_deltas_m: np.ndarray, pair: tuple[int, int]) -> np.ndarray:
+        new = np.asarray(new_deltas_m, float)                          # (B, 2)
+        m = self.mover
+        tmx = self.tgt[m, 0] + new[:, 0]                              # mover's transition target
+        tmy = self.tgt[m, 1] + new[:, 1]
+        k, l = pair
+        p = self.params
+        if len(self.others):
+            # c'_mx = (c_x + Δc_x) − (c_m + Δc_m), per other x: (B, n-1)
+            cpx = self.abs_o[None, :, 0] - tmx[:, None]
+            cpy = self.abs_o[None, :, 1] - tmy[:, None]
+            mx = cpx - self.c_m[None, :, 0]
+            my = cpy - self.c_m[None, :, 1]
+            moved = mx * mx + my * my > SAME_TARGET_TOL_M * SAME_TARGET_TOL_M
+            ex = cpx - self.q_m[None, :, 0]
+            ey = cpy - self.q_m[None, :, 1]
+            e = np.sqrt(ex * ex + ey * ey)
+            big = moved & (e > self.r_m[None])
+            lam = np.ones_like(e)
+            np.divide(np.broadcast_to(self.r_m[None], e.shape), e, out=lam, where=big)
+            lam_r = np.minimum(lam.min(axis=1), self.lam_fixed)
+        else:
+            lam_r = np.full(len(new), self.lam_fixed)
+        if k == m:
+            cx = self.tgt[l, 0] + self.base[l, 0] - tmx
+            cy = self.tgt[l, 1] + self.base[l, 1] - tmy
+        elif l == m:
+            cx = tmx - self.tgt[k, 0] - self.base[k, 0]
+            cy = tmy - self.tgt[k, 1] - self.base[k, 1]
+        else:
+            cx = np.full(len(new), self.tgt[l, 0] + self.base[l, 0] - self.tgt[k, 0] - self.base[k, 0])
+            cy = np.full(len(new), self.tgt[l, 1] + self.base[l, 1] - self.tgt[k, 1] - self.base[k, 1])
+        if self.mode is not CheckMode.SAFE:
+            ok, _, _, _ = check_legs(self.q[k, l][None], self.c[k, l][None], np.stack([cx, cy], axis=-1), lam_r,
+                                     p.formed_radius_m[k, l], p.clearance_required_m[k, l], self.mode)
+            return ok
+        return _safe_legs_ok(self.q[k, l, 0], self.q[k, l, 1], self.c[k, l, 0], self.c[k, l, 1], cx, cy, lam_r,
+                             p.clearance_required_m[k, l])
+
+
+def _safe_legs_ok(qx, qy, fx, fy, cx, cy, lam, d_s) -> np.ndarray:
+    """``check_legs(...)[0]`` in ``"safe"`` mode on components (q, final c, transition c')."""
+    rx = cx - lam * (cx - qx)
+    ry = cy - lam * (cy - qy)
+    trans = segment_min_distance_xy(qx, qy, rx, ry)
+    rest = segment_min_distance_xy(rx, ry, fx, fy)
+    open_t = qx * (rx - qx) + qy * (ry - qy) >= 0.0
+    open_r = rx * (fx - rx) + ry * (fy - ry) >= 0.0
+    return ((trans > d_s) | open_t) & ((rest > d_s) | open_r)
 
 
 def pairwise_batch(x: np.ndarray) -> np.ndarray:

@@ -54,3 +54,18 @@ def opening(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     a = np.asarray(a, dtype=float)
     ab = np.asarray(b, dtype=float) - a
     return np.einsum("...k,...k->...", a, ab) >= 0.0
+
+
+def segment_min_distance_xy(ax, ay, bx, by) -> np.ndarray:
+    """:func:`segment_min_distance` on separate components (same result; fewer
+    temporaries, for the planner's inner loops)."""
+    dx = bx - ax
+    dy = by - ay
+    den = dx * dx + dy * dy
+    num = -(ax * dx + ay * dy)
+    pos = den > 0.0
+    t = np.divide(num, den, out=np.zeros(np.broadcast(num, den).shape), where=pos)
+    np.clip(t, 0.0, 1.0, out=t)
+    px = ax + t * dx
+    py = ay + t * dy
+    return np.sqrt(px * px + py * py)

@@ -38,7 +38,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from . import staging
-from .coordination import (CheckMode, Evaluation, StagedEvaluation, check_pair, evaluate, evaluate_stages,
+from .coordination import (CheckMode, Evaluation, PairChecker, StagedEvaluation, evaluate, evaluate_stages,
                            pair_cost)
 from .errors import ParameterError
 from .forecast import Forecast, ForecastMode, forecast, pairwise
@@ -180,10 +180,23 @@ class _Problem:
     options: SolverOptions
     q: np.ndarray = field(init=False)
     c: np.ndarray = field(init=False)
+    _checkers: dict = field(init=False, default_factory=dict)
 
     def __post_init__(self) -> None:
         self.q = pairwise(self.positions)
         self.c = pairwise(self.targets)
+
+    def checker(self, base: np.ndarray, mover: int) -> PairChecker:
+        """The pair checker of one base plan and mover, built once (the searches of a
+        cascade step call it many times with the same base)."""
+        key = (base.tobytes(), mover)
+        ch = self._checkers.get(key)
+        if ch is None:
+            if len(self._checkers) > 64:
+                self._checkers.clear()
+            ch = PairChecker(self.positions, self.targets, base, mover, self.params, self.mode)
+            self._checkers[key] = ch
+        return ch
 
     def evaluate(self, deltas: np.ndarray) -> Evaluation:
         return evaluate(self.positions, self.targets, deltas, self.params, self.mode)
@@ -218,7 +231,7 @@ def _pair_feasible(prob: _Problem, base: np.ndarray, k: int, l: int, mover: int,
     """(B,) the pair (k, l) passes the check and the targets stay in the corridor."""
     other = l if mover == k else k
     new = base[other][None] + delta_rel
-    ok = check_pair(prob.positions, prob.targets, base, mover, new, (k, l), prob.params, prob.mode)
+    ok = prob.checker(base, mover)(new, (k, l))
     return ok & prob.in_corridor_of(mover, new)
 
 
@@ -402,9 +415,19 @@ def _candidates(prob, base, k, l, mover, solver: SolverKind, rng) -> list[np.nda
     return _candidates_default(prob, base, k, l, mover)
 
 
+_TRIU: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _triu(n: int):
+    iu = _TRIU.get(n)
+    if iu is None:
+        iu = _TRIU[n] = np.triu_indices(n, k=1)
+    return iu
+
+
 def _worst_failing(ev: Evaluation) -> tuple[int, int] | None:
     n = ev.ok.shape[0]
-    iu = np.triu_indices(n, k=1)
+    iu = _triu(n)
     bad = ~ev.ok[iu]
     if not bad.any():
         return None
@@ -422,10 +445,18 @@ def _mover_order(prob: _Problem, pair: tuple[int, int]) -> list[int]:
     return sorted(pair, key=lambda v: (-round(float(err[v]), 9), v))
 
 
-def _cascade(prob, deltas, fixed, coordinated, solver, rng):
-    """Coordinate failing pairs one by one; returns (deltas, coordinated) or (None, reason)."""
+def _cascade(prob, deltas, fixed, coordinated, solver, rng, bound: float = math.inf):
+    """Coordinate failing pairs one by one; returns (deltas, coordinated) or (None, reason).
+
+    ``bound``: the cost of the cheapest complete plan found so far. A vehicle once
+    coordinated never moves again here, so the pair costs of the coordinations made
+    are final and their sum only grows: a branch whose sum reaches the bound
+    cannot win and stops (the plan returned is the same as without the bound)."""
     n = prob.params.n
+    partial = _total_cost(prob, deltas, coordinated)[0] if coordinated else 0.0
     for _ in range(n + 1):
+        if partial >= bound - 1e-9:
+            return None, "pruned: a cheaper plan is known"
         ev = prob.evaluate(deltas)
         pair = _worst_failing(ev)
         if pair is None:
@@ -450,6 +481,7 @@ def _cascade(prob, deltas, fixed, coordinated, solver, rng):
         deltas[mover] = deltas[other] + cand
         fixed = fixed | {k, l}
         coordinated = coordinated + [(pair, mover)]
+        partial += cost
     return None, "cascade did not settle"
 
 
@@ -646,9 +678,10 @@ def _plan_single(pos, tgt, params: FormationParams, mode: CheckMode, solver: Sol
     best = None
     reasons = []
     for d, coord in branches:
-        out, info = _cascade(prob, d, {k, l}, coord, solver, rng)
+        out, info = _cascade(prob, d, {k, l}, coord, solver, rng, math.inf if best is None else best[0])
         if out is None:
-            reasons.append(info)
+            if not info.startswith("pruned"):
+                reasons.append(info)
             continue
         total, records = _total_cost(prob, out, info)
         if best is None or total < best[0] - 1e-9:

@@ -3,6 +3,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from fcfca_uav.core import FormationParams, PlanStatus, evaluate, plan
+from fcfca_uav.core.coordination import evaluate_stages
 
 from cases import outfield, six_missile
 
@@ -102,8 +103,10 @@ def test_every_plan_passes_the_exact_check_or_is_infeasible(points, rnd, lateral
     p = FormationParams(sigma_m=(176.8,) * n, k_c=1.0, d_s_m=500.0, mu_m=1000.0, t_c_s=0.02, k_qp=5.7,
                         lateral_only=lateral)
     pl = plan(pts, tgt, p)
-    if pl.ok:
+    if pl.ok and not pl.multi_stage and pl.strategy.value in ("direct", "cascade", "backtracking"):
         assert bool(evaluate(pts, tgt, pl.transition_m, p).all_ok)
+    if pl.ok:   # every plan, one transition or several stages, passes the exact check of what is flown
+        assert evaluate_stages(pts, pl.stages_m, pl.targets_m, p).all_ok
     else:
         assert pl.reason
 
