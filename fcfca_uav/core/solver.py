@@ -557,8 +557,9 @@ def plan(positions_m, targets_m, params: FormationParams, *,
         why = (f"targets of vehicles {i} and {j} are {dist[i, j]:.1f} m apart: every plan ends there, and "
                f"the check needs more than d_s + margin = {clear[i, j]:.1f} m")
         return replace(base, reason=why, targets_m=tgt, slots=slots, strategy=Strategy.NONE)
-    # 3b. plans in stages
-    best = None
+    # 3b. plans in stages: the candidates by estimated forming time, the first that
+    # passes the exact check wins (checking costs far more than estimating)
+    cands = []
     tried_corridor = False
     for kind, stages in _staged_candidates(pos, tgt, params):
         stages = staging.dedupe(pos, stages, tgt)
@@ -567,11 +568,14 @@ def plan(positions_m, targets_m, params: FormationParams, *,
         if not staging.inside_corridor(params, stages):
             tried_corridor = True
             continue
-        if not staging.robust_ok(pos, stages, tgt, params):
-            continue
         t = staging.estimate_time_s(pos, stages, tgt, params, speed_mps)
-        if best is None or t < best[0] - 1e-9:
+        cands.append((t, len(cands), kind, stages))
+    cands.sort(key=lambda c: (c[0], c[1]))
+    best = None
+    for t, _, kind, stages in cands:
+        if staging.robust_ok(pos, stages, tgt, params):
             best = (t, kind, stages)
+            break
     if best is None:
         why = (base.reason + "; no plan in stages keeps every stage inside the corridor"
                if tried_corridor else base.reason + "; no plan in stages passed the exact check")

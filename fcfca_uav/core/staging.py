@@ -215,11 +215,42 @@ def lanes_candidates(pos: np.ndarray, tgt: np.ndarray, params: FormationParams,
         big_b = cb + sb[kk] * b0
         au, aw = big_a @ uu, big_a @ ww
         bu = big_b @ uu
-        rank = np.empty(n)
-        rank[np.lexsort((np.arange(n), aw))] = np.arange(n)
         centre_w = 0.5 * (float(ca @ ww) + float(cb @ ww))
-        lane = centre_w + (rank - (n - 1) / 2.0) * gap_m
-        s2 = au[:, None] * uu[None] + lane[:, None] * ww[None]
-        s3 = bu[:, None] * uu[None] + lane[:, None] * ww[None]
-        out.append([big_a, s2, s3, big_b])
+        for rank in (_shared_lanes(au, bu, aw, gap_m), _own_lanes(aw)):
+            lane = centre_w + (rank - (rank.max()) / 2.0) * gap_m
+            s2 = au[:, None] * uu[None] + lane[:, None] * ww[None]
+            s3 = bu[:, None] * uu[None] + lane[:, None] * ww[None]
+            out.append([big_a, s2, s3, big_b])
     return out
+
+
+def _own_lanes(aw: np.ndarray) -> np.ndarray:
+    """One lane per vehicle, in the order of the vehicles across the lanes now."""
+    n = len(aw)
+    rank = np.empty(n)
+    rank[np.lexsort((np.arange(n), aw))] = np.arange(n)
+    return rank
+
+
+def _shared_lanes(au: np.ndarray, bu: np.ndarray, aw: np.ndarray, gap_m: float) -> np.ndarray:
+    """Lanes shared by vehicles whose stretches along u ([au, bu]) stay ``gap_m``
+    apart (two vehicles in one lane then never come closer than that along it):
+    greedy interval colouring, fewest lanes; the lanes are then ordered by the mean
+    position across them of their vehicles now."""
+    lo, hi = np.minimum(au, bu), np.maximum(au, bu)
+    order = np.lexsort((np.arange(len(au)), lo))
+    ends: list[float] = []
+    lane = np.empty(len(au), dtype=int)
+    for i in order:
+        for k, e in enumerate(ends):
+            if e + gap_m <= lo[i]:
+                lane[i] = k
+                ends[k] = hi[i]
+                break
+        else:
+            lane[i] = len(ends)
+            ends.append(hi[i])
+    means = np.array([aw[lane == k].mean() for k in range(len(ends))])
+    pos = np.empty(len(ends))
+    pos[np.lexsort((np.arange(len(ends)), means))] = np.arange(len(ends))
+    return pos[lane].astype(float)

@@ -54,3 +54,35 @@ def fly_plan(positions, targets, deltas, formed_r, t_c, k_qp, max_steps=200000):
                 break
         x = x + t_c * k_qp * (target - x)
     return dmin
+
+
+def fly_stages(positions, stages, targets, formed_r, t_c, k_qp, max_steps=400000):
+    """Iterate model (9) through intermediate configurations ``stages`` to ``targets``.
+
+    At each stage the formation switches (all vehicles at once) when every pair
+    whose relative target changes at that switch is within k_c σ_ij of the stage's
+    relative target; after the last switch it converges on the targets until every
+    pair is within 1 cm. Returns the minimum distance of every pair, (n, n)."""
+    x = np.array(positions, float)
+    configs = [np.asarray(s, float) for s in stages] + [np.asarray(targets, float)]
+    n = len(x)
+    rel = lambda a: a[None, :, :] - a[:, None, :]
+    off = ~np.eye(n, dtype=bool)
+    dmin = np.full((n, n), np.inf)
+    s = 0
+    for _ in range(max_steps):
+        d = np.linalg.norm(rel(x), axis=-1)
+        dmin = np.minimum(dmin, np.where(off, d, np.inf))
+        target = configs[s]
+        if s + 1 < len(configs):
+            changes = np.linalg.norm(rel(configs[s + 1]) - rel(target), axis=-1) > 1e-9
+            e = np.linalg.norm(rel(target) - rel(x), axis=-1)
+            if np.all(e[changes] <= formed_r[changes]):
+                s += 1
+                continue
+        else:
+            e = np.linalg.norm(rel(target) - rel(x), axis=-1)
+            if np.all(e[off] <= 1e-2):
+                break
+        x = x + t_c * k_qp * (target - x)
+    return dmin
