@@ -169,6 +169,7 @@ class SolverOptions:
     grid_points_2d: int = 301
     backtrack_nodes: int = 48
     backtrack_max_collisions: int = 16
+    max_pair_searches: int = 24
 
 
 @dataclass
@@ -181,6 +182,7 @@ class _Problem:
     q: np.ndarray = field(init=False)
     c: np.ndarray = field(init=False)
     _checkers: dict = field(init=False, default_factory=dict)
+    searches: int = field(init=False, default=0)
 
     def __post_init__(self) -> None:
         self.q = pairwise(self.positions)
@@ -407,7 +409,14 @@ def _candidates_ga(prob: _Problem, base, k, l, mover, rng: np.random.Generator) 
     return [d[0]]
 
 
+class _BudgetSpent(Exception):
+    """The cascade used up ``SolverOptions.max_pair_searches``."""
+
+
 def _candidates(prob, base, k, l, mover, solver: SolverKind, rng) -> list[np.ndarray]:
+    prob.searches += 1
+    if prob.searches > prob.options.max_pair_searches:
+        raise _BudgetSpent()
     if solver is SolverKind.GA:
         return _candidates_ga(prob, base, k, l, mover, rng)
     if solver is SolverKind.GRID:
@@ -647,7 +656,11 @@ def _backtrack(prob: _Problem, solver, rng, budget: int):
             if best and count[0] >= budget:
                 return
 
-    dfs(np.zeros((n, 2)), set(), [], 0)
+    prob.searches = 0
+    try:
+        dfs(np.zeros((n, 2)), set(), [], 0)
+    except _BudgetSpent:
+        pass
     return (best[1], best[2]) if best else None
 
 
@@ -671,25 +684,13 @@ def _plan_single(pos, tgt, params: FormationParams, mode: CheckMode, solver: Sol
 
     rng = np.random.default_rng(seed)
     first = _worst_failing(ev0)
-    k, l = first
-    branches = []
-    for mover in _mover_order(prob, (k, l)):
-        for cand in _candidates(prob, zero, k, l, mover, solver, rng):
-            other = l if mover == k else k
-            d = zero.copy()
-            d[mover] = d[other] + cand
-            branches.append((d, [(first, mover)]))
-    best = None
-    reasons = []
-    for d, coord in branches:
-        out, info = _cascade(prob, d, {k, l}, coord, solver, rng, math.inf if best is None else best[0])
-        if out is None:
-            if not info.startswith("pruned"):
-                reasons.append(info)
-            continue
-        total, records = _total_cost(prob, out, info)
-        if best is None or total < best[0] - 1e-9:
-            best = (total, out, records)
+    reasons: list[str] = []
+    try:
+        best = _branch_and_cascade(prob, first, solver, rng, reasons)
+    except _BudgetSpent:
+        best = None
+        reasons.insert(0, f"the cascade spent its {prob.options.max_pair_searches} pair searches "
+                          f"({len(fc.collisions)} collisions forecast)")
     if best is None:
         why = reasons[0] if reasons else f"no safe transition vector for pair {first} within the bounds"
         return Plan(PlanStatus.INFEASIBLE, zero, fc, (), math.inf, ev0, reason=why,
@@ -700,6 +701,32 @@ def _plan_single(pos, tgt, params: FormationParams, mode: CheckMode, solver: Sol
         return Plan(PlanStatus.INFEASIBLE, zero, fc, (), math.inf, ev0,
                     reason="final exact check failed", mode=mode, solver=solver)
     return Plan(PlanStatus.OK, out, fc, tuple(records), total, ev, mode=mode, solver=solver)
+
+
+def _branch_and_cascade(prob: _Problem, first, solver, rng, reasons: list[str]):
+    """The first collision branched over both movers and both sides, each branch
+    cascaded to the end; the cheapest complete plan (total, deltas, records) or None."""
+    n = prob.params.n
+    zero = np.zeros((n, 2))
+    k, l = first
+    branches = []
+    for mover in _mover_order(prob, (k, l)):
+        for cand in _candidates(prob, zero, k, l, mover, solver, rng):
+            other = l if mover == k else k
+            d = zero.copy()
+            d[mover] = d[other] + cand
+            branches.append((d, [(first, mover)]))
+    best = None
+    for d, coord in branches:
+        out, info = _cascade(prob, d, {k, l}, coord, solver, rng, math.inf if best is None else best[0])
+        if out is None:
+            if not info.startswith("pruned"):
+                reasons.append(info)
+            continue
+        total, records = _total_cost(prob, out, info)
+        if best is None or total < best[0] - 1e-9:
+            best = (total, out, records)
+    return best
 
 
 def _total_cost(prob: _Problem, deltas: np.ndarray, coordinated) -> tuple[float, list[Coordination]]:
