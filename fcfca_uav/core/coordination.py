@@ -135,10 +135,9 @@ def evaluate(positions_m: np.ndarray, targets_m: np.ndarray, deltas_m: np.ndarra
         c = np.stack([cx, cy], axis=-1)[None]
         cp = np.stack([cpx, cpy], axis=-1)
         ok, _, _, _ = check_legs(q, c, cp, lam_r[:, None, None], r, clear, mode)
-    eye = np.eye(n, dtype=bool)
-    ok = ok | eye
-    trans[:, eye] = np.inf
-    rest[:, eye] = np.inf
+    ok.reshape(ok.shape[0], -1)[:, ::n + 1] = True          # a vehicle and itself
+    trans.reshape(trans.shape[0], -1)[:, ::n + 1] = np.inf
+    rest.reshape(rest.shape[0], -1)[:, ::n + 1] = np.inf
     if single:
         return Evaluation(ok[0], trans[0], rest[0], lam_r[0], reached[0])
     return Evaluation(ok, trans, rest, lam_r, reached)

@@ -62,10 +62,9 @@ def segment_min_distance_xy(ax, ay, bx, by) -> np.ndarray:
     dx = bx - ax
     dy = by - ay
     den = dx * dx + dy * dy
-    num = -(ax * dx + ay * dy)
-    pos = den > 0.0
-    t = np.divide(num, den, out=np.zeros(np.broadcast(num, den).shape), where=pos)
-    np.clip(t, 0.0, 1.0, out=t)
+    num = -(ax * dx + ay * dy)             # 0 wherever den is 0 (then dx = dy = 0)
+    t = num / np.where(den > 0.0, den, 1.0)
+    t = np.minimum(np.maximum(t, 0.0), 1.0)
     px = ax + t * dx
     py = ay + t * dy
     return np.sqrt(px * px + py * py)

@@ -245,6 +245,17 @@ def _pair_costs(prob: _Problem, base: np.ndarray, k: int, l: int, mover: int,
     return pair_cost(prob.q[k, l], prob.c[k, l], cp)
 
 
+_GRIDS: dict[int, np.ndarray] = {}
+
+
+def _unit_grid(samples: int) -> np.ndarray:
+    g = _GRIDS.get(samples)
+    if g is None:
+        g = _GRIDS[samples] = np.linspace(0.0, 1.0, samples)
+        g.setflags(write=False)
+    return g
+
+
 def _first_safe_on_rays(prob: _Problem, base, k, l, mover, units: np.ndarray) -> np.ndarray:
     """Smallest safe radius on each ray (inf where none within the search radius).
 
@@ -265,7 +276,7 @@ def _first_safe_on_rays(prob: _Problem, base, k, l, mover, units: np.ndarray) ->
         idx = np.nonzero(active)[0]
         if idx.size == 0:
             break
-        frac = np.linspace(0.0, 1.0, samples)
+        frac = _unit_grid(samples)
         radii = lo[idx, None] + (hi[idx] - lo[idx])[:, None] * frac[None, :]
         pts = (units[idx, None, :] * radii[:, :, None]).reshape(-1, 2)
         feas = _pair_feasible(prob, base, k, l, mover, pts).reshape(idx.size, samples)

@@ -314,3 +314,13 @@ def test_runner_flies_the_dense_scenarios_without_a_breach(name):
     names = [nm for _, nm, _ in r.guidance_events]
     assert "plan" in names and "formed" in names and "infeasible" not in names
     assert r.events[0].plan.ok and r.events[0].plan.strategy is not Strategy.CASCADE
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(-1e4, 1e4, allow_nan=False), min_size=4, max_size=4))
+def test_component_segment_distance_equals_the_vector_form(v):
+    from fcfca_uav.core.geometry import segment_min_distance, segment_min_distance_xy
+    a = np.array(v[:2])
+    b = np.array(v[2:])
+    assert float(segment_min_distance_xy(a[0], a[1], b[0], b[1])) == pytest.approx(
+        float(segment_min_distance(a, b)), rel=1e-12, abs=1e-9)
