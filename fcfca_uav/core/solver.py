@@ -25,6 +25,12 @@ Solvers: ``"default"`` (above), ``"ga"`` (the paper's genetic algorithm, populat
 50, 20 generations, seeded), ``"grid"`` (a dense grid, the reference optimum for
 benchmarks). All three share the cascade and the final exact check: no solver can
 return a plan that fails it — such a search ends in :class:`PlanStatus.INFEASIBLE`.
+
+When that cascade runs out, :func:`plan` backtracks over movers and sides and then
+plans in stages (:mod:`fcfca_uav.core.staging`); see :func:`plan` and docs/core.md
+"Beyond one transition". The cascade spends at most
+``SolverOptions.max_pair_searches`` ray searches (a deterministic budget: every
+companion stops at the same point).
 """
 
 from __future__ import annotations

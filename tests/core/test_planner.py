@@ -324,3 +324,23 @@ def test_component_segment_distance_equals_the_vector_form(v):
     b = np.array(v[2:])
     assert float(segment_min_distance_xy(a[0], a[1], b[0], b[1])) == pytest.approx(
         float(segment_min_distance(a, b)), rel=1e-12, abs=1e-9)
+
+
+@pytest.mark.e2e
+@pytest.mark.parametrize("pair", [(1, 2), (1, 6)])
+def test_runner_flies_a_six_missile_swap_the_cascade_refused(pair):
+    """Same-row and diagonal swaps of the paper's formation under its own noise and
+    missile dynamics (the cascade has no lateral plan for them): flown in stages."""
+    from fcfca_uav.scenario.loader import parse_scenario
+    from fcfca_uav.scenario.runner import run
+    text = (ROOT / "scenarios" / "six_missile_swap.toml").read_text()
+    assert "swap = [2, 5]" in text
+    sc = parse_scenario(text.replace("swap = [2, 5]", f"swap = [{pair[0]}, {pair[1]}]")
+                        .replace("duration_s = 520.0", "duration_s = 600.0"))
+    r = run(sc)
+    d = np.linalg.norm(r.pos_m[:, None] - r.pos_m[:, :, None], axis=-1)
+    d[:, np.arange(6), np.arange(6)] = np.inf
+    assert d.min() > sc.params.d_s_ij_m.max()
+    assert r.events[0].plan.multi_stage
+    names = [nm for _, nm, _ in r.guidance_events]
+    assert names.count("stage") == len(r.events[0].plan.stages_m) - 1 and "formed" in names
