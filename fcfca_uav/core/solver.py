@@ -25,17 +25,27 @@ Solvers: ``"default"`` (above), ``"ga"`` (the paper's genetic algorithm, populat
 50, 20 generations, seeded), ``"grid"`` (a dense grid, the reference optimum for
 benchmarks). All three share the cascade and the final exact check: no solver can
 return a plan that fails it — such a search ends in :class:`PlanStatus.INFEASIBLE`.
+
+When that cascade runs out, :func:`plan` backtracks over movers and sides and then
+plans in stages (:mod:`fcfca_uav.core.staging`); see :func:`plan` and docs/core.md
+"Beyond one transition". The cascade spends at most
+``SolverOptions.max_pair_searches`` ray searches (a deterministic budget: every
+companion stops at the same point).
 """
 
 from __future__ import annotations
 
+import hashlib
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import Enum
 
 import numpy as np
+from scipy.optimize import linear_sum_assignment
 
-from .coordination import CheckMode, Evaluation, check_pair, evaluate, pair_cost
+from . import staging
+from .coordination import (CheckMode, Evaluation, PairChecker, StagedEvaluation, evaluate, evaluate_stages,
+                           pair_cost)
 from .errors import ParameterError
 from .forecast import Forecast, ForecastMode, forecast, pairwise
 from .params import FormationParams
@@ -54,6 +64,26 @@ class SolverKind(str, Enum):
     DEFAULT = "default"
     GA = "ga"
     GRID = "grid"
+
+
+class Assignment(str, Enum):
+    """Who takes which slot: ``fixed`` keeps identities (the paper); ``free`` lets the
+    planner choose (minimum sum of squared distances, before the forecast)."""
+
+    FIXED = "fixed"
+    FREE = "free"
+
+
+class Strategy(str, Enum):
+    """What produced a plan (see :func:`plan`)."""
+
+    DIRECT = "direct"            # no collision forecast: straight to the slots
+    CASCADE = "cascade"          # the paper's coordination and cascade
+    BACKTRACKING = "backtracking"  # the cascade with backtracking over movers and sides
+    ROTATION = "rotation"        # stages: the slots turned about the centroid
+    BATCHES = "batches"          # stages: groups of vehicles move in turn
+    LANES = "lanes"              # stages: expansion, lanes, contraction (the complete fallback)
+    NONE = "none"                # infeasible
 
 
 @dataclass(frozen=True)
@@ -83,6 +113,12 @@ class Plan:
     reason: str = ""
     mode: CheckMode = CheckMode.SAFE
     solver: SolverKind = SolverKind.DEFAULT
+    targets_m: np.ndarray | None = None
+    stages_m: tuple[np.ndarray, ...] = ()
+    strategy: Strategy = Strategy.CASCADE
+    slots: tuple[int, ...] = ()
+    estimated_time_s: float = math.nan
+    staged_evaluation: StagedEvaluation | None = field(default=None, compare=False)
 
     @property
     def ok(self) -> bool:
@@ -91,6 +127,36 @@ class Plan:
     @property
     def needs_transition(self) -> bool:
         return self.ok and bool(np.any(self.transition_m != 0.0))
+
+    @property
+    def multi_stage(self) -> bool:
+        """More than one intermediate formation target."""
+        return self.ok and len(self.stages_m) > 1
+
+    def canonical(self) -> dict:
+        """A stable, deterministic representation of what is flown: status, the final
+        targets (after any free assignment) and the intermediate stage targets, in
+        order, every number rounded to the millimetre. Two plans that fly the same
+        stages give the same dict (and the same :meth:`digest`)."""
+        tg = np.zeros((0, 2)) if self.targets_m is None else np.asarray(self.targets_m, float)
+
+        def mm(a) -> list:
+            return [[round(float(v), 3) for v in row] for row in np.asarray(a, float)]
+
+        return {"status": self.status.value, "slots": list(self.slots), "targets_m": mm(tg),
+                "stages_m": [mm(st) for st in self.stages_m]}
+
+    def digest(self) -> str:
+        """SHA-256 (hex) of :meth:`canonical` packed as little-endian float64 in order."""
+        c = self.canonical()
+        h = hashlib.sha256()
+        h.update(c["status"].encode())
+        h.update(np.asarray(c["slots"], "<i8").tobytes())
+        h.update(np.asarray(c["targets_m"], "<f8").tobytes())
+        h.update(len(c["stages_m"]).to_bytes(4, "little"))
+        for st in c["stages_m"]:
+            h.update(np.asarray(st, "<f8").tobytes())
+        return h.hexdigest()
 
 
 @dataclass(frozen=True)
@@ -107,6 +173,9 @@ class SolverOptions:
     ga_generations: int = 20
     grid_points_1d: int = 20001
     grid_points_2d: int = 301
+    backtrack_nodes: int = 48
+    backtrack_max_collisions: int = 16
+    max_pair_searches: int = 24
 
 
 @dataclass
@@ -118,10 +187,24 @@ class _Problem:
     options: SolverOptions
     q: np.ndarray = field(init=False)
     c: np.ndarray = field(init=False)
+    _checkers: dict = field(init=False, default_factory=dict)
+    searches: int = field(init=False, default=0)
 
     def __post_init__(self) -> None:
         self.q = pairwise(self.positions)
         self.c = pairwise(self.targets)
+
+    def checker(self, base: np.ndarray, mover: int) -> PairChecker:
+        """The pair checker of one base plan and mover, built once (the searches of a
+        cascade step call it many times with the same base)."""
+        key = (base.tobytes(), mover)
+        ch = self._checkers.get(key)
+        if ch is None:
+            if len(self._checkers) > 64:
+                self._checkers.clear()
+            ch = PairChecker(self.positions, self.targets, base, mover, self.params, self.mode)
+            self._checkers[key] = ch
+        return ch
 
     def evaluate(self, deltas: np.ndarray) -> Evaluation:
         return evaluate(self.positions, self.targets, deltas, self.params, self.mode)
@@ -156,7 +239,7 @@ def _pair_feasible(prob: _Problem, base: np.ndarray, k: int, l: int, mover: int,
     """(B,) the pair (k, l) passes the check and the targets stay in the corridor."""
     other = l if mover == k else k
     new = base[other][None] + delta_rel
-    ok = check_pair(prob.positions, prob.targets, base, mover, new, (k, l), prob.params, prob.mode)
+    ok = prob.checker(base, mover)(new, (k, l))
     return ok & prob.in_corridor_of(mover, new)
 
 
@@ -166,6 +249,17 @@ def _pair_costs(prob: _Problem, base: np.ndarray, k: int, l: int, mover: int,
     d = _deltas_for(base, mover, other, delta_rel)
     cp = d[:, l] - d[:, k] + prob.c[k, l]
     return pair_cost(prob.q[k, l], prob.c[k, l], cp)
+
+
+_GRIDS: dict[int, np.ndarray] = {}
+
+
+def _unit_grid(samples: int) -> np.ndarray:
+    g = _GRIDS.get(samples)
+    if g is None:
+        g = _GRIDS[samples] = np.linspace(0.0, 1.0, samples)
+        g.setflags(write=False)
+    return g
 
 
 def _first_safe_on_rays(prob: _Problem, base, k, l, mover, units: np.ndarray) -> np.ndarray:
@@ -188,7 +282,7 @@ def _first_safe_on_rays(prob: _Problem, base, k, l, mover, units: np.ndarray) ->
         idx = np.nonzero(active)[0]
         if idx.size == 0:
             break
-        frac = np.linspace(0.0, 1.0, samples)
+        frac = _unit_grid(samples)
         radii = lo[idx, None] + (hi[idx] - lo[idx])[:, None] * frac[None, :]
         pts = (units[idx, None, :] * radii[:, :, None]).reshape(-1, 2)
         feas = _pair_feasible(prob, base, k, l, mover, pts).reshape(idx.size, samples)
@@ -332,7 +426,14 @@ def _candidates_ga(prob: _Problem, base, k, l, mover, rng: np.random.Generator) 
     return [d[0]]
 
 
+class _BudgetSpent(Exception):
+    """The cascade used up ``SolverOptions.max_pair_searches``."""
+
+
 def _candidates(prob, base, k, l, mover, solver: SolverKind, rng) -> list[np.ndarray]:
+    prob.searches += 1
+    if prob.searches > prob.options.max_pair_searches:
+        raise _BudgetSpent()
     if solver is SolverKind.GA:
         return _candidates_ga(prob, base, k, l, mover, rng)
     if solver is SolverKind.GRID:
@@ -340,9 +441,19 @@ def _candidates(prob, base, k, l, mover, solver: SolverKind, rng) -> list[np.nda
     return _candidates_default(prob, base, k, l, mover)
 
 
+_TRIU: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _triu(n: int):
+    iu = _TRIU.get(n)
+    if iu is None:
+        iu = _TRIU[n] = np.triu_indices(n, k=1)
+    return iu
+
+
 def _worst_failing(ev: Evaluation) -> tuple[int, int] | None:
     n = ev.ok.shape[0]
-    iu = np.triu_indices(n, k=1)
+    iu = _triu(n)
     bad = ~ev.ok[iu]
     if not bad.any():
         return None
@@ -360,10 +471,18 @@ def _mover_order(prob: _Problem, pair: tuple[int, int]) -> list[int]:
     return sorted(pair, key=lambda v: (-round(float(err[v]), 9), v))
 
 
-def _cascade(prob, deltas, fixed, coordinated, solver, rng):
-    """Coordinate failing pairs one by one; returns (deltas, coordinated) or (None, reason)."""
+def _cascade(prob, deltas, fixed, coordinated, solver, rng, bound: float = math.inf):
+    """Coordinate failing pairs one by one; returns (deltas, coordinated) or (None, reason).
+
+    ``bound``: the cost of the cheapest complete plan found so far. A vehicle once
+    coordinated never moves again here, so the pair costs of the coordinations made
+    are final and their sum only grows: a branch whose sum reaches the bound
+    cannot win and stops (the plan returned is the same as without the bound)."""
     n = prob.params.n
+    partial = _total_cost(prob, deltas, coordinated)[0] if coordinated else 0.0
     for _ in range(n + 1):
+        if partial >= bound - 1e-9:
+            return None, "pruned: a cheaper plan is known"
         ev = prob.evaluate(deltas)
         pair = _worst_failing(ev)
         if pair is None:
@@ -388,54 +507,207 @@ def _cascade(prob, deltas, fixed, coordinated, solver, rng):
         deltas[mover] = deltas[other] + cand
         fixed = fixed | {k, l}
         coordinated = coordinated + [(pair, mover)]
+        partial += cost
     return None, "cascade did not settle"
 
 
 def plan(positions_m, targets_m, params: FormationParams, *,
          mode: CheckMode | str = CheckMode.SAFE, solver: SolverKind | str = SolverKind.DEFAULT,
-         seed: int = 0, options: SolverOptions | None = None) -> Plan:
-    """Forecast, coordinate and cascade: the whole FCFCA plan for a new target configuration.
+         seed: int = 0, options: SolverOptions | None = None,
+         assignment: Assignment | str = Assignment.FIXED, speed_mps: float | None = None) -> Plan:
+    """The whole plan for a new target configuration.
 
     ``positions_m`` (current q_i) and ``targets_m`` (new c_i) are (n, 2) arrays,
     [north, east] metres in the shared frame. ``mode`` selects the forecast and the
     transition check together (``"safe"`` or ``"paper"``). Never raises for an
     infeasible geometry: that is a :class:`Plan` with status ``INFEASIBLE``.
+
+    Order (docs/core.md "Beyond one transition"):
+
+    1. ``assignment="free"``: vehicles take the slots that minimise the sum of
+       squared distances (``scipy.optimize.linear_sum_assignment``) before anything
+       else; ``"fixed"`` (default) keeps identities, as the paper does.
+    2. FCFCA: the paper's single transition and cascade; where it succeeds its
+       plan is returned unchanged (minimum group cost, the paper's objective).
+    3. ``"safe"`` mode only, when the cascade runs out: the cascade with
+       backtracking over movers and sides (a fixed vehicle may move again), then
+       plans in stages (:mod:`fcfca_uav.core.staging`), every one checked exactly
+       from the positions and from each stage formed; the one with the smallest
+       estimated forming time wins (:func:`staging.estimate_time_s` at
+       ``speed_mps``). ``"paper"`` mode stays the paper's single transition.
+    4. ``INFEASIBLE`` with a reason: two targets within d_s + margin of each other
+       (every plan ends there), or no staged construction inside the corridor.
     """
     mode = CheckMode(mode)
     solver = SolverKind(solver)
+    try:
+        assignment = Assignment(assignment)
+    except ValueError:
+        raise ParameterError("assignment", f"must be 'fixed' or 'free', got {assignment!r}") from None
     pos = np.asarray(positions_m, dtype=float)
     tgt = np.asarray(targets_m, dtype=float)
     n = params.n
     if pos.shape != (n, 2) or not np.all(np.isfinite(pos)):
         raise ParameterError("position_m", f"need {n} finite [north, east] positions, got shape {pos.shape}")
     params.check_targets(tgt)
+    slots = tuple(range(n))
+    if assignment is Assignment.FREE:
+        cost = np.sum((pos[:, None, :] - tgt[None, :, :]) ** 2, axis=-1)
+        _, cols = linear_sum_assignment(cost)
+        slots = tuple(int(c) for c in cols)
+        tgt = tgt[cols]
+    base = _plan_single(pos, tgt, params, mode, solver, seed, options)
+    if base.ok:
+        stages = (tgt + base.transition_m,) if base.needs_transition else ()
+        return _finish(base, tgt, slots, stages, base.strategy, speed_mps, pos, params)
+    if mode is not CheckMode.SAFE:
+        return replace(base, targets_m=tgt, slots=slots, strategy=Strategy.NONE)
+    # 3a. the cascade with backtracking
+    prob = _Problem(pos, tgt, params, mode, options or SolverOptions())
+    if len(base.forecast.collisions) <= (options or SolverOptions()).backtrack_max_collisions:
+        found = _backtrack(prob, solver, np.random.default_rng(seed), (options or SolverOptions()).backtrack_nodes)
+        if found is not None:
+            out, coord = found
+            ev = prob.evaluate(out)
+            if bool(ev.all_ok):
+                total, records = _total_cost(prob, out, coord)
+                p = Plan(PlanStatus.OK, out, base.forecast, tuple(records), total, ev, mode=mode, solver=solver)
+                return _finish(p, tgt, slots, (tgt + out,), Strategy.BACKTRACKING, speed_mps, pos, params)
+    # 4. (checked first) a reason that no plan can exist
+    c = pairwise(tgt)
+    dist = np.linalg.norm(c, axis=-1)
+    clear = params.clearance_required_m
+    bad = np.argwhere(np.triu(dist <= clear, 1))
+    if bad.size:
+        i, j = (int(x) for x in bad[0])
+        why = (f"targets of vehicles {i} and {j} are {dist[i, j]:.1f} m apart: every plan ends there, and "
+               f"the check needs more than d_s + margin = {clear[i, j]:.1f} m")
+        return replace(base, reason=why, targets_m=tgt, slots=slots, strategy=Strategy.NONE)
+    # 3b. plans in stages: the candidates by estimated forming time, the first that
+    # passes the exact check wins (checking costs far more than estimating)
+    cands = []
+    tried_corridor = False
+    for kind, stages in _staged_candidates(pos, tgt, params):
+        stages = staging.dedupe(pos, stages, tgt)
+        if not stages:
+            continue
+        if not staging.inside_corridor(params, stages):
+            tried_corridor = True
+            continue
+        t = staging.estimate_time_s(pos, stages, tgt, params, speed_mps)
+        cands.append((t, len(cands), kind, stages))
+    cands.sort(key=lambda c: (c[0], c[1]))
+    best = None
+    for t, _, kind, stages in cands:
+        if staging.robust_ok(pos, stages, tgt, params):
+            best = (t, kind, stages)
+            break
+    if best is None:
+        why = (base.reason + "; no plan in stages keeps every stage inside the corridor"
+               if tried_corridor else base.reason + "; no plan in stages passed the exact check")
+        return replace(base, reason=why, targets_m=tgt, slots=slots, strategy=Strategy.NONE)
+    t, kind, stages = best
+    sev = evaluate_stages(pos, stages, tgt, params)
+    ev = Evaluation(sev.ok, sev.leg_clearance_m[:-1].min(axis=0), sev.leg_clearance_m[-1],
+                    np.asarray(sev.fractions[-1]), sev.switch_m[-1])
+    delta0 = stages[0] - tgt
+    p = Plan(PlanStatus.OK, delta0, base.forecast, (), math.nan, ev, mode=mode, solver=solver,
+             staged_evaluation=sev)
+    return _finish(p, tgt, slots, tuple(stages), kind, speed_mps, pos, params)
+
+
+def _finish(p: Plan, tgt, slots, stages, strategy, speed_mps, pos, params) -> Plan:
+    stages = tuple(np.array(s, float) for s in stages)
+    for s in stages:
+        s.setflags(write=False)
+    t = staging.estimate_time_s(pos, list(stages), tgt, params, speed_mps)
+    return replace(p, targets_m=np.array(tgt, float), slots=tuple(slots), stages_m=stages,
+                   strategy=strategy, estimated_time_s=t)
+
+
+def _staged_candidates(pos, tgt, params):
+    for st in staging.rotation_candidates(pos, tgt, params):
+        yield Strategy.ROTATION, st
+    b = staging.batches_candidate(pos, tgt, params)
+    if b is not None:
+        yield Strategy.BATCHES, b
+    gap = staging.switch_clearance(params)
+    for factor in (1.0, 1.5, 2.25, 3.5):
+        for st in staging.lanes_candidates(pos, tgt, params, gap * factor):
+            yield Strategy.LANES, st
+
+
+def _backtrack(prob: _Problem, solver, rng, budget: int):
+    """Depth-first cascade over every mover and side, cheapest first, within ``budget``
+    nodes; a vehicle already coordinated may move again when both of a failing
+    pair's vehicles are (the exact check of all pairs runs at every node).
+    Returns (deltas, coordinated) of the cheapest complete plan found, or None."""
+    n = prob.params.n
+    best: list = []
+    count = [0]
+
+    def dfs(deltas, fixed, coord, depth):
+        if count[0] >= budget or depth > n + 1:
+            return
+        count[0] += 1
+        ev = prob.evaluate(deltas)
+        pair = _worst_failing(ev)
+        if pair is None:
+            total, _ = _total_cost(prob, deltas, coord)
+            if not best or total < best[0] - 1e-9:
+                best[:] = [total, deltas, coord]
+            return
+        k, l = pair
+        movers = [v for v in _mover_order(prob, (k, l)) if v not in fixed] or _mover_order(prob, (k, l))
+        kids = []
+        for mover in movers:
+            for cand in _candidates(prob, deltas, k, l, mover, solver, rng):
+                cost = float(_pair_costs(prob, deltas, k, l, mover, cand[None])[0])
+                kids.append((cost, len(kids), mover, cand))
+        kids.sort(key=lambda t: (t[0], t[1]))
+        for _, _, mover, cand in kids:
+            other = l if mover == k else k
+            d = deltas.copy()
+            d[mover] = d[other] + cand
+            dfs(d, fixed | {k, l}, coord + [(pair, mover)], depth + 1)
+            if best and count[0] >= budget:
+                return
+
+    prob.searches = 0
+    try:
+        dfs(np.zeros((n, 2)), set(), [], 0)
+    except _BudgetSpent:
+        pass
+    return (best[1], best[2]) if best else None
+
+
+def _plan_single(pos, tgt, params: FormationParams, mode: CheckMode, solver: SolverKind,
+                 seed: int, options: SolverOptions | None) -> Plan:
+    """Forecast, coordinate and cascade: the paper's single-transition FCFCA plan.
+
+    ``positions_m`` (current q_i) and ``targets_m`` (new c_i) are (n, 2) arrays,
+    [north, east] metres in the shared frame. ``mode`` selects the forecast and the
+    transition check together (``"safe"`` or ``"paper"``). Never raises for an
+    infeasible geometry: that is a :class:`Plan` with status ``INFEASIBLE``.
+    """
+    n = params.n
     prob = _Problem(pos, tgt, params, mode, options or SolverOptions())
     fc = forecast(pos, tgt, params, ForecastMode(mode.value))
     zero = np.zeros((n, 2))
     ev0 = prob.evaluate(zero)
     if bool(ev0.all_ok):
-        return Plan(PlanStatus.OK, zero, fc, (), 0.0, ev0, mode=mode, solver=solver)
+        return Plan(PlanStatus.OK, zero, fc, (), 0.0, ev0, mode=mode, solver=solver,
+                    strategy=Strategy.DIRECT)
 
     rng = np.random.default_rng(seed)
     first = _worst_failing(ev0)
-    k, l = first
-    branches = []
-    for mover in _mover_order(prob, (k, l)):
-        for cand in _candidates(prob, zero, k, l, mover, solver, rng):
-            other = l if mover == k else k
-            d = zero.copy()
-            d[mover] = d[other] + cand
-            branches.append((d, [(first, mover)]))
-    best = None
-    reasons = []
-    for d, coord in branches:
-        out, info = _cascade(prob, d, {k, l}, coord, solver, rng)
-        if out is None:
-            reasons.append(info)
-            continue
-        total, records = _total_cost(prob, out, info)
-        if best is None or total < best[0] - 1e-9:
-            best = (total, out, records)
+    reasons: list[str] = []
+    try:
+        best = _branch_and_cascade(prob, first, solver, rng, reasons)
+    except _BudgetSpent:
+        best = None
+        reasons.insert(0, f"the cascade spent its {prob.options.max_pair_searches} pair searches "
+                          f"({len(fc.collisions)} collisions forecast)")
     if best is None:
         why = reasons[0] if reasons else f"no safe transition vector for pair {first} within the bounds"
         return Plan(PlanStatus.INFEASIBLE, zero, fc, (), math.inf, ev0, reason=why,
@@ -446,6 +718,32 @@ def plan(positions_m, targets_m, params: FormationParams, *,
         return Plan(PlanStatus.INFEASIBLE, zero, fc, (), math.inf, ev0,
                     reason="final exact check failed", mode=mode, solver=solver)
     return Plan(PlanStatus.OK, out, fc, tuple(records), total, ev, mode=mode, solver=solver)
+
+
+def _branch_and_cascade(prob: _Problem, first, solver, rng, reasons: list[str]):
+    """The first collision branched over both movers and both sides, each branch
+    cascaded to the end; the cheapest complete plan (total, deltas, records) or None."""
+    n = prob.params.n
+    zero = np.zeros((n, 2))
+    k, l = first
+    branches = []
+    for mover in _mover_order(prob, (k, l)):
+        for cand in _candidates(prob, zero, k, l, mover, solver, rng):
+            other = l if mover == k else k
+            d = zero.copy()
+            d[mover] = d[other] + cand
+            branches.append((d, [(first, mover)]))
+    best = None
+    for d, coord in branches:
+        out, info = _cascade(prob, d, {k, l}, coord, solver, rng, math.inf if best is None else best[0])
+        if out is None:
+            if not info.startswith("pruned"):
+                reasons.append(info)
+            continue
+        total, records = _total_cost(prob, out, info)
+        if best is None or total < best[0] - 1e-9:
+            best = (total, out, records)
+    return best
 
 
 def _total_cost(prob: _Problem, deltas: np.ndarray, coordinated) -> tuple[float, list[Coordination]]:
