@@ -15,6 +15,10 @@ sitl_harness       sitl_harness                     mavlink, core except the FCF
                                                     (forecast, coordination, solver, guidance
                                                     and the ``fcfca_uav.core`` root, which
                                                     re-exports them), sitl_harness
+inputs             fcfca_uav.inputs                 core (its typed errors): the edge every command
+                                                    shares (reading a text file, the CLI's number
+                                                    types, Ctrl-C); every layer but core and
+                                                    mavlink may import it
 experiment         fcfca_uav.scenario, fcfca_uav    everything: the experiment layer (in-process
                    .cli (the ``fcfca`` command)     runner, sweep, fault matrix, full stack)
                                                     uses the core, the companion and the
@@ -44,6 +48,7 @@ LAYER_OF = (
     ("fcfca_uav.companion", "companion"),
     ("fcfca_uav.scenario", "experiment"),
     ("fcfca_uav.cli", "experiment"),
+    ("fcfca_uav.inputs", "inputs"),
     ("ground_station", "ground_station"),
     ("sitl_harness", "sitl_harness"),
     ("fcfca_uav", "root"),
@@ -53,11 +58,12 @@ LAYER_OF = (
 MAY_IMPORT = {
     "core": {"core"},
     "mavlink": {"core", "mavlink"},
-    "companion": {"core", "mavlink", "companion"},
-    "ground_station": {"core", "mavlink", "ground_station"},
-    "sitl_harness": {"core", "mavlink", "sitl_harness"},
+    "companion": {"core", "mavlink", "companion", "inputs"},
+    "ground_station": {"core", "mavlink", "ground_station", "inputs"},
+    "sitl_harness": {"core", "mavlink", "sitl_harness", "inputs"},
+    "inputs": {"core"},
     "experiment": {"core", "mavlink", "companion", "ground_station", "sitl_harness",
-                   "experiment", "root"},
+                   "experiment", "inputs", "root"},
     "root": set(),
 }
 
