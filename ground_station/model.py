@@ -40,6 +40,7 @@ from typing import Any
 
 import numpy as np
 
+from fcfca_uav.mavlink import formation
 from fcfca_uav.mavlink.codec import Message, mav
 from fcfca_uav.mavlink.frames import GeoPoint, geodetic_to_ned_m_many
 from fcfca_uav.mavlink.modes import (
@@ -54,9 +55,12 @@ __all__ = [
 
 _NOT_VEHICLE_TYPES = frozenset({int(mav.MAV_TYPE_GCS), int(mav.MAV_TYPE_ONBOARD_CONTROLLER)})
 AUTOPILOT_COMPID = 1
-_PHASE_NAMES = {0: "formed", 1: "forecast", 2: "transition", 3: "restoration", 4: "idle"}
-_ACK_NAMES = {0: "accepted", 1: "mismatch", 2: "old epoch", 3: "bad"}
-_PLAN_NAMES = {0: "transition", 1: "direct", 2: "infeasible", 3: "refused"}
+
+
+def _name(v) -> str:
+    """The shown name of a formation enum value ("old epoch", "restoration")."""
+    return v.name.lower().replace("_", " ")
+
 
 #: Where a message came from: (link name, "host:port" of the sender).
 Source = tuple[str, str]
@@ -321,45 +325,38 @@ class FleetModel:
         an autopilot row by position: the vehicle whose latest fix is within
         ``duplicate_distance_m`` of the companion's FCFCA_PEER_STATE.
         """
-        if kind == "FCFCA_PLAN":
-            n = int(msg.count)
-            if n > len(msg.vehicle_ids):
-                self.bad_packets += 1       # more vehicles than the message holds: not a plan
-                return
-            self.plans[int(msg.epoch)] = {
-                "epoch": int(msg.epoch), "coordinator": int(msg.coordinator),
-                "status": _PLAN_NAMES.get(int(msg.status), f"status {msg.status}"),
-                "vehicle_ids": list(msg.vehicle_ids[:n]),
-                "delta_m": [[float(msg.delta_n[k]), float(msg.delta_e[k])] for k in range(n)],
-                "target_m": [[float(msg.target_n[k]), float(msg.target_e[k])] for k in range(n)],
+        x = formation.decode(msg)
+        if x is None:
+            return
+        if isinstance(x, formation.Rejected):
+            self.bad_packets += 1           # not a formation message (its reason: formation.decode)
+            return
+        if isinstance(x, formation.Plan):
+            self.plans[x.epoch] = {
+                "epoch": x.epoch, "coordinator": x.coordinator, "status": _name(x.status),
+                "vehicle_ids": list(x.vehicle_ids), "delta_m": x.deltas_m.tolist(), "target_m": x.targets_m.tolist(),
                 "t_s": now_s,
             }
-            self.max_epoch = max(self.max_epoch, int(msg.epoch))
+            self.max_epoch = max(self.max_epoch, x.epoch)
             return
-        if kind not in ("FCFCA_STATUS", "FCFCA_PEER_STATE", "FCFCA_PLAN_ACK"):
+        if isinstance(x, formation.FormationCommand):
             return
-        if kind == "FCFCA_STATUS" and not math.isfinite(msg.min_distance_m):
-            self.bad_packets += 1           # a companion sends 0 when it has no distance yet
-            return
-        if kind == "FCFCA_PEER_STATE" and not (-90e7 <= msg.lat <= 90e7 and -180e7 <= msg.lon <= 180e7):
-            self.bad_packets += 1           # off the globe: no position to tie it to a vehicle
-            return
-        c = self._companion(int(msg.vehicle_id), sysid, now_s)
-        if kind == "FCFCA_STATUS":
-            c["phase"] = _PHASE_NAMES.get(int(msg.phase), f"phase {msg.phase}")
-            c["epoch"], c["plan_epoch"], c["flags"] = int(msg.epoch), int(msg.plan_epoch), int(msg.flags)
-            c["min_distance_m"] = float(msg.min_distance_m)
-            self.max_epoch = max(self.max_epoch, int(msg.epoch), int(msg.plan_epoch))
-        elif kind == "FCFCA_PEER_STATE":
-            c["phase"] = _PHASE_NAMES.get(int(msg.phase), f"phase {msg.phase}")
-            c["epoch"], c["flags"] = int(msg.epoch), int(msg.flags)
-            self.max_epoch = max(self.max_epoch, int(msg.epoch))
-            self._associate(c, msg.lat / 1e7, msg.lon / 1e7, msg.alt / 1e3, now_s)
+        c = self._companion(x.vehicle_id, sysid, now_s)
+        if isinstance(x, formation.Status):
+            c["phase"] = _name(x.phase)
+            c["epoch"], c["plan_epoch"], c["flags"] = x.epoch, x.plan_epoch, int(x.flags)
+            c["min_distance_m"] = x.min_distance_m
+            self.max_epoch = max(self.max_epoch, x.epoch, x.plan_epoch)
+        elif isinstance(x, formation.PeerState):
+            c["phase"] = _name(x.phase)
+            c["epoch"], c["flags"] = x.epoch, int(x.flags)
+            self.max_epoch = max(self.max_epoch, x.epoch)
+            self._associate(c, x.lat_e7 / 1e7, x.lon_e7 / 1e7, x.alt_mm / 1e3, now_s)
         else:
-            res = _ACK_NAMES.get(int(msg.result), f"result {msg.result}")
-            c["ack"] = f"epoch {msg.epoch} {res}"
-            self.acks.setdefault(int(msg.epoch), {})[int(msg.vehicle_id)] = res
-            self.max_epoch = max(self.max_epoch, int(msg.epoch))
+            res = _name(x.result)
+            c["ack"] = f"epoch {x.epoch} {res}"
+            self.acks.setdefault(x.epoch, {})[x.vehicle_id] = res
+            self.max_epoch = max(self.max_epoch, x.epoch)
 
     def answers(self, epoch: int) -> dict[int, str]:
         """Who has accepted the plan of ``epoch``, by formation id.
@@ -376,7 +373,7 @@ class FleetModel:
         elif plan is not None:
             out.setdefault(plan["coordinator"], plan["status"])
         for vid, c in self.companions.items():
-            if c["plan_epoch"] == epoch and c["flags"] & int(mav.FCFCA_FLAG_PLAN_OK):
+            if c["plan_epoch"] == epoch and c["flags"] & formation.StateFlag.PLAN_OK:
                 out.setdefault(vid, "accepted")
         return out
 
@@ -538,7 +535,7 @@ class FleetModel:
                 alerts.append(Alert(AlertKind.STALE, f"companion {vid}",
                                     f"companion of formation vehicle {vid} (sysid {c['sysid']}): "
                                     f"silent for {c['age_s']:.1f} s"))
-            if c["flags"] & int(mav.FCFCA_FLAG_SIGNING_REJECTED):
+            if c["flags"] & formation.StateFlag.SIGNING_REJECTED:
                 alerts.append(Alert(AlertKind.SIGNING_REJECTED, f"companion {vid}",
                                     f"companion of formation vehicle {vid} (sysid {c['sysid']}): it dropped "
                                     f"formation-network packets that failed the signing check"))
