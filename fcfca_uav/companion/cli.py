@@ -152,8 +152,8 @@ def main(argv: list[str] | None = None) -> int:
         comp.close()
         return 1
     comp.close()
-    print(f"FCFCA_COMPANION_STOPPED id={args.id} setpoints={comp.setpoints_sent} "
-          f"signing_rejected={comp.signing_rejected} provisioning_refused={comp.provisioning['refused']}",
+    print(f"FCFCA_COMPANION_STOPPED id={args.id} setpoints={comp.core.setpoints_sent} "
+          f"signing_rejected={comp.core.signing_rejected} provisioning_refused={comp.core.provisioning['refused']}",
           flush=True)
     return 0
 

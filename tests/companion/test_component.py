@@ -1,31 +1,30 @@
-"""One Companion in-process over real loopback UDP, time passed in.
+"""One companion core driven directly: bytes and time in, bytes and events out, no sockets.
 
-The test speaks MAVLink on both of the companion's links: as its autopilot (HEARTBEAT,
+The test speaks MAVLink on both of the core's links: as its autopilot (HEARTBEAT,
 GLOBAL_POSITION_INT, LOCAL_POSITION_NED) and as the other companions and the ground
-station (FCFCA_PEER_STATE, commands, plans). ``tick(now)`` and ``_receive(now)`` take
-the formation time, so every timeout is exercised exactly.
+station (FCFCA_PEER_STATE, commands, plans). ``receive`` and ``tick`` take the
+formation time, so every timeout is exercised exactly.
 """
 
 from __future__ import annotations
-
-import socket
-import time
 
 import numpy as np
 import pytest
 
 from fcfca_uav.companion import consensus as cs
 from fcfca_uav.companion.config import parse_config
-from fcfca_uav.companion.daemon import Companion, Engage, EngageError, ENGAGE_TRANSITIONS, EventLog
+from fcfca_uav.companion.core import CompanionCore, Link
+from fcfca_uav.companion.engage import TRANSITIONS, Engage, EngageError, Trigger, transition
 from fcfca_uav.core.coordination import evaluate
 from fcfca_uav.core.guidance import Phase
 from fcfca_uav.mavlink import modes
 from fcfca_uav.mavlink.codec import Encoder, Parser, mav
 from fcfca_uav.mavlink.frames import GeoPoint, ned_to_geodetic
-from sitl_harness.fleet import free_udp_port_range
 
 ORIGIN = GeoPoint(30.0, 120.0, 0.0)
 T0 = 1000.0
+BASE_PORT = 14600
+GCS = ("127.0.0.1", 9999)
 
 
 def three_vehicle_config(base: int, algorithm: str = "fcfca") -> str:
@@ -69,25 +68,37 @@ target_m = [0.0, 80.0]
 class Rig:
     """Companion ``vid`` of a three-vehicle formation; the test is everyone else."""
 
-    def __init__(self, tmp_path, vid: int = 1, algorithm: str = "fcfca") -> None:
-        base = free_udp_port_range(3)
-        self.cfg = parse_config(three_vehicle_config(base, algorithm))
-        self.ap = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.ap.bind(("127.0.0.1", 0))
-        self.ap.settimeout(0.5)
-        self.peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)   # other companions / GCS
-        self.peer.bind(("127.0.0.1", 0))
-        self.peer.settimeout(0.5)
-        self.ev_path = tmp_path / "events"
-        self.comp = Companion(self.cfg, vid, f"udpout:127.0.0.1:{self.ap.getsockname()[1]}",
-                              events=EventLog(open(self.ev_path, "w"), vid),
-                              extra_gcs=(("127.0.0.1", self.peer.getsockname()[1]),))
+    def __init__(self, vid: int = 1, algorithm: str = "fcfca") -> None:
+        self.cfg = parse_config(three_vehicle_config(BASE_PORT, algorithm))
+        self.comp = CompanionCore(self.cfg, vid, extra_gcs=(GCS,))
         self.vid = vid
-        self.net_addr = ("127.0.0.1", base + self.cfg.index_of(vid))
         self.ap_enc = Encoder(vid + 1, 1)
         self.peer_enc = {v: Encoder(200 + k, 191) for k, v in enumerate(self.cfg.ids)}
+        self.addr = {v.id: (self.cfg.network.host, v.network_port) for v in self.cfg.vehicles}
         self.ap_parser, self.peer_parser = Parser(), Parser()
-        self.companion_ap_addr = self.comp.ap.sock.getsockname()
+        self._ap_out: list = []
+        self._net_out: list = []            # (message, destinations)
+        self.event_log: list = []
+
+    def _collect(self) -> None:
+        for out in self.comp.take_outgoing():
+            if out.link is Link.AUTOPILOT:
+                self._ap_out += self.ap_parser.feed_datagram(out.data)
+            else:
+                self._net_out += [(m, out.to) for m in self.peer_parser.feed_datagram(out.data)]
+        self.event_log += self.comp.take_events()
+
+    def receive_ap(self, data: bytes, now: float) -> None:
+        self.comp.receive(Link.AUTOPILOT, data, now)
+        self._collect()
+
+    def receive_net(self, data: bytes, now: float, vid: int | None = None) -> None:
+        self.comp.receive(Link.NETWORK, data, now, self.addr[vid] if vid is not None else GCS)
+        self._collect()
+
+    def tick(self, now: float) -> None:
+        self.comp.tick(now)
+        self._collect()
 
     # --- the test as the autopilot
     def autopilot(self, now: float, pos_ne, vel_ne=(27.5, 0.0), mode=modes.FlightMode.HOLD, alt=450.0) -> None:
@@ -103,28 +114,16 @@ class Rig:
                                     alt=alt_mm, relative_alt=alt_mm, vx=int(vel_ne[0] * 100), vy=int(vel_ne[1] * 100),
                                     vz=0, hdg=0)]
         for m in msgs:
-            self.ap.sendto(m, self.companion_ap_addr)
+            self.receive_ap(m, now)
 
     def ap_received(self) -> list:
-        out = []
-        self.ap.settimeout(0.05)
-        try:
-            while True:
-                data, _ = self.ap.recvfrom(65536)
-                out += self.ap_parser.feed_datagram(data)
-        except socket.timeout:
-            pass
+        out, self._ap_out = self._ap_out, []
         return out
 
-    def peer_received(self) -> list:
-        out = []
-        self.peer.settimeout(0.05)
-        try:
-            while True:
-                data, _ = self.peer.recvfrom(65536)
-                out += self.peer_parser.feed_datagram(data)
-        except socket.timeout:
-            pass
+    def peer_received(self, to=GCS) -> list:
+        """What the core sent on the formation network to ``to`` since the last call."""
+        out = [m for m, dest in self._net_out if to in dest]
+        self._net_out = []
         return out
 
     # --- the test as the other companions
@@ -134,10 +133,10 @@ class Rig:
         data = self.peer_enc[vid].message("FCFCA_PEER_STATE", time_usec=int(t_s * 1e6), lat=lat, lon=lon, alt=alt,
                                           vn=float(vel_ne[0]), ve=float(vel_ne[1]), vd=0.0, epoch=0,
                                           vehicle_id=vid, phase=0, flags=flags)
-        self.peer.sendto(data, self.net_addr)
+        self.receive_net(data, t_s, vid)
 
-    def send(self, vid: int, name: str, **fields) -> None:
-        self.peer.sendto(self.peer_enc[vid].message(name, **fields), self.net_addr)
+    def send(self, vid: int, name: str, now: float = T0, **fields) -> None:
+        self.receive_net(self.peer_enc[vid].message(name, **fields), now, vid)
 
     def step(self, now: float, positions: dict, stale: tuple = ()) -> None:
         """Feed the autopilot and the fresh peers at ``now``, then one receive + tick."""
@@ -145,19 +144,12 @@ class Rig:
         for v, p in positions.items():
             if v != self.vid and v not in stale:
                 self.peer_state(v, now, p)
-        time.sleep(0.01)
-        self.comp._receive(now)
-        self.comp.tick(now)
+        self.tick(now)
 
     _mode = modes.FlightMode.HOLD
 
-    def events(self, name: str) -> list[str]:
-        return [l for l in self.ev_path.read_text().splitlines() if f" {name} " in l]
-
-    def close(self) -> None:
-        self.comp.close()
-        self.ap.close()
-        self.peer.close()
+    def events(self, name: str) -> list[dict]:
+        return [e.details for e in self.event_log if e.name == name]
 
 
 def positions_at(t: float, slots=((0.0, 0.0), (-60.0, 0.0), (0.0, 80.0))) -> dict:
@@ -166,10 +158,8 @@ def positions_at(t: float, slots=((0.0, 0.0), (-60.0, 0.0), (0.0, 80.0))) -> dic
 
 
 @pytest.fixture
-def rig(tmp_path):
-    r = Rig(tmp_path)
-    yield r
-    r.close()
+def rig():
+    return Rig()
 
 
 def engage(rig: Rig, t: float) -> float:
@@ -200,10 +190,25 @@ def test_px4_procedure_streams_before_offboard_and_sets_all_axes(rig):
     assert t - T0 > 1.0
 
 
-def test_engage_table_refuses_impossible_transitions(rig):
-    assert Engage.ENGAGED not in ENGAGE_TRANSITIONS[Engage.WAITING]
-    with pytest.raises(EngageError, match="waiting -> engaged"):
-        rig.comp._set_engage(Engage.ENGAGED, T0)
+def test_engage_table_refuses_every_pair_it_does_not_hold():
+    for state in Engage:
+        for trig in Trigger:
+            if (state, trig) in TRANSITIONS:
+                assert transition(state, trig) is TRANSITIONS[(state, trig)]
+            else:
+                with pytest.raises(EngageError, match=f"trigger {trig.value} is not allowed in state {state.value}"):
+                    transition(state, trig)
+    # nothing reaches ENGAGED but the mode showing in the heartbeat (or coming back in it)
+    assert {k for k, v in TRANSITIONS.items() if v is Engage.ENGAGED} == {
+        (Engage.REQUESTING, Trigger.MODE_SHOWN), (Engage.LOST, Trigger.LINK_BACK_OFFBOARD)}
+    # a released companion never takes the vehicle back by itself
+    assert {v for (s, _), v in TRANSITIONS.items() if s is Engage.RELEASED} == {Engage.LOST}
+
+
+def test_the_core_fires_only_table_triggers(rig):
+    rig.comp.engage = Engage.RELEASED
+    with pytest.raises(EngageError):
+        rig.comp._fire(Trigger.MODE_SHOWN, T0)
 
 
 def test_autopilot_silence_stops_the_stream_and_is_reported(rig):
@@ -215,9 +220,7 @@ def test_autopilot_silence_stops_the_stream_and_is_reported(rig):
         for v, p in positions_at(t).items():
             if v != rig.vid:
                 rig.peer_state(v, t, p)
-        time.sleep(0.002)
-        rig.comp._receive(t)
-        rig.comp.tick(t)
+        rig.tick(t)
         t += 0.05
     got = rig.ap_received()
     sp_times = [m.time_boot_ms / 1000 for m in got if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
@@ -227,7 +230,7 @@ def test_autopilot_silence_stops_the_stream_and_is_reported(rig):
     assert rig.comp.engage is Engage.LOST
     texts = [m.text for m in rig.peer_received() if m.get_type() == "STATUSTEXT"]
     assert any("autopilot link lost" in x for x in texts), texts
-    assert rig.events("engage") and "no autopilot telemetry" in rig.events("engage")[-1]
+    assert rig.events("engage") and rig.events("engage")[-1]["reason"] == "no autopilot telemetry"
 
 
 def test_a_vehicle_without_the_plan_keeps_its_slot_then_adopts_a_late_plan(rig):
@@ -243,8 +246,9 @@ def test_a_vehicle_without_the_plan_keeps_its_slot_then_adopts_a_late_plan(rig):
     np.testing.assert_allclose(st.targets_m[1], (-60.0, 0.0))
     assert rig.comp.coordinator(t) == 0 and not rig.events("plan_announced")
     # the command was relayed once to the peers
-    relayed = [m for m in rig.peer_received() if m.get_type() == "FCFCA_FORMATION_COMMAND"]
-    assert not relayed or relayed[0].epoch == 1
+    relayed = [m for m in rig.peer_received(to=rig.addr[2]) if m.get_type() == "FCFCA_FORMATION_COMMAND"]
+    assert [m.epoch for m in relayed] == [1]
+    assert not [m for m in rig.peer_received() if m.get_type() == "FCFCA_FORMATION_COMMAND"]
     # now the coordinator's plan arrives (late): verified, acknowledged, flown
     x = np.array([[0.0, 0.0], [-60.0, 0.0], [0.0, 80.0]])
     ann, _, _ = cs.compute(rig.comp.state, rig.comp.gcfg, epoch=1, coordinator=0, ids=(0, 1, 2), positions_m=x,
@@ -263,7 +267,7 @@ def test_a_vehicle_without_the_plan_keeps_its_slot_then_adopts_a_late_plan(rig):
              loop_dt_ms=0.5, vehicle_id=2, phase=3, flags=7, autopilot=12, stale_mask=0, ack_mask=7)
     rig.step(t, positions_at(t))
     assert rig.comp.state.phase is Phase.RESTORATION and rig.comp.state.epoch == 1
-    assert rig.events("restore") and '"by": 2' in rig.events("restore")[-1]
+    assert rig.events("restore") and rig.events("restore")[-1]["by"] == 2
 
 
 def send_plan(rig: Rig, ann: cs.Announcement, digest: int | None = None, coordinator: int | None = None) -> None:
@@ -293,58 +297,53 @@ def test_tampered_plan_is_refused_and_not_flown(rig):
     assert acks and acks[0].result == cs.AckResult.MISMATCH
 
 
-def test_stale_peer_coordinator_refuses_to_move_it_and_keeps_slots(tmp_path):
+def test_stale_peer_coordinator_refuses_to_move_it_and_keeps_slots():
     """Vehicle 0 (the lowest id) is stale, so companion 1 coordinates; a command that
     moves vehicle 0 is refused, one that does not is planned around its predicted
     position."""
-    rig = Rig(tmp_path, vid=1)
-    try:
-        t = engage(rig, T0)
-        for _ in range(30):                  # vehicle 0 goes silent for 1.5 s > peer_timeout_s
-            rig.step(t, positions_at(t), stale=(0,))
-            t += 0.05
-        assert rig.comp.stale_ids == {0} and rig.comp.coordinator(t) == 1
-        status = [m for m in rig.peer_received() if m.get_type() == "FCFCA_STATUS"]
-        assert status[-1].stale_mask == 0b001
-        # swap 0 <-> 2 would move the stale vehicle: refused
-        rig.send(0, "FCFCA_FORMATION_COMMAND", epoch=1, target_n=[0.0] * 8, target_e=[0.0] * 8, command=2,
-                 count=0, vehicle_ids=[0] * 8, swap_a=0, swap_b=2)
+    rig = Rig(vid=1)
+    t = engage(rig, T0)
+    for _ in range(30):                  # vehicle 0 goes silent for 1.5 s > peer_timeout_s
         rig.step(t, positions_at(t), stale=(0,))
-        ev = rig.events("plan_announced")
-        assert ev and '"status": "refused"' in ev[-1] and "vehicle 0 is stale" in ev[-1]
-        # vehicle 1 moves to 100 m ahead, straight through vehicle 0's predicted position:
-        # planned with vehicle 0 as a fixed obstacle, the exact check clears it by d_s
-        rig.send(0, "FCFCA_FORMATION_COMMAND", epoch=2, target_n=[0.0, 100.0, 0.0] + [0.0] * 5,
-                 target_e=[0.0, 0.0, 80.0] + [0.0] * 5, command=1, count=3, vehicle_ids=[0, 1, 2] + [0] * 5,
-                 swap_a=0, swap_b=0)
         t += 0.05
-        rig.step(t, positions_at(t), stale=(0,))
-        ann = rig.comp.ann
-        assert ann.epoch == 2
-        assert ann.status is cs.PlanStatus.TRANSITION
-        assert np.all(ann.deltas_m[0] == 0.0) and abs(ann.deltas_m[1][1]) > 30.0   # vehicle 1 detours
-        ev = evaluate(ann.positions_m, ann.targets_m, ann.deltas_m, rig.cfg.formation.params)
-        assert ev.clearance_m[0, 1] > 26.0 and ev.clearance_m[1, 2] > 26.0
-        # vehicle 0's snapshot is its dead-reckoned position (on its slot, level with vehicle 2)
-        assert ann.positions_m[0][0] - ann.positions_m[2][0] == pytest.approx(0.0, abs=0.5)
-        assert ann.targets_m[0] == pytest.approx(ann.positions_m[0])     # an obstacle where it is
-    finally:
-        rig.close()
+    assert rig.comp.stale_ids == {0} and rig.comp.coordinator(t) == 1
+    status = [m for m in rig.peer_received() if m.get_type() == "FCFCA_STATUS"]
+    assert status[-1].stale_mask == 0b001
+    # swap 0 <-> 2 would move the stale vehicle: refused
+    rig.send(0, "FCFCA_FORMATION_COMMAND", epoch=1, target_n=[0.0] * 8, target_e=[0.0] * 8, command=2,
+             count=0, vehicle_ids=[0] * 8, swap_a=0, swap_b=2)
+    rig.step(t, positions_at(t), stale=(0,))
+    ev = rig.events("plan_announced")
+    assert ev and ev[-1]["status"] == "refused" and "vehicle 0 is stale" in ev[-1]["reason"]
+    # vehicle 1 moves to 100 m ahead, straight through vehicle 0's predicted position:
+    # planned with vehicle 0 as a fixed obstacle, the exact check clears it by d_s
+    rig.send(0, "FCFCA_FORMATION_COMMAND", epoch=2, target_n=[0.0, 100.0, 0.0] + [0.0] * 5,
+             target_e=[0.0, 0.0, 80.0] + [0.0] * 5, command=1, count=3, vehicle_ids=[0, 1, 2] + [0] * 5,
+             swap_a=0, swap_b=0)
+    t += 0.05
+    rig.step(t, positions_at(t), stale=(0,))
+    ann = rig.comp.ann
+    assert ann.epoch == 2
+    assert ann.status is cs.PlanStatus.TRANSITION
+    assert np.all(ann.deltas_m[0] == 0.0) and abs(ann.deltas_m[1][1]) > 30.0   # vehicle 1 detours
+    ev = evaluate(ann.positions_m, ann.targets_m, ann.deltas_m, rig.cfg.formation.params)
+    assert ev.clearance_m[0, 1] > 26.0 and ev.clearance_m[1, 2] > 26.0
+    # vehicle 0's snapshot is its dead-reckoned position (on its slot, level with vehicle 2)
+    assert ann.positions_m[0][0] - ann.positions_m[2][0] == pytest.approx(0.0, abs=0.5)
+    assert ann.targets_m[0] == pytest.approx(ann.positions_m[0])     # an obstacle where it is
 
 
 def test_link_lost_before_engaging_returns_to_waiting(rig):
     t = T0
     rig.autopilot(t, positions_at(t)[1])          # autopilot heard, but no peer yet: waiting
-    time.sleep(0.01)
-    rig.comp._receive(t)
-    rig.comp.tick(t)
+    rig.tick(t)
     assert rig.comp.engage is Engage.WAITING
     t += 2.0                                       # silent for longer than autopilot_timeout_s
-    rig.comp.tick(t)
+    rig.tick(t)
     assert rig.comp.engage is Engage.LOST
     rig.step(t, positions_at(t))                   # back, with peers now
     assert rig.comp.engage in (Engage.WAITING, Engage.WARMUP)
-    assert [l for l in rig.events("engage") if '"frm": "lost", "to": "waiting"' in l]
+    assert [e for e in rig.events("engage") if (e["frm"], e["to"]) == ("lost", "waiting")]
 
 
 def test_a_peer_not_streaming_is_no_coordinator_and_an_obstacle(rig):
@@ -355,9 +354,7 @@ def test_a_peer_not_streaming_is_no_coordinator_and_an_obstacle(rig):
         rig.autopilot(t, positions_at(t)[1], mode=modes.FlightMode.OFFBOARD)
         rig.peer_state(0, t, positions_at(t)[0], flags=1)        # AUTOPILOT_OK only
         rig.peer_state(2, t, positions_at(t)[2])
-        time.sleep(0.01)
-        rig.comp._receive(t)
-        rig.comp.tick(t)
+        rig.tick(t)
         t += 0.05
     assert not rig.comp.controlled(0, t) and rig.comp.controlled(2, t)
     assert rig.comp.coordinator(t) == 1
@@ -366,9 +363,7 @@ def test_a_peer_not_streaming_is_no_coordinator_and_an_obstacle(rig):
     rig.peer_state(0, t, positions_at(t)[0], flags=1)
     rig.peer_state(2, t, positions_at(t)[2])
     rig.autopilot(t, positions_at(t)[1], mode=modes.FlightMode.OFFBOARD)
-    time.sleep(0.01)
-    rig.comp._receive(t)
-    rig.comp.tick(t)
+    rig.tick(t)
     ann = rig.comp.ann
     assert ann is not None and ann.status is cs.PlanStatus.REFUSED
     assert "vehicle 0 is stale or uncontrolled" in ann.reason

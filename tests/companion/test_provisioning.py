@@ -121,7 +121,7 @@ class Rig:
                               accept_provisioning=accept,
                               extra_gcs=(("127.0.0.1", self.gcs.getsockname()[1]),))
         self.addr = ("127.0.0.1", base + 1)
-        self.t = 100.0
+        self.t = self.t0 = time.time()        # formation time of time_scale 1: the signing clock
 
     def setup_signing(self, key: bytes, *, sign_with: bytes | None = None, ts: int | None = None,
                       sock: socket.socket | None = None, target=(0, 191)) -> None:
@@ -147,7 +147,8 @@ class Rig:
         except (socket.timeout, BlockingIOError):
             pass
         self.gcs.settimeout(0.3)
-        self.comp._send_status(self.t, False)
+        self.comp.core._send_status(self.t, False)
+        self.comp.flush()
         data, _ = self.gcs.recvfrom(65536)
         return [data]
 
@@ -159,7 +160,7 @@ class Rig:
 
 def test_unkeyed_companion_provisioned_then_only_a_signed_rotation_is_taken(tmp_path):
     rig = Rig(tmp_path)
-    c = rig.comp
+    c = rig.comp.core
     try:
         assert c.key is None
         (status,) = rig.status_packets()
@@ -186,6 +187,7 @@ def test_unkeyed_companion_provisioned_then_only_a_signed_rotation_is_taken(tmp_
         assert c.signing_rejected == 2                                # the count survives the new verifier
         c._rejected_log_t = -1e9
         c._log_rejections(rig.t)
+        rig.comp.flush()
         last = rig.events("signing_rejected")[-1]
         assert '"total": 2' in last and '"unsigned": 1' in last and '"bad_signature": 1' in last
         (status,) = rig.status_packets()
@@ -211,7 +213,7 @@ def test_refused_when_not_enabled_from_a_peer_or_for_another_system(tmp_path):
     rig = Rig(tmp_path, accept=False)
     try:
         rig.setup_signing(KEY)
-        assert rig.comp.key is None and rig.comp.provisioning["refused"] == 1
+        assert rig.comp.core.key is None and rig.comp.core.provisioning["refused"] == 1
         assert not os.path.exists(rig.key_file)
         assert "not enabled" in rig.events("provisioning_refused")[0]
     finally:
@@ -222,11 +224,11 @@ def test_refused_when_not_enabled_from_a_peer_or_for_another_system(tmp_path):
     peer.bind(("127.0.0.1", rig.base + 2))                            # vehicle 2's formation port
     try:
         rig.setup_signing(KEY, sock=peer)
-        assert rig.comp.key is None and "formation peer" in rig.events("provisioning_refused")[0]
+        assert rig.comp.core.key is None and "formation peer" in rig.events("provisioning_refused")[0]
         rig.t += 2.0
         rig.setup_signing(KEY, target=(203, 191))                     # for another companion
-        assert rig.comp.key is None and "another system" in rig.events("provisioning_refused")[-1]
-        assert rig.comp.provisioning["refused"] == 2 and not os.path.exists(rig.key_file)
+        assert rig.comp.core.key is None and "another system" in rig.events("provisioning_refused")[-1]
+        assert rig.comp.core.provisioning["refused"] == 2 and not os.path.exists(rig.key_file)
     finally:
         peer.close()
         rig.close()
@@ -240,12 +242,12 @@ def test_a_flood_of_refused_setup_signing_is_counted_and_logged_once_a_second(tm
         for _ in range(30):
             rig.gcs.sendto(pkt, rig.addr)
         end = time.monotonic() + 2.0
-        while rig.comp.provisioning["refused"] < 30 and time.monotonic() < end:
+        while rig.comp.core.provisioning["refused"] < 30 and time.monotonic() < end:
             rig.t += 0.1                    # 0.1 s of formation time per read
             rig.comp._receive(rig.t)
             time.sleep(0.005)
-        assert rig.comp.provisioning["refused"] == 30 and rig.comp.key is None
-        span = rig.t - 100.0
+        assert rig.comp.core.provisioning["refused"] == 30 and rig.comp.core.key is None
+        span = rig.t - rig.t0
         assert 1 <= len(rig.events("provisioning_refused")) <= 1 + span
     finally:
         rig.close()
@@ -269,8 +271,8 @@ def test_a_rejected_setup_signing_sharing_a_datagram_with_a_good_packet(tmp_path
         other.close()
         time.sleep(0.05)
         rig.comp._receive(rig.t)
-        assert rig.comp.key == KEY and rig.comp.signing_rejected == 1
-        assert rig.comp.provisioning["refused"] == 1
+        assert rig.comp.core.key == KEY and rig.comp.core.signing_rejected == 1
+        assert rig.comp.core.provisioning["refused"] == 1
         assert "signing check (bad_signature)" in rig.events("provisioning_refused")[0]
         assert rig.events("gcs_added")                      # the genuine heartbeat was taken
     finally:
@@ -288,7 +290,7 @@ def test_fuzz_hostile_setup_signing_never_changes_the_key(tmp_path):
     rig = Rig(tmp_path, key=KEY)
     prov.write_key_file(rig.key_file, KEY)
     file_before = open(rig.key_file).read()
-    state_before = rig.comp.state
+    state_before = rig.comp.core.state
     other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     other.bind(("127.0.0.1", 0))
     sent = [0]
@@ -306,17 +308,17 @@ def test_fuzz_hostile_setup_signing_never_changes_the_key(tmp_path):
                      + after.replace(b"\xfd", b"\x00").replace(b"\xfe", b"\x00"), rig.addr)
         sent[0] += 1
         end = time.monotonic() + 0.5
-        while rig.comp.provisioning["refused"] < sent[0] and time.monotonic() < end:
+        while rig.comp.core.provisioning["refused"] < sent[0] and time.monotonic() < end:
             rig.t += 0.01
             rig.comp._receive(rig.t)
-        assert rig.comp.provisioning["refused"] == sent[0]
-        assert rig.comp.key == KEY and rig.comp.provisioning["accepted"] == 0
+        assert rig.comp.core.provisioning["refused"] == sent[0]
+        assert rig.comp.core.key == KEY and rig.comp.core.provisioning["accepted"] == 0
 
     try:
         attempt()
         assert sent[0] == 60
-        assert open(rig.key_file).read() == file_before and rig.comp.state is state_before
-        assert rig.comp.signing_rejected == 60
+        assert open(rig.key_file).read() == file_before and rig.comp.core.state is state_before
+        assert rig.comp.core.signing_rejected == 60
     finally:
         other.close()
         rig.close()

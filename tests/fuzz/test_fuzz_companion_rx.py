@@ -1,11 +1,11 @@
-"""Fuzz the companion's receive path: the real daemon, its real parser, real sockets.
+"""Fuzz the companion's receive path: the companion core and its real parser.
 
-A :class:`~fcfca_uav.companion.daemon.Companion` of the paper's two-UAV outfield
-formation (scenarios/formations/companion_outfield.toml) is built in-process with
-loopback UDP sockets and engaged (PX4 OFFBOARD) by the test playing its autopilot and
-the other companion. Each fuzz input is one datagram sent over UDP to the companion's
-formation-network port or its autopilot link, then ``Companion._receive`` (the code
-the daemon's loop runs on a readable socket) and two ``tick``\\ s. Inputs: random bytes,
+A :class:`~fcfca_uav.companion.core.CompanionCore` of the paper's two-UAV outfield
+formation (scenarios/formations/companion_outfield.toml) is engaged (PX4 OFFBOARD) by
+the test playing its autopilot and the other companion. Each fuzz input is one
+datagram handed to ``CompanionCore.receive`` on the formation network or the autopilot
+link (exactly what the daemon's loop hands over from a readable socket), then two
+``tick``\\ s. Inputs: random bytes,
 valid packets truncated / bit-flipped / spliced, and valid-CRC messages (every
 FCFCA_* message, HEARTBEAT, GLOBAL_POSITION_INT, LOCAL_POSITION_NED, ...) whose fields
 range over their whole wire type (NaN, inf, huge, negative, ids outside the
@@ -14,12 +14,12 @@ content reaches the plan check and not only the digest compare.
 
 Properties, per input:
 
-* no exception escapes ``_receive`` or ``tick``, and each input is handled within a
+* no exception escapes ``receive`` or ``tick``, and each input is handled within a
   bounded time (hypothesis ``deadline``);
 * a rejected input changes no state: the guidance state (epoch, phase, targets,
   transition vectors), the held and pending plan, the command table, the acks, the
   peer table, the own track and the autopilot view are compared before/after
-  ``_receive``; which inputs must be rejected is decided by :func:`must_reject`
+  ``receive``; which inputs must be rejected is decided by :func:`must_reject`
   from the decoded message (the rules the daemon documents);
 * a plan is held only if ``verify`` accepts it, and whatever plan is going to be
   flown passes the exact check, however it was tampered with;
@@ -37,10 +37,7 @@ from __future__ import annotations
 import copy
 import math
 import os
-import select
-import socket
 import time
-from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -50,12 +47,11 @@ from hypothesis import strategies as st
 
 from fcfca_uav.companion import consensus as cs
 from fcfca_uav.companion.config import parse_config, with_network
-from fcfca_uav.companion.daemon import Companion, Engage, EventLog
+from fcfca_uav.companion.core import CompanionCore, Engage, Link
 from fcfca_uav.core.coordination import evaluate
 from fcfca_uav.mavlink import modes
 from fcfca_uav.mavlink.codec import Encoder, Parser, build, mav
 from fcfca_uav.mavlink.frames import GeoPoint, ned_to_geodetic
-from sitl_harness.fleet import free_udp_port_range
 
 from fuzzkit import ROOT, float_field, fuzz_settings, int_field, message_fields, mutate_packet
 
@@ -64,6 +60,8 @@ T0 = 1000.0
 SLOTS = {0: (0.0, 0.0), 1: (-60.0, 0.0)}
 CRUISE = 27.5
 AP_SYSID = {0: 1, 1: 2}
+GCS = ("127.0.0.1", 9999)           # the ground station / other companion's address
+STRANGER = ("127.0.0.1", 9998)      # an address nobody configured
 
 #: What a rejected input must leave as it was (attribute names of the Companion).
 STATE = ("state", "peers", "commands", "max_cmd_epoch", "ann", "pending", "acks", "family", "vclass",
@@ -94,51 +92,39 @@ def _finite(*xs) -> bool:
 
 
 class Rig:
-    """Companion ``vid`` engaged in a formed two-vehicle formation at ``T0 + ~1.7 s``."""
+    """Companion core ``vid`` engaged in a formed two-vehicle formation at ``t0 + ~1.7 s``.
 
-    def __init__(self, tmp: Path, vid: int, key: bytes | None = None) -> None:
-        base = free_udp_port_range(2)
-        self.cfg = with_network(parse_config(CONFIG.read_text(), str(CONFIG)), "127.0.0.1", base)
+    No sockets: inputs go to :meth:`CompanionCore.receive` as the daemon hands them over,
+    outputs are what :meth:`CompanionCore.take_outgoing` queued. With a key the rig's
+    formation time is the Unix time (time_scale 1), so that signatures are current."""
+
+    def __init__(self, vid: int, key: bytes | None = None) -> None:
+        self.cfg = with_network(parse_config(CONFIG.read_text(), str(CONFIG)), "127.0.0.1", 14600)
         self.vid, self.other = vid, 1 - vid
         self.key = key
-        self.ap = self._sock()
-        self.gcs = self._sock()                 # the ground station / other companion
-        self.stranger = self._sock()            # an address nobody configured
-        self.comp = Companion(self.cfg, vid, f"udpout:127.0.0.1:{self.ap.getsockname()[1]}",
-                              events=EventLog(open(tmp / f"events_{vid}", "w"), vid),
-                              extra_gcs=(("127.0.0.1", self.gcs.getsockname()[1]),), key=key)
-        self.net_addr = ("127.0.0.1", base + vid)
-        self.ap_addr = self.comp.ap.sock.getsockname()
+        self.comp = CompanionCore(self.cfg, vid, extra_gcs=(GCS,), key=key)
         self.ap_enc = Encoder(AP_SYSID[vid], 1)
         self.peer_enc = Encoder(200 + self.other, 191, signing_key=key, link_id=self.other)
         self.mode = modes.FlightMode.HOLD
-        self.t = T0
+        self.t0 = float(int(time.time())) if key is not None else T0
+        self.t = self.t0
         for _ in range(80):
             self._feed(self.t)
-            self.comp._receive(self.t)
             self.comp.tick(self.t)
             self.t += 0.05
             if self.comp.engage is Engage.REQUESTING:
                 self.mode = modes.FlightMode.OFFBOARD
-            if self.comp.engage is Engage.ENGAGED and self.t > T0 + 1.5:
+            if self.comp.engage is Engage.ENGAGED and self.t > self.t0 + 1.5:
                 break
         assert self.comp.engage is Engage.ENGAGED, self.comp.engage
         self._feed(self.t)
-        self.comp._receive(self.t)
         self.drain()
         self.base = {a: copy.deepcopy(getattr(self.comp, a)) for a in STATE}
-        self.base_gcs = list(self.comp.net.gcs)
-
-    @staticmethod
-    def _sock() -> socket.socket:
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        s.bind(("127.0.0.1", 0))
-        s.setblocking(False)
-        return s
+        self.base_gcs = list(self.comp.gcs)
 
     def geo(self, vid: int, t: float) -> tuple[int, int, int]:
         n, e = SLOTS[vid]
-        return ned_to_geodetic((n + CRUISE * (t - T0), e, -450.0), GeoPoint(30.0, 120.0, 0.0)).to_mavlink()
+        return ned_to_geodetic((n + CRUISE * (t - self.t0), e, -450.0), GeoPoint(30.0, 120.0, 0.0)).to_mavlink()
 
     def _feed(self, t: float) -> None:
         enc = modes.encode_mode(modes.AutopilotFamily.PX4, modes.VehicleClass.FIXED_WING, self.mode, armed=True)
@@ -151,10 +137,9 @@ class Rig:
                                          vx=CRUISE, vy=0.0, vz=0.0),
                      self.ap_enc.message("GLOBAL_POSITION_INT", time_boot_ms=boot, lat=lat, lon=lon, alt=alt,
                                          relative_alt=alt, vx=int(CRUISE * 100), vy=0, vz=0, hdg=0)):
-            self.ap.sendto(data, self.ap_addr)
+            self.comp.receive(Link.AUTOPILOT, data, t)
         lat, lon, alt = self.geo(self.other, t)
-        self.peer(self.peer_state(t, lat, lon, alt))
-        self._wait_readable()
+        self.comp.receive(Link.NETWORK, self.peer_state(t, lat, lon, alt), t, GCS)
 
     def peer_state(self, t: float, lat: int, lon: int, alt: int, **over) -> bytes:
         f = dict(time_usec=int(t * 1e6), lat=lat, lon=lon, alt=alt, vn=CRUISE, ve=0.0, vd=0.0, epoch=0,
@@ -165,55 +150,37 @@ class Rig:
     def encode_peer(self, name: str, fields: dict) -> bytes:
         return self.peer_enc.message(name, now_unix_s=time.time() if self.key else None, **fields)
 
-    def peer(self, data: bytes, sock: socket.socket | None = None) -> None:
-        (sock or self.gcs).sendto(data, self.net_addr)
-
-    def _wait_readable(self) -> None:
-        r, _, _ = select.select([self.comp.net.sock, self.comp.ap.sock], [], [], 1.0)
-        assert r, "the datagram never arrived"
-
     def drain(self) -> list:
-        """Decode what the companion sent to its autopilot and to the ground station."""
+        """Decode what the companion queued for its autopilot and the formation network."""
         out = []
-        for s in (self.ap, self.gcs):
-            p = Parser()
-            while True:
-                try:
-                    data, _ = s.recvfrom(65536)
-                except BlockingIOError:
-                    break
-                out += p.feed_datagram(data)
+        p = Parser()
+        for o in self.comp.take_outgoing():
+            out += p.feed_datagram(o.data)
+        self.comp.take_events()
         return out
 
     def snapshot(self):
-        return fingerprint({a: getattr(self.comp, a) for a in STATE}), list(self.comp.net.gcs)
+        return fingerprint({a: getattr(self.comp, a) for a in STATE}), list(self.comp.gcs)
 
     def restore(self) -> None:
         for a, v in self.base.items():
             setattr(self.comp, a, copy.deepcopy(v))
-        self.comp.net.gcs[:] = self.base_gcs
+        self.comp.gcs[:] = self.base_gcs
         self.drain()
 
-    def deliver(self, data: bytes, link: str, sock: socket.socket | None = None):
-        """Send one datagram, let the companion receive it; returns (state before, after)."""
+    def deliver(self, data: bytes, link: str, addr: tuple[str, int] = GCS):
+        """The companion receives one datagram; returns (state before, after)."""
         self.restore()
         before = self.snapshot()
         if link == "net":
-            self.peer(data, sock)
+            self.comp.receive(Link.NETWORK, data, self.t, addr)
         else:
-            self.ap.sendto(data, self.ap_addr)
-        self._wait_readable()
-        self.comp._receive(self.t)
+            self.comp.receive(Link.AUTOPILOT, data, self.t)
         after = self.snapshot()
         for k in range(2):
             self.comp.tick(self.t + k * self.comp.period_s)
         check_outputs(self.drain())
         return before, after
-
-    def close(self) -> None:
-        self.comp.close()
-        for s in (self.ap, self.gcs, self.stranger):
-            s.close()
 
 
 def check_outputs(msgs) -> None:
@@ -426,28 +393,23 @@ def plan_input(draw, rig: Rig) -> tuple[bytes, bool]:
 # ---------------------------------------------------------------------- rigs
 
 @pytest.fixture(scope="module", params=[0, 1], ids=["coordinator", "follower"])
-def rig(request, tmp_path_factory):
-    r = Rig(tmp_path_factory.mktemp("companion"), request.param)
-    yield r
-    r.close()
+def rig(request):
+    return Rig(request.param)
 
 
 @pytest.fixture(scope="module")
-def signed_rig(tmp_path_factory):
-    r = Rig(tmp_path_factory.mktemp("companion_signed"), 1, key=bytes(range(32)))
+def signed_rig():
+    r = Rig(1, key=bytes(range(32)))
     # a genuine signed peer state the companion has accepted: sending it again is a replay
     lat, lon, alt = r.geo(r.other, r.t)
     r.replay = r.peer_state(r.t + 0.01, lat, lon, alt)
     ok = r.comp.net_parser.signing.stats.ok
-    r.peer(r.replay)
-    r._wait_readable()
-    r.comp._receive(r.t + 0.01)
+    r.comp.receive(Link.NETWORK, r.replay, r.t + 0.01, GCS)
     assert r.comp.net_parser.signing.stats.ok == ok + 1
     assert r.comp.peers[r.other].t_s == pytest.approx(r.t + 0.01)
     r.base = {a: copy.deepcopy(getattr(r.comp, a)) for a in STATE}
     r.packets_ok = r.comp.net_parser.stats.packets_ok
-    yield r
-    r.close()
+    return r
 
 
 # ---------------------------------------------------------------------- targets
@@ -516,7 +478,7 @@ def test_signed_formation_ignores_unsigned_forged_and_replayed_input(signed_rig,
         blob = bytes(good)
     else:
         blob = rig.replay
-    sock = data.draw(st.sampled_from((rig.gcs, rig.stranger)), label="from")
+    sock = data.draw(st.sampled_from((GCS, STRANGER)), label="from")
     counted = lambda: (rig.comp.signing_rejected, rig.comp.net_parser.stats.garbage_bytes,  # noqa: E731
                        rig.comp.net_parser.stats.truncated_bytes)
     rejected = counted()
@@ -605,20 +567,10 @@ def test_raw_autopilot_datagrams(rig, blob):
 # ---------------------------------------------------------------------- autopilot over TCP (a stream)
 
 @pytest.fixture(scope="module")
-def tcp_rig(tmp_path_factory):
-    """A companion whose autopilot link is ``tcp:`` (the stream parser), and the server end."""
-    server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-    server.bind(("127.0.0.1", 0))
-    server.listen(1)
-    base = free_udp_port_range(2)
-    cfg = with_network(parse_config(CONFIG.read_text(), str(CONFIG)), "127.0.0.1", base)
-    comp = Companion(cfg, 1, f"tcp:127.0.0.1:{server.getsockname()[1]}",
-                     events=EventLog(open(tmp_path_factory.mktemp("tcp") / "events", "w"), 1))
-    conn, _ = server.accept()
-    yield comp, conn
-    comp.close()
-    conn.close()
-    server.close()
+def tcp_rig():
+    """A companion core whose autopilot link is a byte stream (``tcp:``, serial): the stream parser."""
+    cfg = with_network(parse_config(CONFIG.read_text(), str(CONFIG)), "127.0.0.1", 14600)
+    return CompanionCore(cfg, 1, autopilot_stream=True)
 
 
 HB = Encoder(2, 1).message("HEARTBEAT", type=mav.MAV_TYPE_FIXED_WING, autopilot=mav.MAV_AUTOPILOT_PX4,
@@ -628,17 +580,17 @@ HB = Encoder(2, 1).message("HEARTBEAT", type=mav.MAV_TYPE_FIXED_WING, autopilot=
 @fuzz_settings(60)
 @given(garbage=st.lists(st.one_of(st.binary(max_size=80),
                                   st.sampled_from((b"\xfd", b"\xfe", b"\xfd\xff", b"\xfe\xff"))),
-                        max_size=4).map(b"".join))
-def test_garbage_on_a_tcp_autopilot_link_never_wedges_it(tcp_rig, garbage):
+                        max_size=4).map(b"".join),
+       cut=st.integers(0, 600))
+def test_garbage_on_a_stream_autopilot_link_never_wedges_it(tcp_rig, garbage, cut):
     """After any garbage, the stream resynchronises: a HEARTBEAT is decoded within one
-    maximum-length packet's worth (280 bytes) of valid ones."""
-    comp, conn = tcp_rig
+    maximum-length packet's worth (280 bytes) of valid ones, however the stream is cut
+    into reads."""
+    comp = tcp_rig
     ok = comp.ap_parser.stats.packets_ok
-    conn.sendall(garbage + HB * (280 // len(HB) + 2))
-    deadline = time.monotonic() + 1.0
-    while comp.ap_parser.stats.packets_ok == ok and time.monotonic() < deadline:
-        select.select([comp.ap.sock], [], [], 0.05)
-        comp._receive(T0)
+    data = garbage + HB * (280 // len(HB) + 2)
+    comp.receive(Link.AUTOPILOT, data[:cut], T0)
+    comp.receive(Link.AUTOPILOT, data[cut:], T0)
     assert comp.ap_parser.stats.packets_ok > ok, f"the stream never resynchronised after {garbage!r}"
-    while select.select([comp.ap.sock], [], [], 0.01)[0]:    # take the rest, so examples do not mix
-        comp._receive(T0)
+    comp.take_outgoing()
+    comp.take_events()

@@ -1,0 +1,914 @@
+"""The companion of one UAV with no I/O: bytes and time in, bytes and events out.
+
+:class:`CompanionCore` is everything the companion decides; the daemon
+(:mod:`fcfca_uav.companion.daemon`) only owns the sockets, the loop, the clock and the
+files, and feeds it (h11's ``Connection`` is the model)::
+
+    core.receive(Link.AUTOPILOT, datagram, now_s)          # what the autopilot sent
+    core.receive(Link.NETWORK, datagram, now_s, addr=src)  # a peer or a ground station
+    core.tick(now_s)                                       # one guidance period
+    for out in core.take_outgoing(): ...                   # datagrams, each with its link
+    for ev in core.take_events(): ...                      # what happened, for the event log
+
+Every period (``rate_hz`` on the formation clock) :meth:`tick` runs the core guidance
+step for the whole formation on the freshest positions and queues **this** vehicle's
+setpoint for its autopilot, if :func:`fcfca_uav.companion.failsafe.decide` lets it go
+out. Time is passed in: ``now_s`` is formation time; the MAVLink signing time is
+``now_s / time_scale`` (the formation clock is ``time_scale x`` Unix time, see
+:mod:`fcfca_uav.companion.clock`).
+
+Pieces:
+
+* :mod:`fcfca_uav.companion.engage` -- the offboard procedure as one table;
+* :mod:`fcfca_uav.companion.failsafe` -- stream, hold or stop, and why;
+* :mod:`fcfca_uav.companion.consensus` -- one plan for everyone;
+* :mod:`fcfca_uav.mavlink.formation` -- the formation messages as typed values;
+* :class:`SetpointStrategy` -- how a velocity command becomes autopilot messages
+  (one strategy object per autopilot kind can replace :class:`VelocityLocalNed`);
+* the shared frame: positions from GLOBAL_POSITION_INT against the one formation
+  origin of the configuration; the formation reference point is anchored every step
+  at the mean offset ``mean(q_i - a_i)`` and moves at the cruise velocity (relative
+  paths, which are what the forecast checks, do not depend on the anchor).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from enum import Enum
+from typing import Any, Protocol
+
+import numpy as np
+
+from fcfca_uav.core.guidance import Algorithm, GuidanceConfig, Phase, initial_state, step
+from fcfca_uav.mavlink import formation as fm
+from fcfca_uav.mavlink import modes
+from fcfca_uav.mavlink.codec import Encoder, Message, Parser, mav
+from fcfca_uav.mavlink.frames import geodetic_to_ned_m
+from fcfca_uav.mavlink.signing import Verifier
+
+from . import consensus as cs
+from . import failsafe
+from . import provisioning as prov
+from .clock import SampleTimer
+from .config import CompanionConfig
+from .engage import STREAMING, Engage, EngageError, Trigger, link_back_trigger, transition
+
+__all__ = ["CompanionCore", "Link", "Outgoing", "Event", "Track", "SetpointStrategy", "VelocityLocalNed",
+           "Engage", "EngageError", "Trigger", "COMPID", "companion_sysid"]
+
+COMPID = 191                   # MAV_COMP_ID_ONBOARD_COMPUTER
+VELOCITY_ONLY_MASK = 0x0DC7    # use vx, vy, vz; ignore position, acceleration, yaw, yaw rate
+PLAN_REPEAT_S = 0.1
+PLAN_REPEAT_AFTER_START_S = 2.0
+MODE_RETRY_S = 1.0
+MAX_CLIMB_MPS = 3.0
+WAITING_REPORT_S = 5.0
+# A silent peer is dead-reckoned from its last state for at most this long, then held
+# there: with its stream stopped its autopilot's own failsafe stops it (PX4 after
+# COM_OF_LOSS_T = 1 s, ArduPilot after GUID_TIMEOUT = 3 s). Extrapolated without a bound,
+# the formation chased the ghost and flew into the stopped vehicle (docs/faults.md).
+STALE_PREDICT_S = 3.0
+
+PHASE_CODE = {Phase.FORMED: fm.Phase.FORMED, Phase.FORECAST: fm.Phase.FORECAST,
+              Phase.TRANSITION: fm.Phase.TRANSITION, Phase.RESTORATION: fm.Phase.RESTORATION}
+F = fm.StateFlag
+
+
+def companion_sysid(index: int) -> int:
+    """The MAVLink system id of the companion of the ``index``-th vehicle of the file:
+    200 + index. Not the autopilot's sysid: sitl_harness (like a MAVLink router) drops
+    packets that carry its own sysid as loops."""
+    return 200 + index
+
+
+class Link(str, Enum):
+    AUTOPILOT = "autopilot"
+    NETWORK = "network"
+
+
+@dataclass(frozen=True)
+class Outgoing:
+    """One datagram to send: on the autopilot link, or on the formation network to each
+    address of ``to`` (the peers and ground stations it is for)."""
+
+    link: Link
+    data: bytes
+    to: tuple[tuple[str, int], ...] = ()
+
+
+@dataclass(frozen=True)
+class Event:
+    """One thing that happened, at formation time ``t_s`` (the event log's line)."""
+
+    t_s: float
+    name: str
+    details: dict = field(default_factory=dict)
+
+
+@dataclass
+class Track:
+    """Latest state of one vehicle in the shared frame (formation clock times)."""
+
+    t_s: float
+    pos_ned_m: np.ndarray
+    vel_ned_mps: np.ndarray
+    lat_e7: int = 0
+    lon_e7: int = 0
+    alt_mm: int = 0
+    epoch: int = 0
+    phase: int = int(fm.Phase.IDLE)
+    flags: int = 0
+
+    def predict_ne(self, t_s: float, horizon_s: float = math.inf) -> np.ndarray:
+        return self.pos_ned_m[:2] + self.vel_ned_mps[:2] * min(max(0.0, t_s - self.t_s), horizon_s)
+
+
+class SetpointStrategy(Protocol):
+    """How one velocity command reaches an autopilot: the messages (name, fields) to send."""
+
+    def messages(self, *, vel_ned_mps: tuple[float, float, float], now_s: float,
+                 target_system: int) -> list[tuple[str, dict[str, Any]]]: ...
+
+
+class VelocityLocalNed:
+    """SET_POSITION_TARGET_LOCAL_NED with velocities only (PX4 OFFBOARD, ArduPilot GUIDED)."""
+
+    def messages(self, *, vel_ned_mps, now_s, target_system):
+        vn, ve, vd = vel_ned_mps
+        return [("SET_POSITION_TARGET_LOCAL_NED", dict(
+            time_boot_ms=int(now_s * 1000) & 0xFFFFFFFF, target_system=target_system, target_component=1,
+            coordinate_frame=mav.MAV_FRAME_LOCAL_NED, type_mask=VELOCITY_ONLY_MASK, x=0.0, y=0.0, z=0.0,
+            vx=float(vn), vy=float(ve), vz=float(vd), afx=0.0, afy=0.0, afz=0.0, yaw=0.0, yaw_rate=0.0))]
+
+
+KeyStore = Callable[[bytes | None], None]
+
+
+def _no_cpu_clock() -> float:
+    return 0.0
+
+
+class CompanionCore:
+    """The companion of vehicle ``vehicle_id`` of the formation in ``cfg`` (no I/O).
+
+    ``key``: the formation key (sign everything on the formation network, accept only
+    signed input there); ``autopilot_key``: the autopilot was provisioned, sign our
+    setpoints and accept only its signed packets; ``autopilot_stream``: the autopilot
+    link is a byte stream (TCP, serial), not datagrams. ``key_store(key | None)`` stores
+    a key accepted by SETUP_SIGNING (None: remove it) and raises OSError when it cannot;
+    ``cpu_clock`` measures the guidance loop's latency (the daemon passes
+    ``time.perf_counter``; without it latencies read 0).
+    """
+
+    def __init__(self, cfg: CompanionConfig, vehicle_id: int, *, gcfg: GuidanceConfig | None = None,
+                 extra_gcs: tuple[tuple[str, int], ...] = (), key: bytes | None = None,
+                 key_file: str | None = None, accept_provisioning: bool = False,
+                 autopilot_key: bytes | None = None, autopilot_stream: bool = False,
+                 key_store: KeyStore | None = None, cpu_clock: Callable[[], float] | None = None,
+                 setpoints: SetpointStrategy | None = None) -> None:
+        self.cfg = cfg
+        self.id = vehicle_id
+        self.index = cfg.index_of(vehicle_id)
+        self.ids = cfg.ids
+        self.n = len(self.ids)
+        s = cfg.companion
+        self.s = s
+        self.time_scale = s.time_scale
+        self.period_s = 1.0 / s.rate_hz
+        self.gcfg = gcfg if gcfg is not None else _default_guidance(cfg)
+        self.state = initial_state(cfg.initial_slots_m)
+        self.sysid = companion_sysid(self.index)
+        host = cfg.network.host
+        self.peer_addrs = [(host, v.network_port) for v in cfg.vehicles if v.id != vehicle_id]
+        self._peer_addr = {(host, v.network_port): v.id for v in cfg.vehicles}
+        self.gcs: list[tuple[str, int]] = []
+        for a in list(cfg.network.gcs) + list(extra_gcs):
+            if a not in self.gcs and a not in self.peer_addrs:
+                self.gcs.append(a)
+        self.autopilot_stream = autopilot_stream
+        self.key = key
+        self.ap_key = autopilot_key
+        self.ap_parser = Parser(signing=Verifier(autopilot_key, require_signed=True)
+                                if autopilot_key is not None else None)
+        self.net_parser = Parser(signing=Verifier(key, require_signed=True) if key is not None else None)
+        self.ap_enc = Encoder(self.sysid, COMPID, signing_key=autopilot_key, link_id=self.index & 0xFF)
+        self.net_enc = Encoder(self.sysid, COMPID, signing_key=key, link_id=self.index & 0xFF)
+        self.key_file = key_file
+        self.key_store = key_store
+        self.accept_provisioning = accept_provisioning
+        self.cpu_clock = cpu_clock or _no_cpu_clock
+        self.setpoints = setpoints or VelocityLocalNed()
+        self.provisioning = {"accepted": 0, "refused": 0}
+        self._rejected_base = 0             # counted by verifiers a key change replaced
+        self._rejected_base_by: dict[str, int] = {}
+        self._prov_log_t = -math.inf
+        self._rejected_logged = 0
+        self._rejected_log_t = -math.inf
+        self._rejected_from: str | None = None
+        self.rx_rejected: dict[str, int] = {}       # impossible values dropped on receive, by kind
+        self._rx_rejected_log_t: dict[str, float] = {}
+        # autopilot
+        self.family: modes.AutopilotFamily | None = None
+        self.vclass: modes.VehicleClass | None = None
+        self.ap_sysid: int | None = None
+        self.ap_mode: modes.FlightMode | None = None
+        self.ap_armed = False
+        self.ap_last_rx_s: float | None = None
+        self.own: Track | None = None
+        self.local_z_m: float | None = None
+        self.local_vel: tuple[float, np.ndarray] | None = None
+        self.sample_timer = SampleTimer()
+        self.z_target_m: float | None = None
+        self.engage = Engage.WAITING
+        self._engage_t: float | None = None         # set by the first call that passes the time
+        self._waiting_logged = False
+        self._before_loss = Engage.WAITING
+        self._mode_sent_t = -math.inf
+        # formation
+        self.peers: dict[int, Track] = {}
+        self.commands: dict[int, dict] = {}        # epoch -> decoded command
+        self.max_cmd_epoch = 0
+        self.ann: cs.Announcement | None = None    # newest plan held (received or own)
+        self.pending: tuple[cs.Announcement, object] | None = None
+        self.acks: dict[int, set[int]] = {}
+        self._last = {"hb": -math.inf, "state": -math.inf, "status": -math.inf, "plan": -math.inf}
+        self.min_distance_m = math.inf
+        self.loop_dt_ms = 0.0
+        self.latencies_ms: deque[float] = deque(maxlen=200_000)
+        self.setpoints_sent = 0
+        self.stale_ids: set[int] = set()
+        self.decision: failsafe.Decision | None = None   # this period's setpoint decision
+        self._tick_no = 0
+        self._holding = False                     # a peer is stale during a transition: hold
+        self._own_stale = False                   # our autopilot's position stopped updating
+        self._out: list[Outgoing] = []
+        self._events: list[Event] = []
+
+    # ------------------------------------------------------------------ the interface
+    def take_outgoing(self) -> list[Outgoing]:
+        """The datagrams queued since the last call, in order."""
+        out, self._out = self._out, []
+        return out
+
+    def take_events(self) -> list[Event]:
+        """The events since the last call, in order."""
+        out, self._events = self._events, []
+        return out
+
+    def unix_s(self, now_s: float) -> float:
+        """The Unix time of formation time ``now_s`` (signing timestamps)."""
+        return now_s / self.time_scale
+
+    def receive(self, link: Link, data: bytes, now_s: float, addr: tuple[str, int] | None = None) -> None:
+        """One datagram (or stream chunk) from ``link`` at formation time ``now_s``;
+        ``addr`` is the sender's address on the formation network."""
+        if self._engage_t is None:
+            self._engage_t = now_s
+        if link is Link.AUTOPILOT:
+            unix = self.unix_s(now_s) if self.ap_key is not None else None
+            msgs = self.ap_parser.feed(data) if self.autopilot_stream else self.ap_parser.feed_datagram(data, unix)
+            for m in msgs:
+                self._on_autopilot(m, now_s)
+            return
+        if addr is None:
+            raise ValueError("receive(Link.NETWORK, ...) needs the sender's addr")
+        if self.key is None:
+            msgs = self.net_parser.feed_datagram(data)
+        else:
+            msgs = self._feed_signed(data, addr, now_s)
+        for m in msgs:
+            self._on_network(m, addr, now_s)
+        if self.key is not None:
+            self._log_rejections(now_s)
+
+    def boot_heartbeat(self, now_s: float) -> None:
+        """Queue the HEARTBEAT (MAV_STATE_BOOT) the daemon repeats while it waits for the autopilot."""
+        self._send_ap(now_s, "HEARTBEAT", type=mav.MAV_TYPE_ONBOARD_CONTROLLER, autopilot=mav.MAV_AUTOPILOT_INVALID,
+                      base_mode=0, custom_mode=0, system_status=mav.MAV_STATE_BOOT, mavlink_version=3)
+
+    # ------------------------------------------------------------------ output helpers
+    def _event(self, t_s: float, name: str, /, **details) -> None:
+        self._events.append(Event(t_s, name, details))
+
+    def _send_ap(self, now: float, name: str, **fields) -> None:
+        data = self.ap_enc.message(name, now_unix_s=self.unix_s(now) if self.ap_key is not None else None, **fields)
+        self._out.append(Outgoing(Link.AUTOPILOT, data))
+
+    def _send_net_data(self, data: bytes, to) -> None:
+        self._out.append(Outgoing(Link.NETWORK, data, tuple(to)))
+
+    def _send_net(self, now: float, msg: Message, to=None) -> None:
+        data = self.net_enc.encode(msg, now_unix_s=self.unix_s(now) if self.key is not None else None)
+        self._send_net_data(data, self.peer_addrs + self.gcs if to is None else to)
+
+    def _send_net_named(self, now: float, name: str, **fields) -> None:
+        data = self.net_enc.message(name, now_unix_s=self.unix_s(now) if self.key is not None else None, **fields)
+        self._send_net_data(data, self.peer_addrs + self.gcs)
+
+    def _statustext(self, now: float, text: str, severity: int = 6) -> None:
+        self._send_net_named(now, "STATUSTEXT", severity=severity, text=text[:50].encode(), id=0, chunk_seq=0)
+
+    def _fire(self, trigger: Trigger, now: float, **why) -> None:
+        new = transition(self.engage, trigger)
+        self._event(now, "engage", frm=self.engage.value, to=new.value, **why)
+        self.engage = new
+        self._engage_t = now
+        self._send_status(now, link_ok=new is not Engage.LOST)     # report every change at once
+
+    # ------------------------------------------------------------------ receive
+    def _feed_signed(self, data: bytes, addr, now: float) -> list:
+        before = self.net_parser.stats.signing_rejected
+        vst = self.net_parser.signing.stats
+        counts = (vst.unsigned, vst.bad_signature, vst.replayed, vst.stale, vst.malformed)
+        msgs = self.net_parser.feed_datagram(data, self.unix_s(now))
+        if self.net_parser.stats.signing_rejected != before:
+            self._rejected_from = f"{addr[0]}:{addr[1]}"
+            if prov.setup_signing_packets(data):
+                # a dropped SETUP_SIGNING is a refused provisioning attempt (logged as one)
+                now_counts = (vst.unsigned, vst.bad_signature, vst.replayed, vst.stale, vst.malformed)
+                verdicts = [name for name, a, b in zip(("unsigned", "bad_signature", "replayed", "stale",
+                                                        "malformed"), counts, now_counts) if b != a]
+                why = (prov.Refusal.UNSIGNED_ROTATION if self.accept_provisioning
+                       else prov.Refusal.NOT_ENABLED).value
+                self._provisioning_refused(now, addr, f"SETUP_SIGNING failed the signing check "
+                                           f"({', '.join(verdicts)}): {why}")
+        return msgs
+
+    @property
+    def signing_rejected(self) -> int:
+        """Formation-network packets dropped by the signing check so far."""
+        return self._rejected_base + (self.net_parser.signing.stats.rejected
+                                      if self.net_parser.signing is not None else 0)
+
+    def _log_rejections(self, now: float) -> None:
+        n = self.signing_rejected
+        if n == self._rejected_logged or now - self._rejected_log_t < 1.0:
+            return                          # at most one line a second under a flood
+        st = vars(self.net_parser.signing.stats)
+        by = {k: st[k] + self._rejected_base_by.get(k, 0)
+              for k in ("unsigned", "bad_signature", "replayed", "stale", "malformed")}
+        self._rejected_logged, self._rejected_log_t = n, now
+        self._event(now, "signing_rejected", last_from=self._rejected_from, total=n, **by)
+
+    def _on_autopilot(self, m, now: float) -> None:
+        t = m.get_type()
+        if t == "HEARTBEAT":
+            fam = modes.detect_autopilot(m.autopilot)
+            if fam is None:
+                return                      # a GCS or another component on the link
+            vc = modes.vehicle_class_from_mav_type(m.type)
+            if vc is None:
+                return
+            if self.ap_sysid is not None and m.get_srcSystem() != self.ap_sysid:
+                return                      # another vehicle heard on the link: not ours
+            if self.family is None:
+                self.family, self.vclass, self.ap_sysid = fam, vc, m.get_srcSystem()
+                self._event(now, "autopilot_detected", autopilot=fam.value, vehicle=vc.value, sysid=self.ap_sysid)
+            self.ap_armed = bool(m.base_mode & modes.MAV_MODE_FLAG_SAFETY_ARMED)
+            mode = modes.decode_mode(self.family, self.vclass, m.base_mode, m.custom_mode)
+            if mode != self.ap_mode:
+                self._event(now, "autopilot_mode", mode=mode.value if mode else None, armed=self.ap_armed)
+                self.ap_mode = mode
+            self.ap_last_rx_s = now
+        elif t == "GLOBAL_POSITION_INT":
+            if self.ap_sysid is not None and m.get_srcSystem() != self.ap_sysid:
+                return
+            if m.lat == 0 and m.lon == 0:
+                return                      # no fix yet (ArduPilot before its EKF has an origin)
+            if not fm.on_globe(m.lat, m.lon):
+                self._rx_reject(now, "autopilot GLOBAL_POSITION_INT", f"lat/lon {m.lat}/{m.lon} off the globe")
+                return
+            ned = geodetic_to_ned_m(m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3, self.cfg.origin)
+            vel = np.array([m.vx, m.vy, m.vz], float) * 0.01
+            if self.local_vel is not None and now - self.local_vel[0] <= 0.5:
+                # LOCAL_POSITION_NED carries float m/s; GLOBAL_POSITION_INT's int16 cm/s
+                # saturate at 327.67 m/s (the paper's missiles fly at ~1000 m/s)
+                vel = self.local_vel[1]
+            t_sample = self.sample_timer.observe(now, m.time_boot_ms * 1e-3)
+            self.own = Track(t_sample, np.asarray(ned, float), vel, m.lat, m.lon, m.alt)
+            self.ap_last_rx_s = now
+            me = self.cfg.vehicles[self.index]
+            if self.z_target_m is None and self.local_z_m is not None:
+                alt_target = me.altitude_m if me.altitude_m is not None else m.alt * 1e-3
+                self.z_target_m = self.local_z_m + (m.alt * 1e-3 - alt_target)
+                self._event(now, "altitude_hold", alt_amsl_m=round(alt_target, 2), z_local_m=round(self.z_target_m, 2))
+        elif t == "LOCAL_POSITION_NED":
+            if self.ap_sysid is not None and m.get_srcSystem() != self.ap_sysid:
+                return
+            if not all(math.isfinite(x) for x in (m.z, m.vx, m.vy, m.vz)):
+                self._rx_reject(now, "autopilot LOCAL_POSITION_NED", "non-finite z/vx/vy/vz")
+                return
+            self.local_z_m = float(m.z)
+            self.local_vel = (now, np.array([m.vx, m.vy, m.vz], float))
+        elif t == "COMMAND_ACK":
+            self._event(now, "autopilot_ack", command=m.command, result=m.result)
+        elif t == "STATUSTEXT":
+            txt = m.text if isinstance(m.text, str) else bytes(m.text).decode(errors="replace")
+            self._event(now, "autopilot_text", text=txt.rstrip("\x00"))
+
+    def _rx_reject(self, now: float, what: str, reason: str) -> None:
+        """Count an input with impossible values (dropped, nothing changed); one event
+        line per kind a second at most, so a flood cannot fill the log."""
+        total = self.rx_rejected[what] = self.rx_rejected.get(what, 0) + 1
+        if now - self._rx_rejected_log_t.get(what, -math.inf) >= 1.0:
+            self._rx_rejected_log_t[what] = now
+            self._event(now, "input_rejected", what=what, reason=reason, total=total)
+
+    def _on_network(self, m, addr, now: float) -> None:
+        t = m.get_type()
+        if addr not in self._peer_addr and t in ("HEARTBEAT", "FCFCA_FORMATION_COMMAND"):
+            if addr not in self.gcs and addr not in self.peer_addrs:
+                self.gcs.append(addr)
+                self._event(now, "gcs_added", addr=f"{addr[0]}:{addr[1]}")
+        if t == "SETUP_SIGNING":
+            self._on_setup_signing(m, addr, now)
+            return
+        x = fm.decode(m)
+        if x is None:
+            return
+        if isinstance(x, fm.Rejected):
+            self._on_rejected(x, now)
+        elif isinstance(x, fm.PeerState):
+            self._on_peer_state(x, now)
+        elif isinstance(x, fm.FormationCommand):
+            self._on_command(x, m, now)
+        elif isinstance(x, fm.Plan):
+            self._on_plan(x, now)
+        elif isinstance(x, fm.Status):
+            self._on_peer_status(x, now)
+        elif isinstance(x, fm.PlanAck):
+            self._on_plan_ack(x, now)
+
+    def _on_rejected(self, x: fm.Rejected, now: float) -> None:
+        """A formation message that is not one (see :func:`fcfca_uav.mavlink.formation.decode`):
+        dropped; counted and said when it was meant for this formation."""
+        if x.name == "FCFCA_FORMATION_COMMAND":
+            if x.epoch is not None and x.epoch not in self.commands and x.epoch > self.state.epoch:
+                self._event(now, "command_rejected", epoch=x.epoch, reason=x.reason)
+                self._statustext(now, f"FCFCA v{self.id} cmd {x.epoch}: {x.reason}"[:50], 4)
+            return
+        vid = x.vehicle_id
+        if vid is not None and (vid == self.id or vid not in self.ids):
+            return                          # not another vehicle of the formation
+        what = f"{x.name} of vehicle {vid}" if vid is not None else x.name
+        self._rx_reject(now, what, x.reason)
+
+    def _on_peer_state(self, x: fm.PeerState, now: float) -> None:
+        vid = x.vehicle_id
+        if vid == self.id or vid not in self.ids:
+            return
+        prev = self.peers.get(vid)
+        if prev is not None and x.t_s <= prev.t_s:
+            return                      # reordered or duplicate
+        ned = geodetic_to_ned_m(x.lat_e7 * 1e-7, x.lon_e7 * 1e-7, x.alt_mm * 1e-3, self.cfg.origin)
+        self.peers[vid] = Track(min(x.t_s, now), np.asarray(ned, float), np.array(x.vel_ned_mps, float),
+                                x.lat_e7, x.lon_e7, x.alt_mm, x.epoch, int(x.phase), int(x.flags))
+
+    def _on_plan_ack(self, x: fm.PlanAck, now: float) -> None:
+        if self.ann is not None and x.epoch == self.ann.epoch and x.digest == self.ann.digest \
+                and x.result is fm.AckResult.ACCEPTED and x.vehicle_id in self.ids:
+            got = self.acks.setdefault(x.epoch, set())
+            if x.vehicle_id not in got:
+                got.add(x.vehicle_id)
+                self._event(now, "plan_ack", epoch=x.epoch, vehicle=x.vehicle_id)
+        elif x.result is not fm.AckResult.ACCEPTED:
+            self._event(now, "plan_nack", epoch=x.epoch, vehicle=x.vehicle_id, result=int(x.result))
+
+    # ------------------------------------------------------------------ provisioning
+    def _on_setup_signing(self, m, addr, now: float) -> None:
+        """SETUP_SIGNING: decided by :func:`provisioning.decide` (policy in its docstring);
+        with a key set, only packets that passed the verifier get here (signed with it)."""
+        key = bytes(m.secret_key)
+        if len(key) != 32:
+            self._provisioning_refused(now, addr, f"secret_key of {len(key)} bytes")
+            return
+        req = prov.Request(key, int(m.initial_timestamp), int(m.target_system), int(m.target_component),
+                           from_peer=addr in self._peer_addr, signed_with_current=self.key is not None)
+        in_manoeuvre = self.state.phase is not Phase.FORMED or self.pending is not None
+        d = prov.decide(req, prov.State(self.accept_provisioning, self.key_file, self.key, self.sysid,
+                                        in_manoeuvre))
+        if not d.accepted:
+            self._provisioning_refused(now, addr, d.refusal.value)
+            return
+        new = None if d.action is prov.Action.DISABLE else key
+        try:
+            if self.key_store is None:
+                raise OSError("no key store")
+            self.key_store(new)
+        except OSError as exc:
+            self._provisioning_refused(now, addr, f"cannot store the key in {self.key_file}: {exc.strerror or exc}")
+            return
+        old = self.net_parser.signing
+        if old is not None:                 # the counts go on across a key change
+            self._rejected_base += old.stats.rejected
+            for k, v in vars(old.stats).items():
+                self._rejected_base_by[k] = self._rejected_base_by.get(k, 0) + v
+        self.key = new
+        self.net_parser = Parser(signing=Verifier(new, require_signed=True) if new is not None else None)
+        self.net_enc = Encoder(self.sysid, COMPID, signing_key=new, link_id=self.index & 0xFF)
+        self.provisioning["accepted"] += 1
+        fp = prov.fingerprint(new) if new is not None else None
+        self._event(now, "provisioning_accepted", action=d.action.value, by=f"{addr[0]}:{addr[1]}",
+                    key_file=self.key_file, key_fingerprint=fp)
+        self._statustext(now, f"FCFCA v{self.id}: signing key {d.action.value}", 5)
+        self._send_status(now, self._link_ok(now))
+
+    def _provisioning_refused(self, now: float, addr, reason: str) -> None:
+        """Counted always; logged at most once a second (a flood must not flood the log)."""
+        self.provisioning["refused"] += 1
+        if now - self._prov_log_t < 1.0:
+            return
+        self._prov_log_t = now
+        self._event(now, "provisioning_refused", by=f"{addr[0]}:{addr[1]}", reason=reason,
+                    total=self.provisioning["refused"])
+
+    def _on_peer_status(self, x: fm.Status, now: float) -> None:
+        """Restoration is one formation-wide switch: the first companion whose view says
+        ρ <= 1 announces RESTORATION at once (FCFCA_STATUS) and the others on the same
+        epoch follow it, so the switch happens within a network latency everywhere
+        instead of whenever each companion's own (noisy, delayed) view crosses 1."""
+        if x.vehicle_id == self.id or x.vehicle_id not in self.ids:
+            return
+        if (self.state.phase is Phase.TRANSITION and x.epoch == self.state.epoch
+                and x.phase is fm.Phase.RESTORATION):
+            # the restoration leg begins where the vehicles are now: the next guidance
+            # step takes it from the positions it sees (leg_origin_m=None)
+            self.state = replace(self.state, phase=Phase.RESTORATION, scale=0.0, leg_origin_m=None)
+            self._event(now, "restore", epoch=self.state.epoch, t_s=now, by=x.vehicle_id)
+
+    def _on_command(self, x: fm.FormationCommand, m: Message, now: float) -> None:
+        e = x.epoch
+        if e in self.commands or e <= self.state.epoch:
+            return
+        cmd: dict = {"epoch": e, "command": int(x.command)}
+        if x.command is fm.Command.NEW_CONFIGURATION:
+            ids = list(x.vehicle_ids)
+            if sorted(ids) != sorted(self.ids):
+                self._event(now, "command_rejected", epoch=e,
+                            reason=f"vehicle ids {ids} do not match the formation {list(self.ids)}")
+                self._statustext(now, f"FCFCA v{self.id} cmd {e}: ids do not match", 4)
+                return
+            tgt = np.zeros((self.n, 2))
+            for row, vid in enumerate(ids):
+                tgt[self.ids.index(vid)] = x.targets_m[row]
+            cmd["targets_m"] = tgt
+        else:
+            a, b = x.swap
+            if a not in self.ids or b not in self.ids:
+                self._event(now, "command_rejected", epoch=e,
+                            reason=f"swap {a}<->{b}: not two vehicles of the formation")
+                return
+            cmd["swap"] = (a, b)
+        self.commands[e] = cmd
+        self.max_cmd_epoch = max(self.max_cmd_epoch, e)
+        self._event(now, "command", epoch=e, command=("swap" if "swap" in cmd else "new_configuration"),
+                    **({"swap": cmd["swap"]} if "swap" in cmd else {"targets_m": cmd["targets_m"]}))
+        # relay once to the peers (the GCS's packet to one of them may have been lost);
+        # with a key the relay is signed by us, and only a verified command is relayed
+        self._send_net(now, m, to=self.peer_addrs)
+
+    def _on_plan(self, x: fm.Plan, now: float) -> None:
+        ann = cs.Announcement(x.epoch, x.coordinator, x.t_snap_s, x.t_start_s, x.status, x.vehicle_ids,
+                              x.positions_m, x.targets_m, x.deltas_m, x.digest)
+        held = self.ann
+        if held is not None and held.epoch == ann.epoch and held.digest == ann.digest:
+            self._ack(now, ann, cs.AckResult.ACCEPTED)       # a repeat: ack again (acks get lost too)
+            return
+        if held is not None and (ann.epoch < held.epoch or
+                                 (ann.epoch == held.epoch and ann.coordinator >= held.coordinator)):
+            if ann.epoch < held.epoch:
+                self._ack(now, ann, cs.AckResult.OLD_EPOCH)
+            return
+        if ann.epoch <= self.state.epoch:
+            self._ack(now, ann, cs.AckResult.OLD_EPOCH)
+            return
+        result, st, note = cs.verify(self.state, self.gcfg, ann, self.ids)
+        self._event(now, "plan_received", epoch=ann.epoch, coordinator=ann.coordinator,
+                    status=ann.status.name.lower(), result=result.name.lower(), note=note,
+                    digest=f"{ann.digest:016x}", t_start=round(ann.t_start_s, 3), deltas_m=ann.deltas_m)
+        self._ack(now, ann, result)
+        if result is cs.AckResult.ACCEPTED:
+            self.ann = ann
+            self.pending = (ann, st) if st is not None else None
+            self.acks.setdefault(ann.epoch, set()).add(self.id)
+
+    def _ack(self, now: float, ann: cs.Announcement, result: cs.AckResult) -> None:
+        self._send_net(now, fm.to_message(fm.PlanAck(ann.digest, ann.epoch, self.id, result)))
+
+    # ------------------------------------------------------------------ formation view
+    def _link_ok(self, now: float) -> bool:
+        return self.ap_last_rx_s is not None and now - self.ap_last_rx_s <= self.s.autopilot_timeout_s
+
+    def _fresh_peer(self, vid: int, now: float) -> bool:
+        p = self.peers.get(vid)
+        return p is not None and now - p.t_s <= self.s.peer_timeout_s
+
+    def controlled(self, vid: int, now: float) -> bool:
+        """The vehicle follows the formation: its companion is fresh and streaming
+        setpoints (a companion whose autopilot left OFFBOARD, or lost it, is not)."""
+        if vid == self.id:
+            return self.engage in STREAMING
+        p = self.peers.get(vid)
+        return p is not None and now - p.t_s <= self.s.peer_timeout_s and bool(p.flags & F.STREAMING)
+
+    def coordinator(self, now: float) -> int:
+        """The lowest id among the controlled vehicles (this one included if it is); if
+        none is controlled yet, the lowest id among this companion and its fresh peers."""
+        ctl = [v for v in self.ids if self.controlled(v, now)]
+        if ctl:
+            return min(ctl)
+        return min([self.id] + [v for v in self.ids if v != self.id and self._fresh_peer(v, now)])
+
+    def positions(self, now: float) -> np.ndarray | None:
+        """(n, 2) shared-frame positions at ``now`` (dead-reckoned), or None without our own."""
+        own_stale = self.own is not None and now - self.own.t_s > self.s.autopilot_timeout_s
+        if own_stale != self._own_stale:
+            # frozen or lost position telemetry (samples stop, or repeat one time_boot_ms):
+            # no guidance and no setpoints until it moves again -- say so, once
+            self._own_stale = own_stale
+            if own_stale:
+                self._event(now, "autopilot_position_stale", age_s=round(now - self.own.t_s, 3))
+                self._statustext(now, f"FCFCA v{self.id}: autopilot position stale, no setpoints", 4)
+            else:
+                self._event(now, "autopilot_position_fresh")
+        if self.own is None or own_stale:
+            return None
+        q = np.empty((self.n, 2))
+        stale = set()
+        for k, vid in enumerate(self.ids):
+            if vid == self.id:
+                q[k] = self.own.predict_ne(now)
+                continue
+            p = self.peers.get(vid)
+            if p is None:
+                return None                 # never heard of: cannot guide the formation yet
+            q[k] = p.predict_ne(now, STALE_PREDICT_S)
+            if now - p.t_s > self.s.peer_timeout_s:
+                stale.add(vid)
+        if stale != self.stale_ids:
+            for vid in stale - self.stale_ids:
+                self._event(now, "peer_stale", vehicle=vid, age_s=round(now - self.peers[vid].t_s, 3),
+                            predicted_m=q[self.ids.index(vid)])
+                self._statustext(now, f"FCFCA v{self.id}: peer {vid} stale", 4)
+            for vid in self.stale_ids - stale:
+                self._event(now, "peer_fresh", vehicle=vid)
+            self.stale_ids = stale
+        return q
+
+    def anchored_config(self, q: np.ndarray, now: float) -> GuidanceConfig:
+        ref = np.mean(q - self.state.active_targets_m, axis=0)
+        return replace(self.gcfg, ref_origin_m=(float(ref[0]), float(ref[1])), ref_t_s=now)
+
+    # ------------------------------------------------------------------ planning
+    def _maybe_plan(self, q: np.ndarray, now: float) -> None:
+        e = self.max_cmd_epoch
+        if e <= self.state.epoch or (self.ann is not None and self.ann.epoch >= e):
+            return
+        if self.coordinator(now) != self.id:
+            return
+        cmd = self.commands[e]
+        if "swap" in cmd:
+            a, b = cmd["swap"]
+            targets = cs.swap_targets(self.state.targets_m, self.ids, a, b)
+        else:
+            targets = cmd["targets_m"]
+        t_start = now + self.s.plan_lead_s
+        cfg = self.anchored_config(q, now)
+        x = q - cfg.reference_m(now)
+        # predict relative positions to t_start from the velocities over ground
+        vel = np.zeros((self.n, 2))
+        for k, vid in enumerate(self.ids):
+            tr = self.own if vid == self.id else self.peers.get(vid)
+            vel[k] = tr.vel_ned_mps[:2] - np.asarray(self.gcfg.ref_velocity_mps)
+        x_start = x + vel * self.s.plan_lead_s
+        # stale or not under formation control: an obstacle where it is predicted, never moved
+        stale = [not self.controlled(vid, now) for vid in self.ids]
+        t0 = self.cpu_clock()
+        ann, st, ev = cs.compute(self.state, self.gcfg, epoch=e, coordinator=self.id, ids=self.ids,
+                                 positions_m=x_start, targets_m=targets, stale=stale,
+                                 t_snap_s=now, t_start_s=t_start)
+        for name, det in ev:
+            self._event(now, name, **det)
+        self._event(now, "plan_announced", epoch=e, status=ann.status.name.lower(), reason=ann.reason,
+                    digest=f"{ann.digest:016x}", t_start=round(t_start, 3), deltas_m=ann.deltas_m,
+                    snapshot_m=ann.positions_m, compute_ms=round((self.cpu_clock() - t0) * 1e3, 2))
+        if not ann.flown:
+            self._statustext(now, f"FCFCA epoch {e} {ann.status.name.lower()}: {ann.reason}"[:50], 4)
+        self.ann = ann
+        self.acks[e] = {self.id}
+        self.pending = (ann, st) if st is not None else None
+        self._broadcast_plan(now)
+
+    def _broadcast_plan(self, now: float) -> None:
+        a = self.ann
+        self._send_net(now, fm.to_message(fm.Plan(a.epoch, a.coordinator, a.t_snap_s, a.t_start_s, a.status,
+                                                  tuple(a.ids), a.positions_m, a.targets_m, a.deltas_m,
+                                                  a.digest)))
+        self._last["plan"] = now
+
+    def _adopt(self, now: float) -> None:
+        if self.pending is None:
+            return
+        ann, st = self.pending
+        if now < ann.t_start_s:
+            return
+        self.pending = None
+        old = self.state.phase
+        self.state = st
+        self._event(now, "plan_started", epoch=ann.epoch, phase=st.phase.value, frm=old.value,
+                    late_s=round(now - ann.t_start_s, 3))
+
+    # ------------------------------------------------------------------ the tick
+    def tick(self, now: float, still_fresh: Callable[[], bool] | None = None) -> None:
+        """One period at formation time ``now``. ``still_fresh()`` is asked right before the
+        setpoint is queued; the daemon's loop passes "the clock has not moved on by more
+        than one period since ``now``" (the process may have been stopped between reading
+        its inputs and sending). Tests that pass time in leave it None."""
+        if self._engage_t is None:
+            self._engage_t = now
+        t_in = self.cpu_clock()
+        self._tick_no += 1
+        link_ok = self._link_ok(now)
+        if not link_ok and self.ap_last_rx_s is not None and self.engage is not Engage.LOST:
+            self._before_loss = self.engage
+            self._fire(Trigger.LINK_LOST, now, reason="no autopilot telemetry", age_s=round(now - self.ap_last_rx_s, 3))
+            self._statustext(now, f"FCFCA v{self.id}: autopilot link lost", 3)
+        if link_ok and self.engage is Engage.LOST:
+            trig = link_back_trigger(self._before_loss, self.ap_mode is modes.FlightMode.OFFBOARD)
+            self._fire(trig, now, reason={Trigger.LINK_BACK_NOT_OFFBOARD: "autopilot link back, not offboard"}
+                       .get(trig, "autopilot link back"))
+            self._statustext(now, f"FCFCA v{self.id}: autopilot link back", 5)
+        if now - self._last["hb"] >= 1.0:
+            self._last["hb"] = now
+            hb = dict(type=mav.MAV_TYPE_ONBOARD_CONTROLLER, autopilot=mav.MAV_AUTOPILOT_INVALID,
+                      base_mode=0, custom_mode=0, system_status=mav.MAV_STATE_ACTIVE, mavlink_version=3)
+            self._send_ap(now, "HEARTBEAT", **hb)
+            self._send_net_named(now, "HEARTBEAT", **hb)
+        self._engage_step(now, link_ok)
+
+        q = self.positions(now)
+        if q is not None:
+            self._maybe_plan(q, now)
+            self._adopt(now)
+            if self.ann is not None and self.ann.coordinator == self.id and \
+                    now - self._last["plan"] >= PLAN_REPEAT_S and \
+                    now <= self.ann.t_start_s + PLAN_REPEAT_AFTER_START_S:
+                self._broadcast_plan(now)
+            self._guide(q, now, link_ok, t_in, still_fresh)
+        else:
+            self.decision = failsafe.decide(
+                streaming=self.engage in STREAMING, link_ok=link_ok,
+                own_position_fresh=self.own is not None and not self._own_stale,
+                formation_known=False, altitude_known=self.local_z_m is not None,
+                stale_peers=bool(self.stale_ids), phase=self.state.phase, command_finite=False, inputs_fresh=False)
+        if now - self._last["state"] >= 1.0 / self.s.state_rate_hz - 1e-9 and self.own is not None and link_ok:
+            self._last["state"] = now
+            o = self.own
+            self._send_net(now, fm.to_message(fm.PeerState(
+                o.t_s, o.lat_e7, o.lon_e7, o.alt_mm, tuple(float(v) for v in o.vel_ned_mps), self.state.epoch,
+                self.id, self._phase_code(), self._flags(link_ok))))
+        if now - self._last["status"] >= 1.0 / self.s.status_rate_hz - 1e-9:
+            self._last["status"] = now
+            self._send_status(now, link_ok)
+
+    def _phase_code(self) -> fm.Phase:
+        return PHASE_CODE[self.state.phase] if self.engage in STREAMING else fm.Phase.IDLE
+
+    def _flags(self, link_ok: bool) -> fm.StateFlag:
+        f = F(0)
+        if link_ok and not self._own_stale:
+            f |= F.AUTOPILOT_OK
+        if self.engage in STREAMING:
+            f |= F.STREAMING
+        if self.ap_mode is modes.FlightMode.OFFBOARD:
+            f |= F.OFFBOARD
+        if self.ann is not None and self.ann.flown:
+            f |= F.PLAN_OK
+        if self.stale_ids:
+            f |= F.PEER_STALE
+        if self.gcfg.algorithm is Algorithm.BASELINE:
+            f |= F.BASELINE
+        if self.key is not None:
+            f |= F.SIGNED
+        if self.signing_rejected:
+            f |= F.SIGNING_REJECTED
+        return f
+
+    def _send_status(self, now: float, link_ok: bool) -> None:
+        stale_mask = sum(1 << k for k, v in enumerate(self.ids) if v in self.stale_ids)
+        pe = self.ann.epoch if self.ann is not None else 0
+        ack_mask = sum(1 << k for k, v in enumerate(self.ids) if v in self.acks.get(pe, set()))
+        fam = {modes.AutopilotFamily.PX4: mav.MAV_AUTOPILOT_PX4,
+               modes.AutopilotFamily.ARDUPILOT: mav.MAV_AUTOPILOT_ARDUPILOTMEGA}.get(self.family, 0)
+        md = self.min_distance_m if math.isfinite(self.min_distance_m) else 0.0
+        self._send_net(now, fm.to_message(fm.Status(
+            now, self.state.epoch, pe, float(md), float(self.state.scale), float(self.loop_dt_ms), self.id,
+            self._phase_code(), self._flags(link_ok), fam, stale_mask & 0xFF, ack_mask & 0xFF)))
+
+    def ready(self, link_ok: bool) -> bool:
+        """The vehicle is ready to be engaged: the autopilot is known, armed, has a
+        position and an altitude to hold, and every peer has been heard. (A readiness
+        sub-machine that requests telemetry, arms and takes off would answer here.)"""
+        return (link_ok and self.family is not None and self.own is not None and self.ap_armed
+                and self.z_target_m is not None and len(self.peers) == self.n - 1)
+
+    def _engage_step(self, now: float, link_ok: bool) -> None:
+        e = self.engage
+        if e is Engage.WAITING and now - self._engage_t > WAITING_REPORT_S and not self._waiting_logged:
+            self._waiting_logged = True
+            missing = [v for v in self.ids if v != self.id and v not in self.peers]
+            self._event(now, "waiting", autopilot=self.family.value if self.family else None,
+                        armed=self.ap_armed, position=self.own is not None, peers_missing=missing)
+        if e is Engage.WAITING:
+            if self.ready(link_ok):
+                if self.family is modes.AutopilotFamily.PX4:
+                    self._fire(Trigger.READY_PX4, now, autopilot="px4")
+                else:
+                    self._fire(Trigger.READY_ARDUPILOT, now, autopilot="ardupilot")
+        elif e is Engage.WARMUP:
+            if now - self._engage_t > self.s.offboard_warmup_s and self.setpoints_sent > 0:
+                self._fire(Trigger.WARMED_UP, now, streamed_s=round(now - self._engage_t, 3),
+                           setpoints=self.setpoints_sent)
+        if self.engage is Engage.REQUESTING:
+            if self.ap_mode is modes.FlightMode.OFFBOARD:
+                self._fire(Trigger.MODE_SHOWN, now)
+            elif now - self._mode_sent_t >= MODE_RETRY_S:
+                self._mode_sent_t = now
+                p1, p2, p3 = modes.set_mode_params(self.family, self.vclass, modes.FlightMode.OFFBOARD, True)
+                self._send_ap(now, "COMMAND_LONG", target_system=self.ap_sysid, target_component=1,
+                              command=mav.MAV_CMD_DO_SET_MODE, confirmation=0, param1=p1, param2=p2, param3=p3,
+                              param4=0, param5=0, param6=0, param7=0)
+                self._event(now, "mode_request",
+                            mode="OFFBOARD" if self.family is modes.AutopilotFamily.PX4 else "GUIDED")
+        elif self.engage is Engage.ENGAGED and self.ap_mode is not modes.FlightMode.OFFBOARD:
+            self._fire(Trigger.MODE_LEFT, now, mode=self.ap_mode.value if self.ap_mode else None)
+            self._statustext(now, f"FCFCA v{self.id}: autopilot left offboard", 4)
+
+    def _guide(self, q: np.ndarray, now: float, link_ok: bool, t_in: float, still_fresh=None) -> None:
+        cfg = self.anchored_config(q, now)
+        out = step(self.state, cfg, q, now, self.period_s)
+        self.state = out.state
+        for name, det in out.events:
+            self._event(now, name, **det)
+            if name in ("restore", "formed"):
+                self._send_status(now, link_ok)
+        d = np.linalg.norm(q[:, None, :] - q[None, :, :], axis=-1)
+        d[np.eye(self.n, dtype=bool)] = np.inf
+        self.min_distance_m = min(self.min_distance_m, float(d.min()))
+        v = out.velocity_cmd_mps[self.index]
+        streaming = self.engage in STREAMING
+        dec = failsafe.decide(
+            streaming=streaming, link_ok=link_ok, own_position_fresh=True, formation_known=True,
+            altitude_known=self.local_z_m is not None, stale_peers=bool(self.stale_ids), phase=self.state.phase,
+            command_finite=bool(np.all(np.isfinite(v))),
+            inputs_fresh=still_fresh is None or not (streaming and link_ok and self.local_z_m is not None)
+            or bool(still_fresh()))
+        self.decision = dec
+        if dec.hold is not None and dec.hold != self._holding:
+            self._holding = dec.hold
+            self._event(now, "hold" if dec.hold else "hold_released", epoch=self.state.epoch,
+                        phase=self.state.phase.value, stale=sorted(self.stale_ids))
+            if dec.hold:
+                self._statustext(now, f"FCFCA v{self.id}: peer stale mid-plan, holding", 4)
+        if dec.action is failsafe.Action.SKIP:
+            self._event(now, "setpoint_skipped", reason=dec.reason)
+            return
+        if not dec.sends:
+            return
+        if dec.action is failsafe.Action.HOLD:
+            v = np.asarray(self.gcfg.ref_velocity_mps, float)
+        vz = float(np.clip(self.s.altitude_gain * (self.z_target_m - self.local_z_m), -MAX_CLIMB_MPS, MAX_CLIMB_MPS))
+        for name, fields in self.setpoints.messages(vel_ned_mps=(float(v[0]), float(v[1]), vz), now_s=now,
+                                                    target_system=self.ap_sysid):
+            self._send_ap(now, name, **fields)
+        self.setpoints_sent += 1
+        self.loop_dt_ms = (self.cpu_clock() - t_in) * 1e3
+        self.latencies_ms.append(self.loop_dt_ms)
+
+    # ------------------------------------------------------------------ summary
+    def summary(self) -> dict:
+        """The "stopped" event's details: what this companion did over its life."""
+        lat = np.asarray(self.latencies_ms, float)
+        latency = ({"n": int(lat.size), "median_ms": round(float(np.median(lat)), 3),
+                    "p99_ms": round(float(np.percentile(lat, 99)), 3), "max_ms": round(float(lat.max()), 3)}
+                   if lat.size else {"n": 0})
+        return dict(setpoints=self.setpoints_sent,
+                    min_distance_m=round(self.min_distance_m, 2) if math.isfinite(self.min_distance_m) else None,
+                    loop_latency=latency,
+                    signing=(vars(self.net_parser.signing.stats) if self.net_parser.signing is not None else "off"),
+                    provisioning=self.provisioning,
+                    autopilot_signing=(vars(self.ap_parser.signing.stats)
+                                       if self.ap_parser.signing is not None else "off"))
+
+
+def _default_guidance(cfg: CompanionConfig) -> GuidanceConfig:
+    s = cfg.companion
+    return GuidanceConfig(
+        params=cfg.formation.params,
+        max_speed_mps=tuple(v.max_speed_mps for v in cfg.vehicles),
+        min_speed_mps=tuple(v.min_speed_mps for v in cfg.vehicles),
+        max_accel_mps2=tuple(v.max_accel_mps2 for v in cfg.vehicles),
+        ref_velocity_mps=s.cruise_velocity_mps, algorithm=s.algorithm)
