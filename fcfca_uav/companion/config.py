@@ -42,6 +42,10 @@ The file is a core formation file (``[params]``, ``[[vehicle]]``, see
                                  # setpoints, accept only signed telemetry (UDP links);
                                  # relative to this file; --autopilot-key overrides
 
+    [guidance]                   # optional, the scenario format's keys (defaults: the core's)
+    mode = "safe"                # scaling, mode, solver, separation_gain, creep_periods,
+    avoidance = "priority"       # early_restoration, avoidance, track_gain_per_s
+
     [[vehicle]]                  # core keys, plus optional:
     network_port = 15601         #   this vehicle's formation-network port
     max_speed_mps = 30.0         #   limit overrides
@@ -66,12 +70,14 @@ import numpy as np
 
 from fcfca_uav.core.errors import ParameterError
 from fcfca_uav.core.formation_file import Formation, parse_formation
-from fcfca_uav.core.guidance import Algorithm
+from fcfca_uav.core.guidance import Algorithm, GuidanceConfig
 from fcfca_uav.core.tomlkeys import key_lines, loads
 from fcfca_uav.mavlink.frames import GeoPoint
 from fcfca_uav.mavlink.signing import SigningError, read_key_file
 
-COMPANION_TABLES = ("companion", "origin", "network", "autopilot")
+from .guidance_settings import GuidanceSettings
+
+COMPANION_TABLES = ("companion", "origin", "network", "autopilot", "guidance")
 COMPANION_VEHICLE_KEYS = {"network_port", "max_speed_mps", "min_speed_mps", "max_accel_mps2", "altitude_m"}
 MAX_VEHICLES = 8  # array length of the dialect's formation messages
 
@@ -129,6 +135,15 @@ class CompanionConfig:
     network: NetworkSettings
     vehicles: tuple[VehicleSettings, ...]
     source: str = "<config>"
+    guidance: GuidanceSettings = GuidanceSettings()
+
+    def guidance_config(self) -> GuidanceConfig:
+        """The guidance configuration this formation file flies (:mod:`.guidance_settings`)."""
+        return self.guidance.build(
+            self.formation.params, max_speed_mps=[v.max_speed_mps for v in self.vehicles],
+            min_speed_mps=[v.min_speed_mps for v in self.vehicles],
+            max_accel_mps2=[v.max_accel_mps2 for v in self.vehicles],
+            ref_velocity_mps=self.companion.cruise_velocity_mps)
 
     @property
     def ids(self) -> tuple[int, ...]:
@@ -346,7 +361,12 @@ def parse_config(text: str, source: str = "<config>") -> CompanionConfig:
             formation = replace(formation, params=replace(formation.params, margin_m=settings.plan_margin_m))
         except ParameterError as exc:
             raise ConfigError("companion.plan_margin_m", exc.reason, _line(text, "companion", "plan_margin_m")) from None
-    return CompanionConfig(formation, origin, settings, network, tuple(vehicles), source)
+    try:
+        guidance = GuidanceSettings.from_table(data.get("guidance", {}), settings.algorithm)
+    except ParameterError as exc:
+        table_key = exc.key.partition(".")[2]
+        raise ConfigError(exc.key, exc.reason, _line(text, "guidance", table_key) if table_key else None) from None
+    return CompanionConfig(formation, origin, settings, network, tuple(vehicles), source, guidance)
 
 
 def load_config(path: str | Path) -> CompanionConfig:

@@ -178,7 +178,7 @@ class CompanionCore:
         self.s = s
         self.time_scale = s.time_scale
         self.period_s = 1.0 / s.rate_hz
-        self.gcfg = gcfg if gcfg is not None else _default_guidance(cfg)
+        self.gcfg = gcfg if gcfg is not None else cfg.guidance_config()
         self.state = initial_state(cfg.initial_slots_m)
         self.sysid = companion_sysid(self.index)
         host = cfg.network.host
@@ -902,13 +902,3 @@ class CompanionCore:
                     provisioning=self.provisioning,
                     autopilot_signing=(vars(self.ap_parser.signing.stats)
                                        if self.ap_parser.signing is not None else "off"))
-
-
-def _default_guidance(cfg: CompanionConfig) -> GuidanceConfig:
-    s = cfg.companion
-    return GuidanceConfig(
-        params=cfg.formation.params,
-        max_speed_mps=tuple(v.max_speed_mps for v in cfg.vehicles),
-        min_speed_mps=tuple(v.min_speed_mps for v in cfg.vehicles),
-        max_accel_mps2=tuple(v.max_accel_mps2 for v in cfg.vehicles),
-        ref_velocity_mps=s.cruise_velocity_mps, algorithm=s.algorithm)

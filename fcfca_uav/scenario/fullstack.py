@@ -34,7 +34,7 @@ import numpy as np
 from ..core.forecast import forecast
 from ..core.guidance import Algorithm
 from .loader import Scenario
-from .runner import EventRecord, RunResult
+from .runner import EventRecord, RunResult, guidance_settings
 
 ORIGIN_LAT_DEG, ORIGIN_LON_DEG = 30.0, 120.0
 
@@ -84,12 +84,15 @@ def companion_config(sc: Scenario, algorithm: Algorithm, base_port: int, targets
               f"max_speed_mps = {min(v.limits.max_speed_mps for v in sc.vehicles)!r}",
               f"min_speed_mps = {max(v.limits.min_speed_mps for v in sc.vehicles)!r}",
               f"max_accel_mps2 = {min(sc.max_accel_mps2)!r}",
-              f"plan_margin_m = {p.margin_m!r}", "",
-              "[network]", 'host = "127.0.0.1"', f"base_port = {base_port}", ""]
+              f"plan_margin_m = {p.margin_m!r}", ""]
+    lines += guidance_settings(sc, algorithm).toml_lines() + [""]
+    lines += ["[network]", 'host = "127.0.0.1"', f"base_port = {base_port}", ""]
     for k, v in enumerate(sc.vehicles):
         lines += ["[[vehicle]]", f"id = {v.id}", f"position_m = [{v.slot_m[0]!r}, {v.slot_m[1]!r}]",
                   f"target_m = [{float(targets_m[k, 0])!r}, {float(targets_m[k, 1])!r}]",
-                  f"sigma_m = {v.sigma_m!r}", f"altitude_m = {sc.altitude_m!r}", ""]
+                  f"sigma_m = {v.sigma_m!r}", f"altitude_m = {sc.altitude_m!r}",
+                  f"max_speed_mps = {v.limits.max_speed_mps!r}", f"min_speed_mps = {v.limits.min_speed_mps!r}",
+                  f"max_accel_mps2 = {sc.max_accel_mps2[k]!r}", ""]
     return "\n".join(lines)
 
 

@@ -31,6 +31,7 @@ from sitl_harness import dynamics as dyn
 from ..core.forecast import forecast as core_forecast
 from ..core import guidance as g
 from ..core.guidance import Algorithm
+from ..companion.guidance_settings import GuidanceSettings
 from .loader import Scenario
 
 PHASES = (g.Phase.FORMED, g.Phase.FORECAST, g.Phase.TRANSITION, g.Phase.RESTORATION)
@@ -79,20 +80,20 @@ class RunResult:
         return 1.0 / self.scenario.rate_hz
 
 
+def guidance_settings(sc: Scenario, algorithm: Algorithm | str | None = None) -> GuidanceSettings:
+    """The guidance knobs of a scenario (its ``[guidance]`` table and algorithm)."""
+    return GuidanceSettings(
+        algorithm=Algorithm(algorithm or sc.algorithm), scaling=sc.scaling, mode=sc.mode, solver=sc.solver,
+        separation_gain=sc.separation_gain, creep_periods=sc.creep_periods, avoidance=sc.avoidance,
+        early_restoration=sc.early_restoration, track_gain_per_s=sc.track_gain_per_s)
+
+
 def guidance_config(sc: Scenario, algorithm: Algorithm | str | None = None) -> g.GuidanceConfig:
-    """The core guidance configuration a scenario implies."""
-    alg = Algorithm(algorithm or sc.algorithm)
-    return g.GuidanceConfig(
-        sc.params,
-        max_speed_mps=tuple(v.limits.max_speed_mps for v in sc.vehicles),
-        min_speed_mps=tuple(v.limits.min_speed_mps for v in sc.vehicles),
-        max_accel_mps2=sc.max_accel_mps2,
-        ref_velocity_mps=sc.cruise_velocity_mps,
-        ref_origin_m=(0.0, 0.0), ref_t_s=0.0,
-        algorithm=alg, scaling=sc.scaling, mode=sc.mode, solver=sc.solver,
-        separation_gain=sc.separation_gain, creep_periods=sc.creep_periods,
-        avoidance=sc.avoidance, early_restoration=sc.early_restoration,
-        track_gain_per_s=sc.track_gain_per_s)
+    """The core guidance configuration a scenario implies (built as the companion builds its own)."""
+    return guidance_settings(sc, algorithm).build(
+        sc.params, max_speed_mps=[v.limits.max_speed_mps for v in sc.vehicles],
+        min_speed_mps=[v.limits.min_speed_mps for v in sc.vehicles], max_accel_mps2=sc.max_accel_mps2,
+        ref_velocity_mps=sc.cruise_velocity_mps)
 
 
 class _Links:
