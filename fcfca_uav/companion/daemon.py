@@ -10,21 +10,16 @@ the loop stalls, or the process dies, the stream stops and the autopilot's own
 offboard-loss failsafe takes over (never stale setpoints).
 
 Logs: a tlog of every MAVLink packet in and out on both links (flushed per record) and
-an event log (:class:`EventLog`, one line per event of the core).
+an event log (:class:`~fcfca_uav.companion.eventlog.EventLog`, one JSON line per event of the core).
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import select
 import sys
 import time
-from enum import Enum
-from typing import TextIO
-
-import numpy as np
 
 from fcfca_uav.core.guidance import GuidanceConfig
 from fcfca_uav.mavlink.tlog import TlogWriter, packet_length
@@ -34,6 +29,7 @@ from .clock import Clock
 from .config import CompanionConfig
 from .core import CompanionCore, Event, Link
 from .engage import Engage
+from .eventlog import EventLog
 from .links import AutopilotLink, FormationNetwork
 
 log = logging.getLogger("fcfca_uav.companion")
@@ -43,35 +39,6 @@ __all__ = ["Companion", "EventLog", "StartupError", "Engage"]
 
 class StartupError(RuntimeError):
     """The daemon cannot start (endpoint unreachable...); the message names it."""
-
-
-class EventLog:
-    """One readable line per event: ``t=<formation s> id=<vehicle> <event> <json>``."""
-
-    def __init__(self, f: TextIO | None, vehicle_id: int) -> None:
-        self._f = f
-        self.vehicle_id = vehicle_id
-
-    def write(self, _t_s: float, _event: str, /, **details) -> None:
-        line = f"t={_t_s:.3f} id={self.vehicle_id} {_event} {json.dumps(details, default=_jsonable)}"
-        log.info(line)
-        if self._f is not None:
-            self._f.write(line + "\n")
-            self._f.flush()
-
-    def close(self) -> None:
-        if self._f is not None:
-            self._f.close()
-
-
-def _jsonable(o):
-    if isinstance(o, np.ndarray):
-        return np.round(o, 3).tolist()
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    if isinstance(o, Enum):
-        return o.value
-    return str(o)
 
 
 class Companion:

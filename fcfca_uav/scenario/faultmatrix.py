@@ -65,7 +65,6 @@ import heapq
 import json
 import math
 import random
-import re
 import selectors
 import socket
 import subprocess
@@ -79,6 +78,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..companion.core import companion_sysid
+from ..companion.eventlog import read_events
 from .fullstack import ChildProcess
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -93,7 +94,6 @@ HOLD_SPEED_MPS = 0.5
 HOLD_WINDOW_S = 3.0
 SETTLE_S = 6.0
 SWAP = (2, 5)
-EVENT_RE = re.compile(r"t=(\S+) id=(\d+) (\S+) (.*)$")
 
 
 @dataclass(frozen=True)
@@ -286,28 +286,6 @@ class NetemRelay:
 
 
 # ---------------------------------------------------------------------------- helpers
-def read_events(path: Path) -> tuple[list[tuple[float, str, dict]], int]:
-    """Every event of an event log, and the number of lines that do not parse (a line
-    cut short by a crash, or garbage). A last line without its newline counts as bad."""
-    if not path.exists():
-        return [], 0
-    text = path.read_text(encoding="utf-8", errors="replace")
-    out, bad = [], 0
-    lines = text.split("\n")
-    tail = lines.pop()                       # "" when the file ends with a newline
-    if tail:
-        bad += 1
-    for line in lines:
-        m = EVENT_RE.match(line)
-        try:
-            if m is None:
-                raise ValueError(line)
-            out.append((float(m.group(1)), m.group(3), json.loads(m.group(4))))
-        except ValueError:
-            bad += 1
-    return out, bad
-
-
 def audit_tlog(data: bytes) -> tuple[list[bytes], int, int]:
     """Strict read of a tlog: (packets of the whole records, records whose packet does
     not parse, bytes left at the end that are not a whole record)."""
@@ -613,7 +591,7 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
         if g:
             audit.notes.append(f"v{vid}.tlog: {g} autopilot packets missing")
         sp_id = 84                                           # SET_POSITION_TARGET_LOCAL_NED
-        logged = sum(1 for p in pk if _msgid(p) == sp_id and p[5] == 200 + k)
+        logged = sum(1 for p in pk if _msgid(p) == sp_id and p[5] == companion_sysid(k))
         st = vstats[k]
         got = st.get("setpoints_accepted", 0) + st.get("setpoints_ignored_not_guided", 0) \
             + st.get("setpoint_rejected", 0)

@@ -17,9 +17,7 @@ If a component is missing, :class:`FullStackUnavailable` names it.
 
 from __future__ import annotations
 
-import json
 import math
-import re
 import signal
 import subprocess
 import sys
@@ -33,6 +31,7 @@ import numpy as np
 
 from ..core.forecast import forecast
 from ..core.guidance import Algorithm
+from ..companion.eventlog import read_events
 from .loader import Scenario
 from .runner import EventRecord, RunResult, guidance_settings
 
@@ -142,14 +141,7 @@ class ChildProcess:
 
 
 def _events(path: Path, name: str) -> list[tuple[float, dict]]:
-    out = []
-    if not path.exists():
-        return out
-    for line in path.read_text().splitlines():
-        m = re.match(r"t=(\S+) id=\d+ (\S+) (.*)$", line)
-        if m and m.group(2) == name:
-            out.append((float(m.group(1)), json.loads(m.group(3))))
-    return out
+    return [(t, d) for t, _, d in read_events(path, name)[0]]
 
 
 def run_full_stack(sc: Scenario, algorithm=None, seed=None, *, speedup: float = 1.0, tlog=None,

@@ -9,8 +9,6 @@ each vehicle's ``gcs`` link), not from the companions' view.
 from __future__ import annotations
 
 import math
-import os
-import re
 import signal
 import socket
 import subprocess
@@ -22,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fcfca_uav.companion.eventlog import read_events
 from fcfca_uav.mavlink import modes
 from fcfca_uav.mavlink.codec import Encoder, Parser
 from fcfca_uav.mavlink.frames import GeoPoint, geodetic_to_ned_m, ned_to_geodetic
@@ -95,15 +94,9 @@ class Proc:
         raise AssertionError(f"companion {self.vid}: no {prefix} line within {timeout} s; out={self.out}")
 
     def events(self, name: str | None = None) -> list[tuple[float, str, dict]]:
-        import json
-        out = []
-        if self.events_path is None or not self.events_path.exists():
-            return out
-        for line in self.events_path.read_text().splitlines():
-            m = re.match(r"t=(\S+) id=\d+ (\S+) (.*)$", line)
-            if m and (name is None or m.group(2) == name):
-                out.append((float(m.group(1)), m.group(2), json.loads(m.group(3))))
-        return out
+        if self.events_path is None:
+            return []
+        return read_events(self.events_path, name)[0]
 
 
 class Scenario:

@@ -13,7 +13,7 @@ import pytest
 
 from fcfca_uav.companion import consensus as cs
 from fcfca_uav.companion.config import parse_config
-from fcfca_uav.companion.core import CompanionCore, Link
+from fcfca_uav.companion.core import CompanionCore, Link, companion_sysid
 from fcfca_uav.companion.engage import TRANSITIONS, Engage, EngageError, Trigger, transition
 from fcfca_uav.core.coordination import evaluate
 from fcfca_uav.core.guidance import Phase
@@ -73,7 +73,7 @@ class Rig:
         self.comp = CompanionCore(self.cfg, vid, extra_gcs=(GCS,))
         self.vid = vid
         self.ap_enc = Encoder(vid + 1, 1)
-        self.peer_enc = {v: Encoder(200 + k, 191) for k, v in enumerate(self.cfg.ids)}
+        self.peer_enc = {v: Encoder(companion_sysid(k), 191) for k, v in enumerate(self.cfg.ids)}
         self.addr = {v.id: (self.cfg.network.host, v.network_port) for v in self.cfg.vehicles}
         self.ap_parser, self.peer_parser = Parser(), Parser()
         self._ap_out: list = []

@@ -4,6 +4,7 @@ rotating keys. The policy itself is documented in fcfca_uav/companion/provisioni
 
 from __future__ import annotations
 
+import json
 import os
 import socket
 import stat
@@ -14,7 +15,8 @@ import pytest
 
 from fcfca_uav.companion import provisioning as prov
 from fcfca_uav.companion.config import load_key, parse_config
-from fcfca_uav.companion.daemon import Companion, EventLog
+from fcfca_uav.companion.daemon import Companion
+from fcfca_uav.companion.eventlog import EventLog, read_events
 from fcfca_uav.core.guidance import Phase
 from fcfca_uav.mavlink.codec import Encoder, Parser, mav
 from fcfca_uav.mavlink.signing import Verdict, Verifier, signing_timestamp
@@ -136,7 +138,7 @@ class Rig:
         self.comp._receive(self.t)
 
     def events(self, name: str) -> list[str]:
-        return [ln for ln in self.ev_path.read_text().splitlines() if f" {name} " in ln]
+        return [json.dumps(d) for _, _, d in read_events(self.ev_path, name)[0]]
 
     def status_packets(self) -> list[bytes]:
         """Drain the GCS socket, then make the companion send one FCFCA_STATUS."""
