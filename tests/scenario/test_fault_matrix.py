@@ -21,6 +21,7 @@ import pytest
 
 from fcfca_uav.mavlink.codec import Encoder, Parser
 from fcfca_uav.mavlink.tlog import encode_record
+from fcfca_uav.companion.eventlog import format_event
 from fcfca_uav.scenario import faultmatrix as fm
 from sitl_harness import dynamics as dyn
 from sitl_harness.autopilot import Autopilot, VehicleSpec
@@ -88,9 +89,9 @@ def test_log_readers_find_damage():
 
 def test_event_log_reader_counts_cut_lines(tmp_path):
     p = tmp_path / "v1.events"
-    p.write_text('t=1.000 id=1 engage {"frm": "waiting", "to": "warmup"}\n'
-                 't=2.000 id=1 formed {"epoch": 1}\n'
-                 't=3.000 id=1 restore {"epoch": 1, "t_s"')     # cut by a crash
+    lines = [format_event(1.0, 1, "engage", {"frm": "waiting", "to": "warmup"}),
+             format_event(2.0, 1, "formed", {"epoch": 1}), format_event(3.0, 1, "restore", {"epoch": 1, "t_s": 3.0})]
+    p.write_text(lines[0] + "\n" + lines[1] + "\n" + lines[2][:-10])     # cut by a crash
     ev, bad = fm.read_events(p)
     assert [e[1] for e in ev] == ["engage", "formed"] and bad == 1
     p.write_text(p.read_text() + "\ngarbage\n")
