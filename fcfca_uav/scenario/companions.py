@@ -1,0 +1,160 @@
+"""N companion cores and N simulated autopilots in one process, in lockstep, seeded.
+
+The same :class:`~fcfca_uav.companion.core.CompanionCore` the daemon runs, the same
+simulated autopilots ``fcfca-sitl`` runs (:class:`sitl_harness.fleet.Fleet` with its
+in-memory transport), no sockets and no clock: a formation run takes seconds instead
+of minutes, and the same seed gives the same run. The end-to-end tests over loopback
+UDP stay the proof that the processes do the same.
+
+Every guidance period (``1 / rate_hz`` of simulated time):
+
+1. the fleet advances one period (:meth:`Fleet.advance`);
+2. each core receives what its autopilot sent on the ``api`` link, and what the other
+   companions and the ground station sent it, through one
+   :class:`sitl_harness.link.FaultyPipe` per (sender, receiver): the simulator's one
+   fault model (loss, latency, jitter, cut windows), seeded;
+3. commands whose time has come arrive from the ground station;
+4. each running core ticks; its setpoints go to its autopilot, its formation messages
+   into the pipes. A killed companion (:class:`Kill`) stops there: no more setpoints,
+   its autopilot's own offboard-loss failsafe takes over, as when the process dies.
+
+Formation time is ``t0_s`` + the fleet's simulated time (``time_scale`` 1).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sitl_harness.fleet import Fleet, FleetConfig
+from sitl_harness.autopilot import VehicleSpec
+from sitl_harness.link import NO_FAULTS, FaultyPipe, LinkFaults
+
+from ..companion.config import CompanionConfig
+from ..companion.core import CompanionCore, Event, Link
+from ..mavlink import formation as fm
+from ..mavlink.codec import Encoder, Parser
+from ..mavlink.frames import geodetic_to_ned_m
+
+#: The ground station's address on the in-memory formation network.
+GCS_ADDR = ("127.0.0.1", 14550)
+GCS_SYSID, GCS_COMPID = 255, 190
+
+
+@dataclass(frozen=True)
+class Command:
+    """A formation command the ground station sends at simulated time ``t_s``."""
+
+    t_s: float
+    command: fm.FormationCommand
+
+
+@dataclass(frozen=True)
+class Kill:
+    """Companion ``vehicle_id`` stops at simulated time ``t_s`` (SIGKILL)."""
+
+    vehicle_id: int
+    t_s: float
+
+
+@dataclass
+class FlightResult:
+    """What a run recorded. ``min_distance_m``: the smallest horizontal distance between
+    two vehicles, from the GLOBAL_POSITION_INT telemetry of their ``gcs`` links (what a
+    ground station sees, as in the end-to-end tests), per period; ``last_ne_m`` each
+    vehicle's last such position in the shared frame [north, east] m."""
+
+    events: dict[int, list[Event]]
+    cores: dict[int, CompanionCore]
+    min_distance_m: float
+    last_ne_m: dict[int, np.ndarray]
+    sim_s: float
+    wall_s: float
+    network: dict[str, int] = field(default_factory=dict)
+
+    def of(self, vehicle_id: int, name: str) -> list[Event]:
+        return [e for e in self.events[vehicle_id] if e.name == name]
+
+
+def fly(cfg: CompanionConfig, specs: Sequence[VehicleSpec], *, duration_s: float,
+        commands: Sequence[Command] = (), kills: Sequence[Kill] = (), net_faults: LinkFaults = NO_FAULTS,
+        seed: int = 0, t0_s: float = 1000.0) -> FlightResult:
+    """Fly the formation of ``cfg`` (one companion per vehicle, ``specs[k]`` its
+    autopilot) for ``duration_s`` simulated seconds."""
+    if len(specs) != len(cfg.ids):
+        raise ValueError(f"specs: one per vehicle of {cfg.source} ({len(cfg.ids)}), got {len(specs)}")
+    if cfg.companion.time_scale != 1.0:
+        raise ValueError(f"{cfg.source}: companion.time_scale must be 1 in process (simulated time is the clock)")
+    wall0 = time.perf_counter()
+    rate = cfg.companion.rate_hz
+    fleet = Fleet(FleetConfig(vehicles=tuple(specs), seed=seed, tick_hz=rate), transport="memory")
+    ids = cfg.ids
+    cores = {vid: CompanionCore(cfg, vid, extra_gcs=(GCS_ADDR,)) for vid in ids}
+    addr_of = {v.id: (cfg.network.host, v.network_port) for v in cfg.vehicles}
+    vid_at = {a: vid for vid, a in addr_of.items()}
+    rngs = iter(np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(len(ids) * (len(ids) + 1)))
+    # one pipe per (sender, receiver); the ground station is sender "gcs"
+    pipes = {(a, b): FaultyPipe(net_faults, next(rngs)) for a in list(ids) + ["gcs"] for b in ids if a != b}
+    gcs_enc = Encoder(GCS_SYSID, GCS_COMPID)
+    pending = sorted(commands, key=lambda c: c.t_s)
+    killed: set[int] = set()
+    events: dict[int, list[Event]] = {vid: [] for vid in ids}
+    dmin = math.inf
+    telemetry = {vid: Parser() for vid in ids}
+    last: dict[int, np.ndarray] = {}
+    dt = 1.0 / rate
+    steps = int(round(duration_s * rate))
+    for _ in range(steps):
+        fleet.advance(dt)
+        now = t0_s + fleet.t_s
+        sim = fleet.t_s
+        for k in [c for c in kills if c.t_s <= sim and c.vehicle_id not in killed]:
+            killed.add(k.vehicle_id)
+        while pending and pending[0].t_s <= sim:
+            data = gcs_enc.encode(fm.to_message(pending.pop(0).command))
+            for vid in ids:
+                pipes[("gcs", vid)].push(data, now)
+        for k, vid in enumerate(ids):
+            core = cores[vid]
+            for data in fleet.received(k, "api"):
+                if vid not in killed:
+                    core.receive(Link.AUTOPILOT, data, now)
+            for src in list(ids) + ["gcs"]:
+                if src == vid:
+                    continue
+                for _, _, data in pipes[(src, vid)].pop_due_keyed(now):
+                    if vid not in killed:
+                        core.receive(Link.NETWORK, data, now, GCS_ADDR if src == "gcs" else addr_of[src])
+        for k, vid in enumerate(ids):
+            if vid in killed:
+                continue
+            core = cores[vid]
+            core.tick(now)
+            for out in core.take_outgoing():
+                if out.link is Link.AUTOPILOT:
+                    fleet.send(k, "api", out.data)
+                    continue
+                for addr in out.to:
+                    dst = vid_at.get(addr)
+                    if dst is not None:
+                        pipes[(vid, dst)].push(out.data, now)
+            events[vid] += core.take_events()
+        for k, vid in enumerate(ids):
+            for data in fleet.received(k, "gcs"):
+                for m in telemetry[vid].feed_datagram(data):
+                    if m.get_type() == "GLOBAL_POSITION_INT" and not (m.lat == 0 and m.lon == 0):
+                        last[vid] = np.asarray(geodetic_to_ned_m(m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3,
+                                                                 cfg.origin), float)[:2]
+        if len(last) == len(ids):
+            q = np.asarray([last[v] for v in ids])
+            d = np.linalg.norm(q[:, None, :] - q[None, :, :], axis=-1)
+            d[np.eye(len(ids), dtype=bool)] = np.inf
+            dmin = min(dmin, float(d.min()))
+    fleet.close()
+    net = {"passed": sum(p.passed for p in pipes.values()), "lost": sum(p.dropped_loss for p in pipes.values()),
+           "cut": sum(p.dropped_cut for p in pipes.values())}
+    return FlightResult(events, cores, dmin, last, fleet.t_s, time.perf_counter() - wall0, net)
