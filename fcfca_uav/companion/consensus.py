@@ -29,12 +29,12 @@ from __future__ import annotations
 import hashlib
 import struct
 from dataclasses import dataclass, replace
-from enum import IntEnum
 
 import numpy as np
 
 from fcfca_uav.core.coordination import evaluate
 from fcfca_uav.core.errors import ParameterError
+from fcfca_uav.mavlink import formation as fm
 from fcfca_uav.core.guidance import (Algorithm, GuidanceConfig, GuidanceState, Phase, flying_state,
                                      new_configuration)
 
@@ -42,18 +42,9 @@ from fcfca_uav.core.guidance import (Algorithm, GuidanceConfig, GuidanceState, P
 STALE_MOVE_TOL_M = 1e-3
 
 
-class PlanStatus(IntEnum):      # FCFCA_PLAN_STATUS
-    TRANSITION = 0
-    DIRECT = 1
-    INFEASIBLE = 2
-    REFUSED = 3
-
-
-class AckResult(IntEnum):       # FCFCA_ACK_RESULT
-    ACCEPTED = 0
-    MISMATCH = 1
-    OLD_EPOCH = 2
-    BAD = 3
+#: The wire's enums, built from the dialect (one PlanStatus, one AckResult: mavlink/formation.py).
+PlanStatus = fm.PlanStatus
+AckResult = fm.AckResult
 
 
 @dataclass(frozen=True)

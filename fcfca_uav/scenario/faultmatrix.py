@@ -80,7 +80,7 @@ import numpy as np
 
 from ..companion.core import companion_sysid
 from ..companion.eventlog import read_events
-from .fullstack import ChildProcess
+from .fullstack import ChildProcess, start_companion, start_recorder, wait_engaged
 
 ROOT = Path(__file__).resolve().parents[2]
 SIX_SCALED = ROOT / "scenarios/formations/companion_six_scaled.toml"
@@ -460,24 +460,14 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
     say = progress or (lambda _m: None)
     t_cmd = t_fault = None
     try:
-        procs["gcs"] = ChildProcess("fcfca-gcs record", [py, "-m", "ground_station.cli", "record", str(gcs_tlog),
-                                                         "--link", f"udpin:127.0.0.1:{tele_port}",
-                                                         "--link", f"udpin:127.0.0.1:{rec_port}"], ROOT)
+        procs["gcs"] = start_recorder(gcs_tlog, [tele_port, rec_port], ROOT)
         time.sleep(0.5)
         fleet.start_background(speedup)
         truth = _Truth(fleet, specs, origin)
         for k, vid in enumerate(ids):
-            ep = fleet.endpoint(k, "api")
-            procs[f"c{vid}"] = ChildProcess(f"fcfca-companion {vid}", [
-                py, "-m", "fcfca_uav.companion.cli", "--id", str(vid), "--autopilot",
-                f"udpout:127.0.0.1:{ep.local_port}", "--config", str(cfg_path),
-                "--network", f"udp:127.0.0.1:{net_bases[k]}", "--gcs", f"udp:127.0.0.1:{rec_port}",
-                "--gcs", f"udp:127.0.0.1:{cmd_port}", "--log", str(work / f"v{vid}.tlog"),
-                "--event-log", str(work / f"v{vid}.events"), "--time-scale", str(speedup)], ROOT)
-        for vid in ids:
-            procs[f"c{vid}"].wait_line("FCFCA_COMPANION_READY", 30)
-        for vid in ids:
-            procs[f"c{vid}"].wait_line("FCFCA_COMPANION_ENGAGED", 40)
+            procs[f"c{vid}"] = start_companion(vid, fleet.endpoint(k, "api").local_port, cfg_path, net_bases[k],
+                                               [rec_port, cmd_port], work, speedup, ROOT)
+        wait_engaged([procs[f"c{vid}"] for vid in ids])
         say(f"{fault.label}: engaged")
         time.sleep(SETTLE_S / speedup)
         t_cmd = time.monotonic()

@@ -140,6 +140,33 @@ class ChildProcess:
                 self.popen.wait(5)
 
 
+def start_recorder(tlog_path: Path, ports: list[int], cwd: Path) -> ChildProcess:
+    """``fcfca-gcs record`` to ``tlog_path``, listening on each of ``ports`` (loopback)."""
+    links = [a for p in ports for a in ("--link", f"udpin:127.0.0.1:{p}")]
+    return ChildProcess("fcfca-gcs record", [sys.executable, "-m", "ground_station.cli", "record", str(tlog_path),
+                                             *links], cwd)
+
+
+def start_companion(vid: int, autopilot_port: int, config: Path, network_base: int, gcs_ports: list[int],
+                    work: Path, time_scale: float, cwd: Path, extra: tuple[str, ...] = ()) -> ChildProcess:
+    """``fcfca-companion`` for vehicle ``vid``: its autopilot at ``autopilot_port``, its tlog
+    and event log ``v{vid}.tlog`` / ``v{vid}.events`` in ``work``."""
+    gcs = [a for p in gcs_ports for a in ("--gcs", f"udp:127.0.0.1:{p}")]
+    return ChildProcess(f"fcfca-companion {vid}", [
+        sys.executable, "-m", "fcfca_uav.companion.cli", "--id", str(vid),
+        "--autopilot", f"udpout:127.0.0.1:{autopilot_port}", "--config", str(config),
+        "--network", f"udp:127.0.0.1:{network_base}", *gcs, "--log", str(work / f"v{vid}.tlog"),
+        "--event-log", str(work / f"v{vid}.events"), "--time-scale", str(time_scale), *extra], cwd)
+
+
+def wait_engaged(companions, ready_s: float = 30.0, engaged_s: float = 40.0) -> None:
+    """Every companion printed its READY line, then its ENGAGED line (FullStackUnavailable if not)."""
+    for p in companions:
+        p.wait_line("FCFCA_COMPANION_READY", ready_s)
+    for p in companions:
+        p.wait_line("FCFCA_COMPANION_ENGAGED", engaged_s)
+
+
 def _events(path: Path, name: str) -> list[tuple[float, dict]]:
     return [(t, d) for t, _, d in read_events(path, name)[0]]
 
@@ -194,31 +221,21 @@ def run_full_stack(sc: Scenario, algorithm=None, seed=None, *, speedup: float = 
     procs: list[ChildProcess] = []
     loss = max((f.probability for f in sc.faults if f.kind == "packet_loss"), default=0.0)
     try:
-        rec = ChildProcess("fcfca-gcs record", [py, "-m", "ground_station.cli", "record", str(tlog_path),
-                                         "--link", f"udpin:127.0.0.1:{tele_port}",
-                                         "--link", f"udpin:127.0.0.1:{rec_port}"], root)
+        rec = start_recorder(tlog_path, [tele_port, rec_port], root)
         procs.append(rec)
         time.sleep(0.5)
         fleet.start_background(speedup)
         wall0 = time.monotonic()
         comps = []
         for k, v in enumerate(sc.vehicles):
-            ep = fleet.endpoint(k, "api")
-            cmd = [py, "-m", "fcfca_uav.companion.cli", "--id", str(v.id),
-                   "--autopilot", f"udpout:127.0.0.1:{ep.local_port}", "--config", str(cfg_path),
-                   "--network", f"udp:127.0.0.1:{net_base}", "--gcs", f"udp:127.0.0.1:{rec_port}",
-                   "--gcs", f"udp:127.0.0.1:{cmd_port}", "--log", str(work / f"v{v.id}.tlog"),
-                   "--event-log", str(work / f"v{v.id}.events"), "--time-scale", str(speedup),
-                   "--algorithm", alg.value]
+            extra = ("--algorithm", alg.value)
             if loss > 0:
-                cmd += ["--net-loss", str(loss), "--net-seed", str(seed + k)]
-            p = ChildProcess(f"fcfca-companion {v.id}", cmd, root)
+                extra += ("--net-loss", str(loss), "--net-seed", str(seed + k))
+            p = start_companion(v.id, fleet.endpoint(k, "api").local_port, cfg_path, net_base, [rec_port, cmd_port],
+                                work, speedup, root, extra)
             procs.append(p)
             comps.append(p)
-        for p in comps:
-            p.wait_line("FCFCA_COMPANION_READY", 30)
-        for p in comps:
-            p.wait_line("FCFCA_COMPANION_ENGAGED", 40)
+        wait_engaged(comps)
         sim = lambda: (time.monotonic() - wall0) * speedup  # noqa: E731
         t_engaged = sim()
         # the scenario's clock starts when every companion flies its formation
