@@ -29,7 +29,8 @@ from fcfca_uav.core.guidance import Algorithm
 
 from .clock import Clock
 from .config import ConfigError, load_config, load_key, parse_hostport, with_network
-from .daemon import Companion, EventLog, StartupError
+from .daemon import Companion, StartupError
+from .eventlog import EventLog
 from .links import LinkError
 
 

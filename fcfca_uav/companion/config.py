@@ -138,8 +138,9 @@ class CompanionConfig:
     guidance: GuidanceSettings = GuidanceSettings()
 
     def guidance_config(self) -> GuidanceConfig:
-        """The guidance configuration this formation file flies (:mod:`.guidance_settings`)."""
-        return self.guidance.build(
+        """The guidance configuration this formation file flies (:mod:`.guidance_settings`);
+        the algorithm is ``companion.algorithm`` (which ``--algorithm`` overrides)."""
+        return replace(self.guidance, algorithm=self.companion.algorithm).build(
             self.formation.params, max_speed_mps=[v.max_speed_mps for v in self.vehicles],
             min_speed_mps=[v.min_speed_mps for v in self.vehicles],
             max_accel_mps2=[v.max_accel_mps2 for v in self.vehicles],

@@ -93,3 +93,14 @@ def test_every_guidance_knob_reaches_the_companion():
     assert_same(in_process, cfg.guidance_config())
     assert (in_process.mode, in_process.avoidance, in_process.early_restoration) == (
         CheckMode.PAPER, Avoidance.STEER, False)
+
+
+def test_the_command_line_algorithm_reaches_the_guidance():
+    """``fcfca-companion --algorithm baseline`` replaces companion.algorithm: the daemon flies it."""
+    from dataclasses import replace
+
+    cfg = parse_config((SCENARIOS / "formations" / "companion_outfield.toml").read_text())
+    assert cfg.guidance_config().algorithm is Algorithm.FCFCA
+    base = replace(cfg, companion=replace(cfg.companion, algorithm=Algorithm.BASELINE))
+    assert base.guidance_config().algorithm is Algorithm.BASELINE
+    assert CompanionCore(base, 0).gcfg.algorithm is Algorithm.BASELINE
