@@ -57,6 +57,10 @@ _NOT_VEHICLE_TYPES = frozenset({int(mav.MAV_TYPE_GCS), int(mav.MAV_TYPE_ONBOARD_
 AUTOPILOT_COMPID = 1
 
 
+#: The formation messages the model keeps.
+_MODEL_KINDS = frozenset({"FCFCA_PLAN", "FCFCA_STATUS", "FCFCA_PEER_STATE", "FCFCA_PLAN_ACK"})
+
+
 def _name(v) -> str:
     """The shown name of a formation enum value ("old epoch", "restoration")."""
     return v.name.lower().replace("_", " ")
@@ -325,9 +329,9 @@ class FleetModel:
         an autopilot row by position: the vehicle whose latest fix is within
         ``duplicate_distance_m`` of the companion's FCFCA_PEER_STATE.
         """
+        if kind not in _MODEL_KINDS:
+            return                          # commands are the station's own (or another's): not decoded
         x = formation.decode(msg)
-        if x is None:
-            return
         if isinstance(x, formation.Rejected):
             self.bad_packets += 1           # not a formation message (its reason: formation.decode)
             return
@@ -338,8 +342,6 @@ class FleetModel:
                 "t_s": now_s,
             }
             self.max_epoch = max(self.max_epoch, x.epoch)
-            return
-        if isinstance(x, formation.FormationCommand):
             return
         c = self._companion(x.vehicle_id, sysid, now_s)
         if isinstance(x, formation.Status):
