@@ -30,7 +30,8 @@ from fcfca_uav.inputs import finite_float, int_range, positive_float, probabilit
 
 from .clock import Clock
 from .config import ConfigError, load_config, load_key, parse_hostport, with_network
-from .daemon import Companion, EventLog, StartupError
+from .daemon import Companion, StartupError
+from .eventlog import EventLog
 from .links import LinkError
 
 
@@ -153,8 +154,8 @@ def main(argv: list[str] | None = None) -> int:
         comp.close()
         return 1
     comp.close()
-    print(f"FCFCA_COMPANION_STOPPED id={args.id} setpoints={comp.setpoints_sent} "
-          f"signing_rejected={comp.signing_rejected} provisioning_refused={comp.provisioning['refused']}",
+    print(f"FCFCA_COMPANION_STOPPED id={args.id} setpoints={comp.core.setpoints_sent} "
+          f"signing_rejected={comp.core.signing_rejected} provisioning_refused={comp.core.provisioning['refused']}",
           flush=True)
     return 0
 

@@ -65,7 +65,6 @@ import heapq
 import json
 import math
 import random
-import re
 import selectors
 import socket
 import subprocess
@@ -79,7 +78,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .fullstack import ChildProcess
+from ..companion.core import companion_sysid
+from ..companion.eventlog import read_events
+from .fullstack import ChildProcess, start_companion, start_recorder, wait_engaged
 
 ROOT = Path(__file__).resolve().parents[2]
 SIX_SCALED = ROOT / "scenarios/formations/companion_six_scaled.toml"
@@ -93,7 +94,6 @@ HOLD_SPEED_MPS = 0.5
 HOLD_WINDOW_S = 3.0
 SETTLE_S = 6.0
 SWAP = (2, 5)
-EVENT_RE = re.compile(r"t=(\S+) id=(\d+) (\S+) (.*)$")
 
 
 @dataclass(frozen=True)
@@ -286,28 +286,6 @@ class NetemRelay:
 
 
 # ---------------------------------------------------------------------------- helpers
-def read_events(path: Path) -> tuple[list[tuple[float, str, dict]], int]:
-    """Every event of an event log, and the number of lines that do not parse (a line
-    cut short by a crash, or garbage). A last line without its newline counts as bad."""
-    if not path.exists():
-        return [], 0
-    text = path.read_text(encoding="utf-8", errors="replace")
-    out, bad = [], 0
-    lines = text.split("\n")
-    tail = lines.pop()                       # "" when the file ends with a newline
-    if tail:
-        bad += 1
-    for line in lines:
-        m = EVENT_RE.match(line)
-        try:
-            if m is None:
-                raise ValueError(line)
-            out.append((float(m.group(1)), m.group(3), json.loads(m.group(4))))
-        except ValueError:
-            bad += 1
-    return out, bad
-
-
 def audit_tlog(data: bytes) -> tuple[list[bytes], int, int]:
     """Strict read of a tlog: (packets of the whole records, records whose packet does
     not parse, bytes left at the end that are not a whole record)."""
@@ -482,24 +460,14 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
     say = progress or (lambda _m: None)
     t_cmd = t_fault = None
     try:
-        procs["gcs"] = ChildProcess("fcfca-gcs record", [py, "-m", "ground_station.cli", "record", str(gcs_tlog),
-                                                         "--link", f"udpin:127.0.0.1:{tele_port}",
-                                                         "--link", f"udpin:127.0.0.1:{rec_port}"], ROOT)
+        procs["gcs"] = start_recorder(gcs_tlog, [tele_port, rec_port], ROOT)
         time.sleep(0.5)
         fleet.start_background(speedup)
         truth = _Truth(fleet, specs, origin)
         for k, vid in enumerate(ids):
-            ep = fleet.endpoint(k, "api")
-            procs[f"c{vid}"] = ChildProcess(f"fcfca-companion {vid}", [
-                py, "-m", "fcfca_uav.companion.cli", "--id", str(vid), "--autopilot",
-                f"udpout:127.0.0.1:{ep.local_port}", "--config", str(cfg_path),
-                "--network", f"udp:127.0.0.1:{net_bases[k]}", "--gcs", f"udp:127.0.0.1:{rec_port}",
-                "--gcs", f"udp:127.0.0.1:{cmd_port}", "--log", str(work / f"v{vid}.tlog"),
-                "--event-log", str(work / f"v{vid}.events"), "--time-scale", str(speedup)], ROOT)
-        for vid in ids:
-            procs[f"c{vid}"].wait_line("FCFCA_COMPANION_READY", 30)
-        for vid in ids:
-            procs[f"c{vid}"].wait_line("FCFCA_COMPANION_ENGAGED", 40)
+            procs[f"c{vid}"] = start_companion(vid, fleet.endpoint(k, "api").local_port, cfg_path, net_bases[k],
+                                               [rec_port, cmd_port], work, speedup, ROOT)
+        wait_engaged([procs[f"c{vid}"] for vid in ids])
         say(f"{fault.label}: engaged")
         time.sleep(SETTLE_S / speedup)
         t_cmd = time.monotonic()
@@ -613,7 +581,7 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
         if g:
             audit.notes.append(f"v{vid}.tlog: {g} autopilot packets missing")
         sp_id = 84                                           # SET_POSITION_TARGET_LOCAL_NED
-        logged = sum(1 for p in pk if _msgid(p) == sp_id and p[5] == 200 + k)
+        logged = sum(1 for p in pk if _msgid(p) == sp_id and p[5] == companion_sysid(k))
         st = vstats[k]
         got = st.get("setpoints_accepted", 0) + st.get("setpoints_ignored_not_guided", 0) \
             + st.get("setpoint_rejected", 0)
