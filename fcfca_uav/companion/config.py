@@ -368,6 +368,14 @@ def parse_config(text: str, source: str = "<config>") -> CompanionConfig:
     except ParameterError as exc:
         table_key = exc.key.partition(".")[2]
         raise ConfigError(exc.key, exc.reason, _line(text, "guidance", table_key) if table_key else None) from None
+    # The plan consensus announces each vehicle's own slot and keeps identities: a free
+    # slot assignment would be undone by it, so the companion refuses one by name.
+    for key, table, free in (("params.assignment", "params", formation.assignment == "free"),
+                             ("guidance.assignment", "guidance", guidance.assignment.value == "free")):
+        if free:
+            raise ConfigError(key, 'the companion flies "fixed" only: its plan consensus keeps each '
+                              'vehicle in its own slot (a "free" assignment flies in process: fcfca scenario run)',
+                              _line(text, table, "assignment"))
     return CompanionConfig(formation, origin, settings, network, tuple(vehicles), source, guidance)
 
 

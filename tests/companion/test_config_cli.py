@@ -134,3 +134,18 @@ def test_plan_margin_in_either_table_but_not_contradicting():
     with pytest.raises(ConfigError) as err:
         parse_config(OUTFIELD.read_text().replace("k_qp = 0.4", "k_qp = 0.4\nmargin_m = 3.0", 1))
     assert err.value.key == "companion.plan_margin_m" and "params.margin_m" in err.value.reason
+
+
+
+@pytest.mark.parametrize("where,key", [("params", "params.assignment"), ("guidance", "guidance.assignment")])
+def test_companion_refuses_a_free_assignment_by_name(where, key):
+    """The consensus keeps each vehicle in its own slot, so "free" would be undone in flight."""
+    if where == "params":
+        text = _edit("k_qp = 0.4", 'k_qp = 0.4\nassignment = "free"')
+    else:
+        text = OUTFIELD.read_text() + '\n[guidance]\nassignment = "free"\n'
+    with pytest.raises(ConfigError) as err:
+        parse_config(text, "f.toml")
+    assert err.value.key == key and '"fixed" only' in str(err.value), str(err.value)
+    assert err.value.line is not None
+    assert parse_config(text.replace('"free"', '"fixed"'), "f.toml").guidance.assignment.value == "fixed"
