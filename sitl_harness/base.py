@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 from fcfca_uav.mavlink import codec
 from fcfca_uav.mavlink.codec import mav
+from sitl_harness import dynamics as dyn
 
 log = logging.getLogger("sitl_harness.autopilot")
 
@@ -29,6 +30,18 @@ class _Link:
     encoder: codec.Encoder
     streams: dict[str, _Stream]
     out: list[bytes] = field(default_factory=list)
+
+    def set_stream(self, name: str, interval_s: float, now_s: float) -> None:
+        """Stream ``name`` every ``interval_s`` (no faster than the physics rate): a new
+        stream starts at ``now_s``; a running one keeps its phase but is next sent no
+        later than one new interval after ``now_s``."""
+        interval_s = max(interval_s, 1.0 / dyn.PHYSICS_RATE_HZ)
+        s = self.streams.get(name)
+        if s is None:
+            self.streams[name] = _Stream(interval_s, now_s)
+        else:
+            s.interval_s = interval_s
+            s.next_s = min(s.next_s, now_s + interval_s)
 
 
 @dataclass(frozen=True)

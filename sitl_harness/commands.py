@@ -214,13 +214,19 @@ class CommandMixin(AutopilotBase):
             "COMMAND_ACK", command=11, result=result, target_system=msg.get_srcSystem(),
             target_component=msg.get_srcComponent()))
 
+    def _produced(self, param1: float) -> tuple[int, str | None]:
+        """The message id in a command's ``param1`` and the name of that message if
+        this autopilot produces it (else None); a param1 that is no whole number is
+        rejected."""
+        if not (math.isfinite(param1) and param1 == int(param1)):
+            raise _Rejected(f"param1={param1!r} is not a message id")
+        name = codec.message_name(int(param1))
+        return int(param1), (name if name in self._producers else None)
+
     def _cmd_request_message(self, cmd: _Cmd):
-        msg_id = cmd.p[0]
-        if not (math.isfinite(msg_id) and msg_id == int(msg_id)):
-            raise _Rejected(f"param1={msg_id!r} is not a message id")
-        name = codec.message_name(int(msg_id))
-        if name is None or name not in self._producers:
-            self._reject("request_unsupported", f"REQUEST_MESSAGE {int(msg_id)} ({name}) not produced")
+        msg_id, name = self._produced(cmd.p[0])
+        if name is None:
+            self._reject("request_unsupported", f"REQUEST_MESSAGE {msg_id} ({codec.message_name(msg_id)}) not produced")
             return mav.MAV_RESULT_UNSUPPORTED
         return mav.MAV_RESULT_ACCEPTED, [self._producers[name]()]
 
@@ -228,12 +234,12 @@ class CommandMixin(AutopilotBase):
         return mav.MAV_RESULT_ACCEPTED, [self._msg_autopilot_version()]
 
     def _cmd_set_message_interval(self, cmd: _Cmd) -> int:
-        msg_id, interval_us = cmd.p[0], cmd.p[1]
-        if not (math.isfinite(msg_id) and msg_id == int(msg_id)) or not math.isfinite(interval_us):
-            raise _Rejected(f"bad SET_MESSAGE_INTERVAL params {msg_id!r}, {interval_us!r}")
-        name = codec.message_name(int(msg_id))
-        if name is None or name not in self._producers or name == "AUTOPILOT_VERSION":
-            self._reject("interval_unsupported", f"SET_MESSAGE_INTERVAL for {int(msg_id)} ({name})")
+        msg_id, name = self._produced(cmd.p[0])
+        interval_us = cmd.p[1]
+        if not math.isfinite(interval_us):
+            raise _Rejected(f"bad SET_MESSAGE_INTERVAL interval {interval_us!r} us")
+        if name is None or name == "AUTOPILOT_VERSION":
+            self._reject("interval_unsupported", f"SET_MESSAGE_INTERVAL for {msg_id} ({codec.message_name(msg_id)})")
             return mav.MAV_RESULT_UNSUPPORTED
         lk = self._link(cmd.link)
         if interval_us == -1:
@@ -245,23 +251,14 @@ class CommandMixin(AutopilotBase):
             else:
                 lk.streams.pop(name, None)
         elif interval_us > 0:
-            interval = max(interval_us * 1e-6, 1.0 / dyn.PHYSICS_RATE_HZ)
-            s = lk.streams.get(name)
-            if s is None:
-                lk.streams[name] = _Stream(interval, self.state.t_s)
-            else:
-                s.interval_s = interval
-                s.next_s = min(s.next_s, self.state.t_s + interval)
+            lk.set_stream(name, interval_us * 1e-6, self.state.t_s)
         else:
             raise _Rejected(f"interval {interval_us!r} us")
         return mav.MAV_RESULT_ACCEPTED
 
     def _cmd_get_message_interval(self, cmd: _Cmd):
-        msg_id = cmd.p[0]
-        if not (math.isfinite(msg_id) and msg_id == int(msg_id)):
-            raise _Rejected(f"param1={msg_id!r}")
-        name = codec.message_name(int(msg_id))
-        if name is None or name not in self._producers:
+        msg_id, name = self._produced(cmd.p[0])
+        if name is None:
             interval_us = 0
         else:
             s = self._link(cmd.link).streams.get(name)

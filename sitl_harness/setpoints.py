@@ -87,36 +87,23 @@ class SetpointMixin(AutopilotBase):
         self.stats["setpoints_accepted"] += 1
 
     def _on_sp_local(self, msg: codec.Message, link: str) -> None:
-        if not self._for_us(msg, "SET_POSITION_TARGET_LOCAL_NED"):
+        self._on_sp(msg, "SET_POSITION_TARGET_LOCAL_NED", local=True)
+
+    def _on_sp_global(self, msg: codec.Message, link: str) -> None:
+        self._on_sp(msg, "SET_POSITION_TARGET_GLOBAL_INT", local=False)
+
+    def _on_sp(self, msg: codec.Message, name: str, local: bool) -> None:
+        """Either SET_POSITION_TARGET_* for this vehicle: the ArduPlane altitude-only rule,
+        or the target read in its frame and accepted; an ignored or rejected one is
+        counted and logged."""
+        if not self._for_us(msg, name):
             return
         if not self.setpoint_rules.horizontal_targets:
-            self._plane_sp(msg, local=True)
+            self._plane_sp(msg, local=local)
             return
         try:
-            use_pos, use_vel, use_yaw = self._parse_mask(int(msg.type_mask))
-            frame = int(msg.coordinate_frame)
-            pos = (float(msg.x), float(msg.y), float(msg.z)) if use_pos else None
-            vel = (float(msg.vx), float(msg.vy), float(msg.vz)) if use_vel else None
-            yaw = float(msg.yaw) if use_yaw else None
-            cur = self.state.pos_ned_m
-            if frame == mav.MAV_FRAME_LOCAL_NED:
-                pass
-            elif frame == mav.MAV_FRAME_LOCAL_OFFSET_NED:
-                if pos is not None:
-                    pos = (cur[0] + pos[0], cur[1] + pos[1], cur[2] + pos[2])
-            elif frame in (mav.MAV_FRAME_BODY_NED, mav.MAV_FRAME_BODY_OFFSET_NED):
-                c, s = math.cos(self.state.yaw_rad), math.sin(self.state.yaw_rad)
-                if vel is not None:
-                    vel = (c * vel[0] - s * vel[1], s * vel[0] + c * vel[1], vel[2])
-                if pos is not None:
-                    if frame == mav.MAV_FRAME_BODY_NED:
-                        raise _Rejected("BODY_NED position setpoints are not supported")
-                    pos = (cur[0] + c * pos[0] - s * pos[1], cur[1] + s * pos[0] + c * pos[1], cur[2] + pos[2])
-                if yaw is not None and math.isfinite(yaw):
-                    yaw = self.state.yaw_rad + yaw
-            else:
-                raise _Rejected(f"coordinate_frame {frame} not supported")
-            self._accept_setpoint(pos, vel, yaw, "SET_POSITION_TARGET_LOCAL_NED")
+            pos, vel, yaw = self._local_target(msg) if local else self._global_target(msg)
+            self._accept_setpoint(pos, vel, yaw, name)
         except _Ignored as ig:
             self.stats[f"setpoints_ignored_{ig.reason}"] += 1
             self._reject("setpoints_ignored", f"{ig.reason} setpoint ignored "
@@ -124,41 +111,57 @@ class SetpointMixin(AutopilotBase):
         except _Rejected as r:
             self._reject("setpoint_rejected", r.reason)
 
-    def _on_sp_global(self, msg: codec.Message, link: str) -> None:
-        if not self._for_us(msg, "SET_POSITION_TARGET_GLOBAL_INT"):
-            return
-        if not self.setpoint_rules.horizontal_targets:
-            self._plane_sp(msg, local=False)
-            return
-        try:
-            use_pos, use_vel, use_yaw = self._parse_mask(int(msg.type_mask))
-            frame = int(msg.coordinate_frame)
-            pos = None
-            if use_pos:
-                lat, lon, alt = msg.lat_int / 1e7, msg.lon_int / 1e7, float(msg.alt)
-                if not (-90 <= lat <= 90 and -180 <= lon <= 180 and math.isfinite(alt)):
-                    raise _Rejected(f"position lat={lat} lon={lon} alt={alt} out of range")
-                if frame in (mav.MAV_FRAME_GLOBAL_INT, mav.MAV_FRAME_GLOBAL):
-                    alt_amsl = alt
-                elif frame in (mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-                               mav.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT, mav.MAV_FRAME_GLOBAL_TERRAIN_ALT):
-                    alt_amsl = alt + self.home.alt_m  # flat ground at home altitude
-                else:
-                    raise _Rejected(f"coordinate_frame {frame} not supported")
-                try:
-                    ned = geodetic_to_ned_m(lat, lon, alt_amsl, self.home)
-                except ValueError as exc:
-                    raise _Rejected(str(exc)) from None
-                pos = (float(ned[0]), float(ned[1]), float(ned[2]))
-            vel = (float(msg.vx), float(msg.vy), float(msg.vz)) if use_vel else None
-            yaw = float(msg.yaw) if use_yaw else None
-            self._accept_setpoint(pos, vel, yaw, "SET_POSITION_TARGET_GLOBAL_INT")
-        except _Ignored as ig:
-            self.stats[f"setpoints_ignored_{ig.reason}"] += 1
-            self._reject("setpoints_ignored", f"{ig.reason} setpoint ignored "
-                         f"({self.setpoint_rules.source})", count=False, level=logging.INFO)
-        except _Rejected as r:
-            self._reject("setpoint_rejected", r.reason)
+    def _local_target(self, msg: codec.Message):
+        """(pos, vel, yaw) of a SET_POSITION_TARGET_LOCAL_NED, local NED of home."""
+        use_pos, use_vel, use_yaw = self._parse_mask(int(msg.type_mask))
+        frame = int(msg.coordinate_frame)
+        pos = (float(msg.x), float(msg.y), float(msg.z)) if use_pos else None
+        vel = (float(msg.vx), float(msg.vy), float(msg.vz)) if use_vel else None
+        yaw = float(msg.yaw) if use_yaw else None
+        cur = self.state.pos_ned_m
+        if frame == mav.MAV_FRAME_LOCAL_NED:
+            pass
+        elif frame == mav.MAV_FRAME_LOCAL_OFFSET_NED:
+            if pos is not None:
+                pos = (cur[0] + pos[0], cur[1] + pos[1], cur[2] + pos[2])
+        elif frame in (mav.MAV_FRAME_BODY_NED, mav.MAV_FRAME_BODY_OFFSET_NED):
+            c, s = math.cos(self.state.yaw_rad), math.sin(self.state.yaw_rad)
+            if vel is not None:
+                vel = (c * vel[0] - s * vel[1], s * vel[0] + c * vel[1], vel[2])
+            if pos is not None:
+                if frame == mav.MAV_FRAME_BODY_NED:
+                    raise _Rejected("BODY_NED position setpoints are not supported")
+                pos = (cur[0] + c * pos[0] - s * pos[1], cur[1] + s * pos[0] + c * pos[1], cur[2] + pos[2])
+            if yaw is not None and math.isfinite(yaw):
+                yaw = self.state.yaw_rad + yaw
+        else:
+            raise _Rejected(f"coordinate_frame {frame} not supported")
+        return pos, vel, yaw
+
+    def _global_target(self, msg: codec.Message):
+        """(pos, vel, yaw) of a SET_POSITION_TARGET_GLOBAL_INT, local NED of home."""
+        use_pos, use_vel, use_yaw = self._parse_mask(int(msg.type_mask))
+        frame = int(msg.coordinate_frame)
+        pos = None
+        if use_pos:
+            lat, lon, alt = msg.lat_int / 1e7, msg.lon_int / 1e7, float(msg.alt)
+            if not (-90 <= lat <= 90 and -180 <= lon <= 180 and math.isfinite(alt)):
+                raise _Rejected(f"position lat={lat} lon={lon} alt={alt} out of range")
+            if frame in (mav.MAV_FRAME_GLOBAL_INT, mav.MAV_FRAME_GLOBAL):
+                alt_amsl = alt
+            elif frame in (mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                           mav.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT, mav.MAV_FRAME_GLOBAL_TERRAIN_ALT):
+                alt_amsl = alt + self.home.alt_m  # flat ground at home altitude
+            else:
+                raise _Rejected(f"coordinate_frame {frame} not supported")
+            try:
+                ned = geodetic_to_ned_m(lat, lon, alt_amsl, self.home)
+            except ValueError as exc:
+                raise _Rejected(str(exc)) from None
+            pos = (float(ned[0]), float(ned[1]), float(ned[2]))
+        vel = (float(msg.vx), float(msg.vy), float(msg.vz)) if use_vel else None
+        yaw = float(msg.yaw) if use_yaw else None
+        return pos, vel, yaw
 
     # --- ArduPlane GUIDED (strict): SET_POSITION_TARGET_* change the altitude only -----
 

@@ -9,7 +9,7 @@ from fcfca_uav.mavlink import codec
 from fcfca_uav.mavlink.codec import mav
 from fcfca_uav.mavlink.modes import FlightMode, encode_mode
 from sitl_harness import dynamics as dyn
-from sitl_harness.base import AutopilotBase, _Stream
+from sitl_harness.base import AutopilotBase
 from sitl_harness.profiles import ARDUPILOT_DATA_STREAMS, ParamEncoding
 from sitl_harness.spec import FROZEN_TELEMETRY
 
@@ -291,10 +291,4 @@ class TelemetryMixin(AutopilotBase):
             if not msg.start_stop or hz <= 0:
                 lk.streams.pop(name, None)
                 continue
-            interval = max(1.0 / hz, 1.0 / dyn.PHYSICS_RATE_HZ)
-            st = lk.streams.get(name)
-            if st is None:
-                lk.streams[name] = _Stream(interval, self.state.t_s)
-            else:
-                st.interval_s = interval
-                st.next_s = min(st.next_s, self.state.t_s + interval)
+            lk.set_stream(name, 1.0 / hz, self.state.t_s)
