@@ -241,15 +241,20 @@ def test_px4_multirotor_takeoff_altitude_is_amsl():
     assert tk.param7 == pytest.approx(584.0 + 10.0)   # home AMSL + takeoff_alt_m
 
 
-def test_a_reverted_mode_sends_the_plan_back_and_a_disarm_after_takeoff_never_relaunches():
-    r = Readiness(ReadinessConfig(vehicle="vehicle 0", takeoff_alt_m=10.0))
-    s = Script(r, COPTER)
+def _to_arming(r: Readiness, s: Script) -> None:
+    """Answer the telemetry requests and take every mode asked for until ``r`` arms."""
     s.heartbeat()
     while r.state is not State.ARMING:
         out = s.step()
         answer_intervals(s, out)
         for m in s.commands(out, mav.MAV_CMD_DO_SET_MODE):
             s.custom_mode = int(m.param2)
+
+
+def test_a_reverted_mode_sends_the_plan_back_and_a_disarm_after_takeoff_never_relaunches():
+    r = Readiness(ReadinessConfig(vehicle="vehicle 0", takeoff_alt_m=10.0))
+    s = Script(r, COPTER)
+    _to_arming(r, s)
     s.custom_mode = modes.CopterMode.STABILIZE      # ArduCopter drops a mode set before "ArduPilot Ready"
     for _ in range(11):
         s.step()
@@ -340,12 +345,7 @@ def test_a_telemetry_dip_in_flight_never_restarts_the_takeoff_plan():
 def test_a_takeoff_step_sends_nothing_while_it_cannot_watch_the_altitude():
     r = Readiness(ReadinessConfig(vehicle="vehicle 0", takeoff_alt_m=10.0))
     s = Script(r, COPTER)
-    s.heartbeat()
-    while r.state is not State.ARMING:
-        out = s.step()
-        answer_intervals(s, out)
-        for m in s.commands(out, mav.MAV_CMD_DO_SET_MODE):
-            s.custom_mode = int(m.param2)
+    _to_arming(r, s)
     n_sent = len(s.sent)
     for _ in range(50):
         s.step(streams=False)
