@@ -5,24 +5,22 @@ from __future__ import annotations
 
 import json
 import math
-import socket
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from fcfca_uav.mavlink.codec import Parser, mav
+from fcfca_uav.mavlink.codec import mav
 from ground_station.command import build_command
 from ground_station.logs import load_log, pair_distance_series
 from ground_station.params import load_formation
 from ground_station.replay import forecast_rerun
 from sitl_harness.fleet import free_udp_port_range
 
-from gcs_helpers import HOME, copters, free_port, station
+from gcs_helpers import HOME, Sink, copters, free_port, start_companions, station, stop
 
 BIN = Path(sys.executable).parent
 
@@ -65,34 +63,6 @@ id = 1
 position_m = [-60.0, 0.0]
 target_m = [100.0, 0.0]
 """
-
-
-class Sink:
-    """A UDP socket collecting what is sent to it, decoded."""
-
-    def __init__(self) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.settimeout(0.1)
-        self.port = self.sock.getsockname()[1]
-        self.parser = Parser()
-        self.msgs = []
-        self._stop = threading.Event()
-        self._t = threading.Thread(target=self._run, daemon=True)
-        self._t.start()
-
-    def _run(self):
-        while not self._stop.is_set():
-            try:
-                data, _ = self.sock.recvfrom(65535)
-            except (socket.timeout, OSError):
-                continue
-            self.msgs.extend(self.parser.feed_datagram(data))
-
-    def close(self):
-        self._stop.set()
-        self._t.join(1)
-        self.sock.close()
 
 
 def _formation_file(tmp_path, base=15600):
@@ -172,13 +142,7 @@ def test_companions_plan_acknowledge_and_fly_the_command(tmp_path):
     procs = []
     try:
         fleet.start_background(speed)
-        for i in range(2):
-            ep = fleet.endpoint(i, "api")
-            procs.append(subprocess.Popen(
-                [sys.executable, "-m", "fcfca_uav.companion.cli", "--id", str(i), "--autopilot",
-                 f"udpout:127.0.0.1:{ep.local_port}", "--config", str(path), "--gcs", f"udp:127.0.0.1:{g}",
-                 "--gcs", f"udp:127.0.0.1:{g_cli}", "--time-scale", str(speed), "--log", str(tmp_path / f"v{i}.tlog")],
-                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+        procs = start_companions(fleet, 2, path, (g, g_cli), speed, tmp_path)
         end = time.monotonic() + 15
         while time.monotonic() < end:
             st.step(0.05)
@@ -233,13 +197,7 @@ def test_companions_plan_acknowledge_and_fly_the_command(tmp_path):
         assert out.returncode == 0, (out.stdout, out.stderr)
         assert swap["all_accepted"] and swap["epoch"] > res.epoch and swap["companions_heard"] == [0, 1]
     finally:
-        for p in procs:
-            p.terminate()
-        for p in procs:
-            try:
-                p.communicate(timeout=5)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop(procs)
         st.close()
         fleet.close()
     # the recording: the companions' FCFCA_PLAN is a configuration, re-planned identically

@@ -8,18 +8,15 @@ from __future__ import annotations
 import json
 import os
 import socket
-import threading
 import time
 import urllib.error
 import urllib.request
 
 import pytest
 
-from fcfca_uav.mavlink.codec import Encoder, Parser, mav
-from fcfca_uav.mavlink.frames import ned_to_geodetic, to_e7
-from fcfca_uav.mavlink.signing import Verifier
+from fcfca_uav.mavlink.codec import Encoder, mav
 
-from gcs_helpers import HOME, copters, free_port
+from gcs_helpers import HOME, Sink, copters, free_port, goto_fields
 from web_helpers import Serve, browser_page, cell, screenshot
 
 pytestmark = pytest.mark.e2e
@@ -47,11 +44,7 @@ target_m = [100.0, 0.0]
 
 
 def _setpoint(sysid: int, north_m: float, east_m: float) -> bytes:
-    g = ned_to_geodetic((north_m, east_m, 0.0), HOME)
-    return Encoder(250, 190).message(
-        "SET_POSITION_TARGET_GLOBAL_INT", time_boot_ms=0, target_system=sysid, target_component=1,
-        coordinate_frame=6, type_mask=3576, lat_int=to_e7(g.lat_deg), lon_int=to_e7(g.lon_deg), alt=20.0,
-        vx=0.0, vy=0.0, vz=0.0, afx=0.0, afy=0.0, afz=0.0, yaw=0.0, yaw_rate=0.0)
+    return Encoder(250, 190).message("SET_POSITION_TARGET_GLOBAL_INT", **goto_fields(sysid, north_m, east_m))
 
 
 def _num(text: str) -> float:
@@ -133,37 +126,6 @@ def test_the_page_shows_the_vehicles_moving_and_a_breach(tmp_path):
     assert "Traceback" not in "".join(serve.stderr)
 
 
-class SignedSink:
-    """A UDP socket decoding only packets signed with ``key`` (the others are counted)."""
-
-    def __init__(self, key: bytes) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.settimeout(0.1)
-        self.port = self.sock.getsockname()[1]
-        self.parser = Parser(signing=Verifier(key, require_signed=True))
-        self.msgs = []
-        self._stop = threading.Event()
-        self._t = threading.Thread(target=self._run, daemon=True)
-        self._t.start()
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            try:
-                data, _ = self.sock.recvfrom(65535)
-            except (socket.timeout, OSError):
-                continue
-            self.msgs.extend(self.parser.feed_datagram(data, time.time()))
-
-    def commands(self):
-        return [m for m in list(self.msgs) if m.get_type() == "FCFCA_FORMATION_COMMAND"]
-
-    def close(self) -> None:
-        self._stop.set()
-        self._t.join(1)
-        self.sock.close()
-
-
 def _http(url: str, data: bytes | None = None, headers: dict | None = None) -> tuple[int, str]:
     req = urllib.request.Request(url, data=data, headers=headers or {}, method="POST" if data is not None else "GET")
     try:
@@ -180,7 +142,7 @@ def test_bind_needs_the_token_and_a_confirmed_upload_goes_out_signed(tmp_path):
     kf.chmod(0o600)
     cfg = tmp_path / "next.toml"
     cfg.write_text(FORMATION)
-    sink = SignedSink(key)
+    sink = Sink(key)
     serve = Serve(["--bind", "127.0.0.1", "--key", str(kf), "--link", f"udpout:127.0.0.1:{sink.port}",
                    "--command-timeout", "1.5", "--link-timeout-s", "1.0"])
     try:

@@ -5,14 +5,11 @@ exchanged."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
-
 import pytest
 
 from sitl_harness.fleet import free_udp_port_range
 
-from gcs_helpers import HOME, copters, free_port
+from gcs_helpers import HOME, copters, free_port, start_companions, stop
 from test_gcs_command import FORMATION
 from web_helpers import Serve, browser_page, cell, screenshot, wait_js
 
@@ -34,13 +31,7 @@ def test_the_swap_button_makes_the_companions_fly_it(tmp_path):
     procs, serve = [], None
     try:
         fleet.start_background(speed)
-        for i in range(2):
-            ep = fleet.endpoint(i, "api")
-            procs.append(subprocess.Popen(
-                [sys.executable, "-m", "fcfca_uav.companion.cli", "--id", str(i), "--autopilot",
-                 f"udpout:127.0.0.1:{ep.local_port}", "--config", str(path), "--gcs", f"udp:127.0.0.1:{g}",
-                 "--time-scale", str(speed), "--log", str(tmp_path / f"v{i}.tlog"), "--event-log", str(tmp_path / f"v{i}.events")],
-                stdout=subprocess.DEVNULL, stderr=open(tmp_path / f"companion{i}.err", "w")))
+        procs = start_companions(fleet, 2, path, (g,), speed, tmp_path, event_log=True)
         serve = Serve(["--link", f"udpin:127.0.0.1:{g}", "--formation", str(path)])
         with browser_page(tmp_path) as page:
             page.goto(serve.url)
@@ -84,13 +75,7 @@ def test_the_swap_button_makes_the_companions_fly_it(tmp_path):
             assert page.locator('#alerts li[data-kind="breach"]').count() == 0
             screenshot(page, tmp_path, "web_swap_done")
     finally:
-        for p in procs:
-            p.terminate()
-        for p in procs:
-            try:
-                p.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop(procs)
         if serve is not None:
             serve.close()
         fleet.close()
