@@ -90,6 +90,18 @@ class ApLoop:
                     self.boot_last = (wall, m.time_boot_ms)
         return out
 
+    def first_contact(self, timeout_s: float, what: str, listen_s: float = 5.0) -> None:
+        """Wait (loop-clock seconds) for the first packet from ``what``, then only listen,
+        sending our HEARTBEAT and no request, for ``listen_s`` more."""
+        t_end = self.now_s() + timeout_s
+        while self.addr is None:
+            assert self.now_s() < t_end, f"no packet from {what}"
+            self.pump(0.1)
+        t_quiet = self.now_s() + listen_s
+        while self.now_s() < t_quiet:
+            self.heartbeat()
+            self.pump(0.05)
+
     def clock_rate(self) -> float:
         """Autopilot seconds per wall second, from ATTITUDE.time_boot_ms."""
         if self.boot_first is None or self.boot_last is None or self.boot_last[0] <= self.boot_first[0]:

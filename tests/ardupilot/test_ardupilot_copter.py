@@ -33,14 +33,7 @@ def copter():
     try:
         with running([spec]) as fleet:
             # listen only (our HEARTBEAT, no request) for 5 s of autopilot time after its first HEARTBEAT
-            t_end = lp.now_s() + 60
-            while lp.addr is None:
-                assert lp.now_s() < t_end, "no packet from ArduCopter SITL"
-                lp.pump(0.1)
-            t_quiet = lp.now_s() + 5.0
-            while lp.now_s() < t_quiet:
-                lp.heartbeat()
-                lp.pump(0.05)
+            lp.first_contact(60, "ArduCopter SITL")
             before = {s.msg.get_type() for s in lp.log}
             r = Readiness(ReadinessConfig(vehicle="vehicle 0", takeoff_alt_m=TAKEOFF_ALT_M))
             events = []

@@ -34,14 +34,7 @@ def plane():
     spec = InstanceSpec(Airframe.PLANE, inst, sysid=2, serial0_udp_port=lp.port, speedup=k)
     try:
         with running([spec]) as fleet:
-            t_end = lp.now_s() + 60 * k
-            while lp.addr is None:
-                assert lp.now_s() < t_end, "no packet from ArduPlane SITL"
-                lp.pump(0.1)
-            t_quiet = lp.now_s() + 5.0
-            while lp.now_s() < t_quiet:
-                lp.heartbeat()
-                lp.pump(0.05)
+            lp.first_contact(60 * k, "ArduPlane SITL")
             before = {}
             for smp in lp.log:
                 before[smp.msg.get_type()] = before.get(smp.msg.get_type(), 0) + 1 / 5.0   # Hz over 5 s
