@@ -17,30 +17,13 @@ import pytest
 from fcfca_uav.mavlink.codec import Encoder, mav
 
 from gcs_helpers import HOME, Sink, copters, free_port, goto_fields
+from test_gcs_command import FORMATION as CMD_FORMATION
 from web_helpers import Serve, browser_page, cell, screenshot
 
 pytestmark = pytest.mark.e2e
 
-FORMATION = """\
-name = "two-copter swap"
-[params]
-sigma_m = 5.0
-k_c = 1.0
-d_s_m = 26.0
-mu_m = 60.0
-t_c_s = 0.02
-k_qp = 0.4
-lateral_only = true
-heading_deg = 0.0
-[[vehicle]]
-id = 0
-position_m = [0.0, 0.0]
-target_m = [0.0, 0.0]
-[[vehicle]]
-id = 1
-position_m = [-60.0, 0.0]
-target_m = [100.0, 0.0]
-"""
+# the formation file of the command tests, here only uploaded (nobody flies it)
+FORMATION = CMD_FORMATION.format(lat=HOME.lat_deg, lon=HOME.lon_deg, alt=HOME.alt_m, base=15600)
 
 
 def _setpoint(sysid: int, north_m: float, east_m: float) -> bytes:
