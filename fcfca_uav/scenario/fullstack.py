@@ -12,6 +12,15 @@ The result is a :class:`RunResult` rebuilt from the tlog (GLOBAL_POSITION_INT of
 vehicle, interpolated onto the scenario's rate), so the same metrics apply. The plan the
 companions flew is read from their event logs.
 
+Every fix is stamped with the vehicle's own clock, ``time_boot_ms``, mapped onto flight
+time by the fleet's simulated time at engagement (flight time 0 = every companion
+engaged), not with the time it reached the recorder: arrival times carry the
+scheduling jitter of a loaded machine, multiplied by the speedup, and differentiating
+positions or velocities over them reads accelerations that were never flown (the
+lateral overload of ``make demo`` read 0.27 g on v1 where the vehicles' clocks give
+0.17 g). The ground station's figures (``fcfca-gcs plot``) use the same clock, so the
+two agree. The command times are taken on the fleet's clock as well.
+
 If a component is missing, :class:`FullStackUnavailable` names it.
 """
 
@@ -189,7 +198,7 @@ def run_full_stack(sc: Scenario, algorithm=None, seed=None, *, speedup: float = 
     from sitl_harness.autopilot import VehicleSpec
     from sitl_harness.fleet import Fleet, FleetConfig, PortConfig, free_udp_port_range
 
-    from ..mavlink.frames import GeoPoint, geodetic_to_ned_m, ned_to_geodetic
+    from ..mavlink.frames import GeoPoint, ned_to_geodetic
     from ..mavlink.tlog import read_messages
 
     if not (math.isfinite(speedup) and speedup > 0):
@@ -247,10 +256,11 @@ def run_full_stack(sc: Scenario, algorithm=None, seed=None, *, speedup: float = 
             procs.append(p)
             comps.append(p)
         wait_engaged(comps)
-        sim = lambda: (time.monotonic() - wall0) * speedup  # noqa: E731
-        t_engaged = sim()
-        # the scenario's clock starts when every companion flies its formation
-        t0 = t_engaged
+        # the scenario's clock starts when every companion flies its formation, on the
+        # fleet's simulated clock (the vehicles' time_boot_ms runs on it)
+        sim = lambda: fleet.t_s  # noqa: E731
+        t0 = sim()
+        boot_offsets_s = {k + 1: float(fleet.vehicle(k).boot_t_s) for k in range(n)}
         cmd_times = []
         for e_i, ev in enumerate(sc.events):
             wait = (t0 + ev.t_s - sim()) / speedup - 1.5       # fcfca-gcs listens 1.5 s first
@@ -271,8 +281,10 @@ def run_full_stack(sc: Scenario, algorithm=None, seed=None, *, speedup: float = 
             cmd_times.append(t_send)
             if c.returncode not in (0, 1):
                 raise FullStackUnavailable(f"fcfca-gcs command exited {c.returncode}: {c.stderr.strip()[-400:]}")
-        end_wall = wall0 + (t0 + duration) / speedup
-        while time.monotonic() < end_wall:
+        # until the fleet's clock has flown the duration (a loaded machine slows it), or
+        # half as long again in wall time
+        end_wall = time.monotonic() + max(0.0, t0 + duration - sim()) / speedup * 1.5 + 5.0
+        while sim() < t0 + duration and time.monotonic() < end_wall:
             for p in procs:
                 if p.popen.poll() is not None:
                     raise FullStackUnavailable(f"{p.name} exited {p.popen.returncode}: {' | '.join(p.err[-5:])}")
@@ -285,8 +297,8 @@ def run_full_stack(sc: Scenario, algorithm=None, seed=None, *, speedup: float = 
         if procs:
             procs[0].stop()
     _check_engaged(sc, work)
-    return _rebuild(sc, alg, seed, tlog_path, work, wall0, t0, speedup, duration, cmd_times,
-                    geodetic_to_ned_m, origin, read_messages)
+    tracks = flight_tracks(read_messages(tlog_path.read_bytes()), sc.n, t0, boot_offsets_s, origin)
+    return _rebuild(sc, alg, seed, tracks, work, duration, cmd_times, time.monotonic() - wall0)
 
 
 def _check_engaged(sc: Scenario, work: Path) -> None:
@@ -302,20 +314,37 @@ def _check_engaged(sc: Scenario, work: Path) -> None:
                     + "; the setpoint stream was starved — lower --speedup or free CPU")
 
 
-def _rebuild(sc, alg, seed, tlog_path, work, wall0, t0, speedup, duration, cmd_times,
-             geodetic_to_ned_m, origin, read_messages) -> RunResult:
-    data = tlog_path.read_bytes()
-    tracks: dict[int, list] = {}
-    epoch_wall = time.time() - time.monotonic()          # tlog stamps are Unix seconds
-    for t_unix, m in read_messages(data):
+def flight_tracks(messages, n: int, t0_s: float, boot_offsets_s: dict[int, float], origin) -> dict[int, np.ndarray]:
+    """Per sysid 1..n, the fixes of GLOBAL_POSITION_INT as rows (t_s, north_m, east_m,
+    vn_mps, ve_mps), t_s on flight time: the vehicle's ``time_boot_ms`` plus its boot
+    time on the fleet's clock (``boot_offsets_s``, 0 when missing), minus ``t0_s``, the
+    fleet's clock at engagement. The arrival time of each message (the tlog's stamp)
+    is not used. Rows are sorted by that time; a repeated ``time_boot_ms`` (the same
+    fix received twice, or a frozen estimator) is kept once."""
+    from ..mavlink.frames import geodetic_to_ned_m
+
+    rows: dict[int, list] = {}
+    for _t_unix, m in messages:
         if m.get_type() != "GLOBAL_POSITION_INT":
             continue
         sysid = m.get_srcSystem()
-        if not 1 <= sysid <= sc.n:
+        if not 1 <= sysid <= n:
             continue
-        t_sim = ((t_unix - epoch_wall) - wall0) * speedup - t0
+        t = m.time_boot_ms * 1e-3 + boot_offsets_s.get(sysid, 0.0) - t0_s
         ned = geodetic_to_ned_m(m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3, origin)
-        tracks.setdefault(sysid, []).append((t_sim, ned[0], ned[1], m.vx * 0.01, m.vy * 0.01))
+        rows.setdefault(sysid, []).append((t, ned[0], ned[1], m.vx * 0.01, m.vy * 0.01))
+    out = {}
+    for sysid, r in rows.items():
+        a = np.array(r, dtype=float)
+        a = a[np.argsort(a[:, 0], kind="stable")]
+        keep = np.concatenate([[True], np.diff(a[:, 0]) > 0])
+        out[sysid] = a[keep]
+    return out
+
+
+def _rebuild(sc, alg, seed, tracks: dict[int, np.ndarray], work, duration, cmd_times, wall_s: float) -> RunResult:
+    """A :class:`RunResult` from the fixes of :func:`flight_tracks`, interpolated onto the
+    scenario's rate."""
     if len(tracks) != sc.n:
         raise FullStackUnavailable(f"the tlog has GLOBAL_POSITION_INT of {len(tracks)} of {sc.n} vehicles")
     dt = 1.0 / sc.rate_hz
@@ -325,7 +354,7 @@ def _rebuild(sc, alg, seed, tlog_path, work, wall0, t0, speedup, duration, cmd_t
     n = sc.n
     pos = np.zeros((len(t), n, 2)); vel = np.zeros((len(t), n, 2))
     for k in range(n):
-        tr = np.array(sorted(tracks[k + 1]))
+        tr = tracks[k + 1]
         for c in range(2):
             pos[:, k, c] = np.interp(t, tr[:, 0], tr[:, 1 + c])
             vel[:, k, c] = np.interp(t, tr[:, 0], tr[:, 3 + c])
@@ -352,5 +381,4 @@ def _rebuild(sc, alg, seed, tlog_path, work, wall0, t0, speedup, duration, cmd_t
         events.append(EventRecord(float(t[k]), ev.label, ev.targets_m, rel[k], fc.collisions, plan))
     zeros = np.zeros((len(t), n, 2))
     return RunResult(sc, alg, seed, t, pos, rel, vel, acc, lat, zeros, np.zeros(len(t), np.int8),
-                     np.repeat(sc.events[0].targets_m[None], len(t), 0), zeros, events, [],
-                     time.monotonic() - wall0)
+                     np.repeat(sc.events[0].targets_m[None], len(t), 0), zeros, events, [], wall_s)
