@@ -46,6 +46,8 @@ from .loader import Scenario
 from .runner import EventRecord, RunResult, guidance_settings
 
 ORIGIN_LAT_DEG, ORIGIN_LON_DEG = 30.0, 120.0
+#: flight seconds flown after the measured window before the companions are stopped
+TAIL_S = 2.0
 
 
 class FullStackUnavailable(RuntimeError):
@@ -281,10 +283,13 @@ def run_full_stack(sc: Scenario, algorithm=None, seed=None, *, speedup: float = 
             cmd_times.append(t_send)
             if c.returncode not in (0, 1):
                 raise FullStackUnavailable(f"fcfca-gcs command exited {c.returncode}: {c.stderr.strip()[-400:]}")
-        # until the fleet's clock has flown the duration (a loaded machine slows it), or
-        # half as long again in wall time
-        end_wall = time.monotonic() + max(0.0, t0 + duration - sim()) / speedup * 1.5 + 5.0
-        while sim() < t0 + duration and time.monotonic() < end_wall:
+        # until the fleet's clock has flown the duration and TAIL_S more (a loaded
+        # machine slows it), or half as long again in wall time: the companions stop
+        # after the measured window, so the autopilots' fallback (a fixed-wing loiters
+        # at about 1 g) is not in it
+        end_s = t0 + duration + TAIL_S
+        end_wall = time.monotonic() + max(0.0, end_s - sim()) / speedup * 1.5 + 5.0
+        while sim() < end_s and time.monotonic() < end_wall:
             for p in procs:
                 if p.popen.poll() is not None:
                     raise FullStackUnavailable(f"{p.name} exited {p.popen.returncode}: {' | '.join(p.err[-5:])}")

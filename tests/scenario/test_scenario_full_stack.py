@@ -1,5 +1,10 @@
 """The same scenario and seed, in process and over the full stack (sitl fleet, companion
-processes, ground station recording a tlog over loopback): the outcomes agree."""
+processes, ground station recording a tlog over loopback): the outcomes agree, and the
+full stack's summary agrees with the ground station's figures of its own tlog."""
+
+import json
+import subprocess
+import sys
 
 import pytest
 
@@ -28,3 +33,13 @@ def test_outfield_full_stack_agrees_with_in_process(tmp_path):
     assert abs(abs(full.transition_m[1][1]) - abs(fast.transition_m[1][1])) < 10.0
     # roughly the same forming time (companion loop, PX4 setpoint tracking, reference anchoring differ)
     assert abs(full.forming_time_s - fast.forming_time_s) < 0.4 * fast.forming_time_s
+    # the ground station's figures of the same tlog, on the vehicles' clocks: the same
+    # peak lateral overload of the mover (v0's window in the figures ends after its
+    # companion stopped and its autopilot began to loiter, at about 1 g)
+    out = subprocess.run([sys.executable, "-m", "ground_station.cli", "plot", str(tlog), "--out",
+                          str(tmp_path / "fig"), "--json"], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    after = json.loads(out.stdout)["summary"]["after_first_configuration"]
+    gs = after["max_abs_lateral_overload_g"]["v1 (sysid 2)"]
+    assert 0.05 < full.peak_lateral_per_vehicle_g[1] < 0.5
+    assert abs(gs - full.peak_lateral_per_vehicle_g[1]) < 0.02, (gs, full.peak_lateral_per_vehicle_g)
