@@ -77,7 +77,14 @@ def _print_metrics(m, res, out) -> None:
         print(f"plan: INFEASIBLE — {m.infeasible} (not flown; slots kept)", file=out)
     if m.forecast_pairs:
         print("forecast collisions: " + ", ".join(f"FC{a}{b}" for a, b in m.forecast_pairs), file=out)
-    if m.transition_m:
+    if m.staged:
+        from .metrics import stages_text
+
+        head, lines = stages_text(m)
+        print(f"plan in stages [north, east] (m): {head}", file=out)
+        for ln in lines:
+            print(f"  {ln}", file=out)
+    elif m.transition_m:
         print("transition vectors: " + ", ".join(f"Δc{k} = ({v[0]:.1f}, {v[1]:.1f})" for k, v in m.transition_m.items())
               + ("" if m.group_cost_m is None else f"; group cost {m.group_cost_m:.1f} m"), file=out)
     print("formed after: " + (f"{m.forming_time_s:.1f} s" if m.formed else "NOT FORMED"), file=out)

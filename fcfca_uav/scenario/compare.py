@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass
 
 from .loader import Scenario
-from .metrics import Metrics, compute
+from .metrics import Metrics, compute, stages_text
 from .runner import RunResult, run
 
 
@@ -46,6 +46,9 @@ def _f(x, fmt="{:.1f}", none="—") -> str:
 
 
 def _vecs(m: Metrics) -> str:
+    if m.staged:
+        head, lines = stages_text(m)
+        return f"{head}: " + "; ".join(lines)
     if not m.transition_m:
         return "none" if m.algorithm == "fcfca" and not m.infeasible else ("INFEASIBLE" if m.infeasible else "n/a")
     return ", ".join(f"Δc{vid} = ({v[0]:.1f}, {v[1]:.1f})" for vid, v in m.transition_m.items())
@@ -96,7 +99,7 @@ def rows(cmp: Comparison) -> list[tuple[str, str, str, str, str]]:
          f"{b.peak_lateral_g:.2f} (v{b.peak_lateral_vehicle})", "", ""),
         ("forecast collisions at the event", ", ".join(f"FC{a}{b_}" for a, b_ in f.forecast_pairs) or "none", "", "", ""),
         ("coordinated (cascade)", ", ".join(f"FC{a}{b_}" for a, b_ in f.coordinated) or "none", "", "", ""),
-        ("transition vectors [north, east] (m)", _vecs(f), "n/a",
+        ("plan in stages [north, east] (m)" if f.staged else "transition vectors [north, east] (m)", _vecs(f), "n/a",
          ", ".join(f"Δc{vid} = ({v[0]:.1f}, {v[1]:.1f})" for vid, v in pf.transition_m.items()) or "", ""),
         ("group cost (m)", _f(f.group_cost_m), "n/a", _f(pf.group_cost_m), ""),
     ]
@@ -149,7 +152,8 @@ def to_json(cmp: Comparison) -> dict:
             "peak_lateral_vehicle": m.peak_lateral_vehicle,
             "forecast_pairs": [list(p) for p in m.forecast_pairs], "coordinated": [list(p) for p in m.coordinated],
             "transition_m": {str(k): list(v) for k, v in m.transition_m.items()}, "group_cost_m": m.group_cost_m,
-            "infeasible": m.infeasible, "event_t_s": m.event_t_s,
+            "infeasible": m.infeasible, "event_t_s": m.event_t_s, "strategy": m.strategy,
+            "stages_m": [{str(k): list(v) for k, v in st.items()} for st in m.stages_m] if m.staged else [],
         }
     pf = cmp.scenario.paper
     return {"scenario": cmp.scenario.name, "seed": cmp.seed, "fcfca": m2d(cmp.fcfca[1]),

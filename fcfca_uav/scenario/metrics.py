@@ -29,6 +29,14 @@ q(t) the true positions, all pairs i < j:
   acceleration the airframe applied (m/s, a fuel proxy).
 * **peak lateral overload**: max |a_lat| / g0 over the window, a_lat the
   acceleration perpendicular to the air velocity.
+* **the plan**: ``transition_m`` is Δc of a one-transition plan (the paper's cascade,
+  backtracking). A **plan in stages** (strategy rotation, batches or lanes, or more
+  than one stage) is reported as ``strategy`` and ``stages_m``, the intermediate
+  formation targets T_1 … T_m [north, east] in the frame of the slots, flown in turn
+  before ``plan_targets_m`` (the slots); its ``transition_m`` (T_1 − c) is only the
+  first leg and is not printed as transition vectors. A rotation with one
+  intermediate stage (a quarter turn) is a plan in stages: its "vectors" are a
+  rotation of the formation, not the paper's lateral transition.
 """
 
 from __future__ import annotations
@@ -40,6 +48,9 @@ import numpy as np
 from .runner import RunResult
 
 G0 = 9.80665
+
+#: the planner's strategies that fly intermediate formation targets (core.solver.Strategy)
+STAGED_STRATEGIES = frozenset({"rotation", "batches", "lanes"})
 
 
 @dataclass(frozen=True)
@@ -89,6 +100,14 @@ class Metrics:
     group_cost_m: float | None = None
     coordinated: tuple[tuple[int, int], ...] = ()
     infeasible: str = ""
+    strategy: str = ""
+    stages_m: tuple[dict[int, tuple[float, float]], ...] = ()
+    plan_targets_m: dict[int, tuple[float, float]] = field(default_factory=dict)
+
+    @property
+    def staged(self) -> bool:
+        """A plan in stages (see the module docstring): its stages, not Δc, describe it."""
+        return bool(self.stages_m) and (self.strategy in STAGED_STRATEGIES or len(self.stages_m) > 1)
 
     @property
     def chain_effect_count(self) -> int:
@@ -269,12 +288,19 @@ def compute(res: RunResult, event_index: int = 0) -> Metrics:
     pv = int(np.argmax(latg))
 
     trans, cost, coord = {}, None, ()
+    strategy, stages, plan_tg = "", (), {}
     if ev.plan is not None and getattr(ev.plan, "ok", False):
         tm = np.asarray(ev.plan.transition_m)
         trans = {ids[i]: (float(tm[i, 0]), float(tm[i, 1])) for i in range(n) if np.any(tm[i] != 0.0)}
         cost = float(ev.plan.group_cost_m)
         cost = cost if np.isfinite(cost) else None
         coord = tuple((ids[cc.pair[0]], ids[cc.pair[1]]) for cc in ev.plan.coordinated)
+        st = getattr(ev.plan, "strategy", None)        # the full stack's FlownPlan has no stages
+        strategy = "" if st is None else str(getattr(st, "value", st))
+        by_id = lambda a: {ids[i]: (float(a[i, 0]), float(a[i, 1])) for i in range(n)}  # noqa: E731
+        stages = tuple(by_id(np.asarray(s_)) for s_ in getattr(ev.plan, "stages_m", ()))
+        tg = getattr(ev.plan, "targets_m", None)
+        plan_tg = by_id(np.asarray(tg if tg is not None else c))
 
     return Metrics(
         algorithm=res.algorithm.value, seed=res.seed, event_index=event_index, event_label=ev.label,
@@ -289,4 +315,17 @@ def compute(res: RunResult, event_index: int = 0) -> Metrics:
         control_effort_per_vehicle_mps={ids[i]: float(eff_v[i]) for i in range(n)},
         peak_lateral_g=float(latg[pv]), peak_lateral_vehicle=ids[pv],
         peak_lateral_per_vehicle_g={ids[i]: float(latg[i]) for i in range(n)},
-        transition_m=trans, group_cost_m=cost, coordinated=coord, infeasible=ev.infeasible)
+        transition_m=trans, group_cost_m=cost, coordinated=coord, infeasible=ev.infeasible,
+        strategy=strategy, stages_m=stages, plan_targets_m=plan_tg)
+
+
+def stages_text(m: Metrics) -> tuple[str, list[str]]:
+    """A plan in stages as text: a head (strategy, number of stages) and one line per
+    stage with its targets [north, east] (m), then the slots."""
+    k = len(m.stages_m)
+    head = (f"{m.strategy or 'staged'}, {k} intermediate stage{'s' if k != 1 else ''} "
+            f"then the slots ({k + 1} legs)")
+    fmt = lambda d: ", ".join(f"v{vid} ({v[0]:.1f}, {v[1]:.1f})" for vid, v in d.items())  # noqa: E731
+    lines = [f"T{s + 1}: {fmt(st)}" for s, st in enumerate(m.stages_m)]
+    lines.append(f"slots: {fmt(m.plan_targets_m)}")
+    return head, lines
