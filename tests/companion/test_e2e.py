@@ -71,9 +71,13 @@ def test_outfield_swap_fcfca(tmp_path):
         # PX4 procedure: setpoints streamed for > 1 s before OFFBOARD was asked for
         warm = [e for e in p0.events("engage") if e[2]["frm"] == "warmup"][0][2]
         assert warm["streamed_s"] > 1.0 and warm["setpoints"] >= 20
+        # formed: UAV1 60 m behind, within k_c sigma (7 m); waited for, bounded, since the
+        # simulated time a wall-clock sleep covers shrinks on a loaded machine
+        def formed_behind():
+            rel = _relative(sc, 1, 2)
+            return abs(rel[0] + 60.0) < 7.0 and abs(rel[1]) < 7.0
         sc.sleep_sim(10.0)
-        rel0 = _relative(sc, 1, 2)
-        assert abs(rel0[0] + 60.0) < 7.0 and abs(rel0[1]) < 7.0, rel0     # formed: UAV1 60 m behind
+        sc.wait_until(formed_behind, 30.0 / K * 1.5, "UAV1 60 m behind UAV0 within 7 m")
         t_cmd = time.monotonic()
         sc.send_command(1, ids=[0, 1], targets=[(0.0, 0.0), (100.0, 0.0)])
         sc.wait_until(lambda: p0.events("formed") and p1.events("formed"), 120 / K * 1.5, "formed")

@@ -14,7 +14,7 @@ import math
 import numpy as np
 import pytest
 import scipy.linalg
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from sitl_harness import dynamics as dyn
@@ -853,6 +853,9 @@ _commands = st.builds(
     seed=st.integers(0, 2**32 - 1),
     noisy=st.booleans(),
 )
+@example(which="multirotor", airborne=False, noisy=True, seed=2,   # gust 2.13 m/s down while standing
+         plan=[(Command(kind=CommandKind.IDLE), 0.01), (Command(kind=CommandKind.IDLE), 0.37),
+               (Command(kind=CommandKind.IDLE), 3.0)])
 def test_random_commands_never_break_limits_or_produce_nan(which, airborne, plan, seed, noisy):
     limits = {"multirotor": MR, "fixed-wing": FW, "missile": MISSILE}[which]
     fw = limits.vehicle_type is VehicleType.FIXED_WING
@@ -871,8 +874,9 @@ def test_random_commands_never_break_limits_or_produce_nan(which, airborne, plan
         if fw and not s.on_ground:
             assert limits.min_speed_mps - 1e-9 <= air <= limits.max_speed_mps + 1e-9
             assert abs(lateral_accel_mps2(s)) <= limits.max_lateral_accel_mps2 * (1 + 1e-9)
-        if not fw:  # the commanded part of the motion (gusts add on top)
-            v = s.vel_ned_mps - s.gust_ned_mps
+        if not fw:  # the commanded part of the motion (gusts add on top in the air; on the
+            # ground the vehicle stands still while the gust process runs on)
+            v = s.vel_ned_mps - (0.0 if s.on_ground else s.gust_ned_mps)
             assert hspeed(v) <= limits.max_speed_mps + 1e-9
             assert -limits.max_climb_mps - 1e-9 <= v[2] <= limits.max_descent_mps + 1e-9
         if not noisy and fw and not s.on_ground:
