@@ -157,6 +157,7 @@ def _companion(tmp_path, *args, timeout=20):
                           capture_output=True, text=True, timeout=timeout, cwd=ROOT)
 
 
+@pytest.mark.e2e  # starts the companion as a process several times: about 18 s
 def test_key_file_refused_and_warning_without_key(tmp_path):
     loose = _key_file(tmp_path / "loose.key", os.urandom(32), 0o644)
     bad = tmp_path / "bad.key"

@@ -52,6 +52,7 @@ def test_replay_json_skips_the_view_and_reports(shared_data):
     assert json.loads(out.stdout)["configurations"][-1]["forecast_matches_flight"] is True
 
 
+@pytest.mark.e2e  # one fcfca-gcs process per bad input: about 15 s
 def test_bad_input_exits_2_naming_it(tmp_path):
     junk = tmp_path / "junk.tlog"
     junk.write_bytes(b"not a tlog at all" * 10)

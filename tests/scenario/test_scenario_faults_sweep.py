@@ -39,6 +39,7 @@ def test_link_faults_draw_from_their_own_stream_not_the_airs():
     assert not np.array_equal(a.pos_m, c.pos_m)    # losing packets changes the flight
 
 
+@pytest.mark.e2e  # hundreds of in-process runs: about 20 s
 def test_sweep_of_hundreds_of_runs_finds_no_fcfca_breach():
     text = QUAD.read_text()
     rep = sweep(text, str(QUAD), 200, algorithms=("fcfca",), duration_s=20.0, progress=False)
