@@ -71,8 +71,9 @@ import numpy as np
 from fcfca_uav.core.errors import ParameterError
 from fcfca_uav.core.formation_file import Formation, parse_formation
 from fcfca_uav.inputs import InputFileError, read_text
-from fcfca_uav.core.guidance import Algorithm, GuidanceConfig
+from fcfca_uav.core.guidance import Algorithm, Assignment, GuidanceConfig
 from fcfca_uav.core.tomlkeys import key_lines, loads
+from fcfca_uav.mavlink import formation as fm
 from fcfca_uav.mavlink.frames import GeoPoint
 from fcfca_uav.mavlink.signing import SigningError, read_key_file
 
@@ -80,7 +81,9 @@ from .guidance_settings import GuidanceSettings
 
 COMPANION_TABLES = ("companion", "origin", "network", "autopilot", "guidance")
 COMPANION_VEHICLE_KEYS = {"network_port", "max_speed_mps", "min_speed_mps", "max_accel_mps2", "altitude_m"}
-MAX_VEHICLES = 8  # array length of the dialect's formation messages
+#: vehicles the formation network carries (commands and plans travel in parts; see
+#: fcfca_uav.mavlink.formation)
+MAX_VEHICLES = fm.MAX_FORMATION_VEHICLES
 
 
 class ConfigError(ParameterError):
@@ -368,14 +371,9 @@ def parse_config(text: str, source: str = "<config>") -> CompanionConfig:
     except ParameterError as exc:
         table_key = exc.key.partition(".")[2]
         raise ConfigError(exc.key, exc.reason, _line(text, "guidance", table_key) if table_key else None) from None
-    # The plan consensus announces each vehicle's own slot and keeps identities: a free
-    # slot assignment would be undone by it, so the companion refuses one by name.
-    for key, table, free in (("params.assignment", "params", formation.assignment == "free"),
-                             ("guidance.assignment", "guidance", guidance.assignment.value == "free")):
-        if free:
-            raise ConfigError(key, 'the companion flies "fixed" only: its plan consensus keeps each '
-                              'vehicle in its own slot (a "free" assignment flies in process: fcfca scenario run)',
-                              _line(text, table, "assignment"))
+    # the slot assignment is the formation's ([params] assignment): the consensus
+    # digest covers the slots it gives, and every companion recomputes them
+    guidance = replace(guidance, assignment=Assignment(formation.assignment))
     return CompanionConfig(formation, origin, settings, network, tuple(vehicles), source, guidance)
 
 

@@ -22,6 +22,18 @@ is not streaming setpoints (its autopilot left OFFBOARD), cannot be told anythin
 predicted relative position); a command that would move it, or a plan that gives it a
 transition vector, is REFUSED; the exact check then guarantees that no transition
 path of the others comes within d_s of it.
+
+Plans in stages and free assignments. The announcement carries the snapshot, the
+commanded targets, the slot each vehicle takes (``slots``: its own unless the
+formation's ``assignment`` is ``"free"``, when the core's deterministic
+``linear_sum_assignment`` on the snapshot chooses) and every leg of the plan
+(``legs_m``: each stage target minus the final slot, float32; one leg for the
+paper's single transition, none for a direct plan). The digest covers all of them,
+so a receiver that recomputes the same stages and slots from the snapshot agrees,
+and one whose numerics differ checks every leg exactly
+(:func:`~fcfca_uav.core.coordination.evaluate_stages`) before it flies the
+announced plan. The coordinator flies the float32 legs it announced, as everyone
+else does.
 """
 
 from __future__ import annotations
@@ -32,7 +44,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from fcfca_uav.core.coordination import evaluate
+from fcfca_uav.core.coordination import evaluate, evaluate_stages
 from fcfca_uav.core.errors import ParameterError
 from fcfca_uav.mavlink import formation as fm
 from fcfca_uav.core.guidance import (Algorithm, GuidanceConfig, GuidanceState, Phase, flying_state,
@@ -62,10 +74,46 @@ class Announcement:
     deltas_m: np.ndarray
     digest: int
     reason: str = ""
+    slots: tuple[int, ...] = ()               # () : every vehicle its own row of targets_m
+    more_legs_m: tuple[np.ndarray, ...] = ()  # legs after the first (deltas_m), stage target minus final slot
 
     @property
     def flown(self) -> bool:
         return self.status in (PlanStatus.TRANSITION, PlanStatus.DIRECT)
+
+    @property
+    def legs_m(self) -> tuple[np.ndarray, ...]:
+        """Every leg flown (stage target minus final slot): none for a direct plan."""
+        if self.status is not PlanStatus.TRANSITION:
+            return ()
+        return (np.asarray(self.deltas_m, float),) + tuple(self.more_legs_m)
+
+    @property
+    def slot_rows(self) -> tuple[int, ...]:
+        return tuple(self.slots) if self.slots else tuple(range(len(self.ids)))
+
+    @property
+    def final_m(self) -> np.ndarray:
+        """The final slots flown: the commanded targets as the slots give them out."""
+        return np.asarray(self.targets_m, float)[list(self.slot_rows)]
+
+    @property
+    def stages_m(self) -> tuple[np.ndarray, ...]:
+        """The stage targets T_1..T_m (absolute, relative to the reference)."""
+        fin = self.final_m
+        return tuple(fin + np.asarray(d, float) for d in self.legs_m)
+
+    def to_wire(self) -> fm.Plan:
+        """The FCFCA_PLAN value (its parts: :func:`fcfca_uav.mavlink.formation.to_messages`)."""
+        ident = self.slot_rows == tuple(range(len(self.ids)))
+        return fm.Plan(self.epoch, self.coordinator, self.t_snap_s, self.t_start_s, self.status, tuple(self.ids),
+                       self.positions_m, self.targets_m, self.deltas_m, self.digest,
+                       () if ident else self.slot_rows, tuple(self.more_legs_m))
+
+    @classmethod
+    def from_wire(cls, x: fm.Plan) -> Announcement:
+        return cls(x.epoch, x.coordinator, x.t_snap_s, x.t_start_s, x.status, tuple(x.vehicle_ids),
+                   x.positions_m, x.targets_m, x.deltas_m, x.digest, "", tuple(x.slots), tuple(x.more_legs_m))
 
 
 def f32(a) -> np.ndarray:
@@ -73,14 +121,32 @@ def f32(a) -> np.ndarray:
     return np.asarray(a, dtype=np.float32).astype(np.float64)
 
 
-def plan_digest(epoch: int, ids, status: int, positions_m, targets_m, deltas_m) -> int:
-    """First 8 bytes (big-endian) of SHA-256 over the plan bytes."""
+def plan_digest(epoch: int, ids, status: int, positions_m, targets_m, deltas_m, slots=(), more_legs_m=()) -> int:
+    """First 8 bytes (big-endian) of SHA-256 over the plan bytes: epoch, status, ids,
+    snapshot, commanded targets and first leg (float32 big-endian); then, tagged, the
+    slots when they are not the identities (``b"S"``) and the legs after the first
+    (``b"L"``, their count, each leg). A one-leg plan with fixed slots hashes as it
+    did before plans had stages."""
     h = hashlib.sha256()
     h.update(struct.pack(">IB", int(epoch), int(status)))
     h.update(bytes(int(i) for i in ids))
     for a in (positions_m, targets_m, deltas_m):
         h.update(np.asarray(a, dtype=">f4").tobytes())
+    slots = tuple(int(v) for v in slots)
+    if slots and slots != tuple(range(len(slots))):
+        h.update(b"S" + bytes(slots))
+    more = tuple(more_legs_m)
+    if more:
+        h.update(b"L" + struct.pack(">B", len(more)))
+        for a in more:
+            h.update(np.asarray(a, dtype=">f4").tobytes())
     return int.from_bytes(h.digest()[:8], "big")
+
+
+def announcement_digest(ann: Announcement) -> int:
+    """The digest of what ``ann`` holds (:func:`plan_digest`)."""
+    return plan_digest(ann.epoch, ann.ids, ann.status, ann.positions_m, ann.targets_m, ann.deltas_m,
+                       ann.slots, ann.more_legs_m)
 
 
 def snapshot_config(config: GuidanceConfig, t_s: float) -> GuidanceConfig:
@@ -119,10 +185,28 @@ def compute(state: GuidanceState, config: GuidanceConfig, *, epoch: int, coordin
     return _plan(state, config, epoch, coordinator, ids, pos, tgt, stale, t_snap_s, t_start_s)
 
 
-def _ann(epoch, coordinator, t_snap, t_start, status, ids, pos, tgt, d, reason="") -> Announcement:
+def _ann(epoch, coordinator, t_snap, t_start, status, ids, pos, tgt, d, reason="", slots=(), legs=()
+         ) -> Announcement:
+    ident = tuple(range(len(ids)))
+    slots = () if tuple(slots) in ((), ident) else tuple(int(v) for v in slots)
+    legs = tuple(legs)
     return Announcement(int(epoch), int(coordinator), float(t_snap), float(t_start), PlanStatus(status),
                         tuple(int(i) for i in ids), pos, tgt, d,
-                        plan_digest(epoch, ids, status, pos, tgt, d), reason)
+                        plan_digest(epoch, ids, status, pos, tgt, d, slots, legs[1:]), reason, slots, legs[1:])
+
+
+def _fly(config: GuidanceConfig, ann: Announcement, plan, t_start: float) -> GuidanceState:
+    """The state that flies announcement ``ann`` from its snapshot: the float32 legs
+    and slots it carries, on the coordinator and every receiver alike."""
+    fin = ann.final_m
+    cfg = snapshot_config(config, t_start)
+    if ann.status is PlanStatus.DIRECT:
+        st = flying_state(cfg, Phase.RESTORATION, ann.positions_m, fin, np.zeros_like(fin), ann.epoch, plan)
+    else:
+        stages = ann.stages_m if len(ann.legs_m) > 1 else ()
+        st = flying_state(cfg, Phase.TRANSITION, ann.positions_m, fin, np.asarray(ann.legs_m[0], float),
+                          ann.epoch, plan, stages_m=stages, stage=0)
+    return st
 
 
 def _plan(state, config, epoch, coordinator, ids, pos, tgt, stale, t_snap, t_start):
@@ -132,18 +216,26 @@ def _plan(state, config, epoch, coordinator, ids, pos, tgt, stale, t_snap, t_sta
     except ParameterError as exc:
         return _ann(epoch, coordinator, t_snap, t_start, PlanStatus.REFUSED, ids, pos, tgt, zero, str(exc)), None, ()
     st = out.state
-    if config.algorithm is Algorithm.FCFCA and (st.plan is None or not st.plan.ok):
-        reason = st.plan.reason if st.plan is not None else "no plan"
+    p = st.plan
+    if config.algorithm is Algorithm.FCFCA and (p is None or not p.ok):
+        reason = p.reason if p is not None else "no plan"
         return (_ann(epoch, coordinator, t_snap, t_start, PlanStatus.INFEASIBLE, ids, pos, tgt, zero, reason),
                 None, out.events)
-    d = f32(st.transition_m)
-    for k, s in enumerate(stale):
-        if s and np.any(d[k] != 0.0):
+    slots = tuple(p.slots) if p is not None and p.slots else tuple(range(len(ids)))
+    fin = tgt[list(slots)]
+    if st.phase is Phase.TRANSITION:
+        stages = p.stages_m if (p is not None and p.multi_stage) else (fin + st.transition_m,)
+        legs = tuple(f32(np.asarray(s_, float) - fin) for s_ in stages)
+    else:
+        legs = ()
+    for k, s_ in enumerate(stale):
+        if s_ and (slots[k] != k or any(np.any(leg[k] != 0.0) for leg in legs)):
             return (_ann(epoch, coordinator, t_snap, t_start, PlanStatus.REFUSED, ids, pos, tgt, zero,
                          f"the plan would move vehicle {ids[k]}, which is stale or uncontrolled"), None, out.events)
-    status = PlanStatus.TRANSITION if st.phase is Phase.TRANSITION else PlanStatus.DIRECT
-    ann = _ann(epoch, coordinator, t_snap, t_start, status, ids, pos, tgt, d)
-    return ann, replace(st, epoch=int(epoch), transition_m=d, targets_m=tgt), out.events
+    status = PlanStatus.TRANSITION if legs else PlanStatus.DIRECT
+    ann = _ann(epoch, coordinator, t_snap, t_start, status, ids, pos, tgt, legs[0] if legs else zero,
+               slots=slots, legs=legs)
+    return ann, _fly(config, ann, p, t_start), out.events
 
 
 def verify(state: GuidanceState, config: GuidanceConfig, ann: Announcement, ids
@@ -153,28 +245,38 @@ def verify(state: GuidanceState, config: GuidanceConfig, ann: Announcement, ids
     Returns the ack result, the state to fly from ``ann.t_start_s`` (None if nothing
     is flown) and a note for the event log.
     """
-    if tuple(ann.ids) != tuple(ids) or ann.positions_m.shape != (len(ids), 2):
+    n = len(ids)
+    if tuple(ann.ids) != tuple(ids) or ann.positions_m.shape != (n, 2):
         return AckResult.BAD, None, f"plan vehicle ids {ann.ids} do not match the formation {tuple(ids)}"
-    if not all(np.all(np.isfinite(a)) for a in (ann.positions_m, ann.targets_m, ann.deltas_m)):
+    if sorted(ann.slot_rows) != list(range(n)):
+        return AckResult.BAD, None, f"plan slots {list(ann.slots)} do not give each vehicle one slot"
+    if any(np.shape(a) != (n, 2) for a in (ann.targets_m, *ann.legs_m)):
+        return AckResult.BAD, None, "a leg of the plan does not have one row per vehicle"
+    if not all(np.all(np.isfinite(a)) for a in (ann.positions_m, ann.targets_m, ann.deltas_m, *ann.legs_m)):
         return AckResult.BAD, None, "non-finite positions, targets or transition vectors in the plan"
-    if plan_digest(ann.epoch, ann.ids, ann.status, ann.positions_m, ann.targets_m, ann.deltas_m) != ann.digest:
+    if announcement_digest(ann) != ann.digest:
         return AckResult.MISMATCH, None, "digest does not match the announced content"
     if not ann.flown:
         return AckResult.ACCEPTED, None, f"plan {ann.status.name.lower()}: {ann.reason or 'slots kept'}"
-    stale = [False] * len(ids)
+    stale = [False] * n
     mine, st, _ = _plan(state, config, ann.epoch, ann.coordinator, ids, ann.positions_m, ann.targets_m,
                         stale, ann.t_snap_s, ann.t_start_s)
     if mine.digest == ann.digest and st is not None:
-        return AckResult.ACCEPTED, st, "recomputed: identical"
+        legs = len(ann.legs_m)
+        return AckResult.ACCEPTED, st, "recomputed: identical" + (f" ({legs} stages)" if legs > 1 else "")
     # Different numerics (another platform) or a coordinator that saw a stale peer:
-    # fly the coordinator's vectors only if the exact check passes on them.
+    # fly the coordinator's plan only if the exact check passes on every leg of it.
     if config.algorithm is Algorithm.FCFCA:
-        ev = evaluate(ann.positions_m, ann.targets_m, ann.deltas_m, config.params, config.mode)
-        if not bool(ev.all_ok):
+        fin = ann.final_m
+        if len(ann.legs_m) > 1:
+            ok = bool(evaluate_stages(ann.positions_m, list(ann.stages_m), fin, config.params).all_ok)
+        else:
+            d = ann.legs_m[0] if ann.legs_m else np.zeros_like(fin)
+            ok = bool(evaluate(ann.positions_m, fin, d, config.params, config.mode).all_ok)
+        if not ok:
             return AckResult.MISMATCH, None, "recomputed plan differs and the announced one fails the exact check"
-    phase = Phase.TRANSITION if ann.status is PlanStatus.TRANSITION else Phase.RESTORATION
-    st2 = flying_state(config, phase, ann.positions_m, ann.targets_m, ann.deltas_m, ann.epoch)
-    return AckResult.ACCEPTED, st2, "recomputed plan differs; announced plan passes the exact check"
+    return AckResult.ACCEPTED, _fly(config, ann, None, ann.t_start_s), \
+        "recomputed plan differs; announced plan passes the exact check"
 
 
 def swap_targets(slots_m, ids, a: int, b: int) -> np.ndarray:

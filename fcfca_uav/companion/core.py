@@ -42,7 +42,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from fcfca_uav.core.guidance import Algorithm, GuidanceConfig, Phase, initial_state, step
+from fcfca_uav.core.guidance import Algorithm, GuidanceConfig, Phase, flying_state, initial_state, step
 from fcfca_uav.mavlink import formation as fm
 from fcfca_uav.mavlink import modes
 from fcfca_uav.mavlink.codec import Encoder, Message, Parser, mav
@@ -75,6 +75,18 @@ STALE_PREDICT_S = 3.0
 PHASE_CODE = {Phase.FORMED: fm.Phase.FORMED, Phase.FORECAST: fm.Phase.FORECAST,
               Phase.TRANSITION: fm.Phase.TRANSITION, Phase.RESTORATION: fm.Phase.RESTORATION}
 F = fm.StateFlag
+
+
+def _plan_shape(ann: cs.Announcement) -> dict:
+    """The event-log fields of a plan in stages or with a free assignment (none for the
+    paper's single transition with fixed slots)."""
+    out: dict = {}
+    if len(ann.legs_m) > 1:
+        out["stages_m"] = [s for s in ann.stages_m]
+    if ann.slots:
+        out["slots"] = list(ann.slots)
+        out["final_m"] = ann.final_m
+    return out
 
 
 def companion_sysid(index: int) -> int:
@@ -234,6 +246,7 @@ class CompanionCore:
         self.ann: cs.Announcement | None = None    # newest plan held (received or own)
         self.pending: tuple[cs.Announcement, object] | None = None
         self.acks: dict[int, set[int]] = {}
+        self.reassembly = fm.Reassembly()          # commands and plans of more than one message
         self._last = {"hb": -math.inf, "state": -math.inf, "status": -math.inf, "plan": -math.inf}
         self.min_distance_m = math.inf
         self.loop_dt_ms = 0.0
@@ -426,9 +439,9 @@ class CompanionCore:
         if t == "SETUP_SIGNING":
             self._on_setup_signing(m, addr, now)
             return
-        x = fm.decode(m)
+        x = self.reassembly.feed(fm.decode(m))
         if x is None:
-            return
+            return                          # not a formation message, or a part of one still incomplete
         if isinstance(x, fm.Rejected):
             self._on_rejected(x, now)
         elif isinstance(x, fm.PeerState):
@@ -538,6 +551,10 @@ class CompanionCore:
             # step takes it from the positions it sees (leg_origin_m=None)
             self.state = replace(self.state, phase=Phase.RESTORATION, scale=0.0, leg_origin_m=None)
             self._event(now, "restore", epoch=self.state.epoch, t_s=now, by=x.vehicle_id)
+        elif (self.state.phase is Phase.TRANSITION and x.epoch == self.state.epoch
+                and x.phase is fm.Phase.TRANSITION and self.state.stage < x.stage < len(self.state.stages_m)):
+            # a stage switch is formation-wide in the same way: follow the first
+            self._follow_stage(x.stage, x.vehicle_id, now)
 
     def _on_command(self, x: fm.FormationCommand, m: Message, now: float) -> None:
         e = x.epoch
@@ -568,11 +585,12 @@ class CompanionCore:
                     **({"swap": cmd["swap"]} if "swap" in cmd else {"targets_m": cmd["targets_m"]}))
         # relay once to the peers (the GCS's packet to one of them may have been lost);
         # with a key the relay is signed by us, and only a verified command is relayed
-        self._send_net(now, m, to=self.peer_addrs)
+        # (a command in parts is relayed whole, re-encoded: its values are float32-exact)
+        for msg in fm.to_messages(x):
+            self._send_net(now, msg, to=self.peer_addrs)
 
     def _on_plan(self, x: fm.Plan, now: float) -> None:
-        ann = cs.Announcement(x.epoch, x.coordinator, x.t_snap_s, x.t_start_s, x.status, x.vehicle_ids,
-                              x.positions_m, x.targets_m, x.deltas_m, x.digest)
+        ann = cs.Announcement.from_wire(x)
         held = self.ann
         if held is not None and held.epoch == ann.epoch and held.digest == ann.digest:
             self._ack(now, ann, cs.AckResult.ACCEPTED)       # a repeat: ack again (acks get lost too)
@@ -588,7 +606,8 @@ class CompanionCore:
         result, st, note = cs.verify(self.state, self.gcfg, ann, self.ids)
         self._event(now, "plan_received", epoch=ann.epoch, coordinator=ann.coordinator,
                     status=ann.status.name.lower(), result=result.name.lower(), note=note,
-                    digest=f"{ann.digest:016x}", t_start=round(ann.t_start_s, 3), deltas_m=ann.deltas_m)
+                    digest=f"{ann.digest:016x}", t_start=round(ann.t_start_s, 3), deltas_m=ann.deltas_m,
+                    **_plan_shape(ann))
         self._ack(now, ann, result)
         if result is cs.AckResult.ACCEPTED:
             self.ann = ann
@@ -694,7 +713,8 @@ class CompanionCore:
             self._event(now, name, **det)
         self._event(now, "plan_announced", epoch=e, status=ann.status.name.lower(), reason=ann.reason,
                     digest=f"{ann.digest:016x}", t_start=round(t_start, 3), deltas_m=ann.deltas_m,
-                    snapshot_m=ann.positions_m, compute_ms=round((self.cpu_clock() - t0) * 1e3, 2))
+                    snapshot_m=ann.positions_m, compute_ms=round((self.cpu_clock() - t0) * 1e3, 2),
+                    **_plan_shape(ann))
         if not ann.flown:
             self._statustext(now, f"FCFCA epoch {e} {ann.status.name.lower()}: {ann.reason}"[:50], 4)
         self.ann = ann
@@ -703,10 +723,8 @@ class CompanionCore:
         self._broadcast_plan(now)
 
     def _broadcast_plan(self, now: float) -> None:
-        a = self.ann
-        self._send_net(now, fm.to_message(fm.Plan(a.epoch, a.coordinator, a.t_snap_s, a.t_start_s, a.status,
-                                                  tuple(a.ids), a.positions_m, a.targets_m, a.deltas_m,
-                                                  a.digest)))
+        for msg in fm.to_messages(self.ann.to_wire()):      # one message, or its parts
+            self._send_net(now, msg)
         self._last["plan"] = now
 
     def _adopt(self, now: float) -> None:
@@ -720,6 +738,21 @@ class CompanionCore:
         self.state = st
         self._event(now, "plan_started", epoch=ann.epoch, phase=st.phase.value, frm=old.value,
                     late_s=round(now - ann.t_start_s, 3))
+
+    def _follow_stage(self, stage: int, by: int, now: float) -> None:
+        """Switch to leg ``stage`` of the plan flown, as peer ``by`` announced (its exact
+        check of the rest of the plan passed). The leg begins where the vehicles are at
+        the next step (``leg_origin_m=None``); the early-restoration point of the last
+        leg is computed from the positions seen now."""
+        st = self.state
+        q = self.positions(now)
+        x = (q - self.anchored_config(q, now).reference_m(now)) if q is not None else st.leg_origin_m
+        if x is None:
+            return
+        nxt = flying_state(self.gcfg, Phase.TRANSITION, x, st.targets_m, st.stages_m[stage] - st.targets_m,
+                           st.epoch, st.plan, st.stages_m, stage)
+        self.state = replace(nxt, leg_origin_m=None)
+        self._event(now, "stage", epoch=st.epoch, stage=stage, t_s=now, by=by)
 
     # ------------------------------------------------------------------ the tick
     def tick(self, now: float, still_fresh: Callable[[], bool] | None = None) -> None:
@@ -801,12 +834,13 @@ class CompanionCore:
         stale_mask = sum(1 << k for k, v in enumerate(self.ids) if v in self.stale_ids)
         pe = self.ann.epoch if self.ann is not None else 0
         ack_mask = sum(1 << k for k, v in enumerate(self.ids) if v in self.acks.get(pe, set()))
+        stage = self.state.stage if self.state.phase is Phase.TRANSITION else 0
         fam = {modes.AutopilotFamily.PX4: mav.MAV_AUTOPILOT_PX4,
                modes.AutopilotFamily.ARDUPILOT: mav.MAV_AUTOPILOT_ARDUPILOTMEGA}.get(self.family, 0)
         md = self.min_distance_m if math.isfinite(self.min_distance_m) else 0.0
         self._send_net(now, fm.to_message(fm.Status(
             now, self.state.epoch, pe, float(md), float(self.state.scale), float(self.loop_dt_ms), self.id,
-            self._phase_code(), self._flags(link_ok), fam, stale_mask & 0xFF, ack_mask & 0xFF)))
+            self._phase_code(), self._flags(link_ok), fam, stale_mask, ack_mask, stage=stage)))
 
     def ready(self, link_ok: bool) -> bool:
         """The vehicle is ready to be engaged: the autopilot is known, armed, has a
@@ -853,7 +887,11 @@ class CompanionCore:
         self.state = out.state
         for name, det in out.events:
             self._event(now, name, **det)
-            if name in ("restore", "formed"):
+            if name == "stage":
+                # the next leg begins where the vehicles are at the next step, on every
+                # companion alike (a follower's switch takes it from there too)
+                self.state = replace(self.state, leg_origin_m=None)
+            if name in ("restore", "formed", "stage"):
                 self._send_status(now, link_ok)
         d = np.linalg.norm(q[:, None, :] - q[None, :, :], axis=-1)
         d[np.eye(self.n, dtype=bool)] = np.inf

@@ -14,6 +14,12 @@ So that the full stack flies what the in-process run flies, the full stack write
 scenario's settings into the companion's formation file (:meth:`toml_lines`) and the
 companion reads them back with :meth:`from_table` (tests/scenario/test_same_guidance.py
 checks every shipped scenario). The defaults are :class:`GuidanceConfig`'s own.
+
+One spelling of the slot assignment: it belongs to the formation, with its
+parameters -- ``[params] assignment`` in a formation file (``[formation]
+assignment`` in a scenario, whose ``[formation]`` table holds the same keys). A
+``[guidance] assignment`` is refused with that key named; the loaders set
+:attr:`GuidanceSettings.assignment` from the parameters' table.
 """
 
 from __future__ import annotations
@@ -31,6 +37,10 @@ _D = {f.name: f.default for f in fields(GuidanceConfig)}
 #: The ``[guidance]`` keys and their enums (None: a number or a bool).
 _ENUMS = {"scaling": Scaling, "mode": CheckMode, "solver": SolverKind, "avoidance": Avoidance,
           "assignment": Assignment}
+
+#: Settings that are not ``[guidance]`` keys: where they are set instead.
+NOT_GUIDANCE_KEYS = {"assignment": "params.assignment (the formation's parameters; formation.assignment in a "
+                                   "scenario)"}
 
 
 @dataclass(frozen=True)
@@ -66,10 +76,12 @@ class GuidanceSettings:
         unknown key (``where.key``)."""
         if not isinstance(table, dict):
             raise ParameterError(where, "must be a table")
-        known = sorted(f.name for f in fields(cls) if f.name != "algorithm")
+        known = sorted(f.name for f in fields(cls) if f.name != "algorithm" and f.name not in NOT_GUIDANCE_KEYS)
         vals: dict = {"algorithm": Algorithm(algorithm)}
         for k, v in table.items():
             key = f"{where}.{k}"
+            if k in NOT_GUIDANCE_KEYS:
+                raise ParameterError(key, f"not a [{where}] key: set it as {NOT_GUIDANCE_KEYS[k]}")
             if k not in known:
                 raise ParameterError(key, f"unknown key (known: {', '.join(known)})")
             if k in _ENUMS:
@@ -92,7 +104,7 @@ class GuidanceSettings:
         """The ``[guidance]`` table that :meth:`from_table` reads back as these settings."""
         out = ["[guidance]"]
         for f in fields(self):
-            if f.name == "algorithm":
+            if f.name == "algorithm" or f.name in NOT_GUIDANCE_KEYS:
                 continue
             v = getattr(self, f.name)
             if v is None:

@@ -85,7 +85,7 @@ def companion_config(sc: Scenario, algorithm: Algorithm, base_port: int, targets
              f"sigma_m = {sc.vehicles[0].sigma_m!r}", f"k_c = {p.k_c!r}", f"d_s_m = {float(p.d_s_ij_m[0, 1])!r}",
              f"mu_m = {p.mu_m!r}", f"t_c_s = {p.t_c_s!r}", f"k_qp = {p.k_qp!r}",
              f"lateral_only = {'true' if p.lateral_only else 'false'}",
-             f"heading_deg = {math.degrees(p.heading_rad)!r}"]
+             f"heading_deg = {math.degrees(p.heading_rad)!r}", f'assignment = "{sc.assignment.value}"']
     if p.corridor_m is not None:
         lines += [f"corridor_width_m = {2 * p.corridor_m!r}",
                   f"corridor_center_m = [{p.corridor_center_m[0]!r}, {p.corridor_center_m[1]!r}]"]

@@ -425,6 +425,10 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
         raise ctx.err(exc.key.replace("target_m", "slot_m"), exc.reason) from None
 
     assignment = Assignment(ctx.choice(f.get("assignment", "fixed"), "formation.assignment", Assignment))
+    if isinstance(data.get("guidance"), dict) and "assignment" in data["guidance"]:
+        # one spelling: the assignment is the formation's (docs/scenarios.md)
+        raise ctx.err("guidance.assignment", "not a [guidance] key: set it as formation.assignment "
+                                             "(params.assignment in a formation file)")
     g = ctx.table(data.get("guidance", {}), "guidance", GUIDANCE_KEYS)
     scaling = Scaling(ctx.choice(g.get("scaling", "common"), "guidance.scaling", Scaling))
     mode = CheckMode(ctx.choice(g.get("mode", "safe"), "guidance.mode", CheckMode))

@@ -398,6 +398,16 @@ enums["FCFCA_STATE_FLAGS"][128] = EnumEntry("FCFCA_FLAG_SIGNING_REJECTED", """Fo
 FCFCA_STATE_FLAGS_ENUM_END = 129
 enums["FCFCA_STATE_FLAGS"][129] = EnumEntry("FCFCA_STATE_FLAGS_ENUM_END", """""")
 
+# FCFCA_HEALTH_FLAGS
+enums["FCFCA_HEALTH_FLAGS"] = Enum()
+enums["FCFCA_HEALTH_FLAGS"].bitmask = True
+FCFCA_HEALTH_LATE = 1
+enums["FCFCA_HEALTH_FLAGS"][1] = EnumEntry("FCFCA_HEALTH_LATE", """The guidance loop runs late against its period.""")
+FCFCA_HEALTH_INPUT_STALE = 2
+enums["FCFCA_HEALTH_FLAGS"][2] = EnumEntry("FCFCA_HEALTH_INPUT_STALE", """An input (own position, a peer state) is older than its bound.""")
+FCFCA_HEALTH_FLAGS_ENUM_END = 3
+enums["FCFCA_HEALTH_FLAGS"][3] = EnumEntry("FCFCA_HEALTH_FLAGS_ENUM_END", """""")
+
 # FCFCA_COMMAND
 enums["FCFCA_COMMAND"] = Enum()
 enums["FCFCA_COMMAND"].bitmask = False
@@ -7970,6 +7980,7 @@ MAVLINK_MSG_ID_FCFCA_FORMATION_COMMAND = 53101
 MAVLINK_MSG_ID_FCFCA_PLAN = 53102
 MAVLINK_MSG_ID_FCFCA_PLAN_ACK = 53103
 MAVLINK_MSG_ID_FCFCA_STATUS = 53104
+MAVLINK_MSG_ID_FCFCA_PLAN_STAGE = 53105
 MAVLINK_MSG_ID_SENSOR_OFFSETS = 150
 MAVLINK_MSG_ID_SET_MAG_OFFSETS = 151
 MAVLINK_MSG_ID_MEMINFO = 152
@@ -8330,22 +8341,22 @@ class MAVLink_fcfca_formation_command_message(MAVLink_message):
 
     id = MAVLINK_MSG_ID_FCFCA_FORMATION_COMMAND
     msgname = "FCFCA_FORMATION_COMMAND"
-    fieldnames = ["epoch", "target_n", "target_e", "command", "count", "vehicle_ids", "swap_a", "swap_b"]
-    ordered_fieldnames = ["epoch", "target_n", "target_e", "command", "count", "vehicle_ids", "swap_a", "swap_b"]
-    fieldtypes = ["uint32_t", "float", "float", "uint8_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t"]
+    fieldnames = ["epoch", "target_n", "target_e", "command", "count", "vehicle_ids", "swap_a", "swap_b", "offset", "total"]
+    ordered_fieldnames = ["epoch", "target_n", "target_e", "command", "count", "vehicle_ids", "swap_a", "swap_b", "offset", "total"]
+    fieldtypes = ["uint32_t", "float", "float", "uint8_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t"]
     fielddisplays_by_name: Dict[str, str] = {}
     fieldenums_by_name: Dict[str, str] = {"command": "FCFCA_COMMAND"}
     fieldunits_by_name: Dict[str, str] = {"target_n": "m", "target_e": "m"}
-    native_format = bytearray(b"<IffBBBBB")
-    orders = [0, 1, 2, 3, 4, 5, 6, 7]
-    lengths = [1, 8, 8, 1, 1, 8, 1, 1]
-    array_lengths = [0, 8, 8, 0, 0, 8, 0, 0]
+    native_format = bytearray(b"<IffBBBBBBB")
+    orders = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]
+    lengths = [1, 8, 8, 1, 1, 8, 1, 1, 1, 1]
+    array_lengths = [0, 8, 8, 0, 0, 8, 0, 0, 0, 0]
     crc_extra = 99
-    unpacker = struct.Struct("<I8f8fBB8BBB")
+    unpacker = struct.Struct("<I8f8fBB8BBBBB")
     instance_field = None
     instance_offset = -1
 
-    def __init__(self, epoch: int, target_n: Sequence[float], target_e: Sequence[float], command: int, count: int, vehicle_ids: Sequence[int], swap_a: int, swap_b: int):
+    def __init__(self, epoch: int, target_n: Sequence[float], target_e: Sequence[float], command: int, count: int, vehicle_ids: Sequence[int], swap_a: int, swap_b: int, offset: int = 0, total: int = 0):
         MAVLink_message.__init__(self, MAVLink_fcfca_formation_command_message.id, MAVLink_fcfca_formation_command_message.msgname)
         self._fieldnames = MAVLink_fcfca_formation_command_message.fieldnames
         self._instance_field = MAVLink_fcfca_formation_command_message.instance_field
@@ -8358,9 +8369,11 @@ class MAVLink_fcfca_formation_command_message(MAVLink_message):
         self.vehicle_ids = vehicle_ids
         self.swap_a = swap_a
         self.swap_b = swap_b
+        self.offset = offset
+        self.total = total
 
     def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
-        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.epoch, self.target_n[0], self.target_n[1], self.target_n[2], self.target_n[3], self.target_n[4], self.target_n[5], self.target_n[6], self.target_n[7], self.target_e[0], self.target_e[1], self.target_e[2], self.target_e[3], self.target_e[4], self.target_e[5], self.target_e[6], self.target_e[7], self.command, self.count, self.vehicle_ids[0], self.vehicle_ids[1], self.vehicle_ids[2], self.vehicle_ids[3], self.vehicle_ids[4], self.vehicle_ids[5], self.vehicle_ids[6], self.vehicle_ids[7], self.swap_a, self.swap_b), force_mavlink1=force_mavlink1)
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.epoch, self.target_n[0], self.target_n[1], self.target_n[2], self.target_n[3], self.target_n[4], self.target_n[5], self.target_n[6], self.target_n[7], self.target_e[0], self.target_e[1], self.target_e[2], self.target_e[3], self.target_e[4], self.target_e[5], self.target_e[6], self.target_e[7], self.command, self.count, self.vehicle_ids[0], self.vehicle_ids[1], self.vehicle_ids[2], self.vehicle_ids[3], self.vehicle_ids[4], self.vehicle_ids[5], self.vehicle_ids[6], self.vehicle_ids[7], self.swap_a, self.swap_b, self.offset, self.total), force_mavlink1=force_mavlink1)
 
 
 # Define name on the class for backwards compatibility (it is now msgname).
@@ -8378,22 +8391,22 @@ class MAVLink_fcfca_plan_message(MAVLink_message):
 
     id = MAVLINK_MSG_ID_FCFCA_PLAN
     msgname = "FCFCA_PLAN"
-    fieldnames = ["t_snap_usec", "t_start_usec", "digest", "epoch", "pos_n", "pos_e", "target_n", "target_e", "delta_n", "delta_e", "coordinator", "status", "count", "vehicle_ids"]
-    ordered_fieldnames = ["t_snap_usec", "t_start_usec", "digest", "epoch", "pos_n", "pos_e", "target_n", "target_e", "delta_n", "delta_e", "coordinator", "status", "count", "vehicle_ids"]
-    fieldtypes = ["uint64_t", "uint64_t", "uint64_t", "uint32_t", "float", "float", "float", "float", "float", "float", "uint8_t", "uint8_t", "uint8_t", "uint8_t"]
+    fieldnames = ["t_snap_usec", "t_start_usec", "digest", "epoch", "pos_n", "pos_e", "target_n", "target_e", "delta_n", "delta_e", "coordinator", "status", "count", "vehicle_ids", "offset", "total", "legs", "slot"]
+    ordered_fieldnames = ["t_snap_usec", "t_start_usec", "digest", "epoch", "pos_n", "pos_e", "target_n", "target_e", "delta_n", "delta_e", "coordinator", "status", "count", "vehicle_ids", "offset", "total", "legs", "slot"]
+    fieldtypes = ["uint64_t", "uint64_t", "uint64_t", "uint32_t", "float", "float", "float", "float", "float", "float", "uint8_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t"]
     fielddisplays_by_name: Dict[str, str] = {}
     fieldenums_by_name: Dict[str, str] = {"status": "FCFCA_PLAN_STATUS"}
     fieldunits_by_name: Dict[str, str] = {"t_snap_usec": "us", "t_start_usec": "us", "pos_n": "m", "pos_e": "m", "target_n": "m", "target_e": "m", "delta_n": "m", "delta_e": "m"}
-    native_format = bytearray(b"<QQQIffffffBBBB")
-    orders = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13]
-    lengths = [1, 1, 1, 1, 8, 8, 8, 8, 8, 8, 1, 1, 1, 8]
-    array_lengths = [0, 0, 0, 0, 8, 8, 8, 8, 8, 8, 0, 0, 0, 8]
+    native_format = bytearray(b"<QQQIffffffBBBBBBBB")
+    orders = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17]
+    lengths = [1, 1, 1, 1, 8, 8, 8, 8, 8, 8, 1, 1, 1, 8, 1, 1, 1, 8]
+    array_lengths = [0, 0, 0, 0, 8, 8, 8, 8, 8, 8, 0, 0, 0, 8, 0, 0, 0, 8]
     crc_extra = 144
-    unpacker = struct.Struct("<QQQI8f8f8f8f8f8fBBB8B")
+    unpacker = struct.Struct("<QQQI8f8f8f8f8f8fBBB8BBBB8B")
     instance_field = None
     instance_offset = -1
 
-    def __init__(self, t_snap_usec: int, t_start_usec: int, digest: int, epoch: int, pos_n: Sequence[float], pos_e: Sequence[float], target_n: Sequence[float], target_e: Sequence[float], delta_n: Sequence[float], delta_e: Sequence[float], coordinator: int, status: int, count: int, vehicle_ids: Sequence[int]):
+    def __init__(self, t_snap_usec: int, t_start_usec: int, digest: int, epoch: int, pos_n: Sequence[float], pos_e: Sequence[float], target_n: Sequence[float], target_e: Sequence[float], delta_n: Sequence[float], delta_e: Sequence[float], coordinator: int, status: int, count: int, vehicle_ids: Sequence[int], offset: int = 0, total: int = 0, legs: int = 0, slot: Sequence[int] = (0, 0, 0, 0, 0, 0, 0, 0)):
         MAVLink_message.__init__(self, MAVLink_fcfca_plan_message.id, MAVLink_fcfca_plan_message.msgname)
         self._fieldnames = MAVLink_fcfca_plan_message.fieldnames
         self._instance_field = MAVLink_fcfca_plan_message.instance_field
@@ -8412,9 +8425,13 @@ class MAVLink_fcfca_plan_message(MAVLink_message):
         self.status = status
         self.count = count
         self.vehicle_ids = vehicle_ids
+        self.offset = offset
+        self.total = total
+        self.legs = legs
+        self.slot = slot
 
     def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
-        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.t_snap_usec, self.t_start_usec, self.digest, self.epoch, self.pos_n[0], self.pos_n[1], self.pos_n[2], self.pos_n[3], self.pos_n[4], self.pos_n[5], self.pos_n[6], self.pos_n[7], self.pos_e[0], self.pos_e[1], self.pos_e[2], self.pos_e[3], self.pos_e[4], self.pos_e[5], self.pos_e[6], self.pos_e[7], self.target_n[0], self.target_n[1], self.target_n[2], self.target_n[3], self.target_n[4], self.target_n[5], self.target_n[6], self.target_n[7], self.target_e[0], self.target_e[1], self.target_e[2], self.target_e[3], self.target_e[4], self.target_e[5], self.target_e[6], self.target_e[7], self.delta_n[0], self.delta_n[1], self.delta_n[2], self.delta_n[3], self.delta_n[4], self.delta_n[5], self.delta_n[6], self.delta_n[7], self.delta_e[0], self.delta_e[1], self.delta_e[2], self.delta_e[3], self.delta_e[4], self.delta_e[5], self.delta_e[6], self.delta_e[7], self.coordinator, self.status, self.count, self.vehicle_ids[0], self.vehicle_ids[1], self.vehicle_ids[2], self.vehicle_ids[3], self.vehicle_ids[4], self.vehicle_ids[5], self.vehicle_ids[6], self.vehicle_ids[7]), force_mavlink1=force_mavlink1)
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.t_snap_usec, self.t_start_usec, self.digest, self.epoch, self.pos_n[0], self.pos_n[1], self.pos_n[2], self.pos_n[3], self.pos_n[4], self.pos_n[5], self.pos_n[6], self.pos_n[7], self.pos_e[0], self.pos_e[1], self.pos_e[2], self.pos_e[3], self.pos_e[4], self.pos_e[5], self.pos_e[6], self.pos_e[7], self.target_n[0], self.target_n[1], self.target_n[2], self.target_n[3], self.target_n[4], self.target_n[5], self.target_n[6], self.target_n[7], self.target_e[0], self.target_e[1], self.target_e[2], self.target_e[3], self.target_e[4], self.target_e[5], self.target_e[6], self.target_e[7], self.delta_n[0], self.delta_n[1], self.delta_n[2], self.delta_n[3], self.delta_n[4], self.delta_n[5], self.delta_n[6], self.delta_n[7], self.delta_e[0], self.delta_e[1], self.delta_e[2], self.delta_e[3], self.delta_e[4], self.delta_e[5], self.delta_e[6], self.delta_e[7], self.coordinator, self.status, self.count, self.vehicle_ids[0], self.vehicle_ids[1], self.vehicle_ids[2], self.vehicle_ids[3], self.vehicle_ids[4], self.vehicle_ids[5], self.vehicle_ids[6], self.vehicle_ids[7], self.offset, self.total, self.legs, self.slot[0], self.slot[1], self.slot[2], self.slot[3], self.slot[4], self.slot[5], self.slot[6], self.slot[7]), force_mavlink1=force_mavlink1)
 
 
 # Define name on the class for backwards compatibility (it is now msgname).
@@ -8472,22 +8489,22 @@ class MAVLink_fcfca_status_message(MAVLink_message):
 
     id = MAVLINK_MSG_ID_FCFCA_STATUS
     msgname = "FCFCA_STATUS"
-    fieldnames = ["time_usec", "epoch", "plan_epoch", "min_distance_m", "scale", "loop_dt_ms", "vehicle_id", "phase", "flags", "autopilot", "stale_mask", "ack_mask"]
-    ordered_fieldnames = ["time_usec", "epoch", "plan_epoch", "min_distance_m", "scale", "loop_dt_ms", "vehicle_id", "phase", "flags", "autopilot", "stale_mask", "ack_mask"]
-    fieldtypes = ["uint64_t", "uint32_t", "uint32_t", "float", "float", "float", "uint8_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t"]
-    fielddisplays_by_name: Dict[str, str] = {"flags": "bitmask"}
-    fieldenums_by_name: Dict[str, str] = {"phase": "FCFCA_PHASE", "flags": "FCFCA_STATE_FLAGS", "autopilot": "MAV_AUTOPILOT"}
+    fieldnames = ["time_usec", "epoch", "plan_epoch", "min_distance_m", "scale", "loop_dt_ms", "vehicle_id", "phase", "flags", "autopilot", "stale_mask", "ack_mask", "health", "stage", "stale_bits", "ack_bits"]
+    ordered_fieldnames = ["time_usec", "epoch", "plan_epoch", "min_distance_m", "scale", "loop_dt_ms", "vehicle_id", "phase", "flags", "autopilot", "stale_mask", "ack_mask", "health", "stage", "stale_bits", "ack_bits"]
+    fieldtypes = ["uint64_t", "uint32_t", "uint32_t", "float", "float", "float", "uint8_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t"]
+    fielddisplays_by_name: Dict[str, str] = {"flags": "bitmask", "health": "bitmask"}
+    fieldenums_by_name: Dict[str, str] = {"phase": "FCFCA_PHASE", "flags": "FCFCA_STATE_FLAGS", "autopilot": "MAV_AUTOPILOT", "health": "FCFCA_HEALTH_FLAGS"}
     fieldunits_by_name: Dict[str, str] = {"time_usec": "us", "min_distance_m": "m", "loop_dt_ms": "ms"}
-    native_format = bytearray(b"<QIIfffBBBBBB")
-    orders = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11]
-    lengths = [1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1]
-    array_lengths = [0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]
+    native_format = bytearray(b"<QIIfffBBBBBBBBBB")
+    orders = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15]
+    lengths = [1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 32, 32]
+    array_lengths = [0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 32, 32]
     crc_extra = 155
-    unpacker = struct.Struct("<QIIfffBBBBBB")
+    unpacker = struct.Struct("<QIIfffBBBBBBBB32B32B")
     instance_field = None
     instance_offset = -1
 
-    def __init__(self, time_usec: int, epoch: int, plan_epoch: int, min_distance_m: float, scale: float, loop_dt_ms: float, vehicle_id: int, phase: int, flags: int, autopilot: int, stale_mask: int, ack_mask: int):
+    def __init__(self, time_usec: int, epoch: int, plan_epoch: int, min_distance_m: float, scale: float, loop_dt_ms: float, vehicle_id: int, phase: int, flags: int, autopilot: int, stale_mask: int, ack_mask: int, health: int = 0, stage: int = 0, stale_bits: Sequence[int] = (0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0), ack_bits: Sequence[int] = (0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)):
         MAVLink_message.__init__(self, MAVLink_fcfca_status_message.id, MAVLink_fcfca_status_message.msgname)
         self._fieldnames = MAVLink_fcfca_status_message.fieldnames
         self._instance_field = MAVLink_fcfca_status_message.instance_field
@@ -8504,14 +8521,66 @@ class MAVLink_fcfca_status_message(MAVLink_message):
         self.autopilot = autopilot
         self.stale_mask = stale_mask
         self.ack_mask = ack_mask
+        self.health = health
+        self.stage = stage
+        self.stale_bits = stale_bits
+        self.ack_bits = ack_bits
 
     def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
-        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.epoch, self.plan_epoch, self.min_distance_m, self.scale, self.loop_dt_ms, self.vehicle_id, self.phase, self.flags, self.autopilot, self.stale_mask, self.ack_mask), force_mavlink1=force_mavlink1)
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.epoch, self.plan_epoch, self.min_distance_m, self.scale, self.loop_dt_ms, self.vehicle_id, self.phase, self.flags, self.autopilot, self.stale_mask, self.ack_mask, self.health, self.stage, self.stale_bits[0], self.stale_bits[1], self.stale_bits[2], self.stale_bits[3], self.stale_bits[4], self.stale_bits[5], self.stale_bits[6], self.stale_bits[7], self.stale_bits[8], self.stale_bits[9], self.stale_bits[10], self.stale_bits[11], self.stale_bits[12], self.stale_bits[13], self.stale_bits[14], self.stale_bits[15], self.stale_bits[16], self.stale_bits[17], self.stale_bits[18], self.stale_bits[19], self.stale_bits[20], self.stale_bits[21], self.stale_bits[22], self.stale_bits[23], self.stale_bits[24], self.stale_bits[25], self.stale_bits[26], self.stale_bits[27], self.stale_bits[28], self.stale_bits[29], self.stale_bits[30], self.stale_bits[31], self.ack_bits[0], self.ack_bits[1], self.ack_bits[2], self.ack_bits[3], self.ack_bits[4], self.ack_bits[5], self.ack_bits[6], self.ack_bits[7], self.ack_bits[8], self.ack_bits[9], self.ack_bits[10], self.ack_bits[11], self.ack_bits[12], self.ack_bits[13], self.ack_bits[14], self.ack_bits[15], self.ack_bits[16], self.ack_bits[17], self.ack_bits[18], self.ack_bits[19], self.ack_bits[20], self.ack_bits[21], self.ack_bits[22], self.ack_bits[23], self.ack_bits[24], self.ack_bits[25], self.ack_bits[26], self.ack_bits[27], self.ack_bits[28], self.ack_bits[29], self.ack_bits[30], self.ack_bits[31]), force_mavlink1=force_mavlink1)
 
 
 # Define name on the class for backwards compatibility (it is now msgname).
 # Done with setattr to hide the class variable from mypy.
 setattr(MAVLink_fcfca_status_message, "name", mavlink_msg_deprecated_name_property())
+
+
+class MAVLink_fcfca_plan_stage_message(MAVLink_message):
+    """
+    Coordinator to everyone, with FCFCA_PLAN: leg 2 or later of a plan
+    in stages (the first is FCFCA_PLAN's delta), 24 rows a part. The
+    digest of FCFCA_PLAN covers every leg.
+    """
+
+    id = MAVLINK_MSG_ID_FCFCA_PLAN_STAGE
+    msgname = "FCFCA_PLAN_STAGE"
+    fieldnames = ["digest", "epoch", "delta_n", "delta_e", "coordinator", "leg", "offset", "count", "total"]
+    ordered_fieldnames = ["digest", "epoch", "delta_n", "delta_e", "coordinator", "leg", "offset", "count", "total"]
+    fieldtypes = ["uint64_t", "uint32_t", "float", "float", "uint8_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t"]
+    fielddisplays_by_name: Dict[str, str] = {}
+    fieldenums_by_name: Dict[str, str] = {}
+    fieldunits_by_name: Dict[str, str] = {"delta_n": "m", "delta_e": "m"}
+    native_format = bytearray(b"<QIffBBBBB")
+    orders = [0, 1, 2, 3, 4, 5, 6, 7, 8]
+    lengths = [1, 1, 24, 24, 1, 1, 1, 1, 1]
+    array_lengths = [0, 0, 24, 24, 0, 0, 0, 0, 0]
+    crc_extra = 214
+    unpacker = struct.Struct("<QI24f24fBBBBB")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, digest: int, epoch: int, delta_n: Sequence[float], delta_e: Sequence[float], coordinator: int, leg: int, offset: int, count: int, total: int):
+        MAVLink_message.__init__(self, MAVLink_fcfca_plan_stage_message.id, MAVLink_fcfca_plan_stage_message.msgname)
+        self._fieldnames = MAVLink_fcfca_plan_stage_message.fieldnames
+        self._instance_field = MAVLink_fcfca_plan_stage_message.instance_field
+        self._instance_offset = MAVLink_fcfca_plan_stage_message.instance_offset
+        self.digest = digest
+        self.epoch = epoch
+        self.delta_n = delta_n
+        self.delta_e = delta_e
+        self.coordinator = coordinator
+        self.leg = leg
+        self.offset = offset
+        self.count = count
+        self.total = total
+
+    def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.digest, self.epoch, self.delta_n[0], self.delta_n[1], self.delta_n[2], self.delta_n[3], self.delta_n[4], self.delta_n[5], self.delta_n[6], self.delta_n[7], self.delta_n[8], self.delta_n[9], self.delta_n[10], self.delta_n[11], self.delta_n[12], self.delta_n[13], self.delta_n[14], self.delta_n[15], self.delta_n[16], self.delta_n[17], self.delta_n[18], self.delta_n[19], self.delta_n[20], self.delta_n[21], self.delta_n[22], self.delta_n[23], self.delta_e[0], self.delta_e[1], self.delta_e[2], self.delta_e[3], self.delta_e[4], self.delta_e[5], self.delta_e[6], self.delta_e[7], self.delta_e[8], self.delta_e[9], self.delta_e[10], self.delta_e[11], self.delta_e[12], self.delta_e[13], self.delta_e[14], self.delta_e[15], self.delta_e[16], self.delta_e[17], self.delta_e[18], self.delta_e[19], self.delta_e[20], self.delta_e[21], self.delta_e[22], self.delta_e[23], self.coordinator, self.leg, self.offset, self.count, self.total), force_mavlink1=force_mavlink1)
+
+
+# Define name on the class for backwards compatibility (it is now msgname).
+# Done with setattr to hide the class variable from mypy.
+setattr(MAVLink_fcfca_plan_stage_message, "name", mavlink_msg_deprecated_name_property())
 
 
 class MAVLink_sensor_offsets_message(MAVLink_message):
@@ -22563,6 +22632,7 @@ mavlink_map: Dict[int, Type[MAVLink_message]] = {
     MAVLINK_MSG_ID_FCFCA_PLAN: MAVLink_fcfca_plan_message,
     MAVLINK_MSG_ID_FCFCA_PLAN_ACK: MAVLink_fcfca_plan_ack_message,
     MAVLINK_MSG_ID_FCFCA_STATUS: MAVLink_fcfca_status_message,
+    MAVLINK_MSG_ID_FCFCA_PLAN_STAGE: MAVLink_fcfca_plan_stage_message,
     MAVLINK_MSG_ID_SENSOR_OFFSETS: MAVLink_sensor_offsets_message,
     MAVLINK_MSG_ID_SET_MAG_OFFSETS: MAVLink_set_mag_offsets_message,
     MAVLINK_MSG_ID_MEMINFO: MAVLink_meminfo_message,
@@ -23300,7 +23370,7 @@ class MAVLink(object):
         """
         self.send(self.fcfca_peer_state_encode(time_usec, lat, lon, alt, vn, ve, vd, epoch, vehicle_id, phase, flags), force_mavlink1=force_mavlink1)
 
-    def fcfca_formation_command_encode(self, epoch: int, target_n: Sequence[float], target_e: Sequence[float], command: int, count: int, vehicle_ids: Sequence[int], swap_a: int, swap_b: int) -> MAVLink_fcfca_formation_command_message:
+    def fcfca_formation_command_encode(self, epoch: int, target_n: Sequence[float], target_e: Sequence[float], command: int, count: int, vehicle_ids: Sequence[int], swap_a: int, swap_b: int, offset: int = 0, total: int = 0) -> MAVLink_fcfca_formation_command_message:
         """
         Ground station to companions: a new target configuration (or a swap)
         with a new epoch. Companions relay it once to their peers.
@@ -23313,11 +23383,13 @@ class MAVLink(object):
         vehicle_ids               : Vehicle ids of the rows. (type:uint8_t)
         swap_a                    : SWAP: first vehicle id. (type:uint8_t)
         swap_b                    : SWAP: second vehicle id. (type:uint8_t)
+        offset                    : Part of a larger formation: row index (formation file order) of the first row here. (type:uint8_t)
+        total                     : Rows of the whole command (0: count, all in this message). (type:uint8_t)
 
         """
-        return MAVLink_fcfca_formation_command_message(epoch, target_n, target_e, command, count, vehicle_ids, swap_a, swap_b)
+        return MAVLink_fcfca_formation_command_message(epoch, target_n, target_e, command, count, vehicle_ids, swap_a, swap_b, offset, total)
 
-    def fcfca_formation_command_send(self, epoch: int, target_n: Sequence[float], target_e: Sequence[float], command: int, count: int, vehicle_ids: Sequence[int], swap_a: int, swap_b: int, force_mavlink1: bool = False) -> None:
+    def fcfca_formation_command_send(self, epoch: int, target_n: Sequence[float], target_e: Sequence[float], command: int, count: int, vehicle_ids: Sequence[int], swap_a: int, swap_b: int, offset: int = 0, total: int = 0, force_mavlink1: bool = False) -> None:
         """
         Ground station to companions: a new target configuration (or a swap)
         with a new epoch. Companions relay it once to their peers.
@@ -23330,11 +23402,13 @@ class MAVLink(object):
         vehicle_ids               : Vehicle ids of the rows. (type:uint8_t)
         swap_a                    : SWAP: first vehicle id. (type:uint8_t)
         swap_b                    : SWAP: second vehicle id. (type:uint8_t)
+        offset                    : Part of a larger formation: row index (formation file order) of the first row here. (type:uint8_t)
+        total                     : Rows of the whole command (0: count, all in this message). (type:uint8_t)
 
         """
-        self.send(self.fcfca_formation_command_encode(epoch, target_n, target_e, command, count, vehicle_ids, swap_a, swap_b), force_mavlink1=force_mavlink1)
+        self.send(self.fcfca_formation_command_encode(epoch, target_n, target_e, command, count, vehicle_ids, swap_a, swap_b, offset, total), force_mavlink1=force_mavlink1)
 
-    def fcfca_plan_encode(self, t_snap_usec: int, t_start_usec: int, digest: int, epoch: int, pos_n: Sequence[float], pos_e: Sequence[float], target_n: Sequence[float], target_e: Sequence[float], delta_n: Sequence[float], delta_e: Sequence[float], coordinator: int, status: int, count: int, vehicle_ids: Sequence[int]) -> MAVLink_fcfca_plan_message:
+    def fcfca_plan_encode(self, t_snap_usec: int, t_start_usec: int, digest: int, epoch: int, pos_n: Sequence[float], pos_e: Sequence[float], target_n: Sequence[float], target_e: Sequence[float], delta_n: Sequence[float], delta_e: Sequence[float], coordinator: int, status: int, count: int, vehicle_ids: Sequence[int], offset: int = 0, total: int = 0, legs: int = 0, slot: Sequence[int] = (0, 0, 0, 0, 0, 0, 0, 0)) -> MAVLink_fcfca_plan_message:
         """
         Coordinator to everyone: the plan of an epoch with the snapshot it was
         computed from. Receivers recompute it from the snapshot
@@ -23355,11 +23429,15 @@ class MAVLink(object):
         status                    : Plan status. (type:uint8_t, values:FCFCA_PLAN_STATUS)
         count                     : Number of vehicles. (type:uint8_t)
         vehicle_ids               : Vehicle ids of the rows. (type:uint8_t)
+        offset                    : Part of a larger formation: row index of the first row here. (type:uint8_t)
+        total                     : Rows of the whole plan (0: count, all in this message). (type:uint8_t)
+        legs                      : Legs (stages) of the plan: 0 direct, 1 one transition, more: FCFCA_PLAN_STAGE carries legs 2..legs. (type:uint8_t)
+        slot                      : Row of the commanded targets (formation order) that each row's vehicle takes: itself unless the assignment is free. (type:uint8_t)
 
         """
-        return MAVLink_fcfca_plan_message(t_snap_usec, t_start_usec, digest, epoch, pos_n, pos_e, target_n, target_e, delta_n, delta_e, coordinator, status, count, vehicle_ids)
+        return MAVLink_fcfca_plan_message(t_snap_usec, t_start_usec, digest, epoch, pos_n, pos_e, target_n, target_e, delta_n, delta_e, coordinator, status, count, vehicle_ids, offset, total, legs, slot)
 
-    def fcfca_plan_send(self, t_snap_usec: int, t_start_usec: int, digest: int, epoch: int, pos_n: Sequence[float], pos_e: Sequence[float], target_n: Sequence[float], target_e: Sequence[float], delta_n: Sequence[float], delta_e: Sequence[float], coordinator: int, status: int, count: int, vehicle_ids: Sequence[int], force_mavlink1: bool = False) -> None:
+    def fcfca_plan_send(self, t_snap_usec: int, t_start_usec: int, digest: int, epoch: int, pos_n: Sequence[float], pos_e: Sequence[float], target_n: Sequence[float], target_e: Sequence[float], delta_n: Sequence[float], delta_e: Sequence[float], coordinator: int, status: int, count: int, vehicle_ids: Sequence[int], offset: int = 0, total: int = 0, legs: int = 0, slot: Sequence[int] = (0, 0, 0, 0, 0, 0, 0, 0), force_mavlink1: bool = False) -> None:
         """
         Coordinator to everyone: the plan of an epoch with the snapshot it was
         computed from. Receivers recompute it from the snapshot
@@ -23380,9 +23458,13 @@ class MAVLink(object):
         status                    : Plan status. (type:uint8_t, values:FCFCA_PLAN_STATUS)
         count                     : Number of vehicles. (type:uint8_t)
         vehicle_ids               : Vehicle ids of the rows. (type:uint8_t)
+        offset                    : Part of a larger formation: row index of the first row here. (type:uint8_t)
+        total                     : Rows of the whole plan (0: count, all in this message). (type:uint8_t)
+        legs                      : Legs (stages) of the plan: 0 direct, 1 one transition, more: FCFCA_PLAN_STAGE carries legs 2..legs. (type:uint8_t)
+        slot                      : Row of the commanded targets (formation order) that each row's vehicle takes: itself unless the assignment is free. (type:uint8_t)
 
         """
-        self.send(self.fcfca_plan_encode(t_snap_usec, t_start_usec, digest, epoch, pos_n, pos_e, target_n, target_e, delta_n, delta_e, coordinator, status, count, vehicle_ids), force_mavlink1=force_mavlink1)
+        self.send(self.fcfca_plan_encode(t_snap_usec, t_start_usec, digest, epoch, pos_n, pos_e, target_n, target_e, delta_n, delta_e, coordinator, status, count, vehicle_ids, offset, total, legs, slot), force_mavlink1=force_mavlink1)
 
     def fcfca_plan_ack_encode(self, digest: int, epoch: int, vehicle_id: int, result: int) -> MAVLink_fcfca_plan_ack_message:
         """
@@ -23410,7 +23492,7 @@ class MAVLink(object):
         """
         self.send(self.fcfca_plan_ack_encode(digest, epoch, vehicle_id, result), force_mavlink1=force_mavlink1)
 
-    def fcfca_status_encode(self, time_usec: int, epoch: int, plan_epoch: int, min_distance_m: float, scale: float, loop_dt_ms: float, vehicle_id: int, phase: int, flags: int, autopilot: int, stale_mask: int, ack_mask: int) -> MAVLink_fcfca_status_message:
+    def fcfca_status_encode(self, time_usec: int, epoch: int, plan_epoch: int, min_distance_m: float, scale: float, loop_dt_ms: float, vehicle_id: int, phase: int, flags: int, autopilot: int, stale_mask: int, ack_mask: int, health: int = 0, stage: int = 0, stale_bits: Sequence[int] = (0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0), ack_bits: Sequence[int] = (0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)) -> MAVLink_fcfca_status_message:
         """
         FCFCA status of one companion (2 Hz, and at every phase change), for
         peers and the ground station.
@@ -23427,11 +23509,15 @@ class MAVLink(object):
         autopilot                 : Autopilot detected from its HEARTBEAT (0 = none yet). (type:uint8_t, values:MAV_AUTOPILOT)
         stale_mask                : Bit k set: the k-th vehicle of the formation (file order) is stale. (type:uint8_t)
         ack_mask                  : Bit k set: the k-th vehicle acknowledged plan_epoch (coordinator only; others their own bit). (type:uint8_t)
+        health                    : Companion health flags. (type:uint8_t, values:FCFCA_HEALTH_FLAGS)
+        stage                     : Leg of the plan flown in TRANSITION (0: the first); the formation switches legs together. (type:uint8_t)
+        stale_bits                : Bit k (byte k / 8, bit k % 8) set: the k-th vehicle of the formation is stale (stale_mask holds the first 8). (type:uint8_t)
+        ack_bits                  : Bit k set: the k-th vehicle acknowledged plan_epoch (ack_mask holds the first 8). (type:uint8_t)
 
         """
-        return MAVLink_fcfca_status_message(time_usec, epoch, plan_epoch, min_distance_m, scale, loop_dt_ms, vehicle_id, phase, flags, autopilot, stale_mask, ack_mask)
+        return MAVLink_fcfca_status_message(time_usec, epoch, plan_epoch, min_distance_m, scale, loop_dt_ms, vehicle_id, phase, flags, autopilot, stale_mask, ack_mask, health, stage, stale_bits, ack_bits)
 
-    def fcfca_status_send(self, time_usec: int, epoch: int, plan_epoch: int, min_distance_m: float, scale: float, loop_dt_ms: float, vehicle_id: int, phase: int, flags: int, autopilot: int, stale_mask: int, ack_mask: int, force_mavlink1: bool = False) -> None:
+    def fcfca_status_send(self, time_usec: int, epoch: int, plan_epoch: int, min_distance_m: float, scale: float, loop_dt_ms: float, vehicle_id: int, phase: int, flags: int, autopilot: int, stale_mask: int, ack_mask: int, health: int = 0, stage: int = 0, stale_bits: Sequence[int] = (0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0), ack_bits: Sequence[int] = (0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0), force_mavlink1: bool = False) -> None:
         """
         FCFCA status of one companion (2 Hz, and at every phase change), for
         peers and the ground station.
@@ -23448,9 +23534,51 @@ class MAVLink(object):
         autopilot                 : Autopilot detected from its HEARTBEAT (0 = none yet). (type:uint8_t, values:MAV_AUTOPILOT)
         stale_mask                : Bit k set: the k-th vehicle of the formation (file order) is stale. (type:uint8_t)
         ack_mask                  : Bit k set: the k-th vehicle acknowledged plan_epoch (coordinator only; others their own bit). (type:uint8_t)
+        health                    : Companion health flags. (type:uint8_t, values:FCFCA_HEALTH_FLAGS)
+        stage                     : Leg of the plan flown in TRANSITION (0: the first); the formation switches legs together. (type:uint8_t)
+        stale_bits                : Bit k (byte k / 8, bit k % 8) set: the k-th vehicle of the formation is stale (stale_mask holds the first 8). (type:uint8_t)
+        ack_bits                  : Bit k set: the k-th vehicle acknowledged plan_epoch (ack_mask holds the first 8). (type:uint8_t)
 
         """
-        self.send(self.fcfca_status_encode(time_usec, epoch, plan_epoch, min_distance_m, scale, loop_dt_ms, vehicle_id, phase, flags, autopilot, stale_mask, ack_mask), force_mavlink1=force_mavlink1)
+        self.send(self.fcfca_status_encode(time_usec, epoch, plan_epoch, min_distance_m, scale, loop_dt_ms, vehicle_id, phase, flags, autopilot, stale_mask, ack_mask, health, stage, stale_bits, ack_bits), force_mavlink1=force_mavlink1)
+
+    def fcfca_plan_stage_encode(self, digest: int, epoch: int, delta_n: Sequence[float], delta_e: Sequence[float], coordinator: int, leg: int, offset: int, count: int, total: int) -> MAVLink_fcfca_plan_stage_message:
+        """
+        Coordinator to everyone, with FCFCA_PLAN: leg 2 or later of a plan in
+        stages (the first is FCFCA_PLAN's delta), 24 rows a part. The
+        digest of FCFCA_PLAN covers every leg.
+
+        digest                    : Digest of the plan (as in FCFCA_PLAN). (type:uint64_t)
+        epoch                     : Epoch. (type:uint32_t)
+        delta_n                   : Stage target minus final slot, north. [m] (type:float)
+        delta_e                   : Stage target minus final slot, east. [m] (type:float)
+        coordinator               : Vehicle id of the coordinator. (type:uint8_t)
+        leg                       : Leg number (2..legs of FCFCA_PLAN). (type:uint8_t)
+        offset                    : Row index (formation order) of the first row here. (type:uint8_t)
+        count                     : Rows in this message. (type:uint8_t)
+        total                     : Rows of the whole plan. (type:uint8_t)
+
+        """
+        return MAVLink_fcfca_plan_stage_message(digest, epoch, delta_n, delta_e, coordinator, leg, offset, count, total)
+
+    def fcfca_plan_stage_send(self, digest: int, epoch: int, delta_n: Sequence[float], delta_e: Sequence[float], coordinator: int, leg: int, offset: int, count: int, total: int, force_mavlink1: bool = False) -> None:
+        """
+        Coordinator to everyone, with FCFCA_PLAN: leg 2 or later of a plan in
+        stages (the first is FCFCA_PLAN's delta), 24 rows a part. The
+        digest of FCFCA_PLAN covers every leg.
+
+        digest                    : Digest of the plan (as in FCFCA_PLAN). (type:uint64_t)
+        epoch                     : Epoch. (type:uint32_t)
+        delta_n                   : Stage target minus final slot, north. [m] (type:float)
+        delta_e                   : Stage target minus final slot, east. [m] (type:float)
+        coordinator               : Vehicle id of the coordinator. (type:uint8_t)
+        leg                       : Leg number (2..legs of FCFCA_PLAN). (type:uint8_t)
+        offset                    : Row index (formation order) of the first row here. (type:uint8_t)
+        count                     : Rows in this message. (type:uint8_t)
+        total                     : Rows of the whole plan. (type:uint8_t)
+
+        """
+        self.send(self.fcfca_plan_stage_encode(digest, epoch, delta_n, delta_e, coordinator, leg, offset, count, total), force_mavlink1=force_mavlink1)
 
     def sensor_offsets_encode(self, mag_ofs_x: int, mag_ofs_y: int, mag_ofs_z: int, mag_declination: float, raw_press: int, raw_temp: int, gyro_cal_x: float, gyro_cal_y: float, gyro_cal_z: float, accel_cal_x: float, accel_cal_y: float, accel_cal_z: float) -> MAVLink_sensor_offsets_message:
         """

@@ -1,6 +1,6 @@
 <?xml version="1.0"?>
 <!-- fcfca-uav formation dialect: ardupilotmega (which includes common) plus the
-     formation network messages of the FCFCA companion. Message ids 53100-53104
+     formation network messages of the FCFCA companion. Message ids 53100-53105
      (unused by ardupilotmega and its includes). Regenerate the python module with
      `python -m fcfca_uav.mavlink.dialect.generate` after editing. -->
 <mavlink>
@@ -25,6 +25,11 @@
       <entry value="32" name="FCFCA_FLAG_BASELINE"><description>Running the baseline algorithm, not FCFCA.</description></entry>
       <entry value="64" name="FCFCA_FLAG_SIGNED"><description>Formation network signed (MAVLink 2 signing with the formation key; unsigned input dropped).</description></entry>
       <entry value="128" name="FCFCA_FLAG_SIGNING_REJECTED"><description>Formation-network packets were dropped by the signing check (unsigned, bad signature, replayed or stale) since start.</description></entry>
+    </enum>
+    <enum name="FCFCA_HEALTH_FLAGS" bitmask="true">
+      <description>Companion health flags (FCFCA_STATUS.health).</description>
+      <entry value="1" name="FCFCA_HEALTH_LATE"><description>The guidance loop runs late against its period.</description></entry>
+      <entry value="2" name="FCFCA_HEALTH_INPUT_STALE"><description>An input (own position, a peer state) is older than its bound.</description></entry>
     </enum>
     <enum name="FCFCA_COMMAND">
       <entry value="1" name="FCFCA_COMMAND_NEW_CONFIGURATION"><description>New target slots given for every vehicle in the message.</description></entry>
@@ -68,6 +73,9 @@
       <field type="uint8_t[8]" name="vehicle_ids">Vehicle ids of the rows.</field>
       <field type="uint8_t" name="swap_a">SWAP: first vehicle id.</field>
       <field type="uint8_t" name="swap_b">SWAP: second vehicle id.</field>
+      <extensions/>
+      <field type="uint8_t" name="offset">Part of a larger formation: row index (formation file order) of the first row here.</field>
+      <field type="uint8_t" name="total">Rows of the whole command (0: count, all in this message).</field>
     </message>
     <message id="53102" name="FCFCA_PLAN">
       <description>Coordinator to everyone: the plan of an epoch with the snapshot it was computed from. Receivers recompute it from the snapshot (deterministic) and fly it from t_start only if identical. Repeated until t_start.</description>
@@ -85,6 +93,11 @@
       <field type="uint8_t" name="status" enum="FCFCA_PLAN_STATUS">Plan status.</field>
       <field type="uint8_t" name="count">Number of vehicles.</field>
       <field type="uint8_t[8]" name="vehicle_ids">Vehicle ids of the rows.</field>
+      <extensions/>
+      <field type="uint8_t" name="offset">Part of a larger formation: row index of the first row here.</field>
+      <field type="uint8_t" name="total">Rows of the whole plan (0: count, all in this message).</field>
+      <field type="uint8_t" name="legs">Legs (stages) of the plan: 0 direct, 1 one transition, more: FCFCA_PLAN_STAGE carries legs 2..legs.</field>
+      <field type="uint8_t[8]" name="slot">Row of the commanded targets (formation order) that each row's vehicle takes: itself unless the assignment is free.</field>
     </message>
     <message id="53103" name="FCFCA_PLAN_ACK">
       <description>Companion to coordinator and ground station: result of verifying a plan.</description>
@@ -107,6 +120,23 @@
       <field type="uint8_t" name="autopilot" enum="MAV_AUTOPILOT">Autopilot detected from its HEARTBEAT (0 = none yet).</field>
       <field type="uint8_t" name="stale_mask">Bit k set: the k-th vehicle of the formation (file order) is stale.</field>
       <field type="uint8_t" name="ack_mask">Bit k set: the k-th vehicle acknowledged plan_epoch (coordinator only; others their own bit).</field>
+      <extensions/>
+      <field type="uint8_t" name="health" enum="FCFCA_HEALTH_FLAGS" display="bitmask">Companion health flags.</field>
+      <field type="uint8_t" name="stage">Leg of the plan flown in TRANSITION (0: the first); the formation switches legs together.</field>
+      <field type="uint8_t[32]" name="stale_bits">Bit k (byte k / 8, bit k % 8) set: the k-th vehicle of the formation is stale (stale_mask holds the first 8).</field>
+      <field type="uint8_t[32]" name="ack_bits">Bit k set: the k-th vehicle acknowledged plan_epoch (ack_mask holds the first 8).</field>
+    </message>
+    <message id="53105" name="FCFCA_PLAN_STAGE">
+      <description>Coordinator to everyone, with FCFCA_PLAN: leg 2 or later of a plan in stages (the first is FCFCA_PLAN's delta), 24 rows a part. The digest of FCFCA_PLAN covers every leg.</description>
+      <field type="uint64_t" name="digest">Digest of the plan (as in FCFCA_PLAN).</field>
+      <field type="uint32_t" name="epoch">Epoch.</field>
+      <field type="float[24]" name="delta_n" units="m">Stage target minus final slot, north.</field>
+      <field type="float[24]" name="delta_e" units="m">Stage target minus final slot, east.</field>
+      <field type="uint8_t" name="coordinator">Vehicle id of the coordinator.</field>
+      <field type="uint8_t" name="leg">Leg number (2..legs of FCFCA_PLAN).</field>
+      <field type="uint8_t" name="offset">Row index (formation order) of the first row here.</field>
+      <field type="uint8_t" name="count">Rows in this message.</field>
+      <field type="uint8_t" name="total">Rows of the whole plan.</field>
     </message>
   </messages>
 </mavlink>
