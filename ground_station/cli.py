@@ -230,6 +230,9 @@ def _print_analysis(a: dict, out=sys.stdout) -> None:
         if "plan_matches_log" in c:
             print(f"      companions' plan ({c['logged_status']}) {'matches' if c['plan_matches_log'] else 'DIFFERS from'}"
                   " the re-computed one", file=out)
+        for k, st in enumerate(c.get("logged_stages_m", [])):
+            print(f"      companions' leg {k + 1} of {len(c['logged_stages_m'])}: "
+                  + ", ".join(f"{s}->({v[0]:.1f}, {v[1]:.1f})" for s, v in st.items()), file=out)
     g = a["goal"]
     if g and g["legs"] > 1:
         moved = {s: v for s, v in g["transition_m"].items() if v != [0.0, 0.0]}
@@ -341,7 +344,10 @@ def cmd_command(args) -> int:
         print(json.dumps(d))
     else:
         print(f"epoch {res.epoch}: sent {res.sent} times; companions heard: {res.companions_heard or 'none'}")
-        if res.plan:
+        if res.plan and len(res.plan.get("stages_m") or []) > 1:
+            from .view import plan_lines
+            print("\n".join(plan_lines(res.plan)))
+        elif res.plan:
             print(f"plan from coordinator {res.plan['coordinator']}: {res.plan['status']}, transition "
                   + ", ".join(f"{i}: ({dn:.1f}, {de:.1f})" for i, (dn, de) in zip(res.plan["vehicle_ids"], res.plan["delta_m"])))
         for v in res.expected:

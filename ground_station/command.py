@@ -1,7 +1,8 @@
 """Formation commands: FCFCA_FORMATION_COMMAND out, FCFCA_PLAN and FCFCA_PLAN_ACK back.
 
-The message is built purely (:func:`build_command`); :func:`run_command` sends it on
-the station's links and waits for the companions' answers:
+The message is built purely (:func:`build_command`; a formation of more than 8
+vehicles travels in parts, :func:`command_parts`); :func:`run_command` sends it on the
+station's links and waits for the companions' answers:
 
 1. listen ``listen_s`` to hear the companions (FCFCA_STATUS / FCFCA_PEER_STATE carry
    their epoch and formation id);
@@ -33,15 +34,16 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
+import numpy as np
+
 from fcfca_uav.core import ParameterError
 from fcfca_uav.core.formation_file import Formation
+from fcfca_uav.mavlink import formation as fm
 from fcfca_uav.mavlink.codec import mav
 
 from .station import Station
 
-__all__ = ["MAX_VEHICLES", "build_command", "CommandResult", "run_command"]
-
-MAX_VEHICLES = 8  # array length of the dialect's messages
+__all__ = ["build_command", "command_parts", "CommandResult", "run_command"]
 
 
 def build_command(epoch: int, formation: Formation | None = None,
@@ -63,8 +65,14 @@ def build_command(epoch: int, formation: Formation | None = None,
         fields.update(command=mav.FCFCA_COMMAND_SWAP, swap_a=a, swap_b=b)
         return fields
     ids = formation.ids
-    if len(ids) > MAX_VEHICLES:
-        raise ParameterError("vehicle", f"the dialect carries at most {MAX_VEHICLES} vehicles, got {len(ids)}")
+    if len(ids) > fm.MAX_FORMATION_VEHICLES:
+        raise ParameterError("vehicle", f"the formation network carries at most {fm.MAX_FORMATION_VEHICLES} "
+                                        f"vehicles, got {len(ids)}")
+    for k, vid in enumerate(ids):
+        if vid > 255:
+            raise ParameterError(f"vehicle[{k}].id", f"must be 0..255 to fit the dialect, got {vid}")
+    if len(ids) > fm.ROWS:
+        return _parts(epoch, formation)[0]
     for k, vid in enumerate(ids):
         if vid > 255:
             raise ParameterError(f"vehicle[{k}].id", f"must be 0..255 to fit the dialect, got {vid}")
@@ -73,6 +81,23 @@ def build_command(epoch: int, formation: Formation | None = None,
         fields["target_e"][k] = float(formation.targets_m[k, 1])
     fields.update(command=mav.FCFCA_COMMAND_NEW_CONFIGURATION, count=len(ids))
     return fields
+
+
+def command_parts(epoch: int, formation: Formation | None = None,
+                  swap: tuple[int, int] | None = None) -> list[dict[str, Any]]:
+    """The fields of every FCFCA_FORMATION_COMMAND the command takes, in order: one
+    (a swap, or a formation of at most 8 vehicles: :func:`build_command`), or the parts
+    of a larger formation (8 rows each, with ``offset`` and ``total``)."""
+    first = build_command(epoch, formation, swap)
+    if swap is not None or len(formation.ids) <= fm.ROWS:
+        return [first]
+    return _parts(epoch, formation)
+
+
+def _parts(epoch: int, formation: Formation) -> list[dict[str, Any]]:
+    cmd = fm.FormationCommand(epoch, fm.Command.NEW_CONFIGURATION, tuple(int(v) for v in formation.ids),
+                              np.asarray(formation.targets_m, float))
+    return [{k: getattr(m, k) for k in m.fieldnames} for m in fm.to_messages(cmd)]
 
 
 @dataclass
@@ -110,7 +135,7 @@ def run_command(station: Station, *, formation: Formation | None = None, swap: t
     heard = _heard_ids(station)
     if epoch is None:
         epoch = max(station.model.max_epoch + 1, int(math.floor(wall())))
-    fields = build_command(epoch, formation, swap)
+    parts = command_parts(epoch, formation, swap)
     if formation is not None:
         expected = [int(i) for i in formation.ids]
     else:
@@ -121,7 +146,8 @@ def run_command(station: Station, *, formation: Formation | None = None, swap: t
     while time.monotonic() < end:
         if time.monotonic() >= next_send:
             next_send = time.monotonic() + repeat_s
-            station.send("FCFCA_FORMATION_COMMAND", **fields)
+            for fields in parts:
+                station.send("FCFCA_FORMATION_COMMAND", **fields)
             result.sent += 1
         station.step(0.05)
         if on_tick is not None:

@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from fcfca_uav.mavlink import formation as fm
 from fcfca_uav.mavlink.codec import Parser, mav
 from fcfca_uav.mavlink.frames import GeoPoint, ardupilot_flat_ned_m, geodetic_to_ned_m_many, ned_to_geodetic
 from fcfca_uav.mavlink.tlog import TlogStats, iter_records
@@ -215,6 +216,7 @@ def load_log(data: bytes, change_m: float = 1.0, group_s: float = 0.5, positions
     modes: dict[int, list[tuple[float, int, int]]] = {}
     plans: list[dict] = []
     acks: list[dict] = []
+    parts = fm.Reassembly()
     nrec = 0
     t0 = t_end = None
     tstats = TlogStats()
@@ -230,13 +232,19 @@ def load_log(data: bytes, change_m: float = 1.0, group_s: float = 0.5, positions
             if kind.startswith("FCFCA_"):
                 t_guidance = t
             sysid, compid = m.get_srcSystem(), m.get_srcComponent()
-            if kind == "FCFCA_PLAN":
-                n = int(m.count)
-                plans.append({"t_s": t, "epoch": int(m.epoch), "status": int(m.status),
-                              "coordinator": int(m.coordinator), "ids": list(m.vehicle_ids[:n]),
-                              "pos_m": [(m.pos_n[k], m.pos_e[k]) for k in range(n)],
-                              "target_m": [(m.target_n[k], m.target_e[k]) for k in range(n)],
-                              "delta_m": [(m.delta_n[k], m.delta_e[k]) for k in range(n)],
+            if kind in ("FCFCA_PLAN", "FCFCA_PLAN_STAGE"):
+                x = parts.feed(fm.decode(m))       # a plan of more than one message: its parts
+                if not isinstance(x, fm.Plan):
+                    continue
+                slots = list(x.slots) if x.slots else list(range(len(x.vehicle_ids)))
+                final = np.asarray(x.targets_m, float)[slots] if slots else np.zeros((0, 2))
+                legs = ((x.deltas_m,) + tuple(x.more_legs_m)) if x.status is fm.PlanStatus.TRANSITION else ()
+                plans.append({"t_s": t, "epoch": x.epoch, "status": int(x.status),
+                              "coordinator": x.coordinator, "ids": list(x.vehicle_ids),
+                              "pos_m": [tuple(r) for r in x.positions_m.tolist()],
+                              "target_m": [tuple(r) for r in final.tolist()],
+                              "delta_m": [tuple(r) for r in x.deltas_m.tolist()],
+                              "stages_m": [[tuple(r) for r in (final + d).tolist()] for d in legs],
                               "sysid": sysid})
                 continue
             if kind == "FCFCA_PEER_STATE":

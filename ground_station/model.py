@@ -58,7 +58,7 @@ AUTOPILOT_COMPID = 1
 
 
 #: The formation messages the model keeps.
-_MODEL_KINDS = frozenset({"FCFCA_PLAN", "FCFCA_STATUS", "FCFCA_PEER_STATE", "FCFCA_PLAN_ACK"})
+_MODEL_KINDS = frozenset({"FCFCA_PLAN", "FCFCA_PLAN_STAGE", "FCFCA_STATUS", "FCFCA_PEER_STATE", "FCFCA_PLAN_ACK"})
 
 
 def _name(v) -> str:
@@ -215,13 +215,14 @@ class Snapshot:
     peers: tuple[dict[str, Any], ...]
     bad_packets: int
     companions: tuple[dict[str, Any], ...] = ()
+    plan: dict[str, Any] | None = None       # the newest plan heard (plan_record)
 
     def as_dict(self) -> dict[str, Any]:
         return {"t_s": round(self.t_s, 3), "vehicles": list(self.vehicles),
                 "pairs": [p.as_dict() for p in self.pairs],
                 "alerts": [a.as_dict() for a in self.alerts],
                 "links": list(self.links), "peers": list(self.peers),
-                "bad_packets": self.bad_packets, "companions": list(self.companions)}
+                "bad_packets": self.bad_packets, "companions": list(self.companions), "plan": self.plan}
 
     def vehicle(self, sysid: int) -> dict[str, Any]:
         for v in self.vehicles:
@@ -244,6 +245,23 @@ def horizontal_distances_m(lat_deg, lon_deg, alt_m, origin: GeoPoint) -> tuple[n
     return np.hypot(d[..., 0], d[..., 1]), np.abs(d[..., 2])
 
 
+def plan_record(x: formation.Plan, now_s: float) -> dict[str, Any]:
+    """What the station keeps of a companion's plan (FCFCA_PLAN and its parts): per row
+    (``vehicle_ids`` order) the snapshot, the final slot flown (``target_m``: the
+    commanded targets as the slots give them out), the first leg's transition vector
+    and ``stages_m``, the stage targets of every leg in order (one for the paper's
+    single transition, none for a direct plan), [north, east] m relative to the
+    formation reference."""
+    slots = list(x.slots) if x.slots else list(range(len(x.vehicle_ids)))
+    final = np.asarray(x.targets_m, float)[slots] if len(slots) else np.zeros((0, 2))
+    legs = ((x.deltas_m,) + tuple(x.more_legs_m)) if x.status is formation.PlanStatus.TRANSITION else ()
+    return {"epoch": x.epoch, "coordinator": x.coordinator, "status": _name(x.status),
+            "vehicle_ids": list(x.vehicle_ids), "delta_m": x.deltas_m.tolist(), "target_m": final.tolist(),
+            "pos_m": np.asarray(x.positions_m, float).tolist(), "slots": slots if x.slots else None,
+            "stages_m": [(final + np.asarray(d, float)).tolist() for d in legs], "digest": f"{x.digest:016x}",
+            "t_s": now_s}
+
+
 class FleetModel:
     """Aggregates every link's messages into vehicles, pairs and alerts."""
 
@@ -263,6 +281,7 @@ class FleetModel:
         self.max_epoch = 0
         #: Companions by formation vehicle id (see :meth:`_formation_message`).
         self.companions: dict[int, dict[str, Any]] = {}
+        self.reassembly = formation.Reassembly()     # plans of more than one message
         #: Observers called as ``fn(msg, source, now_s)`` for every message (FCFCA dialect).
         self.observers: list = []
 
@@ -316,7 +335,7 @@ class FleetModel:
     def _companion(self, vid: int, sysid: int, now_s: float) -> dict[str, Any]:
         c = self.companions.setdefault(vid, {"id": vid, "sysid": sysid, "phase": None, "epoch": None,
                                              "plan_epoch": None, "flags": 0, "ack": None, "last_s": now_s,
-                                             "vehicle_sysid": None, "min_distance_m": None})
+                                             "vehicle_sysid": None, "min_distance_m": None, "stage": None})
         c["sysid"] = sysid
         c["last_s"] = now_s
         return c
@@ -331,16 +350,17 @@ class FleetModel:
         """
         if kind not in _MODEL_KINDS:
             return                          # commands are the station's own (or another's): not decoded
-        x = formation.decode(msg)
+        x = self.reassembly.feed(formation.decode(msg))
+        if x is None:
+            return                          # a part of a plan still incomplete
         if isinstance(x, formation.Rejected):
             self.bad_packets += 1           # not a formation message (its reason: formation.decode)
             return
         if isinstance(x, formation.Plan):
-            self.plans[x.epoch] = {
-                "epoch": x.epoch, "coordinator": x.coordinator, "status": _name(x.status),
-                "vehicle_ids": list(x.vehicle_ids), "delta_m": x.deltas_m.tolist(), "target_m": x.targets_m.tolist(),
-                "t_s": now_s,
-            }
+            if x.epoch in self.plans and self.plans[x.epoch]["digest"] == f"{x.digest:016x}":
+                self.plans[x.epoch]["t_s"] = now_s
+                return                      # a repeat
+            self.plans[x.epoch] = plan_record(x, now_s)
             self.max_epoch = max(self.max_epoch, x.epoch)
             return
         c = self._companion(x.vehicle_id, sysid, now_s)
@@ -348,6 +368,7 @@ class FleetModel:
             c["phase"] = _name(x.phase)
             c["epoch"], c["plan_epoch"], c["flags"] = x.epoch, x.plan_epoch, int(x.flags)
             c["min_distance_m"] = x.min_distance_m
+            c["stage"] = x.stage if x.phase is formation.Phase.TRANSITION else None
             self.max_epoch = max(self.max_epoch, x.epoch, x.plan_epoch)
         elif isinstance(x, formation.PeerState):
             c["phase"] = _name(x.phase)
@@ -542,8 +563,9 @@ class FleetModel:
                                     f"companion of formation vehicle {vid} (sysid {c['sysid']}): it dropped "
                                     f"formation-network packets that failed the signing check"))
             comps.append(c)
+        plan = dict(self.plans[max(self.plans)]) if self.plans else None
         return Snapshot(now_s, tuple(rows), tuple(pairs), tuple(alerts), tuple(links), peers,
-                        self.bad_packets, tuple(comps))
+                        self.bad_packets, tuple(comps), plan)
 
     def _pairs(self, rows: list[dict[str, Any]], now_s: float) -> list[PairState]:
         have = [r for r in rows if r["lat_deg"] is not None]

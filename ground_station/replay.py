@@ -141,6 +141,10 @@ def forecast_rerun(log: FlightLog, params: StationParams) -> list[dict[str, Any]
             tgt = np.array([cfg.targets_m[i] for i in ids], dtype=float)
             entry.update(_run(log, ids, pos, tgt, params))
             entry["logged_status"] = cfg.logged_status
+            if len(plan_rec.get("stages_m", [])) > 1:
+                # a plan in stages: every leg as the companions flew it, by vehicle id
+                entry["logged_stages_m"] = [{str(i): [round(float(x), 3) for x in st[plan_rec["ids"].index(i)]]
+                                             for i in ids} for st in plan_rec["stages_m"]]
             entry["logged_transition_m"] = {str(i): [round(float(x), 3) for x in cfg.logged_delta_m[i]]
                                             for i in ids}
             mine = entry["transition_m"]

@@ -8,6 +8,7 @@ refreshes it lives in :mod:`ground_station.cli`.
 from __future__ import annotations
 
 import io
+import math
 import time
 
 from rich.console import Console, Group
@@ -17,7 +18,7 @@ from rich.text import Text
 
 from .model import AlertKind, Snapshot
 
-__all__ = ["render", "render_text", "forecast_panel"]
+__all__ = ["render", "render_text", "forecast_panel", "plan_lines"]
 
 
 def _f(x, fmt: str, none: str = "-") -> str:
@@ -51,10 +52,12 @@ def render(snap: Snapshot, title: str = "fcfca-gcs", extra=None) -> Group:
     ct = None
     if snap.companions:
         ct = Table(title="companions (FCFCA)", title_justify="left")
-        for col in ("id", "sysid", "vehicle", "phase", "epoch", "plan epoch", "ack", "age s"):
+        legs = len(snap.plan["stages_m"]) if snap.plan else 0
+        for col in ("id", "sysid", "vehicle", "phase", "stage", "epoch", "plan epoch", "ack", "age s"):
             ct.add_column(col, justify="right")
         for c in snap.companions:
-            ct.add_row(str(c["id"]), str(c["sysid"]), _f(c["vehicle_sysid"], "d"), c["phase"] or "-",
+            stage = f"{c['stage'] + 1}/{legs}" if c.get("stage") is not None and legs else "-"
+            ct.add_row(str(c["id"]), str(c["sysid"]), _f(c["vehicle_sysid"], "d"), c["phase"] or "-", stage,
                        _f(c["epoch"], "d"), _f(c["plan_epoch"], "d"), c["ack"] or "-", f"{c['age_s']:.1f}",
                        style="red" if c["stale"] else None)
     if snap.alerts:
@@ -70,8 +73,35 @@ def render(snap: Snapshot, title: str = "fcfca-gcs", extra=None) -> Group:
         f"{lk['name']} {lk['datagrams']} dgrams, silent {lk['silent_s']:.1f} s"
         + (f", {lk['signing_rejected']} REJECTED (signing)" if lk.get("signing_rejected") else "")
         + (" LOST" if lk["lost"] else "") for lk in snap.links))
-    parts = [vt, pt] + ([ct] if ct is not None else []) + [alerts, links] + ([extra] if extra is not None else [])
+    plan = Text("\n".join(plan_lines(snap.plan))) if snap.plan else None
+    parts = ([vt, pt] + ([ct] if ct is not None else []) + ([plan] if plan is not None else [])
+             + [alerts, links] + ([extra] if extra is not None else []))
     return Group(*parts)
+
+
+def plan_lines(plan: dict) -> list[str]:
+    """A plan heard from the companions as text: its head, then one line per stage
+    with every vehicle's leg of that stage (its stage target, [north, east] m relative
+    to the formation reference), then the final slots."""
+    ids = plan["vehicle_ids"]
+    stages = plan.get("stages_m") or []
+    head = (f"plan epoch {plan['epoch']} from coordinator {plan['coordinator']}: {plan['status']}"
+            + (f", {len(stages)} stages" if len(stages) > 1 else "")
+            + (f", digest {plan['digest']}" if plan.get("digest") else ""))
+    if plan.get("slots"):
+        head += ", slots " + " ".join(f"{v}->{ids[s]}" for v, s in zip(ids, plan["slots"]) if v != ids[s])
+    out = [head]
+
+    def row(cfg) -> str:
+        return "  ".join(f"{v}:({p[0]:.1f}, {p[1]:.1f})" for v, p in zip(ids, cfg))
+
+    prev = plan.get("pos_m")
+    for k, st in enumerate(stages):
+        moved = sum(1 for a, b in zip(prev, st) if math.hypot(b[0] - a[0], b[1] - a[1]) > 0.05) if prev else len(ids)
+        out.append(f"  leg {k + 1} ({moved} move): {row(st)}")
+        prev = st
+    out.append(f"  slots: {row(plan['target_m'])}")
+    return out
 
 
 def forecast_panel(entry: dict, t0_s: float) -> Panel:

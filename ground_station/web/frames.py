@@ -17,8 +17,10 @@ Frames and decisions:
   are meaningful. The page places a plan where the formation was when the station heard
   it: offset = mean over the planned vehicles tied to a vehicle row of (that vehicle's
   position - its snapshot position). Each planned vehicle then has a leg from its
-  snapshot position to its transition target a_i + Δc_i and on to its slot a_i. The
-  picture stays where it was announced (a cruising formation moves on past it).
+  snapshot position to its transition target a_i + Δc_i and on to its slot a_i; in a
+  plan in stages, through every stage target in turn (``stages_ne_m``; ``via_ne_m``
+  is the first). The picture stays where it was announced (a cruising formation
+  moves on past it).
   Before any plan, with a formation file, the file's ``position_m`` (the initial slots)
   are drawn anchored live at mean(q_i - a_i), as the companions anchor them.
 * **Forecast markers** (replay): for each configuration of
@@ -104,7 +106,7 @@ class FrameBuilder:
     def _plan_picture(self, plan: dict[str, Any], pos: dict[int, tuple[float, float, float]],
                       sysid_of: dict[int, int]) -> dict[str, Any]:
         ep = plan["epoch"]
-        snap = self.plan_snapshots.get(ep)
+        snap = [tuple(p) for p in plan["pos_m"]] if plan.get("pos_m") else self.plan_snapshots.get(ep)
         if ep not in self._plan_offsets and snap is not None:
             # where the formation was when the plan was heard (set once a planned vehicle
             # tied to a row has a position; until then, tried again at the next frame)
@@ -120,11 +122,16 @@ class FrameBuilder:
                 leg = {"id": vid, "sysid": sysid_of.get(vid),
                        "slot_ne_m": [_r(slot[0] + off[0]), _r(slot[1] + off[1])], "via_ne_m": None,
                        "from_ne_m": [_r(snap[k][0] + off[0]), _r(snap[k][1] + off[1])]}
-                if plan["status"] == "transition" and (dc[0] or dc[1]):
+                stages = plan.get("stages_m") or []
+                if len(stages) > 1:
+                    leg["stages_ne_m"] = [[_r(st[k][0] + off[0]), _r(st[k][1] + off[1])] for st in stages]
+                    leg["via_ne_m"] = leg["stages_ne_m"][0]
+                elif plan["status"] == "transition" and (dc[0] or dc[1]):
                     leg["via_ne_m"] = [_r(slot[0] + dc[0] + off[0]), _r(slot[1] + dc[1] + off[1])]
                 legs.append(leg)
         return {"epoch": ep, "coordinator": plan["coordinator"], "status": plan["status"],
-                "digest": self.plan_digests.get(ep), "legs": legs,
+                "digest": plan.get("digest") or self.plan_digests.get(ep), "legs": legs,
+                "stages": len(plan.get("stages_m") or []),
                 "answers": {str(k): v for k, v in sorted(self.model.answers(ep).items())}}
 
     def _initial_picture(self, pos, sysid_of) -> list[dict[str, Any]]:

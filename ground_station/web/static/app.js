@@ -266,9 +266,11 @@ function renderPlan(f) {
   if (!p) { el.className = "plan muted"; el.textContent = f.legs && f.legs.length ? "initial slots of the formation file" : "no plan announced"; return; }
   el.className = "plan";
   const ans = Object.entries(p.answers).map(([k, v]) => `${k}: <span class="${v === "accepted" ? "ack-accepted" : "ack-other"}">${esc(v)}</span>`).join(", ");
-  const legs = p.legs.map((l) => `${l.id}` + (l.via_ne_m ? ` via (${fmt(l.via_ne_m[0])}, ${fmt(l.via_ne_m[1])})` : "")
+  const vias = (l) => l.stages_ne_m || (l.via_ne_m ? [l.via_ne_m] : []);
+  const legs = p.legs.map((l) => `${l.id}` + vias(l).map((v, k) => (k ? " &rarr;" : " via") + ` (${fmt(v[0])}, ${fmt(v[1])})`).join("")
     + ` &rarr; slot (${fmt(l.slot_ne_m[0])}, ${fmt(l.slot_ne_m[1])})`).join("<br>");
   el.innerHTML = `<b>epoch ${p.epoch}</b> by coordinator ${p.coordinator}: <b>${esc(p.status)}</b>`
+    + (p.stages > 1 ? `, ${p.stages} stages` : "")
     + (p.digest ? ` <span class="mono muted">${p.digest.substring(0, 8)}</span>` : "")
     + `<br>answers: ${ans || "none yet"}<br><span class="mono">${legs}</span>`;
 }
@@ -482,7 +484,10 @@ function fitView(f, w, h) {
     if (v.pos_ne_m) pts.push(v.pos_ne_m);
     for (const p of v.trail_ne_m || []) pts.push(p);
   }
-  for (const l of f.legs || []) for (const k of ["from_ne_m", "via_ne_m", "slot_ne_m"]) if (l[k]) pts.push(l[k]);
+  for (const l of f.legs || []) {
+    for (const k of ["from_ne_m", "via_ne_m", "slot_ne_m"]) if (l[k]) pts.push(l[k]);
+    for (const v of l.stages_ne_m || []) pts.push(v);
+  }
   const fc = S.mode === "replay" ? currentForecast() : null;
   if (fc) for (const p of fc.paths) { pts.push(p.from_ne_m); pts.push(p.to_ne_m); }
   if (!pts.length) return S.view;
@@ -590,15 +595,15 @@ function draw() {
   for (const l of legs) {
     const col = l.sysid !== null && l.sysid !== undefined ? color(l.sysid) : "#aaa";
     ctx.strokeStyle = col; ctx.lineWidth = 1.5; ctx.setLineDash([7, 5]);
-    const pts = [l.from_ne_m, l.via_ne_m, l.slot_ne_m].filter((p) => p);
+    const pts = [l.from_ne_m, ...(l.stages_ne_m || [l.via_ne_m]), l.slot_ne_m].filter((p) => p);
     if (pts.length > 1) {
       ctx.beginPath();
       pts.forEach((p, k) => { const [x, y] = P(p); if (k) ctx.lineTo(x, y); else ctx.moveTo(x, y); });
       ctx.stroke();
     }
     ctx.setLineDash([]);
-    if (l.via_ne_m) {
-      const [x, y] = P(l.via_ne_m);
+    for (const v of (l.stages_ne_m || [l.via_ne_m]).filter((p) => p)) {
+      const [x, y] = P(v);
       ctx.beginPath(); ctx.moveTo(x, y - 7); ctx.lineTo(x + 7, y); ctx.lineTo(x, y + 7); ctx.lineTo(x - 7, y); ctx.closePath(); ctx.stroke();
     }
     const [x, y] = P(l.slot_ne_m);
