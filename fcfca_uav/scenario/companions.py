@@ -115,9 +115,10 @@ def fly(cfg: CompanionConfig, specs: Sequence[VehicleSpec], *, duration_s: float
         for k in [c for c in kills if c.t_s <= sim and c.vehicle_id not in killed]:
             killed.add(k.vehicle_id)
         while pending and pending[0].t_s <= sim:
-            data = gcs_enc.encode(fm.to_message(pending.pop(0).command))
-            for vid in ids:
-                pipes[("gcs", vid)].push(data, now)
+            for msg in fm.to_messages(pending.pop(0).command):     # parts beyond 8 vehicles
+                data = gcs_enc.encode(msg)
+                for vid in ids:
+                    pipes[("gcs", vid)].push(data, now)
         for k, vid in enumerate(ids):
             core = cores[vid]
             for data in fleet.received(k, "api"):

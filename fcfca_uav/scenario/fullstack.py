@@ -257,7 +257,8 @@ def run_full_stack(sc: Scenario, algorithm=None, seed=None, *, speedup: float = 
                                 work, speedup, root, extra)
             procs.append(p)
             comps.append(p)
-        wait_engaged(comps)
+        # n companions start together (each imports numpy, scipy, pymavlink): give them time
+        wait_engaged(comps, ready_s=30.0 + 4.0 * len(comps), engaged_s=40.0 + 2.0 * len(comps))
         # the scenario's clock starts when every companion flies its formation, on the
         # fleet's simulated clock (the vehicles' time_boot_ms runs on it)
         sim = lambda: fleet.t_s  # noqa: E731

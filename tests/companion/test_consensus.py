@@ -123,3 +123,97 @@ def test_enums_match_the_dialect():
         assert getattr(mav, f"FCFCA_PLAN_{s.name}") == s.value
     for a in cs.AckResult:
         assert getattr(mav, f"FCFCA_ACK_{a.name}") == a.value
+
+
+# ---------------------------------------------------------------- plans in stages, free assignment
+def _grid9(assignment: str = "fixed"):
+    """The 3x3 grid of scenarios/grid_rotation_180.toml as a companion would fly it."""
+    from fcfca_uav.companion.config import parse_config
+    from fcfca_uav.core.guidance import Algorithm
+    from fcfca_uav.scenario.fullstack import companion_config
+    from fcfca_uav.scenario.loader import load_scenario
+    sc = load_scenario(ROOT / "scenarios/grid_rotation_180.toml")
+    text = companion_config(sc, Algorithm.FCFCA, 15600, sc.slots_m if hasattr(sc, "slots_m") else
+                            np.array([v.slot_m for v in sc.vehicles]))
+    text = text.replace('assignment = "fixed"', f'assignment = "{assignment}"')
+    cfg = parse_config(text, "grid9.toml")
+    return cfg, sc.events[0].targets_m
+
+
+#: a permutation of the 3x3 grid the planner flies in lanes (4 stages)
+LANES_PERM = [4, 5, 2, 6, 3, 8, 7, 0, 1]
+
+
+def _grid9_plan(assignment: str = "fixed", perm=None):
+    cfg, targets = _grid9(assignment)
+    if perm is not None:
+        targets = cfg.initial_slots_m[perm]
+    state = initial_state(cfg.initial_slots_m)
+    g = cfg.guidance_config()
+    out = cs.compute(state, g, epoch=2, coordinator=cfg.ids[0], ids=cfg.ids, positions_m=cfg.initial_slots_m,
+                     targets_m=targets, stale=[False] * len(cfg.ids), t_snap_s=5.0, t_start_s=6.0)
+    return cfg, g, state, out
+
+
+def test_a_plan_in_stages_is_announced_with_every_leg_and_recomputed_bit_for_bit():
+    cfg, g, state, (ann, st_, _) = _grid9_plan(perm=LANES_PERM)
+    assert ann.status is cs.PlanStatus.TRANSITION and len(ann.legs_m) == 4 and len(ann.more_legs_m) == 3
+    # the coordinator flies the float32 legs it announced
+    assert len(st_.stages_m) == 4 and st_.stage == 0
+    for a, b in zip(st_.stages_m, ann.stages_m):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(st_.transition_m, ann.deltas_m)
+    assert ann.digest == cs.announcement_digest(ann)
+    res, st2, note = cs.verify(state, g, ann, cfg.ids)
+    assert res is cs.AckResult.ACCEPTED and note == "recomputed: identical (4 stages)"
+    for a, b in zip(st2.stages_m, st_.stages_m):
+        np.testing.assert_array_equal(a, b)
+    # through the wire, in parts, and back
+    from fcfca_uav.mavlink import formation as fm
+    from fcfca_uav.mavlink.codec import Encoder, decode_one
+    r = fm.Reassembly()
+    outs = [r.feed(fm.decode(decode_one(Encoder(200, 191).encode(m)))) for m in fm.to_messages(ann.to_wire())]
+    back = cs.Announcement.from_wire(outs[-1])
+    assert cs.verify(state, g, back, cfg.ids)[0] is cs.AckResult.ACCEPTED and back.digest == ann.digest
+
+
+def test_the_digest_covers_the_later_legs():
+    cfg, g, state, (ann, _, _) = _grid9_plan(perm=LANES_PERM)
+    moved = replace(ann, more_legs_m=ann.more_legs_m[:2] + (ann.more_legs_m[2] + 0.5,))
+    assert cs.verify(state, g, moved, cfg.ids)[:1] == (cs.AckResult.MISMATCH,)
+    assert "digest does not match" in cs.verify(state, g, moved, cfg.ids)[2]
+    # a leg that differs from the receiver's, announced honestly: every leg is checked
+    straight = replace(ann, deltas_m=np.zeros_like(ann.deltas_m), more_legs_m=())
+    straight = replace(straight, digest=cs.announcement_digest(straight))
+    res, st_, note = cs.verify(state, g, straight, cfg.ids)
+    assert res is cs.AckResult.MISMATCH and st_ is None and "fails the exact check" in note
+    # a different plan that passes the exact check on every leg is flown (its own stages)
+    fin = ann.final_m
+    t1 = ann.stages_m[0]
+    twice = replace(ann, more_legs_m=(cs.f32(t1 - fin),) + ann.more_legs_m)
+    twice = replace(twice, digest=cs.announcement_digest(twice))
+    res, st_, note = cs.verify(state, g, twice, cfg.ids)
+    assert res is cs.AckResult.ACCEPTED and "passes the exact check" in note and len(st_.stages_m) == 5
+
+
+def test_a_free_assignment_is_the_snapshots_and_the_digest_covers_the_slots():
+    # the grid turned 180 degrees is the same set of slots: with "free" nobody has to move
+    cfg, g, state, (ann, st_, _) = _grid9_plan("free")
+    assert g.assignment.value == "free"
+    assert ann.status is cs.PlanStatus.DIRECT and ann.legs_m == ()
+    assert ann.slots == tuple(range(8, -1, -1))                 # vehicle k takes the target row 8 - k
+    np.testing.assert_array_equal(ann.final_m, cfg.initial_slots_m)
+    np.testing.assert_array_equal(st_.targets_m, cfg.initial_slots_m)
+    res, _, note = cs.verify(state, g, ann, cfg.ids)
+    assert res is cs.AckResult.ACCEPTED and note == "recomputed: identical"
+    other = replace(ann, slots=tuple(range(9)))                  # the slots changed, the digest not
+    assert cs.verify(state, g, other, cfg.ids)[0] is cs.AckResult.MISMATCH
+    twice = replace(ann, slots=(0,) * 9)
+    res, _, note = cs.verify(state, g, twice, cfg.ids)
+    assert res is cs.AckResult.BAD and "one slot" in note
+    # a stale vehicle cannot be given another slot
+    stale = [False] * 9
+    stale[0] = True
+    ann2, st2, _ = cs.compute(state, g, epoch=2, coordinator=2, ids=cfg.ids, positions_m=cfg.initial_slots_m,
+                              targets_m=_grid9("free")[1], stale=stale, t_snap_s=5.0, t_start_s=6.0)
+    assert ann2.status is cs.PlanStatus.REFUSED and st2 is None and "vehicle 1" in ann2.reason
