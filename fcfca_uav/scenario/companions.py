@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sitl_harness.fleet import Fleet, FleetConfig
+from sitl_harness.fleet import Fleet, FleetConfig, PortConfig
 from sitl_harness.autopilot import VehicleSpec
 from sitl_harness.link import NO_FAULTS, FaultyPipe, LinkFaults
 
@@ -91,7 +91,10 @@ def fly(cfg: CompanionConfig, specs: Sequence[VehicleSpec], *, duration_s: float
         raise ValueError(f"{cfg.source}: companion.time_scale must be 1 in process (simulated time is the clock)")
     wall0 = time.perf_counter()
     rate = cfg.companion.rate_hz
-    fleet = Fleet(FleetConfig(vehicles=tuple(specs), seed=seed, tick_hz=rate), transport="memory")
+    # in memory the ports are names only: none fixed, so any number of vehicles fits
+    fleet = Fleet(FleetConfig(vehicles=tuple(specs), seed=seed, tick_hz=rate,
+                              ports=PortConfig(gcs_local_base=0, api_local_base=0, api_remote_base=0)),
+                  transport="memory")
     ids = cfg.ids
     cores = {vid: CompanionCore(cfg, vid, extra_gcs=(GCS_ADDR,)) for vid in ids}
     addr_of = {v.id: (cfg.network.host, v.network_port) for v in cfg.vehicles}

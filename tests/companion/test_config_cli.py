@@ -137,15 +137,31 @@ def test_plan_margin_in_either_table_but_not_contradicting():
 
 
 
-@pytest.mark.parametrize("where,key", [("params", "params.assignment"), ("guidance", "guidance.assignment")])
-def test_companion_refuses_a_free_assignment_by_name(where, key):
-    """The consensus keeps each vehicle in its own slot, so "free" would be undone in flight."""
-    if where == "params":
-        text = _edit("k_qp = 0.4", 'k_qp = 0.4\nassignment = "free"')
-    else:
-        text = OUTFIELD.read_text() + '\n[guidance]\nassignment = "free"\n'
+def test_the_assignment_is_the_formations_params_and_the_companion_flies_free():
+    """One spelling: [params] assignment; the consensus recomputes and digests the slots."""
+    text = _edit("k_qp = 0.4", 'k_qp = 0.4\nassignment = "free"')
+    cfg = parse_config(text, "f.toml")
+    assert cfg.formation.assignment == "free" and cfg.guidance.assignment.value == "free"
+    assert cfg.guidance_config().assignment.value == "free"
+    assert parse_config(OUTFIELD.read_text(), "f.toml").guidance_config().assignment.value == "fixed"
+
+
+def test_an_assignment_in_the_guidance_table_names_the_right_key():
+    text = OUTFIELD.read_text() + '\n[guidance]\nassignment = "free"\n'
     with pytest.raises(ConfigError) as err:
         parse_config(text, "f.toml")
-    assert err.value.key == key and '"fixed" only' in str(err.value), str(err.value)
+    assert err.value.key == "guidance.assignment" and "params.assignment" in err.value.reason, str(err.value)
     assert err.value.line is not None
-    assert parse_config(text.replace('"free"', '"fixed"'), "f.toml").guidance.assignment.value == "fixed"
+
+
+def test_a_scenarios_guidance_assignment_names_formation_assignment():
+    from fcfca_uav.core.errors import ParameterError
+    from fcfca_uav.scenario.loader import parse_scenario
+    text = (ROOT / "scenarios/square_diagonal_swap.toml").read_text() + '\n[guidance]\nassignment = "free"\n'
+    if text.count("[guidance]") > 1:
+        pytest.skip("the scenario has a [guidance] table")
+    with pytest.raises(ParameterError) as err:
+        parse_scenario(text, "s.toml")
+    assert err.value.key == "guidance.assignment" and "formation.assignment" in err.value.reason
+    ok = text.replace('\n[guidance]\nassignment = "free"\n', "").replace("[formation]\n", '[formation]\nassignment = "free"\n', 1)
+    assert parse_scenario(ok, "s.toml").assignment.value == "free"
