@@ -62,6 +62,7 @@ class FlownPlan:
     transition_m: np.ndarray
     group_cost_m: float
     coordinated: tuple = ()
+    stages_m: tuple = ()          # a plan in stages: its stage targets, as announced
 
 
 def _check_components() -> None:
@@ -383,7 +384,9 @@ def _rebuild(sc, alg, seed, tracks: dict[int, np.ndarray], work, duration, cmd_t
             if anns:
                 d = anns[0]
                 tm = np.asarray(d.get("deltas_m", np.zeros((n, 2))), float).reshape(n, 2)
-                plan = FlownPlan(d.get("status") in ("transition", "restoration", "ok", "formed"), tm, math.nan)
+                stages = tuple(np.asarray(st, float).reshape(n, 2) for st in d.get("stages_m", ()))
+                plan = FlownPlan(d.get("status") in ("transition", "restoration", "ok", "formed"), tm, math.nan,
+                                 stages_m=stages)
         events.append(EventRecord(float(t[k]), ev.label, ev.targets_m, rel[k], fc.collisions, plan))
     zeros = np.zeros((len(t), n, 2))
     return RunResult(sc, alg, seed, t, pos, rel, vel, acc, lat, zeros, np.zeros(len(t), np.int8),
