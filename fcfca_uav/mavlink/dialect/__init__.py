@@ -8,7 +8,9 @@ Times are on the **formation clock** (``time_usec`` fields): microseconds of the
 companions' shared clock (wall clock x time scale, see docs/companion.md). Positions
 are [north, east] metres relative to the moving formation reference point, in the
 shared frame defined by the formation origin. Vehicles are named by their
-FORMATION.toml ``id``; at most 8 vehicles per formation (array length 8).
+FORMATION.toml ``id``. The arrays hold 8 rows: a larger formation's command and plan
+travel in parts (extension fields ``offset`` / ``total``; FCFCA_PLAN_STAGE for the legs
+of a plan in stages after the first), see :mod:`fcfca_uav.mavlink.formation`.
 
 =============================  =====  ==========================================================
 message                        id     fields
@@ -18,17 +20,24 @@ FCFCA_PEER_STATE               53100  time_usec, lat/lon (degE7), alt (mm AMSL),
                                       (FCFCA_STATE_FLAGS). Companion -> peers + GCS, 10 Hz.
 FCFCA_FORMATION_COMMAND        53101  epoch, command (FCFCA_COMMAND: NEW_CONFIGURATION=1,
                                       SWAP=2), count, vehicle_ids[8], target_n[8], target_e[8]
-                                      (m), swap_a, swap_b. GCS -> companions (relayed once).
+                                      (m), swap_a, swap_b; extensions offset, total (parts).
+                                      GCS -> companions (relayed once).
 FCFCA_PLAN                     53102  epoch, t_snap_usec, t_start_usec, digest (SHA-256[:8] of
                                       the plan bytes), coordinator, status (FCFCA_PLAN_STATUS),
                                       count, vehicle_ids[8], pos_n/pos_e[8] (snapshot),
                                       target_n/target_e[8], delta_n/delta_e[8] (transition
-                                      vectors). Coordinator -> all, repeated until t_start.
+                                      vectors); extensions offset, total, legs, slot[8].
+                                      Coordinator -> all, repeated until t_start.
 FCFCA_PLAN_ACK                 53103  epoch, digest, vehicle_id, result (FCFCA_ACK_RESULT).
 FCFCA_STATUS                   53104  time_usec, epoch, plan_epoch, min_distance_m, scale (beta),
                                       loop_dt_ms, vehicle_id, phase, flags, autopilot
                                       (MAV_AUTOPILOT), stale_mask, ack_mask (bit k = k-th vehicle
-                                      in file order). Companion -> peers + GCS, 2 Hz.
+                                      in file order); extensions: health, stage (leg flown),
+                                      stale_bits[32], ack_bits[32] (256 vehicles). Companion ->
+                                      peers + GCS, 2 Hz.
+FCFCA_PLAN_STAGE               53105  digest, epoch, coordinator, leg (2..), offset, count, total,
+                                      delta_n/delta_e[24] (stage target - final slot). With
+                                      FCFCA_PLAN, for a plan in stages.
 =============================  =====  ==========================================================
 
 Standard messages used on the formation network: HEARTBEAT (companion: MAV_TYPE_ONBOARD_
