@@ -88,19 +88,24 @@ def plan_lines(plan: dict) -> list[str]:
     head = (f"plan epoch {plan['epoch']} from coordinator {plan['coordinator']}: {plan['status']}"
             + (f", {len(stages)} stages" if len(stages) > 1 else "")
             + (f", digest {plan['digest']}" if plan.get("digest") else ""))
-    if plan.get("slots"):
-        head += ", slots " + " ".join(f"{v}->{ids[s]}" for v, s in zip(ids, plan["slots"]) if v != ids[s])
     out = [head]
+    if plan.get("slots"):
+        # a free assignment: vehicle -> the vehicle whose commanded slot it takes
+        moved = [f"{v}->{ids[s]}" for v, s in zip(ids, plan["slots"]) if v != ids[s]]
+        out += [("  free slots: " if k == 0 else "      ") + " ".join(moved[k:k + 12])
+                for k in range(0, len(moved), 12)]
 
-    def row(cfg) -> str:
-        return "  ".join(f"{v}:({p[0]:.1f}, {p[1]:.1f})" for v, p in zip(ids, cfg))
+    def rows(head: str, cfg) -> list[str]:
+        cells = [f"{v}:({p[0]:.1f}, {p[1]:.1f})" for v, p in zip(ids, cfg)]
+        chunks = [cells[k:k + 6] for k in range(0, len(cells), 6)] or [[]]
+        return [f"  {head}: " + "  ".join(chunks[0])] + ["      " + "  ".join(c) for c in chunks[1:]]
 
     prev = plan.get("pos_m")
     for k, st in enumerate(stages):
         moved = sum(1 for a, b in zip(prev, st) if math.hypot(b[0] - a[0], b[1] - a[1]) > 0.05) if prev else len(ids)
-        out.append(f"  leg {k + 1} ({moved} move): {row(st)}")
+        out += rows(f"leg {k + 1} ({moved} move)", st)
         prev = st
-    out.append(f"  slots: {row(plan['target_m'])}")
+    out += rows("slots", plan["target_m"])
     return out
 
 
