@@ -41,11 +41,14 @@ def _one_digest(work: Path, ids) -> dict:
     return anns[0]
 
 
-@pytest.mark.parametrize("name,stages", [("grid16_shuffle.toml", 4), ("three_way_rotation.toml", 0)])
-def test_a_formation_of_more_than_eight_over_the_full_stack(tmp_path, name, stages):
+@pytest.mark.parametrize("name,stages,duration_s", [("grid16_shuffle.toml", 4, 70.0),
+                                                    ("three_way_rotation.toml", 0, 90.0)])
+def test_a_formation_of_more_than_eight_over_the_full_stack(tmp_path, name, stages, duration_s):
     sc = load_scenario(SCENARIOS / name)
     tlog = tmp_path / "run.tlog"
-    m = compute(run_full_stack(sc, speedup=1.0, tlog=tlog))
+    # half real time: n companions and the fleet on a small machine (a starved setpoint
+    # stream is refused by the runner, not judged)
+    m = compute(run_full_stack(sc, speedup=0.5, tlog=tlog, duration_s=duration_s))
     ids = list(sc.ids)
     ann = _one_digest(tmp_path, ids)
     assert len(ann.get("stages_m", [])) == stages

@@ -47,11 +47,7 @@ def test_runner_and_companion_fly_the_same_configuration(name, alg):
     sc = load_scenario(SCENARIOS / name)
     in_process = guidance_config(sc, alg)
     text = companion_config(sc, alg, 15600, sc.events[0].targets_m)
-    if sc.n > MAX_VEHICLES:
-        # more vehicles than the formation messages hold: the full stack says so, it flies nothing
-        with pytest.raises(ConfigError, match=f"at most {MAX_VEHICLES} vehicles per formation, got {sc.n}"):
-            parse_config(text, f"{name} (full stack)")
-        return
+    assert sc.n <= MAX_VEHICLES             # every shipped scenario fits the formation network
     cfg = parse_config(text, f"{name} (full stack)")
     assert_same(in_process, cfg.guidance_config(), name)
     # the daemon's core flies what its formation file says
