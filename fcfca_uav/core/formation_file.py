@@ -15,6 +15,7 @@ The format (``fcfca plan FILE.toml``)::
     corridor_center_m = [-500.0, 0.0]   # optional: a point on its centre line
     margin_m = 0.0             # optional: clearance a plan keeps beyond d_s
     assignment = "fixed"       # optional: "free" lets the planner choose who takes which slot
+                               # (the one place: the companion refuses [guidance] assignment)
 
     [[vehicle]]
     id = 1
