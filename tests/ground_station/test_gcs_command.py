@@ -239,3 +239,23 @@ def test_companions_plan_acknowledge_and_fly_the_command(tmp_path):
     assert float(dc[-1]) == pytest.approx(100.0, abs=3.0)
     cruns = [r for r in forecast_rerun(clog, params) if r["source"] == "FCFCA_PLAN"]
     assert cruns and cruns[0]["epoch"] == res.epoch and cruns[0]["plan_matches_log"]
+
+
+def test_a_command_of_sixteen_vehicles_goes_in_parts_that_companions_put_together():
+    from fcfca_uav.core.formation_file import parse_formation
+    from fcfca_uav.mavlink import formation as fm
+    from fcfca_uav.mavlink.codec import Encoder, build, decode_one
+    from ground_station.command import command_parts
+    rows = "".join(f"[[vehicle]]\nid = {k + 1}\nposition_m = [{-12.0 * (k // 4)}, {12.0 * (k % 4)}]\n"
+                   f"target_m = [{-12.0 * (3 - k // 4)}, {12.0 * (3 - k % 4)}]\n" for k in range(16))
+    form = parse_formation("[params]\nsigma_m = 0.6\nk_c = 1.0\nd_s_m = 4.0\nmu_m = 12.0\nt_c_s = 0.02\n"
+                           "k_qp = 0.8\n" + rows, "grid16.toml")
+    parts = command_parts(11, formation=form)
+    assert [(p["offset"], p["count"], p["total"]) for p in parts] == [(0, 8, 16), (8, 8, 16)]
+    assert build_command(11, formation=form) == parts[0]
+    r = fm.Reassembly()
+    outs = [r.feed(fm.decode(decode_one(Encoder(255, 190).encode(build("FCFCA_FORMATION_COMMAND", **p)))))
+            for p in parts]
+    assert outs[0] is None and outs[1].vehicle_ids == tuple(range(1, 17)) and outs[1].epoch == 11
+    np.testing.assert_array_equal(outs[1].targets_m, form.targets_m)
+    assert command_parts(12, swap=(1, 16)) == [build_command(12, swap=(1, 16))]
