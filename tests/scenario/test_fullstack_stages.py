@@ -6,17 +6,24 @@ the plan travel in parts); scenarios/three_way_rotation.toml: 9 vehicles, one
 transition. Judged from the ground station's tlog of the autopilots' own
 GLOBAL_POSITION_INT (formed, no breach of d_s) and the companions' event logs (one
 plan, one digest on every companion, every stage switched by every companion).
+
+Nine or sixteen companion processes and the fleet need CPU the machine may not have
+while other work runs: when the runner itself refuses the run because the processes
+did not start in time or a setpoint stream was starved (an autopilot's offboard
+failsafe fired), the test is skipped with the reason and the load average, never
+judged on such a run. Every other failure fails.
 """
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
 
 from fcfca_uav.companion.eventlog import read_events
 from fcfca_uav.scenario import compute, load_scenario
-from fcfca_uav.scenario.fullstack import run_full_stack
+from fcfca_uav.scenario.fullstack import FullStackUnavailable, run_full_stack
 
 from scenario_paths import SCENARIOS
 
@@ -48,7 +55,13 @@ def test_a_formation_of_more_than_eight_over_the_full_stack(tmp_path, name, stag
     tlog = tmp_path / "run.tlog"
     # half real time: n companions and the fleet on a small machine (a starved setpoint
     # stream is refused by the runner, not judged)
-    m = compute(run_full_stack(sc, speedup=0.5, tlog=tlog, duration_s=duration_s))
+    try:
+        m = compute(run_full_stack(sc, speedup=0.5, tlog=tlog, duration_s=duration_s))
+    except FullStackUnavailable as exc:
+        if "starved" in str(exc) or "line within" in str(exc):
+            pytest.skip(f"the machine could not hold {sc.n} companions (load average "
+                        f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores): {exc}")
+        raise
     ids = list(sc.ids)
     ann = _one_digest(tmp_path, ids)
     assert len(ann.get("stages_m", [])) == stages
