@@ -94,3 +94,23 @@ def test_a_tlog_with_a_plan_in_parts_gives_the_plan_with_its_stages(tmp_path):
     np.testing.assert_allclose(log.plans[0]["target_m"], final)
     assert [np.allclose(st, final + leg) for st, leg in zip(log.plans[0]["stages_m"], (LEG1, LEG2, LEG3))] \
         == [True] * 3
+
+
+def test_the_page_draws_every_stage_target_of_every_vehicle():
+    from test_web_frames import _peer, _vehicle
+    model = FleetModel(ModelConfig(d_s_m=4.0))
+    fb = FrameBuilder(model)
+    for k, vid in enumerate(IDS):                       # vehicles where the snapshot has them
+        _vehicle(model, k + 1, float(GRID[k, 0]), float(GRID[k, 1]), 10.0)
+        _peer(model, vid, float(GRID[k, 0]), float(GRID[k, 1]), 10.0)
+    for data in _packets():
+        _feed(model, data, 10.1)
+    f = fb.frame(model.snapshot(10.2), 10.2)
+    legs = {leg["id"]: leg for leg in f["plan"]["legs"]}
+    final = GRID[::-1][list(SLOTS)]
+    for k, vid in enumerate(IDS):
+        got = np.array(legs[vid]["stages_ne_m"])
+        want = np.array([final[k] + leg[k] for leg in (LEG1, LEG2, LEG3)])
+        np.testing.assert_allclose(got, want, atol=0.02)
+        assert legs[vid]["via_ne_m"] == legs[vid]["stages_ne_m"][0]
+        np.testing.assert_allclose(legs[vid]["slot_ne_m"], final[k], atol=0.02)
