@@ -59,7 +59,9 @@ def test_any_snapshot_recomputes_to_the_same_digest(noise):
     res, st2, note = cs.verify(state, gcfg(SIX), ann, SIX.ids)
     assert res is cs.AckResult.ACCEPTED
     assert (st2 is None) == (not ann.flown)
-    assert note == "recomputed: identical" or not ann.flown
+    # a plan in stages says how many ("recomputed: identical (4 stages)")
+    legs = len(ann.legs_m)
+    assert note == "recomputed: identical" + (f" ({legs} stages)" if legs > 1 else "") or not ann.flown
 
 
 def test_verify_rejects_tampering_and_foreign_formations():
