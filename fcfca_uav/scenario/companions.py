@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sitl_harness.fleet import Fleet, FleetConfig
+from sitl_harness.fleet import Fleet, FleetConfig, PortConfig
 from sitl_harness.autopilot import VehicleSpec
 from sitl_harness.link import NO_FAULTS, FaultyPipe, LinkFaults
 
@@ -91,7 +91,10 @@ def fly(cfg: CompanionConfig, specs: Sequence[VehicleSpec], *, duration_s: float
         raise ValueError(f"{cfg.source}: companion.time_scale must be 1 in process (simulated time is the clock)")
     wall0 = time.perf_counter()
     rate = cfg.companion.rate_hz
-    fleet = Fleet(FleetConfig(vehicles=tuple(specs), seed=seed, tick_hz=rate), transport="memory")
+    # in memory the ports are names only: none fixed, so any number of vehicles fits
+    fleet = Fleet(FleetConfig(vehicles=tuple(specs), seed=seed, tick_hz=rate,
+                              ports=PortConfig(gcs_local_base=0, api_local_base=0, api_remote_base=0)),
+                  transport="memory")
     ids = cfg.ids
     cores = {vid: CompanionCore(cfg, vid, extra_gcs=(GCS_ADDR,)) for vid in ids}
     addr_of = {v.id: (cfg.network.host, v.network_port) for v in cfg.vehicles}
@@ -115,9 +118,10 @@ def fly(cfg: CompanionConfig, specs: Sequence[VehicleSpec], *, duration_s: float
         for k in [c for c in kills if c.t_s <= sim and c.vehicle_id not in killed]:
             killed.add(k.vehicle_id)
         while pending and pending[0].t_s <= sim:
-            data = gcs_enc.encode(fm.to_message(pending.pop(0).command))
-            for vid in ids:
-                pipes[("gcs", vid)].push(data, now)
+            for msg in fm.to_messages(pending.pop(0).command):     # parts beyond 8 vehicles
+                data = gcs_enc.encode(msg)
+                for vid in ids:
+                    pipes[("gcs", vid)].push(data, now)
         for k, vid in enumerate(ids):
             core = cores[vid]
             for data in fleet.received(k, "api"):

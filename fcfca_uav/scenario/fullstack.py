@@ -62,6 +62,7 @@ class FlownPlan:
     transition_m: np.ndarray
     group_cost_m: float
     coordinated: tuple = ()
+    stages_m: tuple = ()          # a plan in stages: its stage targets, as announced
 
 
 def _check_components() -> None:
@@ -85,7 +86,7 @@ def companion_config(sc: Scenario, algorithm: Algorithm, base_port: int, targets
              f"sigma_m = {sc.vehicles[0].sigma_m!r}", f"k_c = {p.k_c!r}", f"d_s_m = {float(p.d_s_ij_m[0, 1])!r}",
              f"mu_m = {p.mu_m!r}", f"t_c_s = {p.t_c_s!r}", f"k_qp = {p.k_qp!r}",
              f"lateral_only = {'true' if p.lateral_only else 'false'}",
-             f"heading_deg = {math.degrees(p.heading_rad)!r}"]
+             f"heading_deg = {math.degrees(p.heading_rad)!r}", f'assignment = "{sc.assignment.value}"']
     if p.corridor_m is not None:
         lines += [f"corridor_width_m = {2 * p.corridor_m!r}",
                   f"corridor_center_m = [{p.corridor_center_m[0]!r}, {p.corridor_center_m[1]!r}]"]
@@ -257,7 +258,8 @@ def run_full_stack(sc: Scenario, algorithm=None, seed=None, *, speedup: float = 
                                 work, speedup, root, extra)
             procs.append(p)
             comps.append(p)
-        wait_engaged(comps)
+        # n companions start together (each imports numpy, scipy, pymavlink): give them time
+        wait_engaged(comps, ready_s=30.0 + 4.0 * len(comps), engaged_s=40.0 + 2.0 * len(comps))
         # the scenario's clock starts when every companion flies its formation, on the
         # fleet's simulated clock (the vehicles' time_boot_ms runs on it)
         sim = lambda: fleet.t_s  # noqa: E731
@@ -382,7 +384,9 @@ def _rebuild(sc, alg, seed, tracks: dict[int, np.ndarray], work, duration, cmd_t
             if anns:
                 d = anns[0]
                 tm = np.asarray(d.get("deltas_m", np.zeros((n, 2))), float).reshape(n, 2)
-                plan = FlownPlan(d.get("status") in ("transition", "restoration", "ok", "formed"), tm, math.nan)
+                stages = tuple(np.asarray(st, float).reshape(n, 2) for st in d.get("stages_m", ()))
+                plan = FlownPlan(d.get("status") in ("transition", "restoration", "ok", "formed"), tm, math.nan,
+                                 stages_m=stages)
         events.append(EventRecord(float(t[k]), ev.label, ev.targets_m, rel[k], fc.collisions, plan))
     zeros = np.zeros((len(t), n, 2))
     return RunResult(sc, alg, seed, t, pos, rel, vel, acc, lat, zeros, np.zeros(len(t), np.int8),
