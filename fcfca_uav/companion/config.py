@@ -26,6 +26,14 @@ The file is a core formation file (``[params]``, ``[[vehicle]]``, see
     plan_margin_m = 0.0          # extra clearance over d_s the plan must keep
                                  # (FormationParams.margin_m: GPS noise, tracking lag);
                                  # the same as [params] margin_m, either may be set
+    lost_after_s = 5.0           # a peer silent this long is lost: an obstacle whose
+                                 # uncertainty grows (fcfca_uav/core/recovery.py); more
+                                 # than peer_timeout_s and the autopilots' 3 s timeout
+    reform_after_s = 0.0         # re-form without a lost vehicle this long after it was
+                                 # last heard, without a ground-station command; 0 = off
+                                 # (default: the station decides, `reform-without K`)
+    lost_loiter_radius_m = 80.0  # a lost fixed-wing's loiter radius (PX4 NAV_LOITER_RAD,
+                                 # ArduPlane WP_LOITER_RAD)
 
     [network]
     host = "127.0.0.1"
@@ -104,6 +112,9 @@ class CompanionSettings:
     altitude_gain: float = 0.5
     time_scale: float = 1.0
     plan_margin_m: float = 0.0
+    lost_after_s: float = 5.0
+    reform_after_s: float = 0.0
+    lost_loiter_radius_m: float = 80.0
 
 
 @dataclass(frozen=True)
@@ -286,6 +297,15 @@ def parse_config(text: str, source: str = "<config>") -> CompanionConfig:
         raise ConfigError("companion.rate_hz", f"must be <= 200, got {settings.rate_hz}")
     if settings.peer_timeout_s * settings.rate_hz < 2:
         raise ConfigError("companion.peer_timeout_s", "must cover at least two guidance periods")
+    if settings.lost_after_s <= max(settings.peer_timeout_s, 3.0):
+        raise ConfigError("companion.lost_after_s",
+                          f"must exceed peer_timeout_s ({settings.peer_timeout_s:g} s) and the autopilots' "
+                          f"3 s setpoint timeout (a lost vehicle has stopped flying its last setpoint), "
+                          f"got {settings.lost_after_s:g}", _line(text, "companion", "lost_after_s"))
+    if settings.reform_after_s and settings.reform_after_s < settings.lost_after_s:
+        raise ConfigError("companion.reform_after_s",
+                          f"must be 0 (off) or >= lost_after_s ({settings.lost_after_s:g} s), "
+                          f"got {settings.reform_after_s:g}", _line(text, "companion", "reform_after_s"))
 
     # [network]
     net = data.get("network", {})

@@ -43,6 +43,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from fcfca_uav.core.guidance import Algorithm, GuidanceConfig, Phase, initial_state, step
+from fcfca_uav.core.recovery import RecoveryError, anchor_offset, reform_candidates
 from fcfca_uav.mavlink import formation as fm
 from fcfca_uav.mavlink import modes
 from fcfca_uav.mavlink.codec import Encoder, Message, Parser, mav
@@ -55,6 +56,7 @@ from . import provisioning as prov
 from .clock import SampleTimer
 from .config import CompanionConfig
 from .engage import STREAMING, Engage, EngageError, Trigger, link_back_trigger, transition
+from .lost import LostPeers
 
 __all__ = ["CompanionCore", "Link", "Outgoing", "Event", "Track", "SetpointStrategy", "VelocityLocalNed",
            "Engage", "EngageError", "Trigger", "COMPID", "companion_sysid"]
@@ -71,6 +73,9 @@ WAITING_REPORT_S = 5.0
 # COM_OF_LOSS_T = 1 s, ArduPilot after GUID_TIMEOUT = 3 s). Extrapolated without a bound,
 # the formation chased the ghost and flew into the stopped vehicle (docs/faults.md).
 STALE_PREDICT_S = 3.0
+#: A re-formation without a lost vehicle plans at most this many of the translated
+#: configurations (smallest translation first) before it is reported infeasible.
+REFORM_TRIES = 6
 
 PHASE_CODE = {Phase.FORMED: fm.Phase.FORMED, Phase.FORECAST: fm.Phase.FORECAST,
               Phase.TRANSITION: fm.Phase.TRANSITION, Phase.RESTORATION: fm.Phase.RESTORATION}
@@ -240,6 +245,9 @@ class CompanionCore:
         self.latencies_ms: deque[float] = deque(maxlen=200_000)
         self.setpoints_sent = 0
         self.stale_ids: set[int] = set()
+        self.lost = LostPeers(cfg)                # lost peers, the re-formation without them (lost.py)
+        self._pending_rf = None                   # what the pending plan was built on (lost peers)
+        self._reform_refused: set[int] = set()    # re-formation epochs refused (announced once)
         self.decision: failsafe.Decision | None = None   # this period's setpoint decision
         self._tick_no = 0
         self._holding = False                     # a peer is stale during a transition: hold
@@ -555,6 +563,14 @@ class CompanionCore:
             for row, vid in enumerate(ids):
                 tgt[self.ids.index(vid)] = x.targets_m[row]
             cmd["targets_m"] = tgt
+        elif x.command is fm.Command.REFORM_WITHOUT:
+            k = x.swap[0]
+            why = self.lost.refuse_reason(k, self.id)
+            if why:
+                self._event(now, "command_rejected", epoch=e, reason=f"reform without {k}: {why}")
+                self._statustext(now, f"FCFCA v{self.id} cmd {e}: {why}"[:50], 4)
+                return
+            cmd["reform_without"] = k
         else:
             a, b = x.swap
             if a not in self.ids or b not in self.ids:
@@ -564,8 +580,9 @@ class CompanionCore:
             cmd["swap"] = (a, b)
         self.commands[e] = cmd
         self.max_cmd_epoch = max(self.max_cmd_epoch, e)
-        self._event(now, "command", epoch=e, command=("swap" if "swap" in cmd else "new_configuration"),
-                    **({"swap": cmd["swap"]} if "swap" in cmd else {"targets_m": cmd["targets_m"]}))
+        kind = ("reform_without" if "reform_without" in cmd else "swap" if "swap" in cmd else "new_configuration")
+        self._event(now, "command", epoch=e, command=kind,
+                    **{k: cmd[k] for k in ("swap", "targets_m", "reform_without") if k in cmd})
         # relay once to the peers (the GCS's packet to one of them may have been lost);
         # with a key the relay is signed by us, and only a verified command is relayed
         self._send_net(now, m, to=self.peer_addrs)
@@ -585,7 +602,8 @@ class CompanionCore:
         if ann.epoch <= self.state.epoch:
             self._ack(now, ann, cs.AckResult.OLD_EPOCH)
             return
-        result, st, note = cs.verify(self.state, self.gcfg, ann, self.ids)
+        gc, rf = self.lost.config_for(self.gcfg, ann.t_start_s)          # lost peers: grown d_s
+        result, st, note = cs.verify(self.state, gc, ann, self.ids)
         self._event(now, "plan_received", epoch=ann.epoch, coordinator=ann.coordinator,
                     status=ann.status.name.lower(), result=result.name.lower(), note=note,
                     digest=f"{ann.digest:016x}", t_start=round(ann.t_start_s, 3), deltas_m=ann.deltas_m)
@@ -593,6 +611,7 @@ class CompanionCore:
         if result is cs.AckResult.ACCEPTED:
             self.ann = ann
             self.pending = (ann, st) if st is not None else None
+            self._pending_rf = rf
             self.acks.setdefault(ann.epoch, set()).add(self.id)
 
     def _ack(self, now: float, ann: cs.Announcement, result: cs.AckResult) -> None:
@@ -638,6 +657,7 @@ class CompanionCore:
             return None
         q = np.empty((self.n, 2))
         stale = set()
+        self._lost_step(now)
         for k, vid in enumerate(self.ids):
             if vid == self.id:
                 q[k] = self.own.predict_ne(now)
@@ -645,7 +665,8 @@ class CompanionCore:
             p = self.peers.get(vid)
             if p is None:
                 return None                 # never heard of: cannot guide the formation yet
-            q[k] = p.predict_ne(now, STALE_PREDICT_S)
+            c = self.lost.center_m(vid, now)      # a lost peer: its obstacle's centre
+            q[k] = c if c is not None else p.predict_ne(now, STALE_PREDICT_S)
             if now - p.t_s > self.s.peer_timeout_s:
                 stale.add(vid)
         if stale != self.stale_ids:
@@ -658,18 +679,29 @@ class CompanionCore:
             self.stale_ids = stale
         return q
 
+    def _lost_step(self, now: float) -> None:
+        for name, det in self.lost.update(now, self.peers):
+            self._event(now, name, **det)
+            if name == "peer_lost":
+                self._statustext(now, f"FCFCA v{self.id}: peer {det['vehicle']} lost", 4)
+
     def anchored_config(self, q: np.ndarray, now: float) -> GuidanceConfig:
-        ref = np.mean(q - self.state.active_targets_m, axis=0)
+        # on the lost vehicles of a flown re-formation (they do not move), else on all
+        ref = anchor_offset(q, self.state.active_targets_m, self.lost.anchor_indices())
         return replace(self.gcfg, ref_origin_m=(float(ref[0]), float(ref[1])), ref_t_s=now)
 
     # ------------------------------------------------------------------ planning
     def _maybe_plan(self, q: np.ndarray, now: float) -> None:
+        self._maybe_auto_reform(now)
         e = self.max_cmd_epoch
         if e <= self.state.epoch or (self.ann is not None and self.ann.epoch >= e):
             return
         if self.coordinator(now) != self.id:
             return
         cmd = self.commands[e]
+        if "reform_without" in cmd:
+            self._plan_reform(q, now, e, cmd["reform_without"])
+            return
         if "swap" in cmd:
             a, b = cmd["swap"]
             targets = cs.swap_targets(self.state.targets_m, self.ids, a, b)
@@ -682,16 +714,88 @@ class CompanionCore:
         vel = np.zeros((self.n, 2))
         for k, vid in enumerate(self.ids):
             tr = self.own if vid == self.id else self.peers.get(vid)
-            vel[k] = tr.vel_ned_mps[:2] - np.asarray(self.gcfg.ref_velocity_mps)
+            vel[k] = (0.0 if vid in self.lost.lost else tr.vel_ned_mps[:2]) - np.asarray(self.gcfg.ref_velocity_mps)
         x_start = x + vel * self.s.plan_lead_s
         # stale or not under formation control: an obstacle where it is predicted, never moved
         stale = [not self.controlled(vid, now) for vid in self.ids]
         t0 = self.cpu_clock()
-        ann, st, ev = cs.compute(self.state, self.gcfg, epoch=e, coordinator=self.id, ids=self.ids,
+        gc, self._pending_rf = self.lost.config_for(self.gcfg, t_start)   # lost peers: grown d_s
+        ann, st, ev = cs.compute(self.state, gc, epoch=e, coordinator=self.id, ids=self.ids,
                                  positions_m=x_start, targets_m=targets, stale=stale,
                                  t_snap_s=now, t_start_s=t_start)
         for name, det in ev:
             self._event(now, name, **det)
+        self._event(now, "plan_announced", epoch=e, status=ann.status.name.lower(), reason=ann.reason,
+                    digest=f"{ann.digest:016x}", t_start=round(t_start, 3), deltas_m=ann.deltas_m,
+                    snapshot_m=ann.positions_m, compute_ms=round((self.cpu_clock() - t0) * 1e3, 2))
+        if not ann.flown:
+            self._statustext(now, f"FCFCA epoch {e} {ann.status.name.lower()}: {ann.reason}"[:50], 4)
+        self.ann = ann
+        self.acks[e] = {self.id}
+        self.pending = (ann, st) if st is not None else None
+        self._broadcast_plan(now)
+
+    def _maybe_auto_reform(self, now: float) -> None:
+        """``reform_after_s``: the coordinator re-forms without a lost vehicle on its own
+        (the epoch one above the newest it knows), once per lost vehicle."""
+        k = self.lost.auto_due(now)
+        if k is None or self.coordinator(now) != self.id:
+            return
+        self.lost.auto_done.add(k)
+        e = max(self.max_cmd_epoch, self.state.epoch, self.ann.epoch if self.ann is not None else 0) + 1
+        self.commands[e] = {"epoch": e, "command": int(fm.Command.REFORM_WITHOUT), "reform_without": k}
+        self.max_cmd_epoch = e
+        self._event(now, "command", epoch=e, command="reform_without", reform_without=k, by="reform_after_s",
+                    age_s=round(now - self.lost.lost[k].last_t_s, 3))
+
+    def _plan_reform(self, q: np.ndarray, now: float, e: int, k: int) -> None:
+        """The coordinator's plan of the configuration without the lost vehicle ``k``:
+        the others' slots translated clear of its obstacle (smallest translation first,
+        :data:`REFORM_TRIES` of them planned), checked and announced as every plan is."""
+        t_start = now + self.s.plan_lead_s
+        cfg = self.anchored_config(q, now)
+        vel = np.zeros((self.n, 2))
+        for j, vid in enumerate(self.ids):
+            tr = self.own if vid == self.id else self.peers.get(vid)
+            vel[j] = (0.0 if vid in self.lost.lost else tr.vel_ned_mps[:2]) - np.asarray(self.gcfg.ref_velocity_mps)
+        x_start = (q - cfg.reference_m(now)) + vel * self.s.plan_lead_s
+        stale = [not self.controlled(vid, now) for vid in self.ids]
+        why = self.lost.refuse_reason(k, self.id)
+        t0 = self.cpu_clock()
+        ann = st = None
+        tries, shift = 0, None
+        if not why:
+            gc, rf = self.lost.config_for(self.gcfg, t_start)
+            obst = {self.ids.index(v): cs.f32(x_start)[self.ids.index(v)] for v in rf.lost}
+            # the lost vehicles' slots are where they are (the consensus refuses to move a stale one)
+            slots = np.array(self.state.targets_m, float)
+            for j, p in obst.items():
+                slots[j] = p
+            base = replace(self.state, targets_m=slots)
+            try:
+                for tgt, t in reform_candidates(slots, obst, gc.params):
+                    tries += 1
+                    ann, st, ev = cs.compute(base, gc, epoch=e, coordinator=self.id, ids=self.ids,
+                                             positions_m=x_start, targets_m=tgt, stale=stale,
+                                             t_snap_s=now, t_start_s=t_start)
+                    for name, det in ev:
+                        self._event(now, name, **det)
+                    shift = t
+                    if ann.flown or tries >= REFORM_TRIES:
+                        break
+            except RecoveryError as exc:
+                why = str(exc)
+            if ann is None and not why:
+                why = "no configuration without it clears its obstacle inside the corridor"
+            self._pending_rf = rf
+        if ann is None:
+            pos = cs.f32(x_start)
+            ann = cs._ann(e, self.id, now, t_start, cs.PlanStatus.REFUSED, self.ids, pos, pos,
+                          np.zeros_like(pos), why)
+            st = None
+        self._event(now, "reform_planned", epoch=e, lost=k, status=ann.status.name.lower(),
+                    reason=ann.reason, tries=tries, shift_m=None if shift is None else [round(float(x), 2) for x in shift],
+                    targets_m=ann.targets_m, radius_m=None if self._pending_rf is None else self._pending_rf.radius_m)
         self._event(now, "plan_announced", epoch=e, status=ann.status.name.lower(), reason=ann.reason,
                     digest=f"{ann.digest:016x}", t_start=round(t_start, 3), deltas_m=ann.deltas_m,
                     snapshot_m=ann.positions_m, compute_ms=round((self.cpu_clock() - t0) * 1e3, 2))
@@ -718,6 +822,7 @@ class CompanionCore:
         self.pending = None
         old = self.state.phase
         self.state = st
+        self.lost.started(self._pending_rf, now)
         self._event(now, "plan_started", epoch=ann.epoch, phase=st.phase.value, frm=old.value,
                     late_s=round(now - ann.t_start_s, 3))
 
@@ -862,7 +967,8 @@ class CompanionCore:
         streaming = self.engage in STREAMING
         dec = failsafe.decide(
             streaming=streaming, link_ok=link_ok, own_position_fresh=True, formation_known=True,
-            altitude_known=self.local_z_m is not None, stale_peers=bool(self.stale_ids), phase=self.state.phase,
+            altitude_known=self.local_z_m is not None, phase=self.state.phase,
+            stale_peers=bool(self.lost.holds_for(self.stale_ids, self.peers, now)),
             command_finite=bool(np.all(np.isfinite(v))),
             inputs_fresh=still_fresh is None or not (streaming and link_ok and self.local_z_m is not None)
             or bool(still_fresh()))
@@ -870,7 +976,8 @@ class CompanionCore:
         if dec.hold is not None and dec.hold != self._holding:
             self._holding = dec.hold
             self._event(now, "hold" if dec.hold else "hold_released", epoch=self.state.epoch,
-                        phase=self.state.phase.value, stale=sorted(self.stale_ids))
+                        phase=self.state.phase.value, stale=sorted(self.stale_ids),
+                        lost=sorted(self.lost.lost))
             if dec.hold:
                 self._statustext(now, f"FCFCA v{self.id}: peer stale mid-plan, holding", 4)
         if dec.action is failsafe.Action.SKIP:

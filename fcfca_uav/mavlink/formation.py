@@ -95,7 +95,8 @@ class PeerState:
 @dataclass(frozen=True, eq=False)
 class FormationCommand:
     """FCFCA_FORMATION_COMMAND. NEW_CONFIGURATION: ``vehicle_ids`` and ``targets_m``
-    ((n, 2) [north, east] m, float32-exact) row by row; SWAP: ``swap`` = (a, b)."""
+    ((n, 2) [north, east] m, float32-exact) row by row; SWAP: ``swap`` = (a, b);
+    REFORM_WITHOUT: ``swap`` = (k, k), k the lost vehicle (swap_a on the wire)."""
 
     epoch: int
     command: Command
@@ -224,6 +225,8 @@ def _command(m) -> FormationCommand:
         if m.swap_a == m.swap_b:
             raise _Bad(f"swap {m.swap_a}<->{m.swap_b}: not two vehicles")
         return FormationCommand(int(m.epoch), cmd, swap=(int(m.swap_a), int(m.swap_b)))
+    if cmd is Command.REFORM_WITHOUT:          # the lost vehicle in swap_a
+        return FormationCommand(int(m.epoch), cmd, swap=(int(m.swap_a), int(m.swap_a)))
     n = _count(m)
     ids = tuple(int(v) for v in m.vehicle_ids[:n])
     if len(set(ids)) != n:
@@ -281,8 +284,9 @@ def to_message(x: FormationMessage) -> Message:
                      vn=float(vn), ve=float(ve), vd=float(vd), epoch=x.epoch, vehicle_id=x.vehicle_id,
                      phase=int(x.phase), flags=int(x.flags))
     if isinstance(x, FormationCommand):
-        if x.command is Command.SWAP:
+        if x.command in (Command.SWAP, Command.REFORM_WITHOUT):
             a, b = x.swap
+            b = 0 if x.command is Command.REFORM_WITHOUT else b
             return build("FCFCA_FORMATION_COMMAND", epoch=x.epoch, target_n=_pad([]), target_e=_pad([]),
                          command=int(x.command), count=0, vehicle_ids=_pad_ids([]), swap_a=a, swap_b=b)
         t = np.asarray(x.targets_m, float).reshape(-1, 2)

@@ -405,8 +405,10 @@ FCFCA_COMMAND_NEW_CONFIGURATION = 1
 enums["FCFCA_COMMAND"][1] = EnumEntry("FCFCA_COMMAND_NEW_CONFIGURATION", """New target slots given for every vehicle in the message.""")
 FCFCA_COMMAND_SWAP = 2
 enums["FCFCA_COMMAND"][2] = EnumEntry("FCFCA_COMMAND_SWAP", """Exchange the slots of vehicles swap_a and swap_b.""")
-FCFCA_COMMAND_ENUM_END = 3
-enums["FCFCA_COMMAND"][3] = EnumEntry("FCFCA_COMMAND_ENUM_END", """""")
+FCFCA_COMMAND_REFORM_WITHOUT = 3
+enums["FCFCA_COMMAND"][3] = EnumEntry("FCFCA_COMMAND_REFORM_WITHOUT", """Re-form without the lost vehicle swap_a: the others keep the shape of their slots, clear of it (an obstacle).""")
+FCFCA_COMMAND_ENUM_END = 4
+enums["FCFCA_COMMAND"][4] = EnumEntry("FCFCA_COMMAND_ENUM_END", """""")
 
 # FCFCA_PLAN_STATUS
 enums["FCFCA_PLAN_STATUS"] = Enum()

@@ -29,6 +29,7 @@
     <enum name="FCFCA_COMMAND">
       <entry value="1" name="FCFCA_COMMAND_NEW_CONFIGURATION"><description>New target slots given for every vehicle in the message.</description></entry>
       <entry value="2" name="FCFCA_COMMAND_SWAP"><description>Exchange the slots of vehicles swap_a and swap_b.</description></entry>
+      <entry value="3" name="FCFCA_COMMAND_REFORM_WITHOUT"><description>Re-form without the lost vehicle swap_a: the others keep the shape of their slots, clear of it (an obstacle).</description></entry>
     </enum>
     <enum name="FCFCA_PLAN_STATUS">
       <entry value="0" name="FCFCA_PLAN_TRANSITION"><description>Collision forecast; transition vectors to be flown.</description></entry>
