@@ -314,8 +314,15 @@ def cmd_plot(args) -> int:
 def cmd_command(args) -> int:
     from .command import run_command
 
-    formation = swap = None
-    if args.what[0] == "swap":
+    formation = swap = reform = None
+    if args.what[0] == "reform-without":
+        if len(args.what) != 2:
+            raise ParameterError("reform-without", "usage: fcfca-gcs command reform-without K")
+        try:
+            reform = int(args.what[1])
+        except ValueError:
+            raise ParameterError("reform-without", f"K must be a vehicle id, got {args.what[1]!r}") from None
+    elif args.what[0] == "swap":
         if len(args.what) != 3:
             raise ParameterError("swap", "usage: fcfca-gcs command swap A B")
         try:
@@ -324,7 +331,7 @@ def cmd_command(args) -> int:
             raise ParameterError("swap", f"A and B must be vehicle ids, got {args.what[1:]}") from None
     else:
         if len(args.what) != 1:
-            raise ParameterError("command", "usage: fcfca-gcs command FORMATION.toml | swap A B")
+            raise ParameterError("command", "usage: fcfca-gcs command FORMATION.toml | swap A B | reform-without K")
         path = Path(args.what[0])
         text = read_text(path)
         formation = load_formation(text, str(path))
@@ -332,7 +339,8 @@ def cmd_command(args) -> int:
     args.d_s = 26.0
     station = _open_station(args)
     try:
-        res = run_command(station, formation=formation, swap=swap, epoch=args.epoch, listen_s=args.listen,
+        res = run_command(station, formation=formation, swap=swap, reform_without=reform, epoch=args.epoch,
+                          listen_s=args.listen,
                           timeout_s=args.timeout)
     finally:
         station.close()
@@ -492,8 +500,9 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--json", action="store_true")
     pl.set_defaults(fn=cmd_plot)
 
-    c = sub.add_parser("command", help="send a new configuration (FORMATION.toml) or swap A B")
-    c.add_argument("what", nargs="+", metavar="FORMATION.toml | swap A B")
+    c = sub.add_parser("command", help="send a new configuration (FORMATION.toml), swap A B, or "
+                                       "reform-without K (re-form without the lost vehicle K)")
+    c.add_argument("what", nargs="+", metavar="FORMATION.toml | swap A B | reform-without K")
     _add_links(c)
     c.add_argument("--epoch", type=int_range(1, 2 ** 32 - 1), default=None)
     c.add_argument("--listen", type=nonneg_float(3600.0), default=1.5, help="seconds to listen before sending")

@@ -13,8 +13,9 @@ the station's links and waits for the companions' answers:
    FCFCA_PLAN_ACK for that epoch, or ``timeout_s`` (companions relay a new epoch once
    and ignore repeats, so repeating is safe on a lossy link).
 
-Expected vehicles: the formation file's ids (new configuration), or the formation ids
-heard from companions (swap; at least A and B). A vehicle has accepted when its
+Expected vehicles: the formation file's ids (new configuration), the formation ids
+heard from companions (swap; at least A and B), or those heard but K (reform-without K:
+re-form without the lost vehicle K, see fcfca_uav/companion/lost.py). A vehicle has accepted when its
 companion acknowledged the plan (FCFCA_PLAN_ACK accepted), when it is the coordinator
 that announced it, or when its FCFCA_STATUS holds that epoch's verified plan
 (:meth:`ground_station.model.FleetModel.answers`).
@@ -45,14 +46,21 @@ MAX_VEHICLES = 8  # array length of the dialect's messages
 
 
 def build_command(epoch: int, formation: Formation | None = None,
-                  swap: tuple[int, int] | None = None) -> dict[str, Any]:
-    """Fields of FCFCA_FORMATION_COMMAND; exactly one of ``formation`` / ``swap``."""
-    if (formation is None) == (swap is None):
-        raise ParameterError("command", "give a formation file or swap A B, not both or neither")
+                  swap: tuple[int, int] | None = None, reform_without: int | None = None) -> dict[str, Any]:
+    """Fields of FCFCA_FORMATION_COMMAND; exactly one of ``formation`` / ``swap`` /
+    ``reform_without`` (the lost vehicle's id, sent in swap_a)."""
+    if sum(x is not None for x in (formation, swap, reform_without)) != 1:
+        raise ParameterError("command", "give one of a formation file, swap A B or reform-without K")
     if isinstance(epoch, bool) or not isinstance(epoch, int) or not 0 < epoch < 2 ** 32:
         raise ParameterError("epoch", f"must be an integer in 1..{2 ** 32 - 1}, got {epoch!r}")
     fields: dict[str, Any] = {"epoch": epoch, "target_n": [0.0] * 8, "target_e": [0.0] * 8,
                               "vehicle_ids": [0] * 8, "swap_a": 0, "swap_b": 0, "count": 0}
+    if reform_without is not None:
+        k = reform_without
+        if isinstance(k, bool) or not isinstance(k, int) or not 0 <= k <= 255:
+            raise ParameterError("reform-without K", f"must be a vehicle id 0..255, got {k!r}")
+        fields.update(command=mav.FCFCA_COMMAND_REFORM_WITHOUT, swap_a=k)
+        return fields
     if swap is not None:
         a, b = swap
         for key, v in (("swap A", a), ("swap B", b)):
@@ -101,18 +109,20 @@ def _heard_ids(station: Station) -> list[int]:
 
 
 def run_command(station: Station, *, formation: Formation | None = None, swap: tuple[int, int] | None = None,
-                epoch: int | None = None, listen_s: float = 1.5, timeout_s: float = 10.0,
+                reform_without: int | None = None, epoch: int | None = None, listen_s: float = 1.5, timeout_s: float = 10.0,
                 repeat_s: float = 0.5, on_tick: Callable[[float], None] | None = None,
                 wall: Callable[[], float] = time.time) -> CommandResult:
     """Send one command and collect the answers (see the module docstring)."""
-    build_command(1, formation, swap)  # validate before any I/O
+    build_command(1, formation, swap, reform_without)  # validate before any I/O
     station.run_for(listen_s, on_tick=on_tick)
     heard = _heard_ids(station)
     if epoch is None:
         epoch = max(station.model.max_epoch + 1, int(math.floor(wall())))
-    fields = build_command(epoch, formation, swap)
+    fields = build_command(epoch, formation, swap, reform_without)
     if formation is not None:
         expected = [int(i) for i in formation.ids]
+    elif reform_without is not None:           # every companion heard but the lost one
+        expected = [v for v in heard if v != reform_without]
     else:
         expected = sorted(set(heard) | {swap[0], swap[1]})
     result = CommandResult(epoch, expected, companions_heard=heard)

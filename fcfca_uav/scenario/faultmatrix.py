@@ -17,6 +17,9 @@ after the first ``plan_started``) unless it is a property of the network:
 =====================  ==================================================================
 ``none``               the reference run
 ``kill_companion``     SIGKILL of one companion (``vehicle`` = its id)
+``kill_reform``        the same SIGKILL, then, once the others see the vehicle lost
+                       (``lost_after_s``), ``fcfca-gcs command reform-without K``: the
+                       others re-form without it, clear of its obstacle disk
 ``kill_gcs``           SIGKILL of the ``fcfca-gcs record`` station
 ``net_loss_latency``   every companion <-> companion datagram through :class:`NetemRelay`:
                        30 % loss and 300 ms of formation time one-way delay, seeded, from
@@ -109,6 +112,8 @@ class Fault:
     def label(self) -> str:
         if self.kind == "kill_companion":
             return f"companion v{self.vehicle} killed"
+        if self.kind == "kill_reform":
+            return f"companion v{self.vehicle} killed, re-formed"
         if self.kind == "kill_gcs":
             return "ground station killed"
         if self.kind == "net_loss_latency":
@@ -120,7 +125,8 @@ class Fault:
 
 def full_matrix(ids=(1, 2, 3, 4, 5, 6)) -> list[Fault]:
     return ([Fault("none")] + [Fault("kill_companion", v) for v in ids] + [Fault("kill_gcs")]
-            + [Fault("net_loss_latency", loss=0.3, latency_s=0.3), Fault("freeze_telemetry", 3)])
+            + [Fault("net_loss_latency", loss=0.3, latency_s=0.3), Fault("freeze_telemetry", 3)]
+            + [Fault("kill_reform", v) for v in (2, 3)])
 
 
 def quick_matrix() -> list[Fault]:
@@ -132,7 +138,7 @@ def quick_matrix() -> list[Fault]:
 
 #: What the formation does under each fault kind (docs/faults.md says the same).
 EXPECTED = {"none": "completed", "kill_companion": "held", "kill_gcs": "completed",
-            "net_loss_latency": "completed", "freeze_telemetry": "held"}
+            "net_loss_latency": "completed", "freeze_telemetry": "held", "kill_reform": "re-formed"}
 
 
 @dataclass
@@ -487,7 +493,7 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
             notes.append("no transition plan flown" + (f" ({why[0]})" if why else "")
                          + ": the run does not test the fault")
         time.sleep(FAULT_AFTER_S / speedup)
-        if fault.kind == "kill_companion":
+        if fault.kind in ("kill_companion", "kill_reform"):
             if any(ev(v, "restore") for v in ids):
                 notes.append("the transition had ended before the fault")
             t_fault = time.monotonic()
@@ -501,22 +507,39 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
             t_fault = time.monotonic()
             fleet.vehicle(ids.index(fault.vehicle)).freeze_telemetry()
         say(f"{fault.label}: fault injected" if t_fault else f"{fault.label}: flying")
-        dead = {fault.vehicle} if fault.kind in ("kill_companion", "freeze_telemetry") else set()
+        dead = {fault.vehicle} if fault.kind in ("kill_companion", "freeze_telemetry", "kill_reform") else set()
         alive = [v for v in ids if v not in dead]
         alive_idx = [ids.index(v) for v in alive]
         t_done = None
+        goal, goal_epoch = swapped, 1
+        if fault.kind == "kill_reform":
+            # the others see it lost after lost_after_s of silence; then the station commands
+            time.sleep((cfg.companion.lost_after_s + 1.0) / speedup)
+            t_reform = time.monotonic()
+            c = subprocess.run([py, "-m", "ground_station.cli", "command", "reform-without", str(fault.vehicle),
+                                "--link", f"udpin:127.0.0.1:{cmd_port}", "--epoch", "2", "--listen", "1.0",
+                                "--timeout", str(max(2.0, 10.0 / speedup)), "--json"],
+                               capture_output=True, text=True, cwd=ROOT, timeout=60)
+            if c.returncode not in (0, 1):
+                raise RuntimeError(f"fcfca-gcs command exited {c.returncode}: {c.stderr.strip()[-400:]}")
+            rp = [e[2] for v in alive for e in ev(v, "reform_planned") if e[2].get("epoch") == 2]
+            if rp and rp[0].get("status") in ("transition", "direct"):
+                goal, goal_epoch = np.array(rp[0]["targets_m"], float), 2
+            else:
+                notes.append("no re-formation flown" + (f" ({rp[0].get('reason')})" if rp else ""))
         while time.monotonic() < end:
-            if t_done is None and any(ev(v, "restore") for v in alive) \
-                    and truth.pair_error(swapped, alive_idx) <= tol:
+            if t_done is None and any(e[2].get("epoch", goal_epoch) == goal_epoch
+                                      for v in alive for e in ev(v, "restore")) \
+                    and truth.pair_error(goal, alive_idx) <= tol:
                 t_done = time.monotonic()
                 end = min(end, t_done + HOLD_AFTER_S / speedup)
-            if t_done is None and t_fault is not None \
+            if t_done is None and t_fault is not None and fault.kind != "kill_reform" \
                     and time.monotonic() - t_fault > (HOLD_WINDOW_S + 3.0) / speedup \
                     and truth.max_speed(alive_idx, time.monotonic() - HOLD_WINDOW_S / speedup) < HOLD_SPEED_MPS:
                 break                                        # held: still for HOLD_WINDOW_S
             for name, p in procs.items():
                 if p.popen.poll() is not None and not (
-                        (fault.kind == "kill_companion" and name == f"c{fault.vehicle}")
+                        (fault.kind in ("kill_companion", "kill_reform") and name == f"c{fault.vehicle}")
                         or (fault.kind == "kill_gcs" and name == "gcs")):
                     raise RuntimeError(f"{p.name} exited {p.popen.returncode}: {' | '.join(p.err[-5:])}")
             time.sleep(0.1)
@@ -550,13 +573,13 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
         notes.append(f"breach: min {dmin:.2f} m v{min_pair[0]}-v{min_pair[1]} at "
                      f"{(mono[k_min[0]] - t_cmd) * speedup:.1f} s after the command")
     formed = [v for v in ids if ev(v, "formed")]
-    pair_err = _pair_error(pos[-1], swapped, alive_idx)
+    pair_err = _pair_error(pos[-1], goal, alive_idx)
     recent = mono >= t_end - HOLD_WINDOW_S / speedup
     moving = float(spd[recent][:, alive_idx].max()) if recent.any() else math.inf
     if any(x.startswith("no transition plan flown") for x in notes):
         outcome = "no plan"
     elif t_done is not None and pair_err <= tol:
-        outcome = "completed"
+        outcome = "re-formed" if goal_epoch == 2 else "completed"
     elif moving < HOLD_SPEED_MPS:
         outcome = "held"
     else:
@@ -622,7 +645,19 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
                                                           for e in ev(v, "hold"))]
         j = ids.index(fault.vehicle)
         counters["faulted_speed_end_mps"] = round(float(spd[-1, j]), 3)
-        if fault.kind == "kill_companion" and t_fault is not None:
+        if fault.kind == "kill_reform" and t_fault is not None:
+            counters["reform_command_after_fault_s"] = round((t_reform - t_fault) * speedup, 2)
+            counters["reformed_after_command_s"] = (None if t_done is None
+                                                    else round((t_done - t_reform) * speedup, 2))
+            rp = [e[2] for v in alive for e in ev(v, "reform_planned") if e[2].get("epoch") == 2]
+            if rp:
+                counters["reform"] = {k: rp[0].get(k) for k in ("status", "shift_m", "radius_m", "tries")}
+            counters["lost_logged_by"] = [v for v in alive if any(e[2].get("vehicle") == fault.vehicle
+                                                                  for e in ev(v, "peer_lost"))]
+            counters["reform_digests"] = len({e[2]["digest"] for v in ids
+                                              for e in ev(v, "plan_received") + ev(v, "plan_announced")
+                                              if e[2].get("epoch") == 2})
+        if fault.kind in ("kill_companion", "kill_reform") and t_fault is not None:
             recs = _records(work / f"v{fault.vehicle}.tlog")
             sp = [int.from_bytes(r[:8], "big") * 1e-6 for r in recs if _msgid(r[8:]) == 84]
             counters["setpoints_logged_after_kill"] = sum(1 for t in sp if t > t_fault_unix + 0.05)
@@ -642,6 +677,8 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
         inputs = f"{vstats[ids.index(fault.vehicle)].get('telemetry_frozen', 0)} frozen telemetry messages"
     elif fault.kind in ("kill_companion", "kill_gcs"):
         inputs = "1 SIGKILL"
+    elif fault.kind == "kill_reform":
+        inputs = "1 SIGKILL, reform-without"
     else:
         inputs = "-"
     res = FaultResult(fault, outcome, EXPECTED[fault.kind], dmin, min_pair, d_s, breaches, inputs, audit,
