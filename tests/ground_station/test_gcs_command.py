@@ -84,6 +84,27 @@ def test_build_command_fields_and_errors(tmp_path):
         build_command(0, swap=(0, 1))
 
 
+def test_build_reform_without_fields_and_errors(tmp_path):
+    r = build_command(9, reform_without=3)
+    assert (r["command"], r["swap_a"], r["swap_b"], r["count"]) == (mav.FCFCA_COMMAND_REFORM_WITHOUT, 3, 0, 0)
+    assert mav.FCFCA_COMMAND_REFORM_WITHOUT == 3
+    with pytest.raises(ValueError, match="reform-without K"):
+        build_command(9, reform_without=300)
+    with pytest.raises(ValueError, match="one of"):
+        build_command(9, swap=(0, 1), reform_without=3)
+    # decoded by the companions' side as the same command
+    from fcfca_uav.mavlink import formation as fm
+    from fcfca_uav.mavlink.codec import Encoder, Parser
+    data = Encoder(255, 190).message("FCFCA_FORMATION_COMMAND", **r)
+    x = fm.decode(Parser().feed_datagram(data)[0])
+    assert x.command is fm.Command.REFORM_WITHOUT and x.swap == (3, 3) and x.epoch == 9
+    back = Parser().feed_datagram(Encoder(255, 190).encode(fm.to_message(x)))[0]
+    assert (back.command, back.swap_a, back.swap_b) == (3, 3, 0)
+    out = subprocess.run([str(BIN / "fcfca-gcs"), "command", "reform-without", "x"], capture_output=True, text=True,
+                         timeout=30)
+    assert out.returncode == 2 and "reform-without" in out.stderr, out.stderr
+
+
 def test_command_is_encoded_and_sent_over_udp(tmp_path):
     """No companion answers here: the command goes out, repeated, and the exit code says
     nobody accepted it."""

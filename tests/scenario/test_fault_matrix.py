@@ -131,7 +131,8 @@ def test_matrix_lists_every_fault_of_the_issue():
     kinds = [f.kind for f in full]
     assert kinds.count("kill_companion") == 6 and {f.vehicle for f in full if f.kind == "kill_companion"} == set(
         range(1, 7))
-    assert {"kill_gcs", "net_loss_latency", "freeze_telemetry", "none"} <= set(kinds)
+    assert {"kill_gcs", "net_loss_latency", "freeze_telemetry", "none", "kill_reform"} <= set(kinds)
+    assert {f.vehicle for f in full if f.kind == "kill_reform"} == {2, 3}
     nl = [f for f in full if f.kind == "net_loss_latency"][0]
     assert (nl.loss, nl.latency_s) == (0.3, 0.3)
     assert set(fm.EXPECTED) == set(kinds)
@@ -174,3 +175,24 @@ def test_quick_fault_matrix_full_stack(tmp_path):
     assert frozen.counters["telemetry_frozen"] > 100
     assert frozen.counters["own_position_stale_logged"] >= 1
     assert frozen.counters["faulted_speed_end_mps"] < fm.HOLD_SPEED_MPS
+
+
+@pytest.mark.e2e
+def test_companion_killed_the_rest_re_form_without_it_full_stack(tmp_path):
+    """Companion 2 (the middle of the front row, swapping with 5) killed mid-transition;
+    once the others see it lost, ``fcfca-gcs command reform-without 2``: from ground
+    truth the five re-form the configuration without it (their slots, translated clear of
+    its disk), nobody -- the stopped v2 included -- comes within d_s, one plan digest."""
+    r = fm.run_fault(fm.Fault("kill_reform", 2), speedup=1.5, workdir=tmp_path)
+    fm.render([r])
+    d = r.as_dict()
+    assert r.outcome == "re-formed", d
+    assert r.breaches == 0 and r.min_distance_m > r.d_s_m, d
+    assert r.logs.lost == 0, d
+    c = r.counters
+    assert c["fault_after_command_s"] > fm.FAULT_AFTER_S and c["setpoints_logged_after_kill"] == 0
+    assert c["lost_logged_by"] == [1, 3, 4, 5, 6]                       # every other companion saw it lost
+    assert c["reform"]["status"] in ("transition", "direct") and c["reform"]["radius_m"]["2"] > 0
+    assert c["reform_digests"] == 1                                      # one plan everywhere
+    assert c["faulted_speed_end_mps"] < fm.HOLD_SPEED_MPS               # its failsafe stopped it
+    assert c["min_distance_after_fault_m"] > r.d_s_m
