@@ -75,7 +75,7 @@ WAITING_REPORT_S = 5.0
 STALE_PREDICT_S = 3.0
 #: A re-formation without a lost vehicle plans at most this many of the translated
 #: configurations (smallest translation first) before it is reported infeasible.
-REFORM_TRIES = 6
+REFORM_TRIES = 8
 
 PHASE_CODE = {Phase.FORMED: fm.Phase.FORMED, Phase.FORECAST: fm.Phase.FORECAST,
               Phase.TRANSITION: fm.Phase.TRANSITION, Phase.RESTORATION: fm.Phase.RESTORATION}
@@ -773,7 +773,7 @@ class CompanionCore:
                 slots[j] = p
             base = replace(self.state, targets_m=slots)
             try:
-                for tgt, t in reform_candidates(slots, obst, gc.params):
+                for tgt, t in reform_candidates(slots, obst, gc.params, positions_m=cs.f32(x_start)):
                     tries += 1
                     ann, st, ev = cs.compute(base, gc, epoch=e, coordinator=self.id, ids=self.ids,
                                              positions_m=x_start, targets_m=tgt, stale=stale,

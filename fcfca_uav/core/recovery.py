@@ -220,16 +220,32 @@ def _shifts(step_m: float, max_shift_m: float):
 
 
 def reform_targets(slots_m, obstacles_m: dict[int, np.ndarray], params: FormationParams, *,
-                   step_m: float = 2.0, max_shift_m: float = 200.0) -> tuple[np.ndarray, np.ndarray]:
+                   step_m: float = 2.0, max_shift_m: float = 200.0, positions_m=None) -> tuple[np.ndarray, np.ndarray]:
     """The first of :func:`reform_candidates`; raises :class:`RecoveryError` when there is none."""
-    for tgt, t in reform_candidates(slots_m, obstacles_m, params, step_m=step_m, max_shift_m=max_shift_m):
+    for tgt, t in reform_candidates(slots_m, obstacles_m, params, step_m=step_m, max_shift_m=max_shift_m,
+                                    positions_m=positions_m):
         return tgt, t
     raise RecoveryError(f"no translation of the others' slots up to {max_shift_m:g} m keeps them clear of "
                         f"the lost vehicle(s) {sorted(obstacles_m)} and inside the corridor")
 
 
+def _paths_through(pos: np.ndarray, tgt: np.ndarray, keep, obstacles_m, clear: np.ndarray) -> int:
+    """How many straight paths ``pos[i] -> tgt[i]`` of the others come within
+    ``clear[k, i]`` of an obstacle k (a path whose closest point is its start only opens
+    the distance and does not count)."""
+    p, t = pos[keep], tgt[keep]
+    d = t - p
+    dd = np.maximum(np.einsum("ij,ij->i", d, d), 1e-12)
+    bad = np.zeros(len(keep), dtype=bool)
+    for k, o in obstacles_m.items():
+        u = np.clip(np.einsum("ij,ij->i", np.asarray(o, float) - p, d) / dd, 0.0, 1.0)
+        dist = np.linalg.norm(p + u[:, None] * d - np.asarray(o, float), axis=1)
+        bad |= (dist <= clear[k, keep]) & (u > 0.0)
+    return int(bad.sum())
+
+
 def reform_candidates(slots_m, obstacles_m: dict[int, np.ndarray], params: FormationParams, *,
-                      step_m: float = 2.0, max_shift_m: float = 200.0):
+                      step_m: float = 2.0, max_shift_m: float = 200.0, positions_m=None):
     """The configurations without the lost vehicles, smallest translation first:
     (targets (n, 2), the translation) pairs.
 
@@ -239,7 +255,11 @@ def reform_candidates(slots_m, obstacles_m: dict[int, np.ndarray], params: Forma
     others' slots are translated together by the smallest offset (ring search) that
     passes :meth:`FormationParams.check_targets` and keeps every slot inside the
     corridor; the caller plans them in this order and flies the first that has a
-    checked plan.
+    checked plan. With ``positions_m`` (the vehicles' positions in the same frame) the
+    translations come in the order of how many of the others' straight paths would pass
+    within d_s + radius + margin of an obstacle (fewest first, then the smallest
+    translation): each such path is one more detour the planner must find, and with the
+    lost vehicle among the others some path crosses it for every translation.
     """
     slots = np.asarray(slots_m, float)
     n = params.n
@@ -250,6 +270,10 @@ def reform_candidates(slots_m, obstacles_m: dict[int, np.ndarray], params: Forma
     lost = sorted(obstacles_m)
     keep = [k for k in range(n) if k not in obstacles_m]
     step = non_negative(step_m, "step_m", allow_zero=False)
+    pos = None if positions_m is None else np.asarray(positions_m, float)
+    if pos is not None and pos.shape != (n, 2):
+        raise ParameterError("positions_m", f"need {n} [north, east] positions")
+    ranked = []
     for t in _shifts(step, max_shift_m):
         tgt = slots + t
         for k in lost:
@@ -262,6 +286,13 @@ def reform_candidates(slots_m, obstacles_m: dict[int, np.ndarray], params: Forma
             params.check_targets(tgt)
         except ParameterError:
             continue
+        if pos is None:
+            yield tgt, t
+            continue
+        ranked.append((_paths_through(pos, tgt, keep, obstacles_m, params.clearance_required_m),
+                       round(float(np.linalg.norm(t)), 9), len(ranked), tgt, t))
+    ranked.sort(key=lambda r: r[:3])
+    for *_, tgt, t in ranked:
         yield tgt, t
 
 
