@@ -116,3 +116,23 @@ def test_anchor_offset_is_the_lost_vehicle_when_there_is_one():
 def test_failsafe_model_is_validated(key, kw):
     with pytest.raises(ParameterError, match=key):
         FailsafeModel(**kw)
+
+
+def test_candidates_with_positions_come_fewest_crossing_paths_first():
+    from fcfca_uav.core.recovery import _paths_through, reform_candidates
+
+    p = six_params()
+    obst = np.array([-20.0, 25.0])
+    g = obstacle_params(p, {1: 7.0})
+    pos = SIX.copy()
+    pos[1] = obst
+    got = []
+    for k, (tgt, t) in enumerate(reform_candidates(SIX, {1: obst}, g, positions_m=pos)):
+        got.append((_paths_through(pos, tgt, [0, 2, 3, 4, 5], {1: obst}, g.clearance_required_m),
+                    float(np.linalg.norm(t))))
+        if k > 400:
+            break
+    assert got == sorted(got)                        # fewest crossings, then the smallest shift
+    assert got[0][0] < max(c for c, _ in got)
+    plain = next(iter(reform_candidates(SIX, {1: obst}, g)))[1]
+    assert np.linalg.norm(plain) <= got[0][1]        # without positions: the smallest shift

@@ -104,7 +104,7 @@ def _msg(value, **over):
     (PEER, {"lat": 900000001}, "off the globe"),
     (PEER, {"vn": math.nan}, "non-finite velocity"),
     (PEER, {"phase": 9}, "phase 9 is not a Phase"),
-    (COMMAND, {"command": 3}, "command 3 is not a Command"),
+    (COMMAND, {"command": 4}, "command 4 is not a Command"),
     (COMMAND, {"count": 9}, "count 9 exceeds the 8 rows"),
     (COMMAND, {"target_e": [0.0, math.inf] + [0.0] * 6}, "non-finite targets for vehicles [1]"),
     (COMMAND, {"vehicle_ids": [1, 1] + [0] * 6}, "repeat a vehicle"),
