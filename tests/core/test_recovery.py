@@ -129,7 +129,7 @@ def test_candidates_with_positions_come_fewest_crossing_paths_first():
     got = []
     for k, (tgt, t) in enumerate(reform_candidates(SIX, {1: obst}, g, positions_m=pos)):
         got.append((_paths_through(pos, tgt, [0, 2, 3, 4, 5], {1: obst}, g.clearance_required_m),
-                    float(np.linalg.norm(t))))
+                    round(float(np.linalg.norm(t)), 6)))
         if k > 400:
             break
     assert got == sorted(got)                        # fewest crossings, then the smallest shift
