@@ -74,7 +74,7 @@ WAITING_REPORT_S = 5.0
 # the formation chased the ghost and flew into the stopped vehicle (docs/faults.md).
 STALE_PREDICT_S = 3.0
 #: A re-formation without a lost vehicle plans at most this many of the translated
-#: configurations (smallest translation first) before it is reported infeasible.
+#: configurations (core/recovery.py's order) before it is reported infeasible.
 REFORM_TRIES = 8
 
 PHASE_CODE = {Phase.FORMED: fm.Phase.FORMED, Phase.FORECAST: fm.Phase.FORECAST,
@@ -247,7 +247,6 @@ class CompanionCore:
         self.stale_ids: set[int] = set()
         self.lost = LostPeers(cfg)                # lost peers, the re-formation without them (lost.py)
         self._pending_rf = None                   # what the pending plan was built on (lost peers)
-        self._reform_refused: set[int] = set()    # re-formation epochs refused (announced once)
         self.decision: failsafe.Decision | None = None   # this period's setpoint decision
         self._tick_no = 0
         self._holding = False                     # a peer is stale during a transition: hold
@@ -750,8 +749,9 @@ class CompanionCore:
 
     def _plan_reform(self, q: np.ndarray, now: float, e: int, k: int) -> None:
         """The coordinator's plan of the configuration without the lost vehicle ``k``:
-        the others' slots translated clear of its obstacle (smallest translation first,
-        :data:`REFORM_TRIES` of them planned), checked and announced as every plan is."""
+        the others' slots translated clear of its obstacle (in the order of
+        :func:`fcfca_uav.core.recovery.reform_candidates`, :data:`REFORM_TRIES` of them
+        planned), checked and announced as every plan is."""
         t_start = now + self.s.plan_lead_s
         cfg = self.anchored_config(q, now)
         vel = np.zeros((self.n, 2))
