@@ -43,7 +43,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from fcfca_uav.core.guidance import Algorithm, GuidanceConfig, Phase, initial_state, step
-from fcfca_uav.core.recovery import RecoveryError, anchor_offset, reform_candidates
+from fcfca_uav.core.recovery import RecoveryError, ahead_of_disk, anchor_offset, reform_candidates
 from fcfca_uav.mavlink import formation as fm
 from fcfca_uav.mavlink import modes
 from fcfca_uav.mavlink.codec import Encoder, Message, Parser, mav
@@ -247,6 +247,8 @@ class CompanionCore:
         self.stale_ids: set[int] = set()
         self.lost = LostPeers(cfg)                # lost peers, the re-formation without them (lost.py)
         self._pending_rf = None                   # what the pending plan was built on (lost peers)
+        self._reform_retry_t = -math.inf          # a cruising re-formation waits for the circle to be behind
+        self._reform_waiting_logged = False
         self.decision: failsafe.Decision | None = None   # this period's setpoint decision
         self._tick_no = 0
         self._holding = False                     # a peer is stale during a transition: hold
@@ -699,7 +701,8 @@ class CompanionCore:
             return
         cmd = self.commands[e]
         if "reform_without" in cmd:
-            self._plan_reform(q, now, e, cmd["reform_without"])
+            if now >= self._reform_retry_t:
+                self._plan_reform(q, now, e, cmd["reform_without"])
             return
         if "swap" in cmd:
             a, b = cmd["swap"]
@@ -771,6 +774,7 @@ class CompanionCore:
             slots = np.array(self.state.targets_m, float)
             for j, p in obst.items():
                 slots[j] = p
+            keep = [j for j in range(self.n) if j not in obst]
             base = replace(self.state, targets_m=slots)
             try:
                 for tgt, t in reform_candidates(slots, obst, gc.params, positions_m=cs.f32(x_start)):
@@ -781,7 +785,20 @@ class CompanionCore:
                     for name, det in ev:
                         self._event(now, name, **det)
                     shift = t
-                    if ann.flown or tries >= REFORM_TRIES:
+                    if ann.flown and self.lost.cruising:
+                        # the lost vehicle's loiter circle must be behind every leg first
+                        pts = np.concatenate([ann.positions_m[keep], ann.targets_m[keep] + ann.deltas_m[keep],
+                                              ann.targets_m[keep]])
+                        gap = min(ahead_of_disk(pts, x_start[j], rf.radius_m[self.ids[j]],
+                                                float(self.gcfg.params.clearance_required_m.max()),
+                                                self.gcfg.ref_velocity_mps) for j in obst)
+                        if gap <= 0.0:
+                            self._reform_retry_t = now + 1.0
+                            if not self._reform_waiting_logged:
+                                self._reform_waiting_logged = True
+                                self._event(now, "reform_waiting", epoch=e, lost=k, behind_m=round(-gap, 1))
+                            return
+                    if ann.flown or tries >= REFORM_TRIES or self.lost.cruising:
                         break
             except RecoveryError as exc:
                 why = str(exc)
@@ -953,6 +970,7 @@ class CompanionCore:
             self._statustext(now, f"FCFCA v{self.id}: autopilot left offboard", 4)
 
     def _guide(self, q: np.ndarray, now: float, link_ok: bool, t_in: float, still_fresh=None) -> None:
+        q = self.lost.virtualize(q, self.state.active_targets_m)     # a cruising re-formation: see lost.py
         cfg = self.anchored_config(q, now)
         out = step(self.state, cfg, q, now, self.period_s)
         self.state = out.state

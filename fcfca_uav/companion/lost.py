@@ -32,10 +32,13 @@ Decisions:
   announced vectors (:func:`fcfca_uav.companion.consensus.verify`).
 * **Its kind** -- a vehicle whose ``min_speed_mps`` is above 0 cannot stop: a
   fixed-wing (loiters); otherwise a multirotor (stops).
-* **A cruising formation** (cruise velocity not zero, i.e. fixed-wings) is not
-  re-formed: the loiter circle it leaves behind moves in the formation's frame, which a
-  plan of static relative targets cannot check; the command is refused with that
-  reason and the formation keeps doing what it did.
+* **A cruising formation** (cruise velocity not zero, i.e. fixed-wings) leaves the lost
+  vehicle's loiter circle behind: it is re-formed on its own slots (no translation) once
+  the circle is behind every leg of the plan (:func:`fcfca_uav.core.recovery.ahead_of_disk`;
+  until then ``reform_waiting`` and the hold goes on, re-tried every second); the lost
+  vehicle's pairs are not checked by the plan, and once it starts the lost vehicle is
+  placed at its own target in the guidance step (it has no part in the formation) and the
+  reference is anchored on the others.
 * **A lost vehicle that comes back** (its peer state fresh again) stays out of the
   formation: the plan flown was checked against its disk, so it is reported
   (``lost_peer_back``) and while it is outside that disk the others hold, as for a
@@ -50,7 +53,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from fcfca_uav.core.guidance import GuidanceConfig
-from fcfca_uav.core.recovery import FailsafeModel, LostKind, LostVehicle, obstacle_params
+from fcfca_uav.core.recovery import FailsafeModel, LostKind, LostVehicle, excluded_params, obstacle_params
 
 __all__ = ["LostPeers", "HORIZON_S", "Reform"]
 
@@ -142,13 +145,11 @@ class LostPeers:
             return f"vehicle {vid} is this companion: it is not lost"
         if vid not in self.lost:
             return f"vehicle {vid} is not lost (lost after {self.lost_after_s:g} s silent)"
-        if self.cruising:
-            return "a cruising formation is not re-formed: the loiter circle moves in its frame"
         return ""
 
     def auto_due(self, now: float) -> int | None:
         """The lost vehicle whose ``reform_after_s`` has passed (lowest id), if any."""
-        if not self.reform_after_s or self.cruising:
+        if not self.reform_after_s:
             return None
         due = [v for v, lv in self.lost.items()
                if v not in self.auto_done and now - lv.last_t_s >= self.reform_after_s]
@@ -161,7 +162,10 @@ class LostPeers:
         if not self.lost:
             return gcfg, None
         radius = {vid: round(lv.radius_m(t_start_s + HORIZON_S), 3) for vid, lv in sorted(self.lost.items())}
-        params = obstacle_params(gcfg.params, {self.ids.index(v): r for v, r in radius.items()})
+        if self.cruising:
+            params = excluded_params(gcfg.params, [self.ids.index(v) for v in radius])
+        else:
+            params = obstacle_params(gcfg.params, {self.ids.index(v): r for v, r in radius.items()})
         return replace(gcfg, params=params), Reform(tuple(sorted(self.lost)), radius)
 
     def started(self, rf: Reform | None, now: float) -> None:
@@ -175,6 +179,24 @@ class LostPeers:
         """Indices the formation reference is anchored on: the lost vehicles of the
         flown re-formation that are still lost (a vehicle back is a moving obstacle)."""
         f = self.flown
-        if f is None:
+        if f is None or self.cruising:
             return []
         return [self.ids.index(v) for v in f.lost if v in self.lost]
+
+    def virtualize(self, q: np.ndarray, active_targets_m: np.ndarray) -> np.ndarray:
+        """A cruising formation flying its re-formation: each lost vehicle (still lost) is
+        put at its own active target relative to the others' mean reference, so that it
+        has no part in the guidance step (its real, receding position would hold the
+        common scale at zero). A hovering formation: ``q`` unchanged."""
+        f = self.flown
+        if f is None or not self.cruising:
+            return q
+        idx = [self.ids.index(v) for v in f.lost if v in self.lost]
+        if not idx:
+            return q
+        keep = [k for k in range(len(self.ids)) if k not in idx]
+        a = np.asarray(active_targets_m, float)
+        ref = np.mean(q[keep] - a[keep], axis=0)
+        q = np.array(q, float)
+        q[idx] = ref + a[idx]
+        return q

@@ -66,10 +66,14 @@ Decisions where the paper is silent (it has no lost vehicles):
   d_s is set to 1 mm).
 * A moving formation (fixed-wings: cruise velocity v_ref ≠ 0) leaves the loiter circle
   behind at v_ref: in the formation's frame the obstacle moves, which a checked plan
-  of model (9) (static relative targets) cannot describe. :func:`relative_obstacle`
-  returns the disk that covers the circle over the plan horizon in the formation
-  frame (centre moved by −v_ref·H/2, radius grown by |v_ref|·H/2); for a hovering
-  formation it is the disk itself.
+  of model (9) (static relative targets) cannot describe (:func:`relative_obstacle`,
+  the disk that covers its sweep over a horizon H, grows by |v_ref|·H/2: hundreds of
+  metres). So a cruising formation is re-formed **once the disk is behind it**: the plan
+  leaves the lost vehicle's pairs unchecked (:func:`excluded_params`) and is flown only
+  when every point of every other vehicle's legs (its position, transition target and
+  slot) is ahead of the disk's leading edge by d_s + margin (:func:`ahead_of_disk`).
+  The disk only recedes in that frame, so what is ahead of it now stays ahead; until then
+  the others hold (fly the cruise velocity) as before.
 """
 
 from __future__ import annotations
@@ -85,6 +89,7 @@ from .params import FormationParams
 from .validate import non_negative
 
 __all__ = ["LostKind", "FailsafeModel", "LostVehicle", "RecoveryError", "obstacle_params", "relative_obstacle",
+           "excluded_params", "ahead_of_disk",
            "reform_targets", "reform_candidates", "anchor_offset", "LOST_PAIR_D_S_M"]
 
 #: d_s of a pair of two lost vehicles (not checked: see the module docstring).
@@ -205,6 +210,37 @@ def obstacle_params(params: FormationParams, radius_m: dict[int, float]) -> Form
                            t_c_s=params.t_c_s, k_qp=params.k_qp, lateral_only=params.lateral_only,
                            heading_rad=params.heading_rad, corridor_m=params.corridor_m,
                            corridor_center_m=params.corridor_center_m, margin_m=params.margin_m)
+
+
+def excluded_params(params: FormationParams, lost) -> FormationParams:
+    """``params`` with every pair of a lost vehicle (indices) left unchecked (d_s
+    :data:`LOST_PAIR_D_S_M`): for a cruising formation, whose lost vehicle is kept clear by
+    :func:`ahead_of_disk` instead (module docstring)."""
+    n = params.n
+    d_s = np.array(params.d_s_ij_m, float)
+    for k in lost:
+        if not 0 <= k < n:
+            raise ParameterError("lost vehicle", f"index {k} is not in a formation of {n}")
+        d_s[k, :] = LOST_PAIR_D_S_M
+        d_s[:, k] = LOST_PAIR_D_S_M
+    np.fill_diagonal(d_s, 0.0)
+    return FormationParams(sigma_m=params.sigma_m, k_c=params.k_c, d_s_m=tuple(map(tuple, d_s)), mu_m=params.mu_m,
+                           t_c_s=params.t_c_s, k_qp=params.k_qp, lateral_only=params.lateral_only,
+                           heading_rad=params.heading_rad, corridor_m=params.corridor_m,
+                           corridor_center_m=params.corridor_center_m, margin_m=params.margin_m)
+
+
+def ahead_of_disk(points_m, center_m, radius_m: float, clearance_m: float, ref_velocity_mps) -> float:
+    """How far the rearmost of ``points_m`` (formation frame) is ahead of the leading edge
+    of the disk (centre ``center_m``, radius ``radius_m``) plus ``clearance_m``, along the
+    cruise direction: > 0 means every point is clear of the disk for ever (it recedes
+    along −v_ref in this frame). Needs a cruise velocity."""
+    v = np.asarray(ref_velocity_mps, float)
+    s = float(np.linalg.norm(v))
+    if s == 0.0:
+        raise ParameterError("ref_velocity_mps", "a hovering formation's obstacle does not recede")
+    along = (np.asarray(points_m, float).reshape(-1, 2) - np.asarray(center_m, float)) @ (v / s)
+    return float(along.min() - radius_m - clearance_m)
 
 
 def _shifts(step_m: float, max_shift_m: float):

@@ -136,3 +136,19 @@ def test_candidates_with_positions_come_fewest_crossing_paths_first():
     assert got[0][0] < max(c for c, _ in got)
     plain = next(iter(reform_candidates(SIX, {1: obst}, g)))[1]
     assert np.linalg.norm(plain) <= got[0][1]        # without positions: the smallest shift
+
+
+def test_a_cruising_formation_leaves_the_lost_pairs_unchecked_and_waits_until_the_disk_is_behind():
+    from fcfca_uav.core.recovery import LOST_PAIR_D_S_M, ahead_of_disk, excluded_params
+
+    p = six_params()
+    g = excluded_params(p, [1])
+    assert g.d_s_ij_m[1, 0] == g.d_s_ij_m[4, 1] == LOST_PAIR_D_S_M and g.d_s_ij_m[0, 2] == 26.0
+    # north at 27.5 m/s; a disk of 100 m at the origin; points 150 m ahead, clearance 30 m
+    pts = np.array([[150.0, 0.0], [200.0, -50.0]])
+    assert ahead_of_disk(pts, (0.0, 0.0), 100.0, 30.0, (27.5, 0.0)) == pytest.approx(20.0)
+    assert ahead_of_disk(pts - [40.0, 0.0], (0.0, 0.0), 100.0, 30.0, (27.5, 0.0)) == pytest.approx(-20.0)
+    # 1 s later the disk is 27.5 m further behind in the formation's frame: clear
+    assert ahead_of_disk(pts - [40.0, 0.0], (-27.5, 0.0), 100.0, 30.0, (27.5, 0.0)) > 0
+    with pytest.raises(ParameterError, match="ref_velocity_mps"):
+        ahead_of_disk(pts, (0.0, 0.0), 1.0, 1.0, (0.0, 0.0))
