@@ -777,7 +777,10 @@ class CompanionCore:
             keep = [j for j in range(self.n) if j not in obst]
             base = replace(self.state, targets_m=slots)
             try:
-                for tgt, t in reform_candidates(slots, obst, gc.params, positions_m=cs.f32(x_start)):
+                # a cruising formation keeps its slots: the circle it leaves behind is no place
+                cands = ([(slots, np.zeros(2))] if self.lost.cruising
+                         else reform_candidates(slots, obst, gc.params, positions_m=cs.f32(x_start)))
+                for tgt, t in cands:
                     tries += 1
                     ann, st, ev = cs.compute(base, gc, epoch=e, coordinator=self.id, ids=self.ids,
                                              positions_m=x_start, targets_m=tgt, stale=stale,
