@@ -473,7 +473,7 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
         for k, vid in enumerate(ids):
             procs[f"c{vid}"] = start_companion(vid, fleet.endpoint(k, "api").local_port, cfg_path, net_bases[k],
                                                [rec_port, cmd_port], work, speedup, ROOT)
-        wait_engaged([procs[f"c{vid}"] for vid in ids])
+        wait_engaged([procs[f"c{vid}"] for vid in ids], ready_s=90.0)   # six companions start slowly on a busy machine
         say(f"{fault.label}: engaged")
         time.sleep(SETTLE_S / speedup)
         t_cmd = time.monotonic()

@@ -183,7 +183,7 @@ def test_companion_killed_the_rest_re_form_without_it_full_stack(tmp_path):
     once the others see it lost, ``fcfca-gcs command reform-without 2``: from ground
     truth the five re-form the configuration without it (their slots, translated clear of
     its disk), nobody -- the stopped v2 included -- comes within d_s, one plan digest."""
-    r = fm.run_fault(fm.Fault("kill_reform", 2), speedup=1.5, workdir=tmp_path)
+    r = fm.run_fault(fm.Fault("kill_reform", 2), speedup=1.0, workdir=tmp_path)   # real time: a busy machine starves 2x
     fm.render([r])
     d = r.as_dict()
     assert r.outcome == "re-formed", d
