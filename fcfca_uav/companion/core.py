@@ -764,6 +764,15 @@ class CompanionCore:
         x_start = (q - cfg.reference_m(now)) + vel * self.s.plan_lead_s
         stale = [not self.controlled(vid, now) for vid in self.ids]
         why = self.lost.refuse_reason(k, self.id)
+        waiting = [v for j, v in enumerate(self.ids) if stale[j] and v not in self.lost.lost]
+        if not why and waiting:
+            # every other vehicle must be under formation control to be re-formed (a peer
+            # stale for a moment on a busy network): wait, re-tried every second
+            self._reform_retry_t = now + 1.0
+            if not self._reform_waiting_logged:
+                self._reform_waiting_logged = True
+                self._event(now, "reform_waiting", epoch=e, lost=k, uncontrolled=waiting)
+            return
         t0 = self.cpu_clock()
         ann = st = None
         tries, shift = 0, None

@@ -522,12 +522,14 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
                                capture_output=True, text=True, cwd=ROOT, timeout=60)
             if c.returncode not in (0, 1):
                 raise RuntimeError(f"fcfca-gcs command exited {c.returncode}: {c.stderr.strip()[-400:]}")
-            rp = [e[2] for v in alive for e in ev(v, "reform_planned") if e[2].get("epoch") == 2]
-            if rp and rp[0].get("status") in ("transition", "direct"):
-                goal, goal_epoch = np.array(rp[0]["targets_m"], float), 2
-            else:
-                notes.append("no re-formation flown" + (f" ({rp[0].get('reason')})" if rp else ""))
         while time.monotonic() < end:
+            if fault.kind == "kill_reform" and goal_epoch == 1:
+                rp = [e[2] for v in alive for e in ev(v, "reform_planned") if e[2].get("epoch") == 2]
+                if rp and rp[0].get("status") in ("transition", "direct"):
+                    goal, goal_epoch = np.array(rp[0]["targets_m"], float), 2
+                elif rp:
+                    notes.append(f"no re-formation flown ({rp[0].get('reason')})")
+                    break
             if t_done is None and any(e[2].get("epoch", goal_epoch) == goal_epoch
                                       for v in alive for e in ev(v, "restore")) \
                     and truth.pair_error(goal, alive_idx) <= tol:
@@ -584,6 +586,8 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
         outcome = "held"
     else:
         outcome = "not settled"
+    if fault.kind == "kill_reform" and goal_epoch == 1 and not any(x.startswith("no re-formation") for x in notes):
+        notes.append("no re-formation flown (none planned)")
     if fault.vehicle is not None and t_fault is not None:
         kf = int(np.searchsorted(mono, t_fault))
         j = ids.index(fault.vehicle)

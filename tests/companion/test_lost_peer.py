@@ -234,3 +234,17 @@ def test_config_keys_are_validated(text, key):
     with pytest.raises(ConfigError) as e:
         config(text)
     assert e.value.key == key
+
+
+def test_the_re_formation_waits_while_another_vehicle_is_stale_then_plans():
+    rig = Rig(1)
+    t = fly(rig, T0, 3.0)
+    t = fly(rig, t, 4.0, silent=(LOST,))
+    t = fly(rig, t, 2.0, silent=(LOST, 4))          # vehicle 4 stale for a moment, 2 still lost
+    rig.command(t, 3, LOST)
+    rig.step(t, silent=(LOST, 4))
+    w = rig.named("reform_waiting")
+    assert w and w[-1]["uncontrolled"] == [4] and rig.comp.ann is None
+    t = fly(rig, t + 0.05, 1.2, silent=(LOST,))     # 4 fresh again: planned within a second
+    rp = rig.named("reform_planned")
+    assert rp and rp[-1]["status"] in ("transition", "direct") and rig.comp.ann.flown
