@@ -117,7 +117,8 @@ class PeerState:
 @dataclass(frozen=True, eq=False)
 class FormationCommand:
     """FCFCA_FORMATION_COMMAND. NEW_CONFIGURATION: ``vehicle_ids`` and ``targets_m``
-    ((n, 2) [north, east] m, float32-exact) row by row; SWAP: ``swap`` = (a, b)."""
+    ((n, 2) [north, east] m, float32-exact) row by row; SWAP: ``swap`` = (a, b);
+    REFORM_WITHOUT: ``swap`` = (k, k), k the lost vehicle (swap_a on the wire)."""
 
     epoch: int
     command: Command
@@ -330,6 +331,8 @@ def _command(m) -> FormationCommand | CommandPart:
         if m.swap_a == m.swap_b:
             raise _Bad(f"swap {m.swap_a}<->{m.swap_b}: not two vehicles")
         return FormationCommand(int(m.epoch), cmd, swap=(int(m.swap_a), int(m.swap_b)))
+    if cmd is Command.REFORM_WITHOUT:          # the lost vehicle in swap_a
+        return FormationCommand(int(m.epoch), cmd, swap=(int(m.swap_a), int(m.swap_a)))
     offset, n, total = _span(m, ROWS)
     ids = _ids(m, n)
     tgt = _rows(m.target_n, m.target_e, n)
@@ -551,7 +554,7 @@ def _mask_bytes(mask: int) -> list[int]:
 def to_messages(x: FormationMessage) -> list[Message]:
     """The message objects of typed value ``x``, in order: one, or the parts of a
     command or plan larger than one message (for :meth:`Encoder.encode` each)."""
-    if isinstance(x, FormationCommand) and x.command is not Command.SWAP:
+    if isinstance(x, FormationCommand) and x.command not in (Command.SWAP, Command.REFORM_WITHOUT):
         t = np.asarray(x.targets_m, float).reshape(-1, 2)
         n = len(x.vehicle_ids)
         _check_size(n)
@@ -603,8 +606,9 @@ def to_message(x: FormationMessage) -> Message:
                      vn=float(vn), ve=float(ve), vd=float(vd), epoch=x.epoch, vehicle_id=x.vehicle_id,
                      phase=int(x.phase), flags=int(x.flags))
     if isinstance(x, FormationCommand):
-        if x.command is Command.SWAP:
+        if x.command in (Command.SWAP, Command.REFORM_WITHOUT):
             a, b = x.swap
+            b = 0 if x.command is Command.REFORM_WITHOUT else b
             return build("FCFCA_FORMATION_COMMAND", epoch=x.epoch, target_n=_fill([], 0.0), target_e=_fill([], 0.0),
                          command=int(x.command), count=0, vehicle_ids=_fill([], 0), swap_a=a, swap_b=b,
                          offset=0, total=0)
