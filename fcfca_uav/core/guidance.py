@@ -53,6 +53,7 @@ from .forecast import pairwise
 from .params import FormationParams
 from .solver import Assignment, Plan, PlanStatus, SolverKind, plan as make_plan
 from .coordination import CheckMode, SAME_TARGET_TOL_M, evaluate_stages, restoration_ratio
+from .reforecast import corrected_plan, remaining_legs
 
 
 class Phase(str, Enum):
@@ -67,7 +68,7 @@ PHASE_TRANSITIONS: dict[Phase, frozenset[Phase]] = {
     Phase.FORMED: frozenset({Phase.FORECAST}),
     Phase.FORECAST: frozenset({Phase.TRANSITION, Phase.RESTORATION, Phase.FORMED}),
     Phase.TRANSITION: frozenset({Phase.TRANSITION, Phase.RESTORATION, Phase.FORECAST}),  # T->T: next stage
-    Phase.RESTORATION: frozenset({Phase.FORMED, Phase.FORECAST}),
+    Phase.RESTORATION: frozenset({Phase.FORMED, Phase.FORECAST, Phase.TRANSITION}),  # R->T: corrected plan
 }
 
 
@@ -124,6 +125,10 @@ class GuidanceConfig:
     avoidance: Avoidance = Avoidance.PRIORITY
     track_gain_per_s: float | None = None
     assignment: Assignment = Assignment.FIXED
+    reforecast: bool = True
+    reforecast_trigger_m: float | None = None
+    reforecast_max_extra_m: float | None = None
+    reforecast_retry_s: float = 1.0
 
     def __post_init__(self) -> None:
         n = self.params.n
@@ -159,6 +164,14 @@ class GuidanceConfig:
         if self.track_gain_per_s is not None and not (math.isfinite(self.track_gain_per_s)
                                                       and self.track_gain_per_s >= 0):
             raise ParameterError("track_gain_per_s", f"must be finite and >= 0, got {self.track_gain_per_s}")
+        if not isinstance(self.reforecast, bool):
+            raise ParameterError("reforecast", f"must be true or false, got {self.reforecast!r}")
+        for key in ("reforecast_trigger_m", "reforecast_max_extra_m"):
+            v = getattr(self, key)
+            if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ParameterError(key, f"must be finite and >= 0, got {v!r}")
+        if not (math.isfinite(self.reforecast_retry_s) and self.reforecast_retry_s > 0):
+            raise ParameterError("reforecast_retry_s", f"must be finite and > 0, got {self.reforecast_retry_s!r}")
 
     @property
     def track_gain(self) -> float:
@@ -172,6 +185,21 @@ class GuidanceConfig:
         r = float(np.max(self.params.formed_radius_m))
         a = float(min(self.max_accel_mps2))
         return min(self.params.k_qp, math.sqrt(a / (4.0 * r))) if r > 0 else self.params.k_qp
+
+    def trigger_m(self, margin_m: float) -> float:
+        """How much of a plan's margin the re-forecast lets the noise eat before it
+        reacts (m): ``reforecast_trigger_m``, by default half the plan's margin."""
+        if self.reforecast_trigger_m is not None:
+            return float(self.reforecast_trigger_m)
+        return 0.5 * float(margin_m)
+
+    @property
+    def max_extra_margin_m(self) -> float:
+        """The most a corrected plan may add to the planning margin (m):
+        ``reforecast_max_extra_m``, by default the widest formed band max k_c σ_ij."""
+        if self.reforecast_max_extra_m is not None:
+            return float(self.reforecast_max_extra_m)
+        return float(np.max(self.params.formed_radius_m))
 
     def reference_m(self, t_s: float) -> np.ndarray:
         """Position of the formation reference point at ``t_s``, [north, east] m."""
@@ -192,6 +220,10 @@ class GuidanceState:
     leg_origin_m: np.ndarray | None = field(default=None, compare=False)   # (n, 2) x where the leg began
     stages_m: tuple[np.ndarray, ...] = field(default=(), compare=False)    # intermediate targets T_1..T_m
     stage: int = 0                       # index into stages_m of the stage flown (TRANSITION)
+    extra_margin_m: float = 0.0          # margin a corrected plan added (re-forecast)
+    corrections: int = 0                 # corrected plans flown since the event
+    replan_after_s: float = -math.inf    # no further corrected plan before then (one per retry_s)
+    brake_until_s: float = -math.inf     # re-forecast: relative motion stopping until then
 
     @property
     def active_targets_m(self) -> np.ndarray:
@@ -395,6 +427,11 @@ def step(state: GuidanceState, config: GuidanceConfig, positions_m, t_s: float,
     if state.phase is Phase.RESTORATION and formed(state, config, x):
         state = replace(state, phase=_advance(state.phase, Phase.FORMED))
         events.append(("formed", {"epoch": state.epoch, "t_s": t_s}))
+    if (config.reforecast and config.mode is CheckMode.SAFE
+            and state.phase in (Phase.TRANSITION, Phase.RESTORATION)):
+        state, more = reforecast_step(state, config, x, t_s, dt_s)
+        events.extend(more)
+    braking = state.phase is not Phase.FORMED and t_s < state.brake_until_s
 
     w = k * (state.active_targets_m - x)                      # unscaled corrections
     wn = np.linalg.norm(w, axis=1)
@@ -421,12 +458,88 @@ def step(state: GuidanceState, config: GuidanceConfig, positions_m, t_s: float,
         # is a velocity step the vehicles follow within two periods.
         creep = config.creep_periods * float(amax.min()) * dt_s / wmax if wmax > 0 else 0.0
         beta_target = min(beta_target, max(brake, creep))
+    if braking:
+        beta_target = 0.0          # re-forecast: the relative motion stops before a corrected plan
     beta = min(beta_target, state.scale + rate * dt_s, 1.0)
     cmd = vref[None] + beta * w
     if state.phase is not Phase.FORMED and state.leg_origin_m is not None:
         cmd = cmd + path_tracking(state.active_targets_m, state.leg_origin_m, x, config.track_gain,
                                   cmd, vmin, vmax)
     return StepOutput(replace(state, scale=beta), cmd, tuple(events))
+
+
+def reforecast_step(state: GuidanceState, config: GuidanceConfig, x: np.ndarray,
+                    t_s: float, dt_s: float) -> tuple[GuidanceState, list[tuple[str, dict]]]:
+    """The re-forecast of one guidance period (docs/core.md "Re-forecast in flight").
+
+    From the measured relative positions ``x`` the rest of the flight is forecast
+    (:func:`reforecast.remaining_legs`: the present leg to the formation-wide switch
+    the guidance will make, then every later stage and the slots). When a pair's
+    closing legs come within d_s + M − trigger of each other (M the margin of the
+    plan flown, trigger half of it by default), the noise has eaten that much of the
+    plan's buffer: a corrected plan is made from here to the same slots with the
+    margin raised by twice the shortfall (at most ``max_extra_margin_m`` in all), or,
+    failing that, with the plan's own margin; it is flown from now on (event
+    ``replan``). When the planner finds none, the agreed plan goes on (event
+    ``reforecast``): holding still was measured worse (a held pair is left to the
+    deviation exactly where it is). At most one re-forecast reaction per
+    ``reforecast_retry_s``: a new plan every period would reset the leg and β each
+    time. Pure and deterministic; returns the (possibly new) state and its events."""
+    if t_s < state.replan_after_s or t_s < state.brake_until_s:
+        return state, []
+    stopped = math.isfinite(state.brake_until_s)    # the braking ordered earlier is over
+    if stopped:
+        state = replace(state, brake_until_s=-math.inf)
+    p = config.params
+    margin = p.margin_m + state.extra_margin_m
+    trig = config.trigger_m(margin)
+    flown = p if state.extra_margin_m == 0 else replace(p, margin_m=margin)
+    transition = state.phase is Phase.TRANSITION
+    later = state.stages_m[state.stage + 1:] if transition else ()
+    rem = remaining_legs(x, state.active_targets_m, later, state.targets_m, flown, state.restore_ratio,
+                         transition, trig)
+    if not rem.triggered:
+        return state, ([("resume", {"epoch": state.epoch, "t_s": t_s})] if stopped else [])
+    lost = rem.shortfall_m + trig                   # how much of d_s + M the worst pair lost
+    cap = config.max_extra_margin_m
+    info = {"epoch": state.epoch, "t_s": t_s, "pairs": [list(pr) for pr in rem.pairs],
+            "clearance_m": rem.worst_m, "required_m": float(flown.clearance_required_m.max())}
+    if not stopped:
+        # First stop the relative motion (β → 0: each vehicle brakes along the leg it
+        # flies, which the forecast just checked), so that the corrected plan starts from
+        # rest, as the planner's check assumes: a new plan from a moving formation can
+        # send a vehicle the other way round a peer while it still carries the momentum
+        # of the first plan. Braking time: the fastest commanded relative speed over
+        # that vehicle's acceleration limit, plus two periods.
+        w = config.params.k_qp * (state.active_targets_m - x)
+        speed = state.scale * np.linalg.norm(w, axis=1)
+        t_b = float(np.max(speed / np.asarray(config.max_accel_mps2))) + 2.0 * dt_s
+        info["brake_s"] = t_b
+        return replace(state, brake_until_s=t_s + t_b, scale=0.0), [("brake", info)]
+    tries = [min(cap, state.extra_margin_m + 2.0 * lost)]
+    if tries[0] > state.extra_margin_m:
+        tries.append(state.extra_margin_m)
+    for extra in tries:
+        pl = corrected_plan(x, state.targets_m, p, extra, mode=config.mode, solver=config.solver,
+                            speed_mps=_relative_speed(config))
+        if pl.ok:
+            break
+    if not pl.ok:
+        # no corrected plan: the agreed plan goes on (holding still would leave the pair
+        # to the deviation where it is); the re-forecast runs again after retry_s
+        info["reason"] = pl.reason
+        return replace(state, replan_after_s=t_s + config.reforecast_retry_s), [("reforecast", info)]
+    raised = replace(config, params=replace(p, margin_m=p.margin_m + extra))
+    nxt = Phase.TRANSITION if pl.needs_transition else Phase.RESTORATION
+    phase = state.phase if (state.phase is Phase.RESTORATION and nxt is Phase.RESTORATION) \
+        else _advance(state.phase, nxt)
+    st = flying_state(raised, phase, x, state.targets_m, pl.transition_m, state.epoch, pl,
+                      stages_m=pl.stages_m if pl.multi_stage else ())
+    st = replace(st, extra_margin_m=float(extra), corrections=state.corrections + 1,
+                 replan_after_s=t_s + config.reforecast_retry_s)
+    info.update({"extra_margin_m": float(extra), "strategy": pl.strategy.value,
+                 "transition_m": pl.transition_m.tolist()})
+    return st, [("replan", info)]
 
 
 def path_tracking(a: np.ndarray, x0: np.ndarray, x: np.ndarray, gain: float, cmd: np.ndarray,

@@ -22,7 +22,7 @@ link faults, so adding a fault does not change the air.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -161,8 +161,10 @@ class _Links:
 
 
 def run(sc: Scenario, algorithm: Algorithm | str | None = None, seed: int | None = None,
-        duration_s: float | None = None) -> RunResult:
-    """Fly ``sc`` in process and record it. ``algorithm``/``seed``/``duration_s`` override the file."""
+        duration_s: float | None = None, guidance: dict | None = None) -> RunResult:
+    """Fly ``sc`` in process and record it. ``algorithm``/``seed``/``duration_s`` override the file;
+    ``guidance`` overrides fields of the core :class:`~fcfca_uav.core.guidance.GuidanceConfig`
+    (e.g. ``{"reforecast": False}``: the plan flown as made at the event, for comparison)."""
     import time as _time
 
     wall0 = _time.perf_counter()
@@ -170,6 +172,8 @@ def run(sc: Scenario, algorithm: Algorithm | str | None = None, seed: int | None
     seed = sc.seed if seed is None else int(seed)
     duration = sc.duration_s if duration_s is None else float(duration_s)
     cfg = guidance_config(sc, alg)
+    if guidance:
+        cfg = replace(cfg, **guidance)
     n = sc.n
     dt = 1.0 / sc.rate_hz
     dyn.periods_per_tick(sc.rate_hz)

@@ -8,10 +8,10 @@ from cases import outfield, six_missile
 from kinematic import fly
 
 
-def missile_cfg(scaling="common", algorithm="fcfca"):
+def missile_cfg(scaling="common", algorithm="fcfca", **kw):
     p, pos, tgt = six_missile()
     cfg = g.GuidanceConfig(p, (1100.0,) * 6, (940.0,) * 6, (40.0,) * 6, ref_velocity_mps=(1020.0, 0.0),
-                           scaling=scaling, algorithm=algorithm)
+                           scaling=scaling, algorithm=algorithm, **kw)
     return cfg, pos, tgt
 
 
@@ -31,7 +31,8 @@ def test_common_scaling_flies_the_six_missile_plan_at_the_forecast_clearance():
 
 
 def test_independent_saturation_bends_the_paths_and_breaches_d_s():
-    cfg, pos, tgt = missile_cfg(scaling="independent")
+    # the literal form, flown as planned (no re-forecast: that would correct the bend)
+    cfg, pos, tgt = missile_cfg(scaling="independent", reforecast=False)
     r = fly(cfg, pos, tgt, t_end_s=200.0)
     assert r["dmin"][1, 4] < 650.0 - 10.0
 
@@ -123,7 +124,8 @@ def test_path_tracking_halves_what_an_unseen_drift_takes_off_the_clearance():
     drift[4] = (0.0, 3.0)
     lost = {}
     for gain in (0.0, None):
-        c = g.GuidanceConfig(**{**cfg.__dict__, "track_gain_per_s": gain})
+        # path tracking alone (the re-forecast, tests/core/test_reforecast.py, is off)
+        c = g.GuidanceConfig(**{**cfg.__dict__, "track_gain_per_s": gain, "reforecast": False})
         r = fly(c, pos, tgt, t_end_s=200.0, drift_mps=drift)
         assert r["formed_at"] is not None
         lost[gain] = 650.0 - r["dmin"][1, 4]

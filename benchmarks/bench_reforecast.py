@@ -1,0 +1,87 @@
+"""Re-forecast in flight: six-missile random swaps with the position-holding deviation scaled.
+
+Flies ``scenarios/six_missile_swap.toml`` in process (the runner, the scenario's own
+missile dynamics) with every vehicle's ``position_sigma_m`` multiplied by each
+``--noise`` factor, one random swap per seed (``sweep.random_swap``), with the
+re-forecast on (the default) and off (the plan flown as made at the event), and
+prints per factor and mode: runs, runs flown (a plan was found at the event), runs
+that breached d_s, the deepest breach, the closest approach, and the re-forecast's
+brakes and corrected plans. The same seeds are flown in both modes.
+
+    python benchmarks/bench_reforecast.py --noise 3 --runs 200 --workers 2
+
+Runs are CPU-bound (the dynamics dominate: about 8 s each on an idle core).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from multiprocessing import Pool
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def one(job: tuple) -> dict:
+    factor, seed, duration_s, reforecast = job
+    from fcfca_uav.scenario import compute, load_scenario, run
+    from fcfca_uav.scenario.sweep import random_swap, with_swap
+    sc = load_scenario(ROOT / "scenarios" / "six_missile_swap.toml")
+    vs = tuple(dataclasses.replace(v, noise=dataclasses.replace(
+        v.noise, position_sigma_m=v.noise.position_sigma_m * factor)) for v in sc.vehicles)
+    sc = dataclasses.replace(sc, vehicles=vs)
+    swap = random_swap(sc, seed)
+    res = run(with_swap(sc, swap), None, seed, duration_s, {"reforecast": reforecast})
+    m = compute(res)
+    kinds = [e[1] for e in res.guidance_events]
+    return {"factor": factor, "seed": seed, "swap": list(swap), "reforecast": reforecast,
+            "flown": not m.infeasible, "formed": m.formed, "forming_time_s": m.forming_time_s,
+            "min_distance_m": m.min_distance_m, "breaches": m.breach_count,
+            "depth_m": m.worst_breach_depth_m, "brakes": kinds.count("brake"),
+            "replans": kinds.count("replan")}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--noise", default="3", help="comma-separated factors on position_sigma_m (e.g. 1,2,3)")
+    ap.add_argument("--runs", type=int, default=20)
+    ap.add_argument("--seed0", type=int, default=0)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--duration", type=float, default=330.0, help="simulated seconds (the event is at 120 s)")
+    ap.add_argument("--modes", default="on,off", help="re-forecast on, off, or both")
+    ap.add_argument("--jsonl", default=None, help="append every run as a JSON line here")
+    a = ap.parse_args(argv)
+    factors = [float(x) for x in a.noise.split(",")]
+    modes = [{"on": True, "off": False}[m] for m in a.modes.split(",")]
+    jobs = [(f, s, a.duration, rf) for f in factors for rf in modes for s in range(a.seed0, a.seed0 + a.runs)]
+    t0 = time.time()
+    rows = []
+    out = open(a.jsonl, "a") if a.jsonl else None
+    with Pool(a.workers) as pool:
+        for r in pool.imap_unordered(one, jobs):
+            rows.append(r)
+            if out:
+                out.write(json.dumps(r) + "\n")
+                out.flush()
+    print(f"{'noise':>6} {'reforecast':>10} {'runs':>5} {'flown':>6} {'breached':>9} {'deepest m':>10} "
+          f"{'closest m':>10} {'brakes':>7} {'replans':>8}")
+    for f in factors:
+        for rf in modes:
+            rs = [r for r in rows if r["factor"] == f and r["reforecast"] == rf]
+            fl = [r for r in rs if r["flown"]]
+            br = [r for r in fl if r["breaches"]]
+            print(f"{f:>5.1f}x {'on' if rf else 'off':>10} {len(rs):>5} {len(fl):>6} {len(br):>9} "
+                  f"{max((r['depth_m'] for r in br), default=0.0):>10.1f} "
+                  f"{min((r['min_distance_m'] for r in fl), default=float('nan')):>10.1f} "
+                  f"{sum(r['brakes'] for r in rs):>7} {sum(r['replans'] for r in rs):>8}")
+    print(f"d_s = 650 m, planning margin 75 m; {len(rows)} runs in {time.time() - t0:.0f} s wall")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

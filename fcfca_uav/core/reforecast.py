@@ -1,0 +1,148 @@
+"""Re-forecast in flight: the rest of the agreed plan, checked from where the formation is.
+
+The plan is made once, from the positions at the event, and keeps d_s + margin on
+the straight relative legs of model (9). Position-holding deviation moves the
+vehicles off those legs; path tracking (:func:`fcfca_uav.core.guidance.path_tracking`)
+pulls them back, but only as fast as the acceleration limits allow, and a deviation
+that persists through a pair's closest approach eats the margin (with 2x and 3x the
+six-missile scenario's deviation, 5 of 28 and 13 of 26 runs breached d_s).
+
+:func:`remaining_legs` forecasts, from the measured relative positions, the legs the
+guidance will really fly from here: the present leg from x to the point where the
+formation-wide switch will happen (the same rule as the guidance: the common
+fraction λ = min(1, ρ_e / ρ) of the present errors), then every later stage and the
+final slots, switching by the rule of :func:`coordination.evaluate_stages`. A pair
+whose closing legs come within d_s + margin − ``trigger`` (``trigger`` = half the
+margin by default) is *forecast to lose its clearance*.
+
+The reaction (:func:`corrected_plan`): a corrected plan from the present positions to
+the same final slots, with the margin raised by twice the shortfall the forecast
+measured (bounded by ``max_extra_margin_m``), so that a deviation of the size that was
+just seen fits inside the new plan's buffer; it goes through the same planner and the
+same exact check as any plan. When no corrected plan exists, the agreed plan goes on
+and the re-forecast runs again after ``retry_s``. Everything here is pure and deterministic: the same
+measured positions give the same verdict and the same plan.
+
+Docs: docs/core.md "Re-forecast in flight" (including why a companion whose view of
+its peers differs by the noise can apply it from its own view).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .coordination import SAME_TARGET_TOL_M, evaluate_stages
+from .forecast import pairwise
+from .geometry import opening, segment_min_distance
+from .params import FormationParams
+from .solver import Assignment, Plan, SolverKind, plan as make_plan
+from .coordination import CheckMode
+
+#: A forecast minimum must lie this far (m) below the pair's present distance to count.
+CLOSING_TOL_M = 1.0
+
+
+@dataclass(frozen=True)
+class Remaining:
+    """The forecast of the rest of a plan from the measured positions.
+
+    ``clearance_m`` (n, n): per pair, the exact minimum distance over the remaining
+    legs on which the pair closes (legs that only open the distance are left out, as
+    the plan's check leaves them out); inf where every remaining leg opens.
+    ``required_m`` (n, n) what the trigger asks for: d_s + margin − trigger.
+    """
+
+    clearance_m: np.ndarray
+    required_m: np.ndarray
+    distance_m: np.ndarray
+
+    @property
+    def shortfall_m(self) -> float:
+        """How far the worst pair's forecast falls below d_s + margin (≤ 0: none)."""
+        off = ~np.eye(len(self.clearance_m), dtype=bool)
+        gap = (self.required_m - self.clearance_m)[off]
+        return float(gap.max()) if gap.size else -math.inf
+
+    @property
+    def pairs(self) -> tuple[tuple[int, int], ...]:
+        """Pairs forecast to come within the trigger (i < j), in index order, and
+        brought closer by the rest of their path than they are now by more than
+        ``CLOSING_TOL_M`` (a pair already at its closest, on a leg nearly tangent,
+        gains nothing from a new plan: the check would keep it where it is)."""
+        bad = np.triu((self.clearance_m < self.required_m)
+                      & (self.clearance_m < self.distance_m - CLOSING_TOL_M), 1)
+        return tuple((int(i), int(j)) for i, j in np.argwhere(bad))
+
+    @property
+    def triggered(self) -> bool:
+        return bool(self.pairs)
+
+    @property
+    def worst_m(self) -> float:
+        off = ~np.eye(len(self.clearance_m), dtype=bool)
+        return float(self.clearance_m[off].min()) if off.any() else math.inf
+
+
+def _closing_clearance(start: np.ndarray, end: np.ndarray) -> np.ndarray:
+    """Per pair, the minimum distance of the leg start → end, inf where the leg opens."""
+    d = segment_min_distance(start, end)
+    return np.where(opening(start, end), np.inf, d)
+
+
+def remaining_legs(x: np.ndarray, active_m: np.ndarray, later_stages_m, targets_m: np.ndarray,
+                   params: FormationParams, restore_ratio: float, switch_pending: bool,
+                   trigger_m: float) -> Remaining:
+    """Forecast the rest of the flight from relative positions ``x`` ((n, 2), m).
+
+    ``active_m`` (n, 2) is the configuration the formation flies to now (a stage or the
+    slots); ``later_stages_m`` the stages after it (absolute, in order) and
+    ``targets_m`` the final slots. ``switch_pending`` says that the present leg ends
+    in a formation-wide switch (TRANSITION); it happens, as the guidance does it, when
+    the progress ratio ρ over the pairs whose target changes falls to
+    ``restore_ratio`` (ρ_e), that is at the fraction λ = min(1, ρ_e / ρ) of the
+    present errors. Without a pending switch (RESTORATION) the one leg x → slots
+    remains.
+    """
+    x = np.asarray(x, float)
+    a = np.asarray(active_m, float)
+    tgt = np.asarray(targets_m, float)
+    q = pairwise(x)
+    req = params.clearance_required_m - float(trigger_m)
+    if not switch_pending:
+        return Remaining(_closing_clearance(q, pairwise(tgt)), req, np.linalg.norm(q, axis=-1))
+    later = [np.asarray(s, float) for s in later_stages_m]
+    nxt = later[0] if later else tgt
+    ap = pairwise(a)
+    moved = np.linalg.norm(ap - pairwise(nxt), axis=-1) > SAME_TARGET_TOL_M
+    r = params.formed_radius_m
+    if moved.any():
+        e = np.linalg.norm(ap - q, axis=-1)
+        rho = float(np.max(np.where(moved, e / np.where(r > 0, r, 1e-12), 0.0)))
+        lam = min(1.0, float(restore_ratio) / rho) if rho > 0 else 1.0
+    else:
+        lam = 1.0
+    reach = a - lam * (a - x)                   # common fraction: the switch point, per vehicle
+    first = _closing_clearance(q, pairwise(reach))
+    rest = evaluate_stages(reach, later, tgt, params)
+    # legs accepted by the check because they open are not forecast collisions
+    starts = [pairwise(reach)] + [rest.switch_m[s] for s in range(len(rest.fractions))]
+    ends = [rest.switch_m[s] for s in range(len(rest.fractions))] + [pairwise(tgt)]
+    clear = first
+    for s, (st, en) in enumerate(zip(starts, ends)):
+        clear = np.minimum(clear, np.where(opening(st, en), np.inf, rest.leg_clearance_m[s]))
+    return Remaining(clear, req, np.linalg.norm(q, axis=-1))
+
+
+def corrected_plan(x: np.ndarray, targets_m: np.ndarray, params: FormationParams, extra_margin_m: float,
+                   *, mode: CheckMode, solver: SolverKind, speed_mps: float | None) -> Plan:
+    """A new plan from relative positions ``x`` to the same final slots, with the
+    planning margin raised by ``extra_margin_m`` (slots kept: the assignment was made
+    at the event). The planner and its exact check are the ones every plan goes
+    through; an infeasible result is returned, not flown."""
+    p = replace(params, margin_m=params.margin_m + max(0.0, float(extra_margin_m)))
+    return make_plan(x, targets_m, p, mode=mode, solver=solver, assignment=Assignment.FIXED,
+                     speed_mps=speed_mps)
+
