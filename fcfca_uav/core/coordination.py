@@ -207,7 +207,7 @@ class PairChecker:
     per plan: only the pairs that involve the mover change λ_r."""
 
     def __init__(self, positions_m, targets_m, base_deltas_m, mover: int, params: FormationParams,
-                 mode: CheckMode) -> None:
+                 mode: CheckMode, q_m: np.ndarray | None = None, c_m: np.ndarray | None = None) -> None:
         pos = np.asarray(positions_m, float)
         tgt = np.asarray(targets_m, float)
         base = np.asarray(base_deltas_m, float)
@@ -216,9 +216,10 @@ class PairChecker:
         self.mode = CheckMode(mode)
         self.mover = mover
         self.params = params
-        others = np.array([x for x in range(n) if x != mover])
-        q = pairwise(pos)
-        c = pairwise(tgt)
+        others = np.delete(np.arange(n), mover)
+        # q_m, c_m: pairwise(positions), pairwise(targets) when the caller has them already
+        q = pairwise(pos) if q_m is None else q_m
+        c = pairwise(tgt) if c_m is None else c_m
         sub = np.ix_(others, others)
         lam0 = pair_restoration_fraction(q[sub], c[sub], pairwise(tgt[others] + base[others]), r[sub])
         self.lam_fixed = float(lam0.min()) if lam0.size else 1.0
@@ -250,8 +251,8 @@ class PairChecker:
             ey = cpy - self.q_m[None, :, 1]
             e = np.sqrt(ex * ex + ey * ey)
             big = moved & (e > self.r_m[None])
-            lam = np.ones_like(e)
-            np.divide(np.broadcast_to(self.r_m[None], e.shape), e, out=lam, where=big)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                lam = np.where(big, self.r_m[None] / e, 1.0)
             lam_r = np.minimum(lam.min(axis=1), self.lam_fixed)
         else:
             lam_r = np.full(len(new), self.lam_fixed)

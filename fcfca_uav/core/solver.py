@@ -202,7 +202,7 @@ class _Problem:
         if ch is None:
             if len(self._checkers) > 64:
                 self._checkers.clear()
-            ch = PairChecker(self.positions, self.targets, base, mover, self.params, self.mode)
+            ch = PairChecker(self.positions, self.targets, base, mover, self.params, self.mode, self.q, self.c)
             self._checkers[key] = ch
         return ch
 
@@ -245,10 +245,15 @@ def _pair_feasible(prob: _Problem, base: np.ndarray, k: int, l: int, mover: int,
 
 def _pair_costs(prob: _Problem, base: np.ndarray, k: int, l: int, mover: int,
                 delta_rel: np.ndarray) -> np.ndarray:
+    # the pair's Δc only (the same arithmetic as building every plan of the batch)
     other = l if mover == k else k
-    d = _deltas_for(base, mover, other, delta_rel)
-    cp = d[:, l] - d[:, k] + prob.c[k, l]
-    return pair_cost(prob.q[k, l], prob.c[k, l], cp)
+    moved = base[other][None] + np.asarray(delta_rel, float)
+    dk = moved if mover == k else base[k][None]
+    dl = moved if mover == l else base[l][None]
+    cp = dl - dk + prob.c[k, l]
+    e1 = cp - prob.q[k, l]
+    e2 = prob.c[k, l] - cp
+    return np.sqrt(e1[:, 0] * e1[:, 0] + e1[:, 1] * e1[:, 1]) + np.sqrt(e2[:, 0] * e2[:, 0] + e2[:, 1] * e2[:, 1])
 
 
 _GRIDS: dict[int, np.ndarray] = {}
@@ -557,6 +562,8 @@ def plan(positions_m, targets_m, params: FormationParams, *,
         slots = tuple(int(c) for c in cols)
         tgt = tgt[cols]
     base = _plan_single(pos, tgt, params, mode, solver, seed, options)
+    if base.ok and base.needs_transition:
+        base = _snapped(base, pos, tgt, params, mode)
     if base.ok:
         stages = (tgt + base.transition_m,) if base.needs_transition else ()
         return _finish(base, tgt, slots, stages, base.strategy, speed_mps, pos, params)
@@ -572,6 +579,7 @@ def plan(positions_m, targets_m, params: FormationParams, *,
             if bool(ev.all_ok):
                 total, records = _total_cost(prob, out, coord)
                 p = Plan(PlanStatus.OK, out, base.forecast, tuple(records), total, ev, mode=mode, solver=solver)
+                p = _snapped(p, pos, tgt, params, mode)
                 return _finish(p, tgt, slots, (tgt + out,), Strategy.BACKTRACKING, speed_mps, pos, params)
     # 4. (checked first) a reason that no plan can exist
     c = pairwise(tgt)
@@ -614,6 +622,32 @@ def plan(positions_m, targets_m, params: FormationParams, *,
     p = Plan(PlanStatus.OK, delta0, base.forecast, (), math.nan, ev, mode=mode, solver=solver,
              staged_evaluation=sev)
     return _finish(p, tgt, slots, tuple(stages), kind, speed_mps, pos, params)
+
+
+def _snapped(p: Plan, pos, tgt, params: FormationParams, mode: CheckMode) -> Plan:
+    """The plan with its transition vectors on the millimetre grid, when that still
+    passes the exact check (and the corridor).
+
+    A searched vector sits a fraction of a millimetre above the first safe radius, and
+    the plan's contract (``fcfca plan --json``, :meth:`Plan.canonical`, the digest)
+    carries millimetres: rounded, such a plan failed the exact check it had passed,
+    by 0.25 mm (found with ``fcfca plan --json`` on a six-missile swap from noisy
+    positions). Rounding to the nearest millimetre is tried first (the digest, taken
+    over millimetres, is then unchanged), then rounding every component away from
+    zero (a detour larger by under 1 mm); if neither passes, the plan is kept as found."""
+    d = np.asarray(p.transition_m, float)
+    prob = _Problem(pos, tgt, params, mode, SolverOptions())
+    for cand in (np.round(d, 3), np.sign(d) * np.ceil(np.abs(d) * 1000.0 - 1e-9) / 1000.0):
+        cand = cand + 0.0                          # no negative zeros
+        if np.array_equal(cand, d):
+            return p
+        inside = all(bool(prob.in_corridor_of(i, cand[i][None])[0]) for i in range(len(d)) if np.any(cand[i]))
+        ev = prob.evaluate(cand)
+        if inside and bool(ev.all_ok):
+            total, records = _total_cost(prob, cand, [(c.pair, c.mover) for c in p.coordinated])
+            return replace(p, transition_m=cand, evaluation=ev, coordinated=tuple(records),
+                           group_cost_m=total if p.coordinated else p.group_cost_m)
+    return p
 
 
 def _finish(p: Plan, tgt, slots, stages, strategy, speed_mps, pos, params) -> Plan:

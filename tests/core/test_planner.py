@@ -344,3 +344,31 @@ def test_runner_flies_a_six_missile_swap_the_cascade_refused(pair):
     assert r.events[0].plan.multi_stage
     names = [nm for _, nm, _ in r.guidance_events]
     assert names.count("stage") == len(r.events[0].plan.stages_m) - 1 and "formed" in names
+
+
+def test_the_announced_millimetre_plan_passes_the_exact_check_itself():
+    """The plan's contract carries millimetres (``--json``, canonical, digest). A searched
+    vector sits a fraction of a millimetre above the first safe radius, and rounded it
+    failed the check it had passed (the paper's own six-missile plan by < 1 mm, a noisy
+    swap by 0.25 mm): the planner puts the vectors on the millimetre grid only where
+    the rounded plan passes, so what is announced is what was checked."""
+    import itertools
+
+    from fcfca_uav.core.coordination import evaluate
+    from cases import six_missile
+
+    p, pos, _ = six_missile()
+    rng = np.random.default_rng(3)
+    checked = 0
+    for a, b in itertools.combinations(range(6), 2):
+        start = pos + rng.normal(0.0, 58.9, pos.shape)
+        tgt = pos.copy()
+        tgt[[a, b]] = tgt[[b, a]]
+        pl = plan(start, tgt, p)
+        if not pl.ok or pl.multi_stage or not pl.needs_transition:
+            continue
+        mm = np.round(pl.transition_m, 3)
+        assert np.array_equal(mm, pl.transition_m), (a, b)
+        assert bool(evaluate(start, pl.targets_m, mm, p).all_ok), (a, b)
+        checked += 1
+    assert checked >= 5
