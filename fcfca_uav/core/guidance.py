@@ -188,10 +188,15 @@ class GuidanceConfig:
 
     def trigger_m(self, margin_m: float) -> float:
         """How much of a plan's margin the re-forecast lets the noise eat before it
-        reacts (m): ``reforecast_trigger_m``, by default half the plan's margin."""
+        reacts (m): ``reforecast_trigger_m``, by default 80 % of the plan's margin.
+
+        At the six-missile scenario's own deviation the forecast loses up to about
+        40 m of the 75 m margin (seed 1: 686 m forecast); reacting at half the margin
+        braked that run for nothing and formed it in 68.5 s instead of the paper's
+        56.7 s (ours 56.1 s). At 80 % the paper's run is untouched."""
         if self.reforecast_trigger_m is not None:
             return float(self.reforecast_trigger_m)
-        return 0.5 * float(margin_m)
+        return 0.8 * float(margin_m)
 
     @property
     def max_extra_margin_m(self) -> float:

@@ -631,23 +631,42 @@ def _snapped(p: Plan, pos, tgt, params: FormationParams, mode: CheckMode) -> Pla
     A searched vector sits a fraction of a millimetre above the first safe radius, and
     the plan's contract (``fcfca plan --json``, :meth:`Plan.canonical`, the digest)
     carries millimetres: rounded, such a plan failed the exact check it had passed,
-    by 0.25 mm (found with ``fcfca plan --json`` on a six-missile swap from noisy
-    positions). Rounding to the nearest millimetre is tried first (the digest, taken
-    over millimetres, is then unchanged), then rounding every component away from
-    zero (a detour larger by under 1 mm); if neither passes, the plan is kept as found."""
+    by 0.25 mm (found with ``fcfca plan --json`` on six-missile swaps from noisy
+    positions). Every component is rounded down or up to the millimetre (all
+    combinations, at most 2^12, checked as one batch); among those that pass, the
+    one nearest the plan found wins (ties: the enumeration order, nearest rounding
+    first, so the digest, taken over millimetres, is unchanged whenever the nearest
+    rounding passes). If none passes (a plan tight on two pairs that pull opposite
+    ways), the plan is kept as found; docs/core.md "Millimetres announced"."""
     d = np.asarray(p.transition_m, float)
+    flat = d.ravel()
+    comp = np.flatnonzero(np.round(flat, 3) != flat)
+    if comp.size == 0 or comp.size > 12:
+        return p
+    lo = np.floor(flat[comp] * 1000.0) / 1000.0
+    hi = np.ceil(flat[comp] * 1000.0) / 1000.0
+    near = np.round(flat[comp], 3)
+    bits = (np.arange(2 ** comp.size)[:, None] >> np.arange(comp.size)[None]) & 1
+    vals = np.where(bits == 1, hi[None], lo[None])                   # (C, k)
+    dist = np.abs(vals - flat[comp][None]).sum(axis=1)
+    first = np.all(vals == near[None], axis=1)
+    order = np.lexsort((np.arange(len(vals)), dist, ~first))
+    cands = np.repeat(flat[None], len(vals), axis=0)
+    cands[:, comp] = vals
+    cands = cands[order].reshape(len(vals), *d.shape) + 0.0         # no negative zeros
     prob = _Problem(pos, tgt, params, mode, SolverOptions())
-    for cand in (np.round(d, 3), np.sign(d) * np.ceil(np.abs(d) * 1000.0 - 1e-9) / 1000.0):
-        cand = cand + 0.0                          # no negative zeros
-        if np.array_equal(cand, d):
-            return p
-        inside = all(bool(prob.in_corridor_of(i, cand[i][None])[0]) for i in range(len(d)) if np.any(cand[i]))
-        ev = prob.evaluate(cand)
-        if inside and bool(ev.all_ok):
-            total, records = _total_cost(prob, cand, [(c.pair, c.mover) for c in p.coordinated])
-            return replace(p, transition_m=cand, evaluation=ev, coordinated=tuple(records),
-                           group_cost_m=total if p.coordinated else p.group_cost_m)
-    return p
+    ok = np.asarray(prob.evaluate(cands).all_ok)
+    for v in range(d.shape[0]):
+        if np.any(d[v]):
+            ok &= prob.in_corridor_of(v, cands[:, v])
+    idx = np.flatnonzero(ok)
+    if idx.size == 0:
+        return p
+    cand = cands[idx[0]]
+    ev = prob.evaluate(cand)
+    total, records = _total_cost(prob, cand, [(c.pair, c.mover) for c in p.coordinated])
+    return replace(p, transition_m=cand, evaluation=ev, coordinated=tuple(records),
+                   group_cost_m=total if p.coordinated else p.group_cost_m)
 
 
 def _finish(p: Plan, tgt, slots, stages, strategy, speed_mps, pos, params) -> Plan:

@@ -109,7 +109,7 @@ def test_reforecast_off_flies_the_plan_as_made_at_the_event():
 
 def test_reforecast_settings_are_validated_by_name():
     cfg, _, _ = cfg_with_margin()
-    assert cfg.trigger_m(75.0) == 37.5 and cfg.max_extra_margin_m == pytest.approx(250.0, rel=1e-3)
+    assert cfg.trigger_m(75.0) == pytest.approx(60.0) and cfg.max_extra_margin_m == pytest.approx(250.0, rel=1e-3)
     for key, bad in (("reforecast", "yes"), ("reforecast_trigger_m", -1.0), ("reforecast_max_extra_m", np.inf),
                      ("reforecast_retry_s", 0.0)):
         with pytest.raises(ParameterError) as e:
@@ -118,19 +118,21 @@ def test_reforecast_settings_are_validated_by_name():
 
 
 def test_an_unseen_drift_takes_less_off_the_clearance_with_the_reforecast():
-    """v5 drifts east at 6 m/s through the swap (a biased autopilot). The plan made at
-    the event loses clearance to it; the re-forecast sees the tail coming and flies a
-    corrected plan with more margin."""
+    """v5 drifts east at 8 m/s through the swap (a biased autopilot), the plan keeps a
+    20 m margin. Flown as made at the event, the pair comes down to d_s (the drift eats
+    the whole margin); with the re-forecast the formation brakes, re-plans from rest
+    with a wider margin, and the pair keeps more than d_s + margin (measured: 650.0 m
+    and 672.9 m)."""
     drift = np.zeros((6, 2))
-    drift[4] = (0.0, 6.0)
+    drift[4] = (0.0, 8.0)
     dmin = {}
     for on in (False, True):
-        cfg, pos, tgt = cfg_with_margin(margin_m=30.0, reforecast=on)
-        r = fly(cfg, pos, tgt, t_end_s=200.0, drift_mps=drift)
+        # trigger at half the margin (the default, 80 %, is set for the missiles' noise)
+        cfg, pos, tgt = cfg_with_margin(margin_m=20.0, reforecast=on, reforecast_trigger_m=10.0)
+        r = fly(cfg, pos, tgt, t_end_s=300.0, drift_mps=drift)
         assert r["formed_at"] is not None
         dmin[on] = r["dmin"][1, 4]
-        if on:
-            assert "replan" in [e for e, _ in r["events"]]
-    assert dmin[False] < 680.0 - 5.0          # the plan as made loses part of its 30 m
-    assert dmin[True] > dmin[False] + 5.0
-    assert dmin[True] > 650.0
+        kinds = [e for e, _ in r["events"]]
+        assert (("brake" in kinds and "replan" in kinds) if on else not {"brake", "replan"} & set(kinds))
+    assert dmin[False] < 655.0
+    assert dmin[True] > 670.0
