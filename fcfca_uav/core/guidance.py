@@ -125,7 +125,7 @@ class GuidanceConfig:
     avoidance: Avoidance = Avoidance.PRIORITY
     track_gain_per_s: float | None = None
     assignment: Assignment = Assignment.FIXED
-    reforecast: bool = True
+    reforecast: bool = False
     reforecast_trigger_m: float | None = None
     reforecast_max_extra_m: float | None = None
     reforecast_retry_s: float = 1.0
@@ -188,15 +188,17 @@ class GuidanceConfig:
 
     def trigger_m(self, margin_m: float) -> float:
         """How much of a plan's margin the re-forecast lets the noise eat before it
-        reacts (m): ``reforecast_trigger_m``, by default 80 % of the plan's margin.
+        reacts (m): ``reforecast_trigger_m``, by default half the plan's margin.
 
-        At the six-missile scenario's own deviation the forecast loses up to about
-        40 m of the 75 m margin (seed 1: 686 m forecast); reacting at half the margin
-        braked that run for nothing and formed it in 68.5 s instead of the paper's
-        56.7 s (ours 56.1 s). At 80 % the paper's run is untouched."""
+        Measured (docs/core.md "Re-forecast in flight"): at half, the six-missile
+        runs at 3x the scenario's deviation breached less (2 of 10 flown runs instead
+        of 6 of 10), but the paper's own run braked for nothing (forecast 686 m) and
+        formed in 68.5 s instead of 56.1 s; at 80 % the paper's run is untouched but
+        the reaction comes too late and made breaches deeper (8 of 15, down to
+        214 m below d_s). Hence the re-forecast is off by default."""
         if self.reforecast_trigger_m is not None:
             return float(self.reforecast_trigger_m)
-        return 0.8 * float(margin_m)
+        return 0.5 * float(margin_m)
 
     @property
     def max_extra_margin_m(self) -> float:

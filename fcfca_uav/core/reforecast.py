@@ -12,7 +12,7 @@ guidance will really fly from here: the present leg from x to the point where th
 formation-wide switch will happen (the same rule as the guidance: the common
 fraction λ = min(1, ρ_e / ρ) of the present errors), then every later stage and the
 final slots, switching by the rule of :func:`coordination.evaluate_stages`. A pair
-whose closing legs come within d_s + margin − ``trigger`` (``trigger`` = 80 % of the
+whose closing legs come within d_s + margin − ``trigger`` (``trigger`` = half the
 margin by default) is *forecast to lose its clearance*.
 
 The reaction (:func:`corrected_plan`): a corrected plan from the present positions to

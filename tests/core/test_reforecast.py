@@ -16,6 +16,7 @@ from kinematic import fly
 
 
 def cfg_with_margin(margin_m=75.0, **kw):
+    kw.setdefault("reforecast", True)          # off by default (docs/core.md)
     p, pos, tgt = six_missile()
     p = replace(p, margin_m=margin_m)
     cfg = g.GuidanceConfig(p, (1100.0,) * 6, (940.0,) * 6, (40.0,) * 6, ref_velocity_mps=(1020.0, 0.0), **kw)
@@ -108,8 +109,11 @@ def test_reforecast_off_flies_the_plan_as_made_at_the_event():
 
 
 def test_reforecast_settings_are_validated_by_name():
+    p, _, _ = six_missile()
+    assert g.GuidanceConfig(p, (1100.0,) * 6, (940.0,) * 6, (40.0,) * 6,
+                            ref_velocity_mps=(1020.0, 0.0)).reforecast is False     # off by default
     cfg, _, _ = cfg_with_margin()
-    assert cfg.trigger_m(75.0) == pytest.approx(60.0) and cfg.max_extra_margin_m == pytest.approx(250.0, rel=1e-3)
+    assert cfg.trigger_m(75.0) == 37.5 and cfg.max_extra_margin_m == pytest.approx(250.0, rel=1e-3)
     for key, bad in (("reforecast", "yes"), ("reforecast_trigger_m", -1.0), ("reforecast_max_extra_m", np.inf),
                      ("reforecast_retry_s", 0.0)):
         with pytest.raises(ParameterError) as e:
@@ -127,8 +131,7 @@ def test_an_unseen_drift_takes_less_off_the_clearance_with_the_reforecast():
     drift[4] = (0.0, 8.0)
     dmin = {}
     for on in (False, True):
-        # trigger at half the margin (the default, 80 %, is set for the missiles' noise)
-        cfg, pos, tgt = cfg_with_margin(margin_m=20.0, reforecast=on, reforecast_trigger_m=10.0)
+        cfg, pos, tgt = cfg_with_margin(margin_m=20.0, reforecast=on)
         r = fly(cfg, pos, tgt, t_end_s=300.0, drift_mps=drift)
         assert r["formed_at"] is not None
         dmin[on] = r["dmin"][1, 4]
