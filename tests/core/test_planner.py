@@ -169,7 +169,14 @@ def test_random_reconfiguration_is_flown_clear_or_infeasible_for_a_reason_that_h
     if pl.ok:
         dm = brute_force_min(start, pl, p)
         off = ~np.eye(n, dtype=bool)
-        assert np.all(dm[off] > clear[off] - 1e-6)
+        # the exact check's rule (coordination.evaluate_stages): every pair stays more
+        # than d_s + margin apart, or, where it starts inside that, only opens; a pair
+        # whose slots are commanded inside it (but beyond d_s) ends there (hypothesis:
+        # three slots 800.1 m apart, d_s 500 m, margin 400 m)
+        d0 = np.linalg.norm(start[:, None] - start[None], axis=-1)
+        floor = np.minimum(clear, np.minimum(dist, d0))
+        assert np.all(dm[off] > floor[off] - 1e-6)
+        assert np.all(dm[off] > p.d_s_ij_m[off])
     else:
         # the reason holds: two targets no plan can reach apart (every plan ends at c_ij)
         assert "apart" in pl.reason
