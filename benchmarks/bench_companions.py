@@ -1,5 +1,5 @@
 """In-process companions: how much faster than real time the companion cores and the
-simulated autopilots fly the outfield swap (fcfca_uav.scenario.companions), against the
+simulated autopilots fly the outfield swap (fcfca_lab.scenario.companions), against the
 in-process scenario runner on the same swap, run in the same process.
 
     .venv/bin/python benchmarks/bench_companions.py [--seconds 60]
@@ -16,8 +16,8 @@ import numpy as np
 from fcfca_uav.companion.config import load_config
 from fcfca_uav.mavlink import formation as fm
 from fcfca_uav.mavlink.frames import GeoPoint, ned_to_geodetic
-from fcfca_uav.scenario import load_scenario, run
-from fcfca_uav.scenario.companions import Command, fly
+from fcfca_lab.scenario import load_scenario, run
+from fcfca_lab.scenario.companions import Command, fly
 from sitl_harness import dynamics as dyn
 from sitl_harness.autopilot import VehicleSpec
 

@@ -36,7 +36,7 @@ def _cases(tmp: Path) -> dict:
     six = str(ROOT / "scenarios/six_missile_swap.toml")
     out = str(ROOT / "scenarios/outfield_swap.toml")
     tlog = "/work/shared/data/arducopter-swap-sidestep.tlog"
-    fcfca = [py, "-m", "fcfca_uav.cli"]
+    fcfca = [py, "-m", "fcfca_lab.cli"]
     gcs = [py, "-m", "ground_station.cli"]
     return {
         # name: (argv, ready: (min descendants, or a text the output must show), signal, to the group?)

@@ -11,8 +11,8 @@ import os
 import time
 from pathlib import Path
 
-from fcfca_uav.scenario import load_scenario, run
-from fcfca_uav.scenario.sweep import sweep
+from fcfca_lab.scenario import load_scenario, run
+from fcfca_lab.scenario.sweep import sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from fcfca_uav import cli as fcfca_cli
+from fcfca_lab import cli as fcfca_cli
 from fcfca_uav.companion import cli as companion_cli
 from fcfca_uav.inputs import InputFileError, read_text
 from fcfca_uav.mavlink import codec

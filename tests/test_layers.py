@@ -1,7 +1,22 @@
 """The import rules of the design (../shared/DESIGN.md, "Layers, and who may import whom"),
 enforced by parsing every import statement of the tree with ``ast``.
 
-Every module of the three installed packages belongs to one layer:
+Two tables, both enforced. First the installed packages, which depend one way:
+
+==================  =====================================================
+package             may import (project)
+==================  =====================================================
+``fcfca_uav``       itself only: the core, the MAVLink adapters, the
+                    companion and the inputs edge import neither
+                    ``sitl_harness``, ``ground_station`` nor ``fcfca_lab``
+``sitl_harness``    ``fcfca_uav``, itself (never ``fcfca_lab``)
+``ground_station``  ``fcfca_uav``, itself (never ``fcfca_lab``)
+``fcfca_lab``       everything: the experiment code (scenario files, the
+                    in-process runner, sweeps, the fault matrix, the full
+                    stack, the ``fcfca`` command)
+==================  =====================================================
+
+Then, inside them, every module belongs to one layer:
 
 =================  ===============================  ===========================================
 layer              modules                          may import (project)
@@ -19,9 +34,9 @@ inputs             fcfca_uav.inputs                 core (its typed errors): the
                                                     shares (reading a text file, the CLI's number
                                                     types, Ctrl-C); every layer but core and
                                                     mavlink may import it
-experiment         fcfca_uav.scenario, fcfca_uav    everything: the experiment layer (in-process
-                   .cli (the ``fcfca`` command)     runner, sweep, fault matrix, full stack)
-                                                    uses the core, the companion and the
+experiment         fcfca_lab (its scenario          everything: the experiment layer (in-process
+                   package and ``fcfca_lab.cli``,   runner, sweep, fault matrix, full stack)
+                   the ``fcfca`` command)           uses the core, the companion and the
                                                     simulator, and none of them imports it
 =================  ===============================  ===========================================
 
@@ -33,21 +48,29 @@ import is still a dependency.
 from __future__ import annotations
 
 import ast
+import re
 import sys
 from pathlib import Path
 
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-PACKAGES = ("fcfca_uav", "ground_station", "sitl_harness")
+PACKAGES = ("fcfca_uav", "ground_station", "sitl_harness", "fcfca_lab")
+
+#: installed packages each package may import: they depend one way
+PACKAGE_MAY_IMPORT = {
+    "fcfca_uav": {"fcfca_uav"},
+    "sitl_harness": {"fcfca_uav", "sitl_harness"},
+    "ground_station": {"fcfca_uav", "ground_station"},
+    "fcfca_lab": {"fcfca_uav", "sitl_harness", "ground_station", "fcfca_lab"},
+}
 
 #: (module prefix, layer), longest prefix first
 LAYER_OF = (
     ("fcfca_uav.core", "core"),
     ("fcfca_uav.mavlink", "mavlink"),
     ("fcfca_uav.companion", "companion"),
-    ("fcfca_uav.scenario", "experiment"),
-    ("fcfca_uav.cli", "experiment"),
+    ("fcfca_lab", "experiment"),
     ("fcfca_uav.inputs", "inputs"),
     ("ground_station", "ground_station"),
     ("sitl_harness", "sitl_harness"),
@@ -137,6 +160,10 @@ def violations(root: Path) -> list[str]:
             for line, target in imports_of(path, root):
                 top = target.split(".")[0]
                 if _is_project(target):
+                    if top not in PACKAGE_MAY_IMPORT[pkg]:
+                        found.append(f"{where}:{line}: package {pkg} imports {target} "
+                                     f"(package {top}: {pkg} may import only "
+                                     f"{', '.join(sorted(PACKAGE_MAY_IMPORT[pkg]))})")
                     theirs = layer_of(target)
                     if theirs not in MAY_IMPORT[mine]:
                         found.append(f"{where}:{line}: {mine} imports {target} ({theirs})")
@@ -175,23 +202,60 @@ def test_the_tree_follows_the_import_rules():
     assert not bad, "import rules of DESIGN.md broken:\n" + "\n".join(bad)
 
 
-def test_the_experiment_layer_is_imported_by_nobody_below_it():
-    """fcfca_uav.scenario imports sitl_harness and the companion; the one-way rule is
-    that no module outside the experiment layer imports fcfca_uav.scenario."""
-    users = set()
-    for pkg in PACKAGES:
-        for path in (REPO / pkg).rglob("*.py"):
-            me, _ = module_name(path, REPO)
-            if layer_of(me) == "experiment":
-                continue
-            if any(t == "fcfca_uav.scenario" or t.startswith("fcfca_uav.scenario.")
-                   for _, t in imports_of(path, REPO)):
-                users.add(me)
+def _imports_of_package(pkg: str) -> dict[str, set[str]]:
+    """module -> the project modules it imports, for every module of ``pkg``."""
+    out = {}
+    for path in (REPO / pkg).rglob("*.py"):
+        me, _ = module_name(path, REPO)
+        out[me] = {t for _, t in imports_of(path, REPO) if _is_project(t)}
+    return out
+
+
+def test_the_experiment_package_is_imported_by_no_other_package():
+    """fcfca_lab imports sitl_harness, the companion and the core; the one-way rule is
+    that no module of fcfca_uav, sitl_harness or ground_station imports fcfca_lab."""
+    users = {me for pkg in PACKAGES if pkg != "fcfca_lab"
+             for me, targets in _imports_of_package(pkg).items()
+             if any(t.split(".")[0] == "fcfca_lab" for t in targets)}
     assert not users
-    # ...and the experiment layer really does use the layers below (the rule is not vacuous)
-    exp = {t for p in (REPO / "fcfca_uav" / "scenario").rglob("*.py")
-           for _, t in imports_of(p, REPO)}
-    assert any(t.startswith("sitl_harness") for t in exp)
+    # ...and the experiment package really does use the packages below (the rule is
+    # not vacuous)
+    exp = set().union(*_imports_of_package("fcfca_lab").values())
+    assert any(t.startswith("sitl_harness.") for t in exp)
+    assert any(t.startswith("fcfca_uav.companion.") for t in exp)
+    assert any(t.startswith("fcfca_uav.core") for t in exp)
+
+
+def test_fcfca_uav_imports_no_other_package():
+    used = {t.split(".")[0] for targets in _imports_of_package("fcfca_uav").values()
+            for t in targets}
+    assert used == {"fcfca_uav"}
+
+
+#: the package each layer lives in
+PACKAGE_OF_LAYER = {"core": "fcfca_uav", "mavlink": "fcfca_uav", "companion": "fcfca_uav",
+                    "inputs": "fcfca_uav", "root": "fcfca_uav",
+                    "ground_station": "ground_station", "sitl_harness": "sitl_harness",
+                    "experiment": "fcfca_lab"}
+
+
+def test_the_layer_table_allows_nothing_the_package_table_forbids():
+    for layer, allowed in MAY_IMPORT.items():
+        pkg = PACKAGE_OF_LAYER[layer]
+        for other in allowed:
+            assert PACKAGE_OF_LAYER[other] in PACKAGE_MAY_IMPORT[pkg], (layer, other)
+    for prefix, layer in LAYER_OF:
+        assert prefix.split(".")[0] == PACKAGE_OF_LAYER[layer], prefix
+
+
+def test_every_installed_package_has_rules():
+    """The packages pyproject installs, the top-level packages of the tree and the
+    packages these rules know are the same set: a new package cannot slip past them."""
+    text = (REPO / "pyproject.toml").read_text()
+    include = re.search(r"^include\s*=\s*\[(.*?)\]", text, re.M | re.S).group(1)
+    installed = {n.strip().strip('"').rstrip("*") for n in include.split(",") if n.strip()}
+    on_disk = {p.parent.name for p in REPO.glob("*/__init__.py")}
+    assert installed == on_disk == set(PACKAGES) == set(PACKAGE_MAY_IMPORT)
 
 
 # --- the checker itself catches what it claims to catch ------------------------------
@@ -204,12 +268,18 @@ _BAD_TREE = {
     "fcfca_uav/mavlink/__init__.py": "",
     "fcfca_uav/mavlink/codec.py": "from ..companion import daemon\nimport pymavlink\n",
     "fcfca_uav/companion/__init__.py": "",
-    "fcfca_uav/companion/daemon.py": "from fcfca_uav.scenario import runner\n",
-    "fcfca_uav/scenario/__init__.py": "",
-    "fcfca_uav/scenario/runner.py": "import sitl_harness.autopilot\nimport fcfca_uav.companion\n",
+    "fcfca_uav/companion/daemon.py": "from fcfca_lab.scenario import runner\n",
+    "fcfca_uav/companion/links.py": "def f():\n    import sitl_harness.link\n",
+    "fcfca_lab/__init__.py": "",
+    "fcfca_lab/cli.py": "from .scenario import runner\n",
+    "fcfca_lab/scenario/__init__.py": "",
+    "fcfca_lab/scenario/runner.py": "import sitl_harness.autopilot\nimport fcfca_uav.companion\n"
+                                    "import ground_station.station\n",
     "ground_station/__init__.py": "",
     "ground_station/station.py": "def f():\n    from fcfca_uav.companion import daemon\n",
+    "ground_station/plots.py": "import numpy\nfrom fcfca_lab.scenario import metrics\n",
     "sitl_harness/__init__.py": "",
+    "sitl_harness/fleet.py": "from fcfca_lab import cli\n",
     "sitl_harness/autopilot.py": "from fcfca_uav.core.forecast import forecast\n"
                                  "from fcfca_uav.core import other\nimport pymavlink\n",
 }
@@ -232,7 +302,15 @@ def test_the_checker_reports_each_kind_of_violation(bad_tree):
     assert "core/forecast.py:3: core imports pymavlink" in text
     assert "core/other.py:2: core imports rich (only stdlib" in text
     assert "mavlink/codec.py:1: mavlink imports fcfca_uav.companion" in text
-    assert "companion/daemon.py:1: companion imports fcfca_uav.scenario" in text
+    assert "companion/daemon.py:1: companion imports fcfca_lab.scenario.runner" in text
+    assert ("companion/daemon.py:1: package fcfca_uav imports fcfca_lab.scenario.runner "
+            "(package fcfca_lab: fcfca_uav may import only fcfca_uav)") in text
+    assert "companion/links.py:2: companion imports sitl_harness.link" in text
+    assert "companion/links.py:2: package fcfca_uav imports sitl_harness.link" in text
+    assert "ground_station/plots.py:2: package ground_station imports fcfca_lab.scenario" in text
+    assert "ground_station/plots.py:2: ground_station imports fcfca_lab.scenario" in text
+    assert "sitl_harness/fleet.py:1: package sitl_harness imports fcfca_lab.cli" in text
+    assert "sitl_harness/fleet.py:1: sitl_harness imports fcfca_lab.cli" in text
     assert "ground_station/station.py:2: ground_station imports fcfca_uav.companion" in text
     assert "sitl_harness/autopilot.py:1: sitl_harness imports the FCFCA algorithm" in text
     assert "sitl_harness/autopilot.py:3: sitl_harness imports pymavlink" in text
@@ -242,5 +320,7 @@ def test_the_checker_reports_each_kind_of_violation(bad_tree):
     assert not any("other.py:1" in g or "other.py:3" in g for g in got)
     assert not any("codec.py:2" in g for g in got)
     assert not any("scenario/runner.py" in g for g in got)
+    assert not any("fcfca_lab/cli.py" in g for g in got)
     assert not any("autopilot.py:2" in g for g in got)
-    assert len(got) == 9, text
+    assert not any("plots.py:1" in g for g in got)
+    assert len(got) == 16, text

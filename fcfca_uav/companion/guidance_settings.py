@@ -1,7 +1,7 @@
 """The one builder of the guidance configuration (:class:`~fcfca_uav.core.guidance.GuidanceConfig`).
 
-The companion daemon, the in-process runner (:mod:`fcfca_uav.scenario.runner`) and the
-full stack (:mod:`fcfca_uav.scenario.fullstack`) all fly the configuration
+The companion daemon, the in-process runner (:mod:`fcfca_lab.scenario.runner`) and the
+full stack (:mod:`fcfca_lab.scenario.fullstack`) all fly the configuration
 :meth:`GuidanceSettings.build` makes from:
 
 * the formation's parameters (``params``),

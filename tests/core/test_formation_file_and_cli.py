@@ -13,7 +13,7 @@ SCEN = ROOT / "scenarios" / "formations"
 
 
 def run(*args, cwd=ROOT):
-    return subprocess.run([sys.executable, "-m", "fcfca_uav.cli", *args], cwd=cwd,
+    return subprocess.run([sys.executable, "-m", "fcfca_lab.cli", *args], cwd=cwd,
                           capture_output=True, text=True, timeout=120)
 
 

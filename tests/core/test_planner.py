@@ -269,7 +269,7 @@ def test_formation_file_assignment_key():
 
 
 def test_scenario_file_assignment_key():
-    from fcfca_uav.scenario.loader import parse_scenario
+    from fcfca_lab.scenario.loader import parse_scenario
     text = (ROOT / "scenarios" / "square_diagonal_swap.toml").read_text()
     sc = parse_scenario(text.replace("margin_m = 0.85", 'margin_m = 0.85\nassignment = "free"'))
     assert sc.assignment.value == "free"
@@ -284,7 +284,7 @@ def test_scenario_file_assignment_key():
 
 def test_cli_json_carries_the_stages():
     path = ROOT / "scenarios" / "formations" / "column_reversal.toml"
-    r = subprocess.run([sys.executable, "-m", "fcfca_uav.cli", "plan", str(path), "--json"], cwd=ROOT,
+    r = subprocess.run([sys.executable, "-m", "fcfca_lab.cli", "plan", str(path), "--json"], cwd=ROOT,
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     d = json.loads(r.stdout)
@@ -296,15 +296,15 @@ def test_cli_json_carries_the_stages():
     np.testing.assert_allclose([d["stages_m"][-1][str(i + 1)] for i in range(8)], pl.stages_m[-1], atol=1e-3)
     np.testing.assert_allclose([d["transition_m"][str(i + 1)] for i in range(8)],
                                pl.stages_m[0] - f.targets_m, atol=1e-3)
-    r = subprocess.run([sys.executable, "-m", "fcfca_uav.cli", "plan", str(path)], cwd=ROOT,
+    r = subprocess.run([sys.executable, "-m", "fcfca_lab.cli", "plan", str(path)], cwd=ROOT,
                        capture_output=True, text=True, timeout=120)
     assert "stage 1 targets" in r.stdout and "status: ok" in r.stdout
 
 
 @pytest.mark.parametrize("name", ["square_diagonal_swap", "grid_rotation_180", "column_reversal"])
 def test_runner_flies_the_dense_scenarios_without_a_breach(name):
-    from fcfca_uav.scenario.loader import load_scenario
-    from fcfca_uav.scenario.runner import run
+    from fcfca_lab.scenario.loader import load_scenario
+    from fcfca_lab.scenario.runner import run
     sc = load_scenario(ROOT / "scenarios" / f"{name}.toml")
     r = run(sc)
     n = sc.n
@@ -331,8 +331,8 @@ def test_component_segment_distance_equals_the_vector_form(v):
 def test_runner_flies_a_six_missile_swap_the_cascade_refused(pair):
     """Same-row and diagonal swaps of the paper's formation under its own noise and
     missile dynamics (the cascade has no lateral plan for them): flown in stages."""
-    from fcfca_uav.scenario.loader import parse_scenario
-    from fcfca_uav.scenario.runner import run
+    from fcfca_lab.scenario.loader import parse_scenario
+    from fcfca_lab.scenario.runner import run
     text = (ROOT / "scenarios" / "six_missile_swap.toml").read_text()
     assert "swap = [2, 5]" in text
     sc = parse_scenario(text.replace("swap = [2, 5]", f"swap = [{pair[0]}, {pair[1]}]")

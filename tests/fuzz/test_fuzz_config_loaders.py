@@ -16,7 +16,7 @@ from hypothesis import example, given
 from hypothesis import strategies as st
 
 from fcfca_uav.companion.config import CompanionConfig, ConfigError, parse_config
-from fcfca_uav.scenario.loader import Scenario, parse_scenario
+from fcfca_lab.scenario.loader import Scenario, parse_scenario
 
 from fuzzkit import fuzz_settings, load_or_named_error, shipped, toml_mutants
 

@@ -16,7 +16,7 @@ import pytest
 from fcfca_uav.companion.config import load_config
 from fcfca_uav.mavlink import formation as fm
 from fcfca_uav.mavlink.frames import GeoPoint, ned_to_geodetic
-from fcfca_uav.scenario.companions import Command, Kill, fly
+from fcfca_lab.scenario.companions import Command, Kill, fly
 from sitl_harness import dynamics as dyn
 from sitl_harness.autopilot import VehicleSpec
 from sitl_harness.link import LinkFaults

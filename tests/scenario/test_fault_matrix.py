@@ -22,7 +22,7 @@ import pytest
 from fcfca_uav.mavlink.codec import Encoder, Parser
 from fcfca_uav.mavlink.tlog import encode_record
 from fcfca_uav.companion.eventlog import format_event
-from fcfca_uav.scenario import faultmatrix as fm
+from fcfca_lab.scenario import faultmatrix as fm
 from sitl_harness import dynamics as dyn
 from sitl_harness.autopilot import Autopilot, VehicleSpec
 
@@ -144,7 +144,7 @@ def test_cli_refuses_a_bad_speedup():
     import sys
 
     for bad in ("0", "-2", "nan", "50"):
-        out = subprocess.run([sys.executable, "-m", "fcfca_uav.cli", "scenario", "faults", "--quick", "--speedup", bad],
+        out = subprocess.run([sys.executable, "-m", "fcfca_lab.cli", "scenario", "faults", "--quick", "--speedup", bad],
                              capture_output=True, text=True, timeout=60)
         assert out.returncode == 2 and "--speedup" in out.stderr, (bad, out.stderr)
 

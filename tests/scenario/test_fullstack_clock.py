@@ -12,9 +12,9 @@ from fcfca_uav.core.guidance import Algorithm
 from fcfca_uav.mavlink.codec import Encoder, build
 from fcfca_uav.mavlink.frames import GeoPoint, ned_to_geodetic
 from fcfca_uav.mavlink.tlog import encode_record, read_messages
-from fcfca_uav.scenario import compute, load_scenario
-from fcfca_uav.scenario.fullstack import ORIGIN_LAT_DEG, ORIGIN_LON_DEG, _rebuild, flight_tracks
-from fcfca_uav.scenario.metrics import G0
+from fcfca_lab.scenario import compute, load_scenario
+from fcfca_lab.scenario.fullstack import ORIGIN_LAT_DEG, ORIGIN_LON_DEG, _rebuild, flight_tracks
+from fcfca_lab.scenario.metrics import G0
 
 from scenario_paths import SCENARIOS
 

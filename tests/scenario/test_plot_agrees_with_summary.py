@@ -11,11 +11,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fcfca_uav.scenario.calibrate import K_MAX, K_MIN, LATENESS_MARGIN, choose
-from fcfca_uav.scenario.loader import load_scenario
-from fcfca_uav.scenario.metrics import compute
-from fcfca_uav.scenario.plots import plot_compare, plot_numbers
-from fcfca_uav.scenario.runner import run
+from fcfca_lab.scenario.calibrate import K_MAX, K_MIN, LATENESS_MARGIN, choose
+from fcfca_lab.scenario.loader import load_scenario
+from fcfca_lab.scenario.metrics import compute
+from fcfca_lab.scenario.plots import plot_compare, plot_numbers
+from fcfca_lab.scenario.runner import run
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -17,9 +17,9 @@ from fcfca_uav.companion.core import CompanionCore
 from fcfca_uav.companion.guidance_settings import GuidanceSettings
 from fcfca_uav.core.errors import ParameterError
 from fcfca_uav.core.guidance import Algorithm, CheckMode, Scaling, SolverKind
-from fcfca_uav.scenario.fullstack import companion_config
-from fcfca_uav.scenario.loader import load_scenario
-from fcfca_uav.scenario.runner import guidance_config
+from fcfca_lab.scenario.fullstack import companion_config
+from fcfca_lab.scenario.loader import load_scenario
+from fcfca_lab.scenario.runner import guidance_config
 
 from scenario_paths import SCENARIOS
 

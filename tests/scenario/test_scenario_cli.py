@@ -1,6 +1,6 @@
 import json
 
-from fcfca_uav.cli import main
+from fcfca_lab.cli import main
 
 from scenario_paths import SCENARIOS
 

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from fcfca_uav.scenario import compute, load_scenario, parse_scenario, run
-from fcfca_uav.scenario.sweep import random_swap, run_one, sweep
+from fcfca_lab.scenario import compute, load_scenario, parse_scenario, run
+from fcfca_lab.scenario.sweep import random_swap, run_one, sweep
 
 from scenario_paths import SCENARIOS
 

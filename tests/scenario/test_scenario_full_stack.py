@@ -8,8 +8,8 @@ import sys
 
 import pytest
 
-from fcfca_uav.scenario import compute, load_scenario, run
-from fcfca_uav.scenario.fullstack import run_full_stack
+from fcfca_lab.scenario import compute, load_scenario, run
+from fcfca_lab.scenario.fullstack import run_full_stack
 
 from scenario_paths import SCENARIOS
 

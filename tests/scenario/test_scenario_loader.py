@@ -1,8 +1,8 @@
 import pytest
 
 from fcfca_uav.core import ParameterError
-from fcfca_uav.scenario import parse_scenario
-from fcfca_uav.scenario.loader import HOLD_SIGMA_FRACTION
+from fcfca_lab.scenario import parse_scenario
+from fcfca_lab.scenario.loader import HOLD_SIGMA_FRACTION
 
 from scenario_paths import SCENARIOS, scenario_text
 

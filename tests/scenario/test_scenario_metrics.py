@@ -5,9 +5,9 @@ import pytest
 
 from fcfca_uav.core.forecast import forecast
 from fcfca_uav.core.guidance import Algorithm
-from fcfca_uav.scenario import compute, parse_scenario
-from fcfca_uav.scenario.metrics import G0, _approach_retreat, segment_min
-from fcfca_uav.scenario.runner import EventRecord, RunResult
+from fcfca_lab.scenario import compute, parse_scenario
+from fcfca_lab.scenario.metrics import G0, _approach_retreat, segment_min
+from fcfca_lab.scenario.runner import EventRecord, RunResult
 
 from test_scenario_loader import MINI
 

@@ -10,8 +10,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from fcfca_uav.scenario import compute, load_scenario, run
-from fcfca_uav.scenario.compare import compare, rows
+from fcfca_lab.scenario import compute, load_scenario, run
+from fcfca_lab.scenario.compare import compare, rows
 
 from scenario_paths import SCENARIOS
 

@@ -8,9 +8,9 @@ import re
 import numpy as np
 import pytest
 
-from fcfca_uav.cli import main
-from fcfca_uav.scenario import compute, load_scenario, parse_scenario, run
-from fcfca_uav.scenario.compare import Comparison, rows, to_json
+from fcfca_lab.cli import main
+from fcfca_lab.scenario import compute, load_scenario, parse_scenario, run
+from fcfca_lab.scenario.compare import Comparison, rows, to_json
 
 from scenario_paths import SCENARIOS, scenario_text
 
@@ -80,7 +80,7 @@ def test_a_plan_in_four_stages_prints_each_stage():
     plan = res.events[0].plan
     assert plan.strategy.value == "lanes" and len(plan.stages_m) == 4
     m = compute(res)
-    from fcfca_uav.scenario.cli import _print_metrics
+    from fcfca_lab.scenario.cli import _print_metrics
     import io
 
     buf = io.StringIO()
@@ -102,7 +102,7 @@ def test_a_one_transition_plan_prints_its_vectors_as_before(capsys):
     assert plan.strategy.value == "cascade" and len(plan.stages_m) == 1
     m = compute(res)
     assert not m.staged and m.strategy == "cascade"
-    from fcfca_uav.scenario.cli import _print_metrics
+    from fcfca_lab.scenario.cli import _print_metrics
     import io
 
     buf = io.StringIO()

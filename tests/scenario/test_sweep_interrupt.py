@@ -27,7 +27,7 @@ OUTFIELD = ROOT / "scenarios/outfield_swap.toml"
 
 
 def _start(argv):
-    return subprocess.Popen([sys.executable, "-m", "fcfca_uav.cli", *map(str, argv)], stdout=subprocess.PIPE,
+    return subprocess.Popen([sys.executable, "-m", "fcfca_lab.cli", *map(str, argv)], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, cwd=ROOT, start_new_session=True)
 
 

@@ -23,10 +23,10 @@ import numpy as np
 
 from sitl_harness import dynamics as dyn
 
-from ..core import FormationParams, ParameterError
-from ..core.guidance import Algorithm, Avoidance, Scaling
-from ..core.coordination import CheckMode
-from ..core.solver import Assignment, SolverKind
+from fcfca_uav.core import FormationParams, ParameterError
+from fcfca_uav.core.guidance import Algorithm, Avoidance, Scaling
+from fcfca_uav.core.coordination import CheckMode
+from fcfca_uav.core.solver import Assignment, SolverKind
 from fcfca_uav.core.tomlkeys import key_lines, line_of, loads
 
 VEHICLE_TYPES = {
@@ -536,7 +536,7 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
 def load_scenario(path: str | Path) -> Scenario:
     """Read and parse a scenario file (:class:`~fcfca_uav.inputs.InputFileError`, a
     ParameterError naming the file, if it cannot be read or is not UTF-8 text)."""
-    from ..inputs import read_text
+    from fcfca_uav.inputs import read_text
 
     p = Path(path)
     return parse_scenario(read_text(p), str(p))

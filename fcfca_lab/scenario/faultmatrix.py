@@ -78,8 +78,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..companion.core import companion_sysid
-from ..companion.eventlog import read_events
+from fcfca_uav.companion.core import companion_sysid
+from fcfca_uav.companion.eventlog import read_events
 from .fullstack import ChildProcess, start_companion, start_recorder, wait_engaged
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -289,7 +289,7 @@ class NetemRelay:
 def audit_tlog(data: bytes) -> tuple[list[bytes], int, int]:
     """Strict read of a tlog: (packets of the whole records, records whose packet does
     not parse, bytes left at the end that are not a whole record)."""
-    from ..mavlink.codec import Parser, packet_length
+    from fcfca_uav.mavlink.codec import Parser, packet_length
 
     packets, bad = [], 0
     i, n = 0, len(data)
@@ -320,7 +320,7 @@ def seq_gaps(packets: list[bytes], sysid: int, compid: int = 1) -> int:
 
 def _records(path: Path) -> list[bytes]:
     """Whole tlog records (8-byte timestamp + packet), strictly, up to the first damage."""
-    from ..mavlink.codec import packet_length
+    from fcfca_uav.mavlink.codec import packet_length
 
     data = path.read_bytes() if path.exists() else b""
     out, i = [], 0
@@ -343,7 +343,7 @@ class _Truth:
     simulator's dynamics state by a thread (monotonic time, per-vehicle sim time)."""
 
     def __init__(self, fleet, specs, origin, period_s: float = 0.02) -> None:
-        from ..mavlink.frames import geodetic_to_ned_m, ned_to_geodetic
+        from fcfca_uav.mavlink.frames import geodetic_to_ned_m, ned_to_geodetic
 
         self._fleet = fleet
         def conv(p, home):
@@ -416,8 +416,8 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
     from sitl_harness.autopilot import VehicleSpec
     from sitl_harness.fleet import Fleet, FleetConfig, PortConfig, free_udp_port_range
 
-    from ..companion.config import load_config
-    from ..mavlink.frames import ned_to_geodetic
+    from fcfca_uav.companion.config import load_config
+    from fcfca_uav.mavlink.frames import ned_to_geodetic
 
     wall0 = time.monotonic()
     work = Path(workdir) if workdir else Path(tempfile.mkdtemp(prefix="fcfca-faults-"))

@@ -39,9 +39,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.forecast import forecast
-from ..core.guidance import Algorithm
-from ..companion.eventlog import read_events
+from fcfca_uav.core.forecast import forecast
+from fcfca_uav.core.guidance import Algorithm
+from fcfca_uav.companion.eventlog import read_events
 from .loader import Scenario
 from .runner import EventRecord, RunResult, guidance_settings
 
@@ -200,18 +200,18 @@ def run_full_stack(sc: Scenario, algorithm=None, seed=None, *, speedup: float = 
     from sitl_harness.autopilot import VehicleSpec
     from sitl_harness.fleet import Fleet, FleetConfig, PortConfig, free_udp_port_range
 
-    from ..mavlink.frames import GeoPoint, ned_to_geodetic
-    from ..mavlink.tlog import read_messages
+    from fcfca_uav.mavlink.frames import GeoPoint, ned_to_geodetic
+    from fcfca_uav.mavlink.tlog import read_messages
 
     if not (math.isfinite(speedup) and speedup > 0):
-        from ..core import ParameterError
+        from fcfca_uav.core import ParameterError
 
         raise ParameterError("--speedup", f"must be a positive number, got {speedup!r}")
     alg = Algorithm(algorithm or sc.algorithm)
     seed = sc.seed if seed is None else int(seed)
     duration = sc.duration_s if duration_s is None else float(duration_s)
     if len(sc.events) == 0:
-        from ..core import ParameterError
+        from fcfca_uav.core import ParameterError
 
         raise ParameterError("event", "the full stack needs at least one [[event]]")
     if any(f.kind != "packet_loss" for f in sc.faults):
@@ -326,7 +326,7 @@ def flight_tracks(messages, n: int, t0_s: float, boot_offsets_s: dict[int, float
     fleet's clock at engagement. The arrival time of each message (the tlog's stamp)
     is not used. Rows are sorted by that time; a repeated ``time_boot_ms`` (the same
     fix received twice, or a frozen estimator) is kept once."""
-    from ..mavlink.frames import geodetic_to_ned_m
+    from fcfca_uav.mavlink.frames import geodetic_to_ned_m
 
     rows: dict[int, list] = {}
     for _t_unix, m in messages:

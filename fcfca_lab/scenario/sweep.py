@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..core import ParameterError
+from fcfca_uav.core import ParameterError
 from .loader import Event, Scenario, parse_scenario
 from .metrics import compute
 from .runner import run
@@ -129,7 +129,7 @@ class _signals_deferred:
         return self.pending
 
     def _record(self, signum, frame) -> None:
-        from ..inputs import Interrupted
+        from fcfca_uav.inputs import Interrupted
 
         self.pending.append(KeyboardInterrupt() if signum == signal.SIGINT else Interrupted())
 

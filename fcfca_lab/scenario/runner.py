@@ -28,10 +28,10 @@ import numpy as np
 
 from sitl_harness import dynamics as dyn
 
-from ..core.forecast import forecast as core_forecast
-from ..core import guidance as g
-from ..core.guidance import Algorithm
-from ..companion.guidance_settings import GuidanceSettings
+from fcfca_uav.core.forecast import forecast as core_forecast
+from fcfca_uav.core import guidance as g
+from fcfca_uav.core.guidance import Algorithm
+from fcfca_uav.companion.guidance_settings import GuidanceSettings
 from .loader import Scenario
 
 PHASES = (g.Phase.FORMED, g.Phase.FORECAST, g.Phase.TRANSITION, g.Phase.RESTORATION)

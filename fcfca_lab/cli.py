@@ -14,9 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .core import ParameterError, plan
-from .core.formation_file import Formation, parse_formation
-from .inputs import InputFileError, exit_on_interrupt, int_range, read_text
+from fcfca_uav.core import ParameterError, plan
+from fcfca_uav.core.formation_file import Formation, parse_formation
+from fcfca_uav.inputs import InputFileError, exit_on_interrupt, int_range, read_text
 
 
 def _plan_json(form: Formation, p) -> dict:

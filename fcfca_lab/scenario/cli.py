@@ -12,8 +12,8 @@ import json
 import math
 import sys
 
-from ..core import ParameterError
-from ..inputs import InputFileError, count, int_range, positive_float, read_text
+from fcfca_uav.core import ParameterError
+from fcfca_uav.inputs import InputFileError, count, int_range, positive_float, read_text
 
 #: the full stack's speedup: K in (0, 100] or ``auto`` (measured, :mod:`.calibrate`)
 SPEEDUP_MAX = 100.0

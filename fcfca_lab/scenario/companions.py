@@ -34,11 +34,11 @@ from sitl_harness.fleet import Fleet, FleetConfig
 from sitl_harness.autopilot import VehicleSpec
 from sitl_harness.link import NO_FAULTS, FaultyPipe, LinkFaults
 
-from ..companion.config import CompanionConfig
-from ..companion.core import CompanionCore, Event, Link
-from ..mavlink import formation as fm
-from ..mavlink.codec import Encoder, Parser
-from ..mavlink.frames import geodetic_to_ned_m
+from fcfca_uav.companion.config import CompanionConfig
+from fcfca_uav.companion.core import CompanionCore, Event, Link
+from fcfca_uav.mavlink import formation as fm
+from fcfca_uav.mavlink.codec import Encoder, Parser
+from fcfca_uav.mavlink.frames import geodetic_to_ned_m
 
 #: The ground station's address on the in-memory formation network.
 GCS_ADDR = ("127.0.0.1", 14550)
