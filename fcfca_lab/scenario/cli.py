@@ -220,8 +220,14 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_faults(args) -> int:
-    from .faultmatrix import full_matrix, quick_matrix, render, run_matrix
+    from .faultmatrix import SIX_SCALED, full_matrix, quick_matrix, render, run_matrix
+    from .shipped import ShippedFileMissing, shipped_file
 
+    try:
+        shipped_file(SIX_SCALED)
+    except ShippedFileMissing as exc:
+        print(f"fcfca scenario faults: {exc}", file=sys.stderr)
+        return 2
     faults = quick_matrix() if args.quick else full_matrix()
     if not (math.isfinite(args.speedup) and 0 < args.speedup <= 10):
         print(f"fcfca scenario faults: --speedup: must be in (0, 10], got {args.speedup!r}", file=sys.stderr)
@@ -238,6 +244,19 @@ def cmd_faults(args) -> int:
     else:
         render(res)
     return 0 if all(r.ok for r in res) else 1
+
+
+def cmd_shipped(args) -> int:
+    from .shipped import shipped_dir, shipped_files
+
+    names = shipped_files()
+    if not names:
+        print(f"fcfca scenario shipped: no scenario files in {shipped_dir()} (this installation lacks "
+              "them; reinstall fcfca-uav)", file=sys.stderr)
+        return 2
+    for name in names:
+        print(shipped_dir() / name)
+    return 0
 
 
 def add_parser(sub) -> None:
@@ -295,3 +314,6 @@ def add_parser(sub) -> None:
     f.add_argument("--workdir", default=None, help="keep every run's logs here (default a new temporary directory)")
     f.add_argument("--json", action="store_true")
     f.set_defaults(func=cmd_faults)
+
+    h = ss.add_parser("shipped", help="the scenario and formation files shipped with the package, one path a line")
+    h.set_defaults(func=cmd_shipped)

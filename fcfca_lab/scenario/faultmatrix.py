@@ -81,9 +81,10 @@ import numpy as np
 from fcfca_uav.companion.core import companion_sysid
 from fcfca_uav.companion.eventlog import read_events
 from .fullstack import ChildProcess, start_companion, start_recorder, wait_engaged
+from .shipped import shipped_file
 
-ROOT = Path(__file__).resolve().parents[2]
-SIX_SCALED = ROOT / "scenarios/formations/companion_six_scaled.toml"
+#: the formation every run flies, a shipped file (:mod:`fcfca_lab.scenario.shipped`)
+SIX_SCALED = "formations/companion_six_scaled.toml"
 #: formation time from the first ``plan_started`` to the fault: inside the transition
 FAULT_AFTER_S = 5.0
 #: formation time after the command before a run that has not completed is judged
@@ -422,7 +423,8 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
     wall0 = time.monotonic()
     work = Path(workdir) if workdir else Path(tempfile.mkdtemp(prefix="fcfca-faults-"))
     work.mkdir(parents=True, exist_ok=True)
-    cfg = load_config(SIX_SCALED)
+    formation = shipped_file(SIX_SCALED)
+    cfg = load_config(formation)
     ids = list(cfg.ids)
     n = len(ids)
     d_s = float(cfg.formation.params.d_s_ij_m[0, 1])
@@ -441,7 +443,7 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
         if old.suffix in (".tlog", ".events"):
             old.unlink()
     cfg_path = work / "formation.toml"
-    cfg_path.write_text(SIX_SCALED.read_text())
+    cfg_path.write_text(formation.read_text(encoding="utf-8"))
     relay = None
     if fault.kind == "net_loss_latency":
         relay = NetemRelay(n, loss=fault.loss, latency_s=fault.latency_s, time_scale=speedup, seed=seed)
@@ -460,13 +462,13 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
     say = progress or (lambda _m: None)
     t_cmd = t_fault = None
     try:
-        procs["gcs"] = start_recorder(gcs_tlog, [tele_port, rec_port], ROOT)
+        procs["gcs"] = start_recorder(gcs_tlog, [tele_port, rec_port], work)
         time.sleep(0.5)
         fleet.start_background(speedup)
         truth = _Truth(fleet, specs, origin)
         for k, vid in enumerate(ids):
             procs[f"c{vid}"] = start_companion(vid, fleet.endpoint(k, "api").local_port, cfg_path, net_bases[k],
-                                               [rec_port, cmd_port], work, speedup, ROOT)
+                                               [rec_port, cmd_port], work, speedup, work)
         wait_engaged([procs[f"c{vid}"] for vid in ids])
         say(f"{fault.label}: engaged")
         time.sleep(SETTLE_S / speedup)
@@ -474,7 +476,7 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
         c = subprocess.run([py, "-m", "ground_station.cli", "command", "swap", str(SWAP[0]), str(SWAP[1]),
                             "--link", f"udpin:127.0.0.1:{cmd_port}", "--epoch", "1", "--listen", "1.0",
                             "--timeout", str(max(2.0, 10.0 / speedup)), "--json"],
-                           capture_output=True, text=True, cwd=ROOT, timeout=60)
+                           capture_output=True, text=True, cwd=work, timeout=60)
         if c.returncode not in (0, 1):
             raise RuntimeError(f"fcfca-gcs command exited {c.returncode}: {c.stderr.strip()[-400:]}")
         ev = lambda vid, name: [e for e in read_events(work / f"v{vid}.events")[0] if e[1] == name]  # noqa: E731

@@ -239,7 +239,9 @@ def run_full_stack(sc: Scenario, algorithm=None, seed=None, *, speedup: float = 
                               ports=PortConfig(gcs_local_base=0, gcs_remote_port=tele_port, api_local_base=0,
                                                api_remote_base=0)))
     py = sys.executable
-    root = Path(__file__).resolve().parents[2]
+    # the child processes run in the work directory: they import the installed
+    # packages, never a checkout's that happens to be the current directory
+    root = work
     procs: list[ChildProcess] = []
     loss = max((f.probability for f in sc.faults if f.kind == "packet_loss"), default=0.0)
     try:
