@@ -23,8 +23,23 @@ Conventions
   FCFCA_PEER_STATE (their own, sent, and their peers', received); ``positions="auto"``
   takes the tracks from the peer states there, keyed by formation vehicle id, the
   frame's origin then being the lowest id's first state.
-* Pair distances are sample-and-hold: at every fix of either vehicle, the distance
-  between both vehicles' latest fixes (no interpolation: the values are the logged ones).
+* Pair distances are sample-and-hold on the vehicles' own clocks: at every fix of
+  either vehicle, the distance between both vehicles' latest fixes *as stamped by the
+  vehicles* (``time_boot_ms``), not as they arrived (no interpolation: the values are the
+  logged ones). Arrival order is the recorder's: a simulator run faster than real time
+  multiplies the arrival jitter by its speedup, and pairing by arrival read distances
+  about 1 m off during the outfield swap. Each vehicle's boot clock is put on the
+  reference vehicle's (:meth:`FlightLog.boot_offset_s`): the offset is estimated from the
+  arrival times (the median of the reference flight time at arrival minus the fix's
+  boot time); clocks whose offset from the reference is within the arrival jitter (the
+  interquartile range of that difference, at least 50 ms) are one clock -- a simulated
+  fleet boots together, and so does a fleet switched on together -- and get the
+  reference's offset exactly. A vehicle rebooted during the log is not modelled.
+* The guidance window of a vehicle ends at the last FCFCA_STATUS of its own companion
+  (:meth:`FlightLog.guidance_end_of`): companions stop one after the other, and a
+  fixed-wing whose companion stopped first loiters at about 1 g while the others still
+  report; the log-wide end (the last message of the dialect) where a vehicle's companion
+  is not known.
 """
 
 from __future__ import annotations
@@ -39,7 +54,7 @@ from fcfca_uav.mavlink.frames import GeoPoint, ardupilot_flat_ned_m, geodetic_to
 from fcfca_uav.mavlink.tlog import TlogStats, iter_records
 
 __all__ = ["VehicleTrack", "TargetCommand", "Configuration", "FlightLog", "load_log",
-           "pair_distance_series", "first_time_at_alt", "LogError", "lateral_overload_g", "damage_of"]
+           "pair_distance_series", "pair_distance_flight", "first_time_at_alt", "LogError", "lateral_overload_g", "damage_of"]
 
 G0 = 9.80665
 _POS_IGNORE = (mav.POSITION_TARGET_TYPEMASK_X_IGNORE | mav.POSITION_TARGET_TYPEMASK_Y_IGNORE)
@@ -138,6 +153,66 @@ class FlightLog:
     #: time of the last message of the fcfca dialect (the companions' guidance ran until
     #: then; after it the autopilots fly their own failsafe), None without any
     guidance_end_s: float | None = None
+    #: formation vehicle id -> time of the last FCFCA_STATUS its companion sent
+    guidance_end_by_vehicle_id: dict[int, float] = field(default_factory=dict)
+    _offsets: dict[int, float] = field(default_factory=dict, init=False, repr=False)
+
+    def guidance_end_of(self, key: int) -> float:
+        """Log time (Unix s) at which the guidance of track ``key`` ended: its companion's
+        last FCFCA_STATUS where the companion is tied to the track, else the log-wide
+        :attr:`guidance_end_s`, else the log's end."""
+        vid = key if self.keyed_by_vehicle_id else self.vehicle_ids.get(key)
+        if vid is not None and vid in self.guidance_end_by_vehicle_id:
+            return self.guidance_end_by_vehicle_id[vid]
+        return self.guidance_end_s if self.guidance_end_s is not None else self.t_end_s
+
+    def boot_offset_s(self, key: int) -> float:
+        """Seconds that put track ``key``'s own clock (``boot_s``) on flight time
+        (:meth:`flight_time_s`): fix flight time = ``boot_s + boot_offset_s(key)``. See
+        the module docstring for the estimate and when two clocks count as one."""
+        if key not in self._offsets:
+            ref = self.sysids[0]
+
+            def estimate(k):
+                tr = self.tracks[k]
+                ok = np.isfinite(tr.boot_s)
+                if not np.any(ok):
+                    return math.nan, math.inf
+                d = self.flight_time_s(tr.t_s[ok]) - tr.boot_s[ok]
+                q1, med, q3 = np.percentile(d, [25, 50, 75])
+                return float(med), float(q3 - q1)
+
+            ref_off, _ = estimate(ref)
+            off, iqr = estimate(key)
+            if key != ref and math.isfinite(ref_off) and abs(off - ref_off) <= max(iqr, 0.05):
+                off = ref_off
+            self._offsets[key] = off if key != ref else ref_off
+        return self._offsets[key]
+
+    def fix_flight_s(self, key: int) -> np.ndarray:
+        """Flight time of each fix of track ``key`` on the vehicle's own clock (its
+        ``time_boot_ms`` with :meth:`boot_offset_s`); arrival-based flight time where the
+        log has no boot clock for it."""
+        tr = self.tracks[key]
+        off = self.boot_offset_s(key)
+        if not math.isfinite(off):
+            return self.flight_time_s(tr.t_s)
+        return tr.boot_s + off
+
+    def log_time_of_flight(self, f_s) -> np.ndarray:
+        """The inverse of :meth:`flight_time_s`: log time (Unix s) of flight times."""
+        f = np.asarray(f_s, dtype=float)
+        ref = self.tracks[self.sysids[0]]
+        tt = ref.t_s
+        ff = self.flight_time_s(tt)
+        keep = np.concatenate([[True], np.diff(ff) > 0])
+        tt, ff = tt[keep], ff[keep]
+        if tt.size < 2:
+            return f + self.t0_s
+        slope = (tt[-1] - tt[0]) / max(ff[-1] - ff[0], 1e-9)
+        out = np.interp(f, ff, tt)
+        out = np.where(f < ff[0], tt[0] + (f - ff[0]) * slope, out)
+        return np.where(f > ff[-1], tt[-1] + (f - ff[-1]) * slope, out)
 
     def vehicle_name(self, key: int) -> str:
         """One naming everywhere: the formation id (``v0``) with the sysid beside it
@@ -219,6 +294,7 @@ def load_log(data: bytes, change_m: float = 1.0, group_s: float = 0.5, positions
     t0 = t_end = None
     tstats = TlogStats()
     t_guidance = None
+    status_last: dict[int, float] = {}
     for rec in iter_records(data, tstats):
         nrec += 1
         t = rec.t_s
@@ -229,6 +305,8 @@ def load_log(data: bytes, change_m: float = 1.0, group_s: float = 0.5, positions
             counts[kind] = counts.get(kind, 0) + 1
             if kind.startswith("FCFCA_"):
                 t_guidance = t
+                if kind == "FCFCA_STATUS":
+                    status_last[int(m.vehicle_id)] = t
             sysid, compid = m.get_srcSystem(), m.get_srcComponent()
             if kind == "FCFCA_PLAN":
                 n = int(m.count)
@@ -309,7 +387,7 @@ def load_log(data: bytes, change_m: float = 1.0, group_s: float = 0.5, positions
              "damaged_spans": tstats.damaged_spans}
     names = {k: k for k in tracks} if use_peer else {s: vid for vid, s in id_to_track.items()}
     return FlightLog(origin, t0, t_end, tracks, commands, configs, stats, nrec, counts, modes, plans, acks,
-                     names, use_peer, t_guidance)
+                     names, use_peer, t_guidance, status_last)
 
 
 def _commands(setpoints, origin: GeoPoint, homes, tracks) -> list[TargetCommand]:
@@ -426,17 +504,31 @@ def first_time_at_alt(log: FlightLog, alt_m: float, sysids=None) -> float | None
 
 def pair_distance_series(log: FlightLog, a: int, b: int, metric: str = "wgs84"
                          ) -> tuple[np.ndarray, np.ndarray]:
-    """(t_s, horizontal distance m) of vehicles a and b, sample-and-hold on every fix.
+    """(t_s, horizontal distance m) of vehicles a and b, sample-and-hold on every fix,
+    paired on the vehicles' own clocks (:func:`pair_distance_flight`); ``t_s`` is log
+    time (Unix s) of each pairing instant (:meth:`FlightLog.log_time_of_flight`).
 
     ``metric="wgs84"`` (default): the tangent plane at the log origin (what the station
     uses). ``metric="ardupilot"``: ArduPilot's own flat-earth approximation
     (``Location::get_distance_NE``, a sphere of 6378100 m), for comparing with numbers
     computed the way ArduPilot computes them.
     """
+    tf, dist = pair_distance_flight(log, a, b, metric)
+    return log.log_time_of_flight(tf), dist
+
+
+def pair_distance_flight(log: FlightLog, a: int, b: int, metric: str = "wgs84"
+                         ) -> tuple[np.ndarray, np.ndarray]:
+    """(flight time s, horizontal distance m) of vehicles a and b: at every fix of
+    either, on the vehicles' own clocks (:meth:`FlightLog.fix_flight_s`), the distance
+    between both vehicles' latest fixes at that time."""
+    if metric not in ("wgs84", "ardupilot"):
+        raise ValueError(f"metric: 'wgs84' or 'ardupilot', got {metric!r}")
     ta, tb = log.tracks[a], log.tracks[b]
-    events = np.concatenate([np.stack([ta.t_s, np.zeros_like(ta.t_s), np.arange(ta.t_s.size)], 1),
-                             np.stack([tb.t_s, np.ones_like(tb.t_s), np.arange(tb.t_s.size)], 1)])
-    order = np.lexsort((events[:, 1], events[:, 0]))
+    fa, fb = log.fix_flight_s(a), log.fix_flight_s(b)
+    events = np.concatenate([np.stack([fa, np.zeros_like(fa), np.arange(fa.size)], 1),
+                             np.stack([fb, np.ones_like(fb), np.arange(fb.size)], 1)])
+    order = np.lexsort((events[:, 2], events[:, 1], events[:, 0]))
     events = events[order]
     ia = ib = -1
     ts, ka, kb = [], [], []
@@ -453,24 +545,26 @@ def pair_distance_series(log: FlightLog, a: int, b: int, metric: str = "wgs84"
     if metric == "wgs84":
         d = ta.pos_ned_m[ka_, :2] - tb.pos_ned_m[kb_, :2]
         dist = np.hypot(d[:, 0], d[:, 1])
-    elif metric == "ardupilot":
+    else:
         dist = np.array([
             math.hypot(*ardupilot_flat_ned_m(tb.lat_deg[j], tb.lon_deg[j], tb.alt_m[j],
                                              GeoPoint(ta.lat_deg[i], ta.lon_deg[i], ta.alt_m[i]))[:2])
             for i, j in zip(ka_, kb_)])
-    else:
-        raise ValueError(f"metric: 'wgs84' or 'ardupilot', got {metric!r}")
     return np.array(ts, dtype=float), dist
 
 
-def lateral_overload_g(track: VehicleTrack, min_speed_mps: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+def lateral_overload_g(track: VehicleTrack, min_speed_mps: float = 1.0, clock_s=None
+                       ) -> tuple[np.ndarray, np.ndarray]:
     """(t_s, lateral overload in g) of one vehicle: horizontal acceleration perpendicular
     to the ground velocity, a_lat = (v_n a_e − v_e a_n)/|v|, positive to the right,
     divided by g0. Accelerations are central differences of the logged velocity over the
-    vehicle's boot time; NaN where the speed is below ``min_speed_mps`` (no direction)."""
+    vehicle's boot time; NaN where the speed is below ``min_speed_mps`` (no direction).
+    The times returned are the fixes' arrival (log) times, or ``clock_s`` (one per fix,
+    e.g. :meth:`FlightLog.fix_flight_s`) when given."""
     t = track.boot_s
     keep = np.concatenate([[True], np.diff(t) > 0])
-    t, v, tt = t[keep], track.vel_ned_mps[keep, :2], track.t_s[keep]
+    times = track.t_s if clock_s is None else np.asarray(clock_s, dtype=float)
+    t, v, tt = t[keep], track.vel_ned_mps[keep, :2], times[keep]
     if t.size < 3:
         return tt, np.full(tt.shape, np.nan)
     acc = np.gradient(v, t, axis=0)

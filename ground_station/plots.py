@@ -15,12 +15,21 @@ and returns the data, so tests check what is drawn rather than pixels.
 * ``distance.png`` -- pairwise horizontal distance against time with the d_s line
   (Figs. 8(a), 12(c)).
 
-Times on the axes are flight seconds since the log's first record: the reference
-vehicle's own clock (:meth:`~ground_station.logs.FlightLog.flight_time_s`), so a
-simulator run faster than real time shows its simulated seconds, not the wall seconds
-the tlog's timestamps count. ``figures.json`` gives both (``t_flight_s`` and
+Times on the axes are flight seconds since the log's first record, on the vehicles'
+own clocks: each fix at its ``time_boot_ms`` put on the reference vehicle's clock
+(:meth:`~ground_station.logs.FlightLog.fix_flight_s`), so a simulator run faster than
+real time shows its simulated seconds, not the wall seconds the tlog's timestamps
+count, and pairs are formed from what the vehicles measured at the same instant, not
+from what arrived together. ``figures.json`` gives both (``t_flight_s`` and
 ``t_rel_s``). Vehicles are named as everywhere else: ``v0 (sysid 1)`` where the log's
 companions tie formation ids to sysids, else ``sysid 1``.
+
+The summary's window ``after_first_configuration`` is the one ``fcfca scenario run``
+measures: from the first new configuration (the first FCFCA_PLAN of a new epoch; the
+full stack's summary takes its event from the same message) to the end of each
+vehicle's guidance (its own companion's last FCFCA_STATUS; a pair's window ends with
+the first of the two). The whole-log figures (``speed_overload`` per vehicle) include
+the loiter before and after it.
 """
 
 from __future__ import annotations
@@ -35,7 +44,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .logs import FlightLog, lateral_overload_g, pair_distance_series  # noqa: E402
+from .logs import FlightLog, lateral_overload_g, pair_distance_flight  # noqa: E402
 from .params import StationParams  # noqa: E402
 
 __all__ = ["figure_data", "write_figures", "FIGURES"]
@@ -53,6 +62,9 @@ def figure_data(log: FlightLog, params: StationParams) -> dict[str, Any]:
     data: dict[str, Any] = {"t0_s": t0, "sysids": sysids, "names": {s: log.vehicle_name(s) for s in sysids}}
     fl = log.flight_time_s
     data["guidance_end_flight_s"] = float(fl(log.guidance_end_s if log.guidance_end_s is not None else log.t_end_s))
+    # each vehicle's guidance ends with its own companion's last report (they stop one
+    # after the other; a fixed-wing loiters at about 1 g once its companion is gone)
+    data["guidance_end_flight_s_of"] = {s: float(fl(log.guidance_end_of(s))) for s in sysids}
     data["paths"] = {
         "tracks": {s: log.tracks[s].pos_ned_m[:, :2] for s in sysids},
         "slots": [{"t_rel_s": c.t_s - t0, "targets_m": {s: c.targets_m[s] for s in sysids if s in c.targets_m}}
@@ -61,14 +73,16 @@ def figure_data(log: FlightLog, params: StationParams) -> dict[str, Any]:
     so = {}
     for s in sysids:
         tr = log.tracks[s]
+        fix = log.fix_flight_s(s)
         tl, ov = lateral_overload_g(tr)
-        so[s] = {"t_rel_s": tr.t_s - t0, "t_flight_s": fl(tr.t_s), "speed_mps": tr.speed_mps,
-                 "overload_t_rel_s": tl - t0, "overload_t_flight_s": fl(tl), "lateral_overload_g": ov}
+        tf, _ = lateral_overload_g(tr, clock_s=fix)
+        so[s] = {"t_rel_s": tr.t_s - t0, "t_flight_s": fix, "speed_mps": tr.speed_mps,
+                 "overload_t_rel_s": tl - t0, "overload_t_flight_s": tf, "lateral_overload_g": ov}
     data["speed_overload"] = so
     dist = {}
     for a, b in _pairs(sysids):
-        ts, d = pair_distance_series(log, a, b)
-        dist[(a, b)] = {"t_rel_s": ts - t0, "t_flight_s": fl(ts), "distance_m": d}
+        tf, d = pair_distance_flight(log, a, b)
+        dist[(a, b)] = {"t_rel_s": log.log_time_of_flight(tf) - t0, "t_flight_s": tf, "distance_m": d}
     data["distance"] = {"pairs": dist, "d_s_m": params.d_s_m}
     # c_ij from the setpoints where the log has them, else from the companions' plans
     # (relative targets: the plans' moving reference frame does not matter here)
@@ -81,11 +95,15 @@ def figure_data(log: FlightLog, params: StationParams) -> dict[str, Any]:
     err = {}
     for a, b in _pairs(sysids):
         ts = dist[(a, b)]["t_rel_s"] + t0
+        tf = dist[(a, b)]["t_flight_s"]
         if not cfgs:
             continue
         ta, tb = log.tracks[a], log.tracks[b]
-        ia = np.searchsorted(ta.t_s, ts, side="right") - 1
-        ib = np.searchsorted(tb.t_s, ts, side="right") - 1
+        # the same pairing as the distances: each vehicle's latest fix on its own clock
+        # (fixes sorted by that clock, as pair_distance_flight sorts them)
+        oa, ob = np.argsort(log.fix_flight_s(a), kind="stable"), np.argsort(log.fix_flight_s(b), kind="stable")
+        ia = oa[np.clip(np.searchsorted(log.fix_flight_s(a)[oa], tf, side="right") - 1, 0, None)]
+        ib = ob[np.clip(np.searchsorted(log.fix_flight_s(b)[ob], tf, side="right") - 1, 0, None)]
         q = tb.pos_ned_m[ib, :2] - ta.pos_ned_m[ia, :2]
         starts = np.array([c.t_s for c in cfgs])
         k = np.searchsorted(starts, ts, side="right") - 1
@@ -93,7 +111,7 @@ def figure_data(log: FlightLog, params: StationParams) -> dict[str, Any]:
         c = np.array([[tg[b][0] - tg[a][0], tg[b][1] - tg[a][1]] for tg in targets])
         e = np.full(ts.shape, np.nan)
         e[use] = np.linalg.norm(c[k[use]] - q[use], axis=1)
-        err[(a, b)] = {"t_rel_s": ts - t0, "t_flight_s": fl(ts), "error_m": e,
+        err[(a, b)] = {"t_rel_s": ts - t0, "t_flight_s": tf, "error_m": e,
                        "formed_radius_m": params.formed_radius_m(a, b)}
     data["config_error"] = {"pairs": err, "changes_rel_s": [c.t_s - t0 for c in cfgs],
                             "changes_flight_s": [float(fl(c.t_s)) for c in cfgs]}
@@ -127,11 +145,13 @@ def _summary(data: dict[str, Any]) -> dict[str, Any]:
     ch = data["config_error"]["changes_flight_s"]
     if ch:
         t_c, t_g = ch[0], data["guidance_end_flight_s"]
+        ends = data["guidance_end_flight_s_of"]
         after: dict[str, Any] = {"first_configuration_t_flight_s": round(t_c, 3),
-                                 "guidance_end_t_flight_s": round(t_g, 3), "distance": {},
-                                 "max_abs_lateral_overload_g": {}}
+                                 "guidance_end_t_flight_s": round(t_g, 3),
+                                 "guidance_end_t_flight_s_of": {data["names"][s]: round(t, 3) for s, t in ends.items()},
+                                 "distance": {}, "max_abs_lateral_overload_g": {}}
         for (a, b), v in data["distance"]["pairs"].items():
-            k = (v["t_flight_s"] >= t_c) & (v["t_flight_s"] <= t_g)
+            k = (v["t_flight_s"] >= t_c) & (v["t_flight_s"] <= min(ends[a], ends[b]))
             if np.any(k):
                 j = int(np.argmin(np.where(k, v["distance_m"], np.inf)))
                 after["distance"][f"{data['names'][a]} - {data['names'][b]}"] = {
@@ -139,7 +159,7 @@ def _summary(data: dict[str, Any]) -> dict[str, Any]:
                     "after_s": round(float(v["t_flight_s"][j] - t_c), 3)}
         for s, v in data["speed_overload"].items():
             tk = v["overload_t_flight_s"]
-            ov = np.where((tk >= t_c) & (tk <= t_g), np.abs(v["lateral_overload_g"]), np.nan)
+            ov = np.where((tk >= t_c) & (tk <= ends[s]), np.abs(v["lateral_overload_g"]), np.nan)
             after["max_abs_lateral_overload_g"][data["names"][s]] = (
                 None if np.all(np.isnan(ov)) else round(float(np.nanmax(ov)), 4))
         out["after_first_configuration"] = after

@@ -69,7 +69,14 @@ def _swap(sc, arg: str | None):
     return with_swap(sc, (a, b))
 
 
-def _print_metrics(m, res, out) -> None:
+def _print_metrics(m, res, out, sysids: dict[int, int] | None = None) -> None:
+    """The run's summary; vehicles by the file's ids, the autopilot's sysid beside them
+    when the run had autopilots (``sysids``), as the ground station names them."""
+    from .plots import vehicle_name
+
+    def v(vid):
+        return vehicle_name(vid, sysids)
+
     print(f"{res.scenario.name}: {res.algorithm.value}, seed {res.seed}, {res.t_s[-1]:.0f} s simulated "
           f"in {res.wall_s:.2f} s wall ({res.t_s[-1] / max(res.wall_s, 1e-9):.0f}x real time)", file=out)
     print(f"event: {m.event_label} at t = {m.event_t_s:g} s", file=out)
@@ -88,16 +95,16 @@ def _print_metrics(m, res, out) -> None:
         print("transition vectors: " + ", ".join(f"Δc{k} = ({v[0]:.1f}, {v[1]:.1f})" for k, v in m.transition_m.items())
               + ("" if m.group_cost_m is None else f"; group cost {m.group_cost_m:.1f} m"), file=out)
     print("formed after: " + (f"{m.forming_time_s:.1f} s" if m.formed else "NOT FORMED"), file=out)
-    print(f"minimum distance: {m.min_distance_m:.1f} m (v{m.min_pair[0]}-v{m.min_pair[1]} at "
+    print(f"minimum distance: {m.min_distance_m:.1f} m ({v(m.min_pair[0])} - {v(m.min_pair[1])} at "
           f"{m.min_t_s - m.event_t_s:.1f} s after the event)", file=out)
     print(f"breaches of d_s: {len(m.breaches)}", file=out)
     for b in m.breaches:
-        print(f"  {b.start_s - m.event_t_s:.1f}–{b.end_s - m.event_t_s:.1f} s v{b.pair[0]}-v{b.pair[1]} "
+        print(f"  {b.start_s - m.event_t_s:.1f}–{b.end_s - m.event_t_s:.1f} s {v(b.pair[0])} - {v(b.pair[1])} "
               f"min {b.min_distance_m:.1f} m, depth {b.depth_m:.1f} m", file=out)
     print(f"chain effect: {len(m.chain)}" + ("" if not m.chain else " (" + ", ".join(
         f"FC{c.pair[0]}{c.pair[1]} at {c.first_s - m.event_t_s:.1f} s" for c in m.chain) + ")"), file=out)
     print(f"control effort: {m.control_effort_mps:.0f} m/s; peak lateral overload {m.peak_lateral_g:.2f} g "
-          f"(v{m.peak_lateral_vehicle})", file=out)
+          f"({v(m.peak_lateral_vehicle)})", file=out)
 
 
 def cmd_run(args) -> int:
@@ -154,7 +161,7 @@ def cmd_run(args) -> int:
     # the full stack's autopilots: vehicle k of the file is sysid k + 1 (fullstack.py)
     sysids = {vid: k + 1 for k, vid in enumerate(sc.ids)} if args.full_stack else None
     if not args.json:
-        _print_metrics(m, res, sys.stdout)
+        _print_metrics(m, res, sys.stdout, sysids)
         if sysids:
             print("autopilots: " + ", ".join(f"v{v} = sysid {s}" for v, s in sysids.items()), file=sys.stdout)
     if args.plot:

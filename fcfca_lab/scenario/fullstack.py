@@ -304,7 +304,10 @@ def run_full_stack(sc: Scenario, algorithm=None, seed=None, *, speedup: float = 
         if procs:
             procs[0].stop()
     _check_engaged(sc, work)
-    tracks = flight_tracks(read_messages(tlog_path.read_bytes()), sc.n, t0, boot_offsets_s, origin)
+    messages = list(read_messages(tlog_path.read_bytes()))
+    tracks = flight_tracks(messages, sc.n, t0, boot_offsets_s, origin)
+    seen = event_times(messages, len(sc.events), t0, boot_offsets_s)
+    cmd_times = [seen[e] if seen[e] is not None else cmd_times[e] for e in range(len(cmd_times))]
     return _rebuild(sc, alg, seed, tracks, work, duration, cmd_times, time.monotonic() - wall0)
 
 
@@ -346,6 +349,43 @@ def flight_tracks(messages, n: int, t0_s: float, boot_offsets_s: dict[int, float
         a = a[np.argsort(a[:, 0], kind="stable")]
         keep = np.concatenate([[True], np.diff(a[:, 0]) > 0])
         out[sysid] = a[keep]
+    return out
+
+
+def event_times(messages, n_events: int, t0_s: float, boot_offsets_s: dict[int, float]) -> list[float | None]:
+    """Flight time of each event as the formation flew it: the first FCFCA_PLAN of epoch
+    e + 1 (the coordinator announces it one guidance period after the command reached
+    it), else the first FCFCA_STATUS flying that epoch; None when the tlog has neither.
+
+    The time at which ``fcfca-gcs command`` was started is not the event: on a loaded
+    machine the process takes seconds of wall time to start, which the speedup turns
+    into tens of simulated seconds (measured: the outfield swap's command 12.7 s late at
+    speedup 2, and "21.0 s after the event" for a closest approach 8.3 s after the
+    plan). The arrival time of the message is put on flight time by the arrivals of
+    sysid 1's fixes and their ``time_boot_ms`` (:func:`flight_tracks`' clock), the same
+    event the ground station's figures start their window at (the first FCFCA_PLAN of a
+    new epoch)."""
+    arr, fl = [], []
+    first: dict[int, float] = {}
+    status: dict[int, float] = {}
+    for t_unix, m in messages:
+        kind = m.get_type()
+        if kind == "GLOBAL_POSITION_INT" and m.get_srcSystem() == 1:
+            arr.append(t_unix)
+            fl.append(m.time_boot_ms * 1e-3 + boot_offsets_s.get(1, 0.0) - t0_s)
+        elif kind == "FCFCA_PLAN":
+            first.setdefault(int(m.epoch), t_unix)
+        elif kind == "FCFCA_STATUS":
+            status.setdefault(int(m.epoch), t_unix)
+    if len(arr) < 2:
+        return [None] * n_events
+    a, f = np.asarray(arr), np.asarray(fl)
+    order = np.argsort(a, kind="stable")
+    a, f = a[order], f[order]
+    out: list[float | None] = []
+    for e in range(n_events):
+        t = first.get(e + 1, status.get(e + 1))
+        out.append(None if t is None else float(np.interp(t, a, f)))
     return out
 
 

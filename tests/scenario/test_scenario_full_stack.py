@@ -34,12 +34,20 @@ def test_outfield_full_stack_agrees_with_in_process(tmp_path):
     # roughly the same forming time (companion loop, PX4 setpoint tracking, reference anchoring differ)
     assert abs(full.forming_time_s - fast.forming_time_s) < 0.4 * fast.forming_time_s
     # the ground station's figures of the same tlog, on the vehicles' clocks: the same
-    # peak lateral overload of the mover (v0's window in the figures ends after its
-    # companion stopped and its autopilot began to loiter, at about 1 g)
+    # peak lateral overload of each vehicle over the window (each vehicle's window ends
+    # with its own companion's last report: a fixed-wing whose companion stopped loiters
+    # at about 1 g)
     out = subprocess.run([sys.executable, "-m", "ground_station.cli", "plot", str(tlog), "--out",
                           str(tmp_path / "fig"), "--json"], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     after = json.loads(out.stdout)["summary"]["after_first_configuration"]
-    gs = after["max_abs_lateral_overload_g"]["v1 (sysid 2)"]
-    assert 0.05 < full.peak_lateral_per_vehicle_g[1] < 0.5
-    assert abs(gs - full.peak_lateral_per_vehicle_g[1]) < 0.02, (gs, full.peak_lateral_per_vehicle_g)
+    for vid in (0, 1):
+        gs = after["max_abs_lateral_overload_g"][f"v{vid} (sysid {vid + 1})"]
+        assert 0.02 < full.peak_lateral_per_vehicle_g[vid] < 0.5
+        assert abs(gs - full.peak_lateral_per_vehicle_g[vid]) < 0.02, (vid, gs, full.peak_lateral_per_vehicle_g)
+    # the same closest approach, at the same time after the event (the summary's event
+    # and the station's window start are the same FCFCA_PLAN; both pair the vehicles'
+    # own clocks; the summary interpolates at 10 Hz, the station holds each fix)
+    pair = after["distance"]["v0 (sysid 1) - v1 (sysid 2)"]
+    assert abs(pair["min_m"] - full.min_distance_m) < 0.3, (pair, full.min_distance_m)
+    assert abs(pair["after_s"] - (full.min_t_s - full.event_t_s)) < 1.0, (pair, full.min_t_s, full.event_t_s)
