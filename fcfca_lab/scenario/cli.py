@@ -236,12 +236,27 @@ def cmd_faults(args) -> int:
         print(f"fcfca scenario faults: {exc}", file=sys.stderr)
         return 2
     faults = quick_matrix() if args.quick else full_matrix()
+    if args.only:
+        kinds = {f.kind for f in faults}
+        want = [k.strip() for k in args.only.split(",") if k.strip()]
+        bad = [k for k in want if k not in kinds]
+        if bad or not want:
+            print(f"fcfca scenario faults: --only: unknown fault kind {', '.join(bad) or repr(args.only)} "
+                  f"(kinds: {', '.join(sorted(kinds))})", file=sys.stderr)
+            return 2
+        faults = [f for f in faults if f.kind in want]
     if not (math.isfinite(args.speedup) and 0 < args.speedup <= 10):
         print(f"fcfca scenario faults: --speedup: must be in (0, 10], got {args.speedup!r}", file=sys.stderr)
         return 2
+    progress = None if args.json else (lambda m: print(m, file=sys.stderr, flush=True))
     try:
-        res = run_matrix(faults, jobs=args.jobs, speedup=args.speedup, seed=args.seed, workdir=args.workdir,
-                         progress=None if args.json else (lambda m: print(m, file=sys.stderr, flush=True)))
+        if args.in_process:
+            from .faults_in_process import run_matrix_in_process
+
+            res = run_matrix_in_process(faults, seed=args.seed, progress=progress)
+        else:
+            res = run_matrix(faults, jobs=args.jobs, speedup=args.speedup, seed=args.seed, workdir=args.workdir,
+                             progress=progress)
     except (ValueError, RuntimeError) as exc:
         print(f"fcfca scenario faults: {exc}", file=sys.stderr)
         return 3
@@ -319,6 +334,11 @@ def add_parser(sub) -> None:
     f.add_argument("--speedup", type=positive_float(10.0), default=2.0, help="fleet speedup = companions' time scale")
     f.add_argument("--seed", type=int_range(0), default=1)
     f.add_argument("--workdir", default=None, help="keep every run's logs here (default a new temporary directory)")
+    f.add_argument("--only", default=None, metavar="KIND[,KIND]",
+                   help="only these fault kinds (none, kill_companion, kill_gcs, net_loss_latency, freeze_telemetry)")
+    f.add_argument("--in-process", action="store_true",
+                   help="companion cores and simulated autopilots in this process, seeded, no sockets "
+                        "(--speedup, --jobs and --workdir do not apply)")
     f.add_argument("--json", action="store_true")
     f.set_defaults(func=cmd_faults)
 

@@ -18,6 +18,11 @@ Every guidance period (``1 / rate_hz`` of simulated time):
    into the pipes. A killed companion (:class:`Kill`) stops there: no more setpoints,
    its autopilot's own offboard-loss failsafe takes over, as when the process dies.
 
+5. the ground truth (each vehicle's dynamics state, in the formation's frame) is
+   sampled; a ``control`` callback, if given, sees the run so far (:class:`Flight`) and
+   may send commands, kill companions, freeze an autopilot's telemetry or end the run:
+   the fault matrix's rows, flown in process (:mod:`fcfca_lab.scenario.faults_in_process`).
+
 Formation time is ``t0_s`` + the fleet's simulated time (``time_scale`` 1).
 """
 
@@ -25,7 +30,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -61,6 +66,31 @@ class Kill:
     t_s: float
 
 
+class Stop:
+    """A ``control`` action: end the run after this period."""
+
+
+@dataclass
+class Flight:
+    """What a ``control`` callback sees after each period: simulated time ``sim_s``,
+    formation time ``now_s``, every core's events so far, the fleet (to freeze a
+    vehicle's telemetry), the killed companions, and the ground truth so far:
+    ``truth_ne_m[k]`` (n, 2) [north, east] m in the formation's frame and
+    ``truth_speed_mps[k]`` (n,) at ``truth_t_s[k]``."""
+
+    sim_s: float
+    now_s: float
+    events: dict[int, list[Event]]
+    fleet: Fleet
+    killed: set[int]
+    truth_t_s: list[float]
+    truth_ne_m: list[np.ndarray]
+    truth_speed_mps: list[np.ndarray]
+
+    def of(self, vehicle_id: int, name: str) -> list[Event]:
+        return [e for e in self.events[vehicle_id] if e.name == name]
+
+
 @dataclass
 class FlightResult:
     """What a run recorded. ``min_distance_m``: the smallest horizontal distance between
@@ -75,6 +105,10 @@ class FlightResult:
     sim_s: float
     wall_s: float
     network: dict[str, int] = field(default_factory=dict)
+    #: ground truth per period: times (T,), positions (T, n, 2) in the formation's frame, speeds (T, n)
+    truth_t_s: np.ndarray | None = None
+    truth_ne_m: np.ndarray | None = None
+    truth_speed_mps: np.ndarray | None = None
 
     def of(self, vehicle_id: int, name: str) -> list[Event]:
         return [e for e in self.events[vehicle_id] if e.name == name]
@@ -82,9 +116,12 @@ class FlightResult:
 
 def fly(cfg: CompanionConfig, specs: Sequence[VehicleSpec], *, duration_s: float,
         commands: Sequence[Command] = (), kills: Sequence[Kill] = (), net_faults: LinkFaults = NO_FAULTS,
-        seed: int = 0, t0_s: float = 1000.0) -> FlightResult:
+        seed: int = 0, t0_s: float = 1000.0,
+        control: Callable[[Flight], Iterable[object]] | None = None) -> FlightResult:
     """Fly the formation of ``cfg`` (one companion per vehicle, ``specs[k]`` its
-    autopilot) for ``duration_s`` simulated seconds."""
+    autopilot) for ``duration_s`` simulated seconds (or until ``control`` returns
+    :class:`Stop`). ``control`` returns actions: a :class:`Command` (sent now, its
+    ``t_s`` ignored), a :class:`Kill` (now), :class:`Stop`."""
     if len(specs) != len(cfg.ids):
         raise ValueError(f"specs: one per vehicle of {cfg.source} ({len(cfg.ids)}), got {len(specs)}")
     if cfg.companion.time_scale != 1.0:
@@ -108,14 +145,25 @@ def fly(cfg: CompanionConfig, specs: Sequence[VehicleSpec], *, duration_s: float
     last: dict[int, np.ndarray] = {}
     dt = 1.0 / rate
     steps = int(round(duration_s * rate))
+    # ground truth in the formation's frame: each vehicle's local NED from its home, the
+    # home placed once (tangent planes a few hundred metres apart differ by far less
+    # than a millimetre over a formation's extent)
+    home_ne = [np.asarray(geodetic_to_ned_m(sp.home.lat_deg, sp.home.lon_deg, sp.home.alt_m, cfg.origin),
+                          float)[:2] for sp in specs]
+    truth_t: list[float] = []
+    truth_q: list[np.ndarray] = []
+    truth_v: list[np.ndarray] = []
+    view = Flight(0.0, t0_s, events, fleet, killed, truth_t, truth_q, truth_v)
+    now_cmds: list[Command] = []
     for _ in range(steps):
         fleet.advance(dt)
         now = t0_s + fleet.t_s
         sim = fleet.t_s
         for k in [c for c in kills if c.t_s <= sim and c.vehicle_id not in killed]:
             killed.add(k.vehicle_id)
-        while pending and pending[0].t_s <= sim:
-            data = gcs_enc.encode(fm.to_message(pending.pop(0).command))
+        while now_cmds or (pending and pending[0].t_s <= sim):
+            c = now_cmds.pop(0) if now_cmds else pending.pop(0)
+            data = gcs_enc.encode(fm.to_message(c.command))
             for vid in ids:
                 pipes[("gcs", vid)].push(data, now)
         for k, vid in enumerate(ids):
@@ -154,7 +202,30 @@ def fly(cfg: CompanionConfig, specs: Sequence[VehicleSpec], *, duration_s: float
             d = np.linalg.norm(q[:, None, :] - q[None, :, :], axis=-1)
             d[np.eye(len(ids), dtype=bool)] = np.inf
             dmin = min(dmin, float(d.min()))
+        if control is not None:
+            q, v = np.zeros((len(ids), 2)), np.zeros(len(ids))
+            for k in range(len(ids)):
+                st = fleet.vehicle(k).state
+                q[k] = home_ne[k] + np.asarray(st.pos_ned_m[:2], float)
+                v[k] = math.hypot(float(st.vel_ned_mps[0]), float(st.vel_ned_mps[1]))
+            truth_t.append(sim)
+            truth_q.append(q)
+            truth_v.append(v)
+            view.sim_s, view.now_s = sim, now
+            stop = False
+            for act in control(view) or ():
+                if isinstance(act, Command):
+                    now_cmds.append(act)
+                elif isinstance(act, Kill):
+                    killed.add(act.vehicle_id)
+                elif act is Stop or isinstance(act, Stop):
+                    stop = True
+                else:
+                    raise TypeError(f"control: unknown action {act!r}")
+            if stop:
+                break
     fleet.close()
     net = {"passed": sum(p.passed for p in pipes.values()), "lost": sum(p.dropped_loss for p in pipes.values()),
            "cut": sum(p.dropped_cut for p in pipes.values())}
-    return FlightResult(events, cores, dmin, last, fleet.t_s, time.perf_counter() - wall0, net)
+    truth = ((np.asarray(truth_t), np.asarray(truth_q), np.asarray(truth_v)) if truth_t else (None, None, None))
+    return FlightResult(events, cores, dmin, last, fleet.t_s, time.perf_counter() - wall0, net, *truth)

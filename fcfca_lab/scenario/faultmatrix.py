@@ -403,6 +403,20 @@ class _Truth:
         return mono, t0, pos, spd
 
 
+def outcome_of(no_plan: bool, t_done, pair_err_m: float, tol_m: float, moving_mps: float) -> str:
+    """The verdict of a run (module docstring), for the process runs and the in-process
+    ones alike: ``no plan``, ``completed`` (a restoration started and the pairs under
+    control came within ``tol_m``, at ``t_done``, and still are), ``held`` (the vehicles
+    under control move slower than :data:`HOLD_SPEED_MPS`), else ``not settled``."""
+    if no_plan:
+        return "no plan"
+    if t_done is not None and pair_err_m <= tol_m:
+        return "completed"
+    if moving_mps < HOLD_SPEED_MPS:
+        return "held"
+    return "not settled"
+
+
 def _pair_error(q_all: np.ndarray, slots_m: np.ndarray, idx: list[int]) -> float:
     """Largest ||c_ij - x_ij|| over the pairs of ``idx`` (eq. (5) asks <= k_c sigma_ij)."""
     q, c = q_all[idx], slots_m[idx]
@@ -555,14 +569,8 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
     pair_err = _pair_error(pos[-1], swapped, alive_idx)
     recent = mono >= t_end - HOLD_WINDOW_S / speedup
     moving = float(spd[recent][:, alive_idx].max()) if recent.any() else math.inf
-    if any(x.startswith("no transition plan flown") for x in notes):
-        outcome = "no plan"
-    elif t_done is not None and pair_err <= tol:
-        outcome = "completed"
-    elif moving < HOLD_SPEED_MPS:
-        outcome = "held"
-    else:
-        outcome = "not settled"
+    outcome = outcome_of(any(x.startswith("no transition plan flown") for x in notes), t_done, pair_err, tol,
+                         moving)
     if fault.vehicle is not None and t_fault is not None:
         kf = int(np.searchsorted(mono, t_fault))
         j = ids.index(fault.vehicle)

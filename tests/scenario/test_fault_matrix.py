@@ -149,6 +149,22 @@ def test_cli_refuses_a_bad_speedup():
         assert out.returncode == 2 and "--speedup" in out.stderr, (bad, out.stderr)
 
 
+def test_cli_refuses_an_unknown_fault_kind(capsys):
+    from fcfca_lab.cli import main
+
+    assert main(["scenario", "faults", "--in-process", "--only", "kill_companion,meteor"]) == 2
+    err = capsys.readouterr().err
+    assert "--only: unknown fault kind meteor" in err and "kill_gcs" in err
+
+
+def test_the_verdict_is_one_rule_for_process_and_in_process_runs():
+    assert fm.outcome_of(True, 1.0, 0.0, 10.0, 0.0) == "no plan"
+    assert fm.outcome_of(False, 1.0, 9.9, 10.0, 3.0) == "completed"
+    assert fm.outcome_of(False, 1.0, 10.1, 10.0, 0.1) == "held"          # completed, then left the band
+    assert fm.outcome_of(False, None, 0.0, 10.0, fm.HOLD_SPEED_MPS - 0.01) == "held"
+    assert fm.outcome_of(False, None, 0.0, 10.0, fm.HOLD_SPEED_MPS) == "not settled"
+
+
 @pytest.mark.e2e
 def test_quick_fault_matrix_full_stack(tmp_path):
     results = fm.run_matrix(fm.quick_matrix(), jobs=1, workdir=tmp_path)

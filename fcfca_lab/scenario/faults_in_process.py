@@ -1,0 +1,180 @@
+"""The fault matrix's rows flown in process: six companion cores and six simulated
+ArduPilot multirotors in lockstep (:func:`fcfca_lab.scenario.companions.fly`), seeded,
+no sockets, no clock -- the same rows, the same measurements and the same verdicts as
+the process runs of :mod:`fcfca_lab.scenario.faultmatrix`, which stay the end-to-end
+proof.
+
+Each row follows the process run's script on simulated time: the formation engages;
+``SETTLE_S`` later the ground station sends ``swap 2 5`` (epoch 1); ``FAULT_AFTER_S``
+after the first ``plan_started`` the fault is injected; the run ends ``HOLD_AFTER_S``
+after completion, when the vehicles still under control have stood still for
+``HOLD_WINDOW_S`` after the fault, or ``RUN_AFTER_COMMAND_S`` after the command.
+
+The faults, in process:
+
+* ``kill_companion``: the core stops (no more setpoints or reports), as SIGKILL;
+* ``kill_gcs``: the ground station is gone after the command (it sends nothing more;
+  the companions' reports to it go nowhere, as to a dead socket);
+* ``net_loss_latency``: every companion <-> companion datagram through the
+  simulator's fault model (:class:`sitl_harness.link.FaultyPipe`), loss and latency
+  from the start, seeded, in place of the process run's UDP relay;
+* ``freeze_telemetry``: :meth:`Autopilot.freeze_telemetry`, the same call.
+
+What the process runs measure and this does not: the logs (nothing is written, so
+:class:`~fcfca_lab.scenario.faultmatrix.LogAudit` is empty), and anything the
+operating system does (a starved process, a UDP buffer overflow).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from sitl_harness import dynamics as dyn
+from sitl_harness.autopilot import VehicleSpec
+from sitl_harness.link import NO_FAULTS, LinkFaults
+
+from fcfca_uav.companion.config import load_config
+from fcfca_uav.mavlink import formation as fm
+from fcfca_uav.mavlink.frames import ned_to_geodetic
+
+from .companions import Command, Flight, Kill, Stop, fly
+from .faultmatrix import (EXPECTED, FAULT_AFTER_S, HOLD_AFTER_S, HOLD_SPEED_MPS, HOLD_WINDOW_S,
+                          RUN_AFTER_COMMAND_S, SETTLE_S, SIX_SCALED, SWAP, Fault, FaultResult, LogAudit,
+                          _pair_error, outcome_of)
+from .shipped import shipped_file
+
+__all__ = ["run_fault_in_process", "run_matrix_in_process"]
+
+
+def run_fault_in_process(fault: Fault, *, seed: int = 1) -> FaultResult:
+    """Fly one row of the fault matrix in process (see the module docstring)."""
+    wall0 = time.perf_counter()
+    cfg = load_config(shipped_file(SIX_SCALED))
+    ids = list(cfg.ids)
+    n = len(ids)
+    p = cfg.formation.params
+    d_s = float(p.d_s_ij_m[0, 1])
+    specs = [VehicleSpec(profile="ardupilot", limits=dyn.VehicleLimits.multirotor(),
+                         home=ned_to_geodetic((float(q[0]), float(q[1]), 0.0), cfg.origin),
+                         pos_ned_m=(0.0, 0.0, -50.0), vel_ned_mps=(0.0, 0.0, 0.0), airborne=True)
+             for q in cfg.formation.positions_m]
+    swapped = cfg.initial_slots_m.copy()
+    a, b = ids.index(SWAP[0]), ids.index(SWAP[1])
+    swapped[[a, b]] = swapped[[b, a]]
+    tol = float(p.k_c) * math.sqrt(2.0) * max(p.sigma_m)          # k_c sigma_ij, as the process run
+    dead = {fault.vehicle} if fault.kind in ("kill_companion", "freeze_telemetry") else set()
+    alive_idx = [k for k, v in enumerate(ids) if v not in dead]
+    net = (LinkFaults(loss=fault.loss, latency_s=fault.latency_s) if fault.kind == "net_loss_latency"
+           else NO_FAULTS)
+    st: dict[str, float | None] = {"engaged": None, "cmd": None, "started": None, "fault": None, "done": None}
+
+    def control(f: Flight):
+        t = f.sim_s
+        if st["engaged"] is None:
+            if all(any(e.details.get("to") == "engaged" for e in f.of(v, "engage")) for v in ids):
+                st["engaged"] = t
+            return ()
+        if st["cmd"] is None:
+            if t >= st["engaged"] + SETTLE_S:
+                st["cmd"] = t
+                return [Command(t, fm.FormationCommand(1, fm.Command.SWAP, swap=SWAP))]
+            return ()
+        if t > st["cmd"] + RUN_AFTER_COMMAND_S:
+            return [Stop]
+        out = []
+        if st["started"] is None and any(f.of(v, "plan_started") for v in ids):
+            st["started"] = t
+        if st["started"] is not None and st["fault"] is None and fault.kind != "none" \
+                and fault.kind != "net_loss_latency" and t >= st["started"] + FAULT_AFTER_S:
+            st["fault"] = t
+            if fault.kind == "kill_companion":
+                out.append(Kill(fault.vehicle, t))
+            elif fault.kind == "freeze_telemetry":
+                f.fleet.vehicle(ids.index(fault.vehicle)).freeze_telemetry()
+            # kill_gcs: the ground station sends nothing after the command anyway
+        q = f.truth_ne_m[-1]
+        if st["done"] is None and any(f.of(ids[k], "restore") for k in alive_idx) \
+                and _pair_error(q, swapped, alive_idx) <= tol:
+            st["done"] = t
+        if st["done"] is not None and t >= st["done"] + HOLD_AFTER_S:
+            out.append(Stop)
+        elif st["done"] is None and st["fault"] is not None and t - st["fault"] > HOLD_WINDOW_S + 3.0:
+            k0 = int(np.searchsorted(f.truth_t_s, t - HOLD_WINDOW_S))
+            recent = np.asarray(f.truth_speed_mps[k0:])[:, alive_idx]
+            if recent.size and float(recent.max()) < HOLD_SPEED_MPS:
+                out.append(Stop)                                  # held: still for HOLD_WINDOW_S
+        return out
+
+    limit_s = 60.0 + RUN_AFTER_COMMAND_S + HOLD_AFTER_S
+    r = fly(cfg, specs, duration_s=limit_s, net_faults=net, seed=seed, control=control)
+
+    notes: list[str] = []
+    t_cmd = st["cmd"]
+    if t_cmd is None:
+        raise RuntimeError("the formation never engaged in process: "
+                           + "; ".join(f"v{v}: {[e.details.get('to') for e in r.of(v, 'engage')]}" for v in ids))
+    k1 = int(np.searchsorted(r.truth_t_s, t_cmd - 1.0))
+    t_s, pos, spd = r.truth_t_s[k1:], r.truth_ne_m[k1:], r.truth_speed_mps[k1:]
+    dist = np.linalg.norm(pos[:, :, None, :] - pos[:, None, :, :], axis=-1)
+    iu = np.triu_indices(n, 1)
+    pairs = dist[:, iu[0], iu[1]]
+    k_min = np.unravel_index(np.argmin(pairs), pairs.shape)
+    dmin = float(pairs[k_min])
+    min_pair = (ids[iu[0][k_min[1]]], ids[iu[1][k_min[1]]])
+    below = pairs < d_s
+    breaches = int(np.sum(below[0]) + np.sum(below[1:] & ~below[:-1]))
+    if breaches:
+        notes.append(f"breach: min {dmin:.2f} m v{min_pair[0]}-v{min_pair[1]} at "
+                     f"{t_s[k_min[0]] - t_cmd:.1f} s after the command")
+    flown = [e for v in ids for e in r.of(v, "plan_announced") if e.details.get("status") == "transition"]
+    if not flown:
+        notes.append("no transition plan flown: the run does not test the fault")
+    pair_err = _pair_error(pos[-1], swapped, alive_idx)
+    recent = t_s >= t_s[-1] - HOLD_WINDOW_S
+    moving = float(spd[recent][:, alive_idx].max())
+    outcome = outcome_of(not flown, st["done"], pair_err, tol, moving)
+    notes.append(f"largest speed of the controlled vehicles over the last {HOLD_WINDOW_S:g} s: {moving:.2f} m/s")
+    ev = r.of
+    counters: dict = {
+        "fault_after_command_s": None if st["fault"] is None else round(st["fault"] - t_cmd, 2),
+        "completed_after_command_s": None if st["done"] is None else round(st["done"] - t_cmd, 2),
+        "plan_digests": len({e.details["digest"] for v in ids for e in ev(v, "plan_received") + ev(v, "plan_announced")
+                             if e.details.get("epoch") == 1}),
+        "holds": sum(len(ev(v, "hold")) for v in ids),
+        "peer_stale_events": sum(len(ev(v, "peer_stale")) for v in ids),
+        "simulated_s": round(r.sim_s, 1),
+    }
+    if st["fault"] is not None:
+        after = t_s >= st["fault"]
+        counters["min_distance_after_fault_m"] = round(float(pairs[after].min()), 2) if after.any() else None
+    if fault.vehicle is not None:
+        counters["held_by"] = [ids[k] for k in alive_idx
+                               if any(fault.vehicle in e.details.get("stale", ()) for e in ev(ids[k], "hold"))]
+        counters["faulted_speed_end_mps"] = round(float(spd[-1, ids.index(fault.vehicle)]), 3)
+    if fault.kind == "net_loss_latency":
+        counters.update(network_passed=r.network["passed"], network_lost=r.network["lost"])
+        inputs = (f"{r.network['passed'] + r.network['lost']} peer datagrams: {r.network['lost']} dropped, "
+                  f"{r.network['passed']} delayed {fault.latency_s * 1e3:.0f} ms")
+    elif fault.kind == "freeze_telemetry":
+        inputs = f"v{fault.vehicle} navigation telemetry frozen"
+    elif fault.kind in ("kill_companion", "kill_gcs"):
+        inputs = "1 kill"
+    else:
+        inputs = "-"
+    formed = [v for v in ids if ev(v, "formed")]
+    return FaultResult(fault, outcome, EXPECTED[fault.kind], dmin, min_pair, d_s, breaches, inputs, LogAudit(),
+                       formed, pair_err, time.perf_counter() - wall0, notes, counters)
+
+
+def run_matrix_in_process(faults: list[Fault], *, seed: int = 1, progress=None) -> list[FaultResult]:
+    out = []
+    for f in faults:
+        res = run_fault_in_process(f, seed=seed)
+        if progress:
+            progress(f"{f.label}: {res.outcome} (expected {res.expected}), min {res.min_distance_m:.1f} m, "
+                     f"{res.counters['simulated_s']:.0f} s flown in {res.wall_s:.1f} s")
+        out.append(res)
+    return out
