@@ -23,12 +23,14 @@ Conventions
   FCFCA_PEER_STATE (their own, sent, and their peers', received); ``positions="auto"``
   takes the tracks from the peer states there, keyed by formation vehicle id, the
   frame's origin then being the lowest id's first state.
-* Pair distances are sample-and-hold on the vehicles' own clocks: at every fix of
-  either vehicle, the distance between both vehicles' latest fixes *as stamped by the
-  vehicles* (``time_boot_ms``), not as they arrived (no interpolation: the values are the
-  logged ones). Arrival order is the recorder's: a simulator run faster than real time
-  multiplies the arrival jitter by its speedup, and pairing by arrival read distances
-  about 1 m off during the outfield swap. Each vehicle's boot clock is put on the
+* Pair distances are sample-and-hold on the vehicles' own clocks: at every instant
+  either vehicle stamped a fix (its ``time_boot_ms``), the distance between both
+  vehicles' latest fixes at or before it, the fixes of one instant taken together (no
+  interpolation: the values are the logged ones). Not by arrival (the recorder's order:
+  a simulator run faster than real time multiplies the arrival jitter by its speedup),
+  and a fix is never paired with the other's previous one when the other has a fix of
+  the same instant (2.7 m off at 27 m/s and 10 Hz); both read the outfield swap's
+  closest approach 1 to 2 m low. Each vehicle's boot clock is put on the
   reference vehicle's (:meth:`FlightLog.boot_offset_s`): the offset is estimated from the
   arrival times (the median of the reference flight time at arrival minus the fix's
   boot time); clocks whose offset from the reference is within the arrival jitter (the
@@ -519,9 +521,13 @@ def pair_distance_series(log: FlightLog, a: int, b: int, metric: str = "wgs84"
 
 def pair_distance_flight(log: FlightLog, a: int, b: int, metric: str = "wgs84"
                          ) -> tuple[np.ndarray, np.ndarray]:
-    """(flight time s, horizontal distance m) of vehicles a and b: at every fix of
-    either, on the vehicles' own clocks (:meth:`FlightLog.fix_flight_s`), the distance
-    between both vehicles' latest fixes at that time."""
+    """(flight time s, horizontal distance m) of vehicles a and b, sample-and-hold on
+    the vehicles' own clocks (:meth:`FlightLog.fix_flight_s`): at every instant either
+    vehicle stamped a fix, the distance between both vehicles' latest fixes at or
+    before it. Fixes of the same stamp are taken together -- a simulated fleet reports
+    every vehicle at the same instants -- so a fix is never paired with the other's
+    previous one when the other has one of its own instant (at 27 m/s a 0.1 s old fix
+    is 2.7 m off: that read the outfield swap's closest approach up to 2 m low)."""
     if metric not in ("wgs84", "ardupilot"):
         raise ValueError(f"metric: 'wgs84' or 'ardupilot', got {metric!r}")
     ta, tb = log.tracks[a], log.tracks[b]
@@ -532,11 +538,14 @@ def pair_distance_flight(log: FlightLog, a: int, b: int, metric: str = "wgs84"
     events = events[order]
     ia = ib = -1
     ts, ka, kb = [], [], []
-    for t, which, k in events:
+    n = len(events)
+    for e, (t, which, k) in enumerate(events):
         if which == 0:
             ia = int(k)
         else:
             ib = int(k)
+        if e + 1 < n and events[e + 1, 0] == t:
+            continue                      # the other fixes of this instant first
         if ia >= 0 and ib >= 0:
             ts.append(t)
             ka.append(ia)

@@ -397,7 +397,12 @@ def _rebuild(sc, alg, seed, tracks: dict[int, np.ndarray], work, duration, cmd_t
     dt = 1.0 / sc.rate_hz
     lo = max(min(r[0] for r in tr) for tr in tracks.values())
     hi = min(max(r[0] for r in tr) for tr in tracks.values())
-    t = np.arange(max(0.0, math.ceil(lo / dt) * dt), min(duration, hi) + 1e-9, dt)
+    # the grid falls on the fixes' own stamps (a simulated fleet reports every vehicle at
+    # the same instants): a sample halfway between two fixes averages their GPS noise,
+    # and read the outfield swap's closest approach 0.24 m off what was logged (and what
+    # the ground station's figures read)
+    first = lo + dt * max(0, math.ceil(-lo / dt - 1e-9))
+    t = first + dt * np.arange(int(math.floor((min(duration, hi) - first) / dt + 1e-9)) + 1)
     n = sc.n
     pos = np.zeros((len(t), n, 2)); vel = np.zeros((len(t), n, 2))
     for k in range(n):

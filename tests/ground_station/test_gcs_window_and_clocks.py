@@ -118,12 +118,11 @@ def test_pairs_are_formed_on_the_vehicles_own_clocks(log_bytes):
     assert log.boot_offset_s(1) == log.boot_offset_s(2)          # one fleet, one clock
     off = log.boot_offset_s(1)
     tf, d = pair_distance_flight(log, 1, 2)
-    # both vehicles measured at the same instants: every second pairing instant holds
-    # both fixes of that instant, and reads the distance flown then (to the 1e-7 deg of
-    # the message); the one between holds one fix of the period before
-    exact = d[0::2]
-    assert np.allclose(tf[0::2] - off, BOOT0_S + DT_S * np.arange(exact.size), atol=1e-6)
-    assert np.max(np.abs(exact - [_true_distance(b) for b in tf[0::2] - off])) < 0.05
+    # both vehicles measured at the same instants: one pair per instant, both fixes of
+    # that instant, the distance flown then (to the 1e-7 deg of the message) -- never a
+    # fix against the other's previous one
+    assert np.allclose(tf - off, BOOT0_S + DT_S * np.arange(d.size), atol=1e-6) and d.size == N
+    assert np.max(np.abs(d - [_true_distance(b) for b in tf - off])) < 0.05
     j = int(np.argmin(d))
     # (a gentle closing: within the 1 cm of the message's 1e-7 deg from 20.5 to 21.5 s)
     assert d[j] == pytest.approx(CLOSEST_M, abs=0.02) and tf[j] - off == pytest.approx(CLOSEST_BOOT_S, abs=0.5)

@@ -47,7 +47,7 @@ def test_outfield_full_stack_agrees_with_in_process(tmp_path):
         assert abs(gs - full.peak_lateral_per_vehicle_g[vid]) < 0.02, (vid, gs, full.peak_lateral_per_vehicle_g)
     # the same closest approach, at the same time after the event (the summary's event
     # and the station's window start are the same FCFCA_PLAN; both pair the vehicles'
-    # own clocks; the summary interpolates at 10 Hz, the station holds each fix)
+    # own clocks, the summary on a grid on the fixes' stamps)
     pair = after["distance"]["v0 (sysid 1) - v1 (sysid 2)"]
-    assert abs(pair["min_m"] - full.min_distance_m) < 0.3, (pair, full.min_distance_m)
-    assert abs(pair["after_s"] - (full.min_t_s - full.event_t_s)) < 1.0, (pair, full.min_t_s, full.event_t_s)
+    assert abs(pair["min_m"] - full.min_distance_m) < 0.1, (pair, full.min_distance_m)
+    assert abs(pair["after_s"] - (full.min_t_s - full.event_t_s)) < 0.3, (pair, full.min_t_s, full.event_t_s)
