@@ -56,7 +56,7 @@ from fcfca_uav.mavlink.frames import GeoPoint, ardupilot_flat_ned_m, geodetic_to
 from fcfca_uav.mavlink.tlog import TlogStats, iter_records
 
 __all__ = ["VehicleTrack", "TargetCommand", "Configuration", "FlightLog", "load_log",
-           "pair_distance_series", "pair_distance_flight", "first_time_at_alt", "LogError", "lateral_overload_g", "damage_of"]
+           "pair_distance_series", "pair_distance_flight", "pair_log_time", "first_time_at_alt", "LogError", "lateral_overload_g", "damage_of"]
 
 G0 = 9.80665
 _POS_IGNORE = (mav.POSITION_TARGET_TYPEMASK_X_IGNORE | mav.POSITION_TARGET_TYPEMASK_Y_IGNORE)
@@ -200,21 +200,6 @@ class FlightLog:
         if not math.isfinite(off):
             return self.flight_time_s(tr.t_s)
         return tr.boot_s + off
-
-    def log_time_of_flight(self, f_s) -> np.ndarray:
-        """The inverse of :meth:`flight_time_s`: log time (Unix s) of flight times."""
-        f = np.asarray(f_s, dtype=float)
-        ref = self.tracks[self.sysids[0]]
-        tt = ref.t_s
-        ff = self.flight_time_s(tt)
-        keep = np.concatenate([[True], np.diff(ff) > 0])
-        tt, ff = tt[keep], ff[keep]
-        if tt.size < 2:
-            return f + self.t0_s
-        slope = (tt[-1] - tt[0]) / max(ff[-1] - ff[0], 1e-9)
-        out = np.interp(f, ff, tt)
-        out = np.where(f < ff[0], tt[0] + (f - ff[0]) * slope, out)
-        return np.where(f > ff[-1], tt[-1] + (f - ff[-1]) * slope, out)
 
     def vehicle_name(self, key: int) -> str:
         """One naming everywhere: the formation id (``v0``) with the sysid beside it
@@ -507,16 +492,22 @@ def first_time_at_alt(log: FlightLog, alt_m: float, sysids=None) -> float | None
 def pair_distance_series(log: FlightLog, a: int, b: int, metric: str = "wgs84"
                          ) -> tuple[np.ndarray, np.ndarray]:
     """(t_s, horizontal distance m) of vehicles a and b, sample-and-hold on every fix,
-    paired on the vehicles' own clocks (:func:`pair_distance_flight`); ``t_s`` is log
-    time (Unix s) of each pairing instant (:meth:`FlightLog.log_time_of_flight`).
+    paired on the vehicles' own clocks (:func:`pair_distance_flight`); ``t_s`` is the
+    log time (Unix s) at which both fixes of each pair had arrived (:func:`pair_log_time`).
 
     ``metric="wgs84"`` (default): the tangent plane at the log origin (what the station
     uses). ``metric="ardupilot"``: ArduPilot's own flat-earth approximation
     (``Location::get_distance_NE``, a sphere of 6378100 m), for comparing with numbers
     computed the way ArduPilot computes them.
     """
-    tf, dist = pair_distance_flight(log, a, b, metric)
-    return log.log_time_of_flight(tf), dist
+    tf, dist, ka, kb = _pairs_on_own_clocks(log, a, b, metric)
+    return pair_log_time(log, a, b, ka, kb), dist
+
+
+def pair_log_time(log: FlightLog, a: int, b: int, ka, kb) -> np.ndarray:
+    """Log time (Unix s) of pairs of fixes (indices ``ka`` of a, ``kb`` of b): when the
+    later of the two arrived, the moment the station held both."""
+    return np.maximum(log.tracks[a].t_s[np.asarray(ka, int)], log.tracks[b].t_s[np.asarray(kb, int)])
 
 
 def pair_distance_flight(log: FlightLog, a: int, b: int, metric: str = "wgs84"
@@ -528,6 +519,12 @@ def pair_distance_flight(log: FlightLog, a: int, b: int, metric: str = "wgs84"
     every vehicle at the same instants -- so a fix is never paired with the other's
     previous one when the other has one of its own instant (at 27 m/s a 0.1 s old fix
     is 2.7 m off: that read the outfield swap's closest approach up to 2 m low)."""
+    tf, dist, _, _ = _pairs_on_own_clocks(log, a, b, metric)
+    return tf, dist
+
+
+def _pairs_on_own_clocks(log: FlightLog, a: int, b: int, metric: str):
+    """(flight times, distances, fix indices of a, of b) of :func:`pair_distance_flight`."""
     if metric not in ("wgs84", "ardupilot"):
         raise ValueError(f"metric: 'wgs84' or 'ardupilot', got {metric!r}")
     ta, tb = log.tracks[a], log.tracks[b]
@@ -559,7 +556,7 @@ def pair_distance_flight(log: FlightLog, a: int, b: int, metric: str = "wgs84"
             math.hypot(*ardupilot_flat_ned_m(tb.lat_deg[j], tb.lon_deg[j], tb.alt_m[j],
                                              GeoPoint(ta.lat_deg[i], ta.lon_deg[i], ta.alt_m[i]))[:2])
             for i, j in zip(ka_, kb_)])
-    return np.array(ts, dtype=float), dist
+    return np.array(ts, dtype=float), dist, ka_, kb_
 
 
 def lateral_overload_g(track: VehicleTrack, min_speed_mps: float = 1.0, clock_s=None

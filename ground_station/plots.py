@@ -44,7 +44,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .logs import FlightLog, lateral_overload_g, pair_distance_flight  # noqa: E402
+from .logs import FlightLog, _pairs_on_own_clocks, lateral_overload_g, pair_log_time  # noqa: E402
 from .params import StationParams  # noqa: E402
 
 __all__ = ["figure_data", "write_figures", "FIGURES"]
@@ -81,8 +81,9 @@ def figure_data(log: FlightLog, params: StationParams) -> dict[str, Any]:
     data["speed_overload"] = so
     dist = {}
     for a, b in _pairs(sysids):
-        tf, d = pair_distance_flight(log, a, b)
-        dist[(a, b)] = {"t_rel_s": log.log_time_of_flight(tf) - t0, "t_flight_s": tf, "distance_m": d}
+        tf, d, ka, kb = _pairs_on_own_clocks(log, a, b, "wgs84")
+        dist[(a, b)] = {"t_rel_s": pair_log_time(log, a, b, ka, kb) - t0, "t_flight_s": tf, "distance_m": d,
+                        "fix_index": (ka, kb)}
     data["distance"] = {"pairs": dist, "d_s_m": params.d_s_m}
     # c_ij from the setpoints where the log has them, else from the companions' plans
     # (relative targets: the plans' moving reference frame does not matter here)
@@ -99,11 +100,7 @@ def figure_data(log: FlightLog, params: StationParams) -> dict[str, Any]:
         if not cfgs:
             continue
         ta, tb = log.tracks[a], log.tracks[b]
-        # the same pairing as the distances: each vehicle's latest fix on its own clock
-        # (fixes sorted by that clock, as pair_distance_flight sorts them)
-        oa, ob = np.argsort(log.fix_flight_s(a), kind="stable"), np.argsort(log.fix_flight_s(b), kind="stable")
-        ia = oa[np.clip(np.searchsorted(log.fix_flight_s(a)[oa], tf, side="right") - 1, 0, None)]
-        ib = ob[np.clip(np.searchsorted(log.fix_flight_s(b)[ob], tf, side="right") - 1, 0, None)]
+        ia, ib = dist[(a, b)]["fix_index"]          # the same pairs as the distances
         q = tb.pos_ned_m[ib, :2] - ta.pos_ned_m[ia, :2]
         starts = np.array([c.t_s for c in cfgs])
         k = np.searchsorted(starts, ts, side="right") - 1

@@ -27,7 +27,7 @@ def test_analyze_json_on_the_shared_logs(shared_data):
     a = json.loads(out.stdout)
     assert a["vehicles"] == [1, 2] and a["records"] == 69632
     assert round(a["pair_min_distance"]["1-2"]["ardupilot"]["min_m"], 2) == 0.08
-    assert a["pair_min_distance"]["1-2"]["wgs84"]["t_rel_s"] == pytest.approx(73.928, abs=0.01)  # vehicles' clocks (arrival: 73.889)
+    assert a["pair_min_distance"]["1-2"]["wgs84"]["t_rel_s"] == pytest.approx(73.889, abs=0.01)
     assert a["configurations"][-1]["forecast_collisions"] == ["1-2"]
     out = gcs("analyze", shared_data / "arducopter-swap-sidestep.tlog", "--after-alt", "19.5",
               "--formation", "scenarios/formations/outfield_swap.toml")

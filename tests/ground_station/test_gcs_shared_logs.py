@@ -64,8 +64,8 @@ def test_pair_distance_minimum_matches_the_readme(logs, name, readme_m):
 def test_exact_numbers_on_the_wgs84_plane(logs):
     straight, t1 = _min_after_alt(logs["straight"][1], "wgs84")
     sidestep, t2 = _min_after_alt(logs["sidestep"][1], "wgs84")
-    assert straight == pytest.approx(0.0806, abs=5e-4) and t1 == pytest.approx(73.93, abs=0.01)  # paired on the vehicles' clocks (by arrival: 73.89)
-    assert sidestep == pytest.approx(50.436, abs=5e-4) and t2 == pytest.approx(84.04, abs=0.01)  # (by arrival: 84.03)
+    assert straight == pytest.approx(0.0806, abs=5e-4) and t1 == pytest.approx(73.89, abs=0.01)
+    assert sidestep == pytest.approx(50.436, abs=5e-4) and t2 == pytest.approx(84.03, abs=0.01)
 
 
 def test_configurations_come_from_the_ground_scripts_setpoints(logs):
