@@ -22,7 +22,7 @@ import pytest
 from fcfca_uav.mavlink.codec import Encoder, Parser
 from fcfca_uav.mavlink.tlog import encode_record
 from fcfca_uav.companion.eventlog import format_event
-from fcfca_uav.scenario import faultmatrix as fm
+from fcfca_lab.scenario import faultmatrix as fm
 from sitl_harness import dynamics as dyn
 from sitl_harness.autopilot import Autopilot, VehicleSpec
 
@@ -145,9 +145,25 @@ def test_cli_refuses_a_bad_speedup():
     import sys
 
     for bad in ("0", "-2", "nan", "50"):
-        out = subprocess.run([sys.executable, "-m", "fcfca_uav.cli", "scenario", "faults", "--quick", "--speedup", bad],
+        out = subprocess.run([sys.executable, "-m", "fcfca_lab.cli", "scenario", "faults", "--quick", "--speedup", bad],
                              capture_output=True, text=True, timeout=60)
         assert out.returncode == 2 and "--speedup" in out.stderr, (bad, out.stderr)
+
+
+def test_cli_refuses_an_unknown_fault_kind(capsys):
+    from fcfca_lab.cli import main
+
+    assert main(["scenario", "faults", "--in-process", "--only", "kill_companion,meteor"]) == 2
+    err = capsys.readouterr().err
+    assert "--only: unknown fault kind meteor" in err and "kill_gcs" in err
+
+
+def test_the_verdict_is_one_rule_for_process_and_in_process_runs():
+    assert fm.outcome_of(True, 1.0, 0.0, 10.0, 0.0) == "no plan"
+    assert fm.outcome_of(False, 1.0, 9.9, 10.0, 3.0) == "completed"
+    assert fm.outcome_of(False, 1.0, 10.1, 10.0, 0.1) == "held"          # completed, then left the band
+    assert fm.outcome_of(False, None, 0.0, 10.0, fm.HOLD_SPEED_MPS - 0.01) == "held"
+    assert fm.outcome_of(False, None, 0.0, 10.0, fm.HOLD_SPEED_MPS) == "not settled"
 
 
 @pytest.mark.e2e

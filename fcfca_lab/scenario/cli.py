@@ -12,8 +12,8 @@ import json
 import math
 import sys
 
-from ..core import ParameterError
-from ..inputs import InputFileError, count, int_range, positive_float, read_text
+from fcfca_uav.core import ParameterError
+from fcfca_uav.inputs import InputFileError, count, int_range, positive_float, read_text
 
 #: the full stack's speedup: K in (0, 100] or ``auto`` (measured, :mod:`.calibrate`)
 SPEEDUP_MAX = 100.0
@@ -69,7 +69,14 @@ def _swap(sc, arg: str | None):
     return with_swap(sc, (a, b))
 
 
-def _print_metrics(m, res, out) -> None:
+def _print_metrics(m, res, out, sysids: dict[int, int] | None = None) -> None:
+    """The run's summary; vehicles by the file's ids, the autopilot's sysid beside them
+    when the run had autopilots (``sysids``), as the ground station names them."""
+    from .plots import vehicle_name
+
+    def v(vid):
+        return vehicle_name(vid, sysids)
+
     print(f"{res.scenario.name}: {res.algorithm.value}, seed {res.seed}, {res.t_s[-1]:.0f} s simulated "
           f"in {res.wall_s:.2f} s wall ({res.t_s[-1] / max(res.wall_s, 1e-9):.0f}x real time)", file=out)
     print(f"event: {m.event_label} at t = {m.event_t_s:g} s", file=out)
@@ -88,16 +95,16 @@ def _print_metrics(m, res, out) -> None:
         print("transition vectors: " + ", ".join(f"Δc{k} = ({v[0]:.1f}, {v[1]:.1f})" for k, v in m.transition_m.items())
               + ("" if m.group_cost_m is None else f"; group cost {m.group_cost_m:.1f} m"), file=out)
     print("formed after: " + (f"{m.forming_time_s:.1f} s" if m.formed else "NOT FORMED"), file=out)
-    print(f"minimum distance: {m.min_distance_m:.1f} m (v{m.min_pair[0]}-v{m.min_pair[1]} at "
+    print(f"minimum distance: {m.min_distance_m:.1f} m ({v(m.min_pair[0])} - {v(m.min_pair[1])} at "
           f"{m.min_t_s - m.event_t_s:.1f} s after the event)", file=out)
     print(f"breaches of d_s: {len(m.breaches)}", file=out)
     for b in m.breaches:
-        print(f"  {b.start_s - m.event_t_s:.1f}–{b.end_s - m.event_t_s:.1f} s v{b.pair[0]}-v{b.pair[1]} "
+        print(f"  {b.start_s - m.event_t_s:.1f}–{b.end_s - m.event_t_s:.1f} s {v(b.pair[0])} - {v(b.pair[1])} "
               f"min {b.min_distance_m:.1f} m, depth {b.depth_m:.1f} m", file=out)
     print(f"chain effect: {len(m.chain)}" + ("" if not m.chain else " (" + ", ".join(
         f"FC{c.pair[0]}{c.pair[1]} at {c.first_s - m.event_t_s:.1f} s" for c in m.chain) + ")"), file=out)
     print(f"control effort: {m.control_effort_mps:.0f} m/s; peak lateral overload {m.peak_lateral_g:.2f} g "
-          f"(v{m.peak_lateral_vehicle})", file=out)
+          f"({v(m.peak_lateral_vehicle)})", file=out)
 
 
 def cmd_run(args) -> int:
@@ -154,7 +161,7 @@ def cmd_run(args) -> int:
     # the full stack's autopilots: vehicle k of the file is sysid k + 1 (fullstack.py)
     sysids = {vid: k + 1 for k, vid in enumerate(sc.ids)} if args.full_stack else None
     if not args.json:
-        _print_metrics(m, res, sys.stdout)
+        _print_metrics(m, res, sys.stdout, sysids)
         if sysids:
             print("autopilots: " + ", ".join(f"v{v} = sysid {s}" for v, s in sysids.items()), file=sys.stdout)
     if args.plot:
@@ -220,15 +227,36 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_faults(args) -> int:
-    from .faultmatrix import full_matrix, quick_matrix, render, run_matrix
+    from .faultmatrix import SIX_SCALED, full_matrix, quick_matrix, render, run_matrix
+    from .shipped import ShippedFileMissing, shipped_file
 
+    try:
+        shipped_file(SIX_SCALED)
+    except ShippedFileMissing as exc:
+        print(f"fcfca scenario faults: {exc}", file=sys.stderr)
+        return 2
     faults = quick_matrix() if args.quick else full_matrix()
+    if args.only:
+        kinds = {f.kind for f in faults}
+        want = [k.strip() for k in args.only.split(",") if k.strip()]
+        bad = [k for k in want if k not in kinds]
+        if bad or not want:
+            print(f"fcfca scenario faults: --only: unknown fault kind {', '.join(bad) or repr(args.only)} "
+                  f"(kinds: {', '.join(sorted(kinds))})", file=sys.stderr)
+            return 2
+        faults = [f for f in faults if f.kind in want]
     if not (math.isfinite(args.speedup) and 0 < args.speedup <= 10):
         print(f"fcfca scenario faults: --speedup: must be in (0, 10], got {args.speedup!r}", file=sys.stderr)
         return 2
+    progress = None if args.json else (lambda m: print(m, file=sys.stderr, flush=True))
     try:
-        res = run_matrix(faults, jobs=args.jobs, speedup=args.speedup, seed=args.seed, workdir=args.workdir,
-                         progress=None if args.json else (lambda m: print(m, file=sys.stderr, flush=True)))
+        if args.in_process:
+            from .faults_in_process import run_matrix_in_process
+
+            res = run_matrix_in_process(faults, seed=args.seed, progress=progress)
+        else:
+            res = run_matrix(faults, jobs=args.jobs, speedup=args.speedup, seed=args.seed, workdir=args.workdir,
+                             progress=progress)
     except (ValueError, RuntimeError) as exc:
         print(f"fcfca scenario faults: {exc}", file=sys.stderr)
         return 3
@@ -238,6 +266,19 @@ def cmd_faults(args) -> int:
     else:
         render(res)
     return 0 if all(r.ok for r in res) else 1
+
+
+def cmd_shipped(args) -> int:
+    from .shipped import shipped_dir, shipped_files
+
+    names = shipped_files()
+    if not names:
+        print(f"fcfca scenario shipped: no scenario files in {shipped_dir()} (this installation lacks "
+              "them; reinstall fcfca-uav)", file=sys.stderr)
+        return 2
+    for name in names:
+        print(shipped_dir() / name)
+    return 0
 
 
 def add_parser(sub) -> None:
@@ -293,5 +334,13 @@ def add_parser(sub) -> None:
     f.add_argument("--speedup", type=positive_float(10.0), default=2.0, help="fleet speedup = companions' time scale")
     f.add_argument("--seed", type=int_range(0), default=1)
     f.add_argument("--workdir", default=None, help="keep every run's logs here (default a new temporary directory)")
+    f.add_argument("--only", default=None, metavar="KIND[,KIND]",
+                   help="only these fault kinds (none, kill_companion, kill_gcs, net_loss_latency, freeze_telemetry)")
+    f.add_argument("--in-process", action="store_true",
+                   help="companion cores and simulated autopilots in this process, seeded, no sockets "
+                        "(--speedup, --jobs and --workdir do not apply)")
     f.add_argument("--json", action="store_true")
     f.set_defaults(func=cmd_faults)
+
+    h = ss.add_parser("shipped", help="the scenario and formation files shipped with the package, one path a line")
+    h.set_defaults(func=cmd_shipped)

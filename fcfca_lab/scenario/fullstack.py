@@ -39,9 +39,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.forecast import forecast
-from ..core.guidance import Algorithm
-from ..companion.eventlog import read_events
+from fcfca_uav.core.forecast import forecast
+from fcfca_uav.core.guidance import Algorithm
+from fcfca_uav.companion.eventlog import read_events
 from .loader import Scenario
 from .runner import EventRecord, RunResult, guidance_settings
 
@@ -201,18 +201,18 @@ def run_full_stack(sc: Scenario, algorithm=None, seed=None, *, speedup: float = 
     from sitl_harness.autopilot import VehicleSpec
     from sitl_harness.fleet import Fleet, FleetConfig, PortConfig, free_udp_port_range
 
-    from ..mavlink.frames import GeoPoint, ned_to_geodetic
-    from ..mavlink.tlog import read_messages
+    from fcfca_uav.mavlink.frames import GeoPoint, ned_to_geodetic
+    from fcfca_uav.mavlink.tlog import read_messages
 
     if not (math.isfinite(speedup) and speedup > 0):
-        from ..core import ParameterError
+        from fcfca_uav.core import ParameterError
 
         raise ParameterError("--speedup", f"must be a positive number, got {speedup!r}")
     alg = Algorithm(algorithm or sc.algorithm)
     seed = sc.seed if seed is None else int(seed)
     duration = sc.duration_s if duration_s is None else float(duration_s)
     if len(sc.events) == 0:
-        from ..core import ParameterError
+        from fcfca_uav.core import ParameterError
 
         raise ParameterError("event", "the full stack needs at least one [[event]]")
     if any(f.kind != "packet_loss" for f in sc.faults):
@@ -240,7 +240,9 @@ def run_full_stack(sc: Scenario, algorithm=None, seed=None, *, speedup: float = 
                               ports=PortConfig(gcs_local_base=0, gcs_remote_port=tele_port, api_local_base=0,
                                                api_remote_base=0)))
     py = sys.executable
-    root = Path(__file__).resolve().parents[2]
+    # the child processes run in the work directory: they import the installed
+    # packages, never a checkout's that happens to be the current directory
+    root = work
     procs: list[ChildProcess] = []
     loss = max((f.probability for f in sc.faults if f.kind == "packet_loss"), default=0.0)
     try:
@@ -304,7 +306,10 @@ def run_full_stack(sc: Scenario, algorithm=None, seed=None, *, speedup: float = 
         if procs:
             procs[0].stop()
     _check_engaged(sc, work)
-    tracks = flight_tracks(read_messages(tlog_path.read_bytes()), sc.n, t0, boot_offsets_s, origin)
+    messages = list(read_messages(tlog_path.read_bytes()))
+    tracks = flight_tracks(messages, sc.n, t0, boot_offsets_s, origin)
+    seen = event_times(messages, len(sc.events), t0, boot_offsets_s)
+    cmd_times = [seen[e] if seen[e] is not None else cmd_times[e] for e in range(len(cmd_times))]
     return _rebuild(sc, alg, seed, tracks, work, duration, cmd_times, time.monotonic() - wall0)
 
 
@@ -328,7 +333,7 @@ def flight_tracks(messages, n: int, t0_s: float, boot_offsets_s: dict[int, float
     fleet's clock at engagement. The arrival time of each message (the tlog's stamp)
     is not used. Rows are sorted by that time; a repeated ``time_boot_ms`` (the same
     fix received twice, or a frozen estimator) is kept once."""
-    from ..mavlink.frames import geodetic_to_ned_m
+    from fcfca_uav.mavlink.frames import geodetic_to_ned_m
 
     rows: dict[int, list] = {}
     for _t_unix, m in messages:
@@ -349,6 +354,43 @@ def flight_tracks(messages, n: int, t0_s: float, boot_offsets_s: dict[int, float
     return out
 
 
+def event_times(messages, n_events: int, t0_s: float, boot_offsets_s: dict[int, float]) -> list[float | None]:
+    """Flight time of each event as the formation flew it: the first FCFCA_PLAN of epoch
+    e + 1 (the coordinator announces it one guidance period after the command reached
+    it), else the first FCFCA_STATUS flying that epoch; None when the tlog has neither.
+
+    The time at which ``fcfca-gcs command`` was started is not the event: on a loaded
+    machine the process takes seconds of wall time to start, which the speedup turns
+    into tens of simulated seconds (measured: the outfield swap's command 12.7 s late at
+    speedup 2, and "21.0 s after the event" for a closest approach 8.3 s after the
+    plan). The arrival time of the message is put on flight time by the arrivals of
+    sysid 1's fixes and their ``time_boot_ms`` (:func:`flight_tracks`' clock), the same
+    event the ground station's figures start their window at (the first FCFCA_PLAN of a
+    new epoch)."""
+    arr, fl = [], []
+    first: dict[int, float] = {}
+    status: dict[int, float] = {}
+    for t_unix, m in messages:
+        kind = m.get_type()
+        if kind == "GLOBAL_POSITION_INT" and m.get_srcSystem() == 1:
+            arr.append(t_unix)
+            fl.append(m.time_boot_ms * 1e-3 + boot_offsets_s.get(1, 0.0) - t0_s)
+        elif kind == "FCFCA_PLAN":
+            first.setdefault(int(m.epoch), t_unix)
+        elif kind == "FCFCA_STATUS":
+            status.setdefault(int(m.epoch), t_unix)
+    if len(arr) < 2:
+        return [None] * n_events
+    a, f = np.asarray(arr), np.asarray(fl)
+    order = np.argsort(a, kind="stable")
+    a, f = a[order], f[order]
+    out: list[float | None] = []
+    for e in range(n_events):
+        t = first.get(e + 1, status.get(e + 1))
+        out.append(None if t is None else float(np.interp(t, a, f)))
+    return out
+
+
 def _rebuild(sc, alg, seed, tracks: dict[int, np.ndarray], work, duration, cmd_times, wall_s: float) -> RunResult:
     """A :class:`RunResult` from the fixes of :func:`flight_tracks`, interpolated onto the
     scenario's rate."""
@@ -357,7 +399,12 @@ def _rebuild(sc, alg, seed, tracks: dict[int, np.ndarray], work, duration, cmd_t
     dt = 1.0 / sc.rate_hz
     lo = max(min(r[0] for r in tr) for tr in tracks.values())
     hi = min(max(r[0] for r in tr) for tr in tracks.values())
-    t = np.arange(max(0.0, math.ceil(lo / dt) * dt), min(duration, hi) + 1e-9, dt)
+    # the grid falls on the fixes' own stamps (a simulated fleet reports every vehicle at
+    # the same instants): a sample halfway between two fixes averages their GPS noise,
+    # and read the outfield swap's closest approach 0.24 m off what was logged (and what
+    # the ground station's figures read)
+    first = lo + dt * max(0, math.ceil(-lo / dt - 1e-9))
+    t = first + dt * np.arange(int(math.floor((min(duration, hi) - first) / dt + 1e-9)) + 1)
     n = sc.n
     pos = np.zeros((len(t), n, 2)); vel = np.zeros((len(t), n, 2))
     for k in range(n):

@@ -81,12 +81,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ..companion.core import companion_sysid
-from ..companion.eventlog import read_events
+from fcfca_uav.companion.core import companion_sysid
+from fcfca_uav.companion.eventlog import read_events
 from .fullstack import ChildProcess, start_companion, start_recorder, wait_engaged
+from .shipped import shipped_file
 
-ROOT = Path(__file__).resolve().parents[2]
-SIX_SCALED = ROOT / "scenarios/formations/companion_six_scaled.toml"
+#: the formation every run flies, a shipped file (:mod:`fcfca_lab.scenario.shipped`)
+SIX_SCALED = "formations/companion_six_scaled.toml"
 #: formation time from the first ``plan_started`` to the fault: inside the transition
 FAULT_AFTER_S = 5.0
 #: formation time after the command before a run that has not completed is judged
@@ -295,7 +296,7 @@ class NetemRelay:
 def audit_tlog(data: bytes) -> tuple[list[bytes], int, int]:
     """Strict read of a tlog: (packets of the whole records, records whose packet does
     not parse, bytes left at the end that are not a whole record)."""
-    from ..mavlink.codec import Parser, packet_length
+    from fcfca_uav.mavlink.codec import Parser, packet_length
 
     packets, bad = [], 0
     i, n = 0, len(data)
@@ -326,7 +327,7 @@ def seq_gaps(packets: list[bytes], sysid: int, compid: int = 1) -> int:
 
 def _records(path: Path) -> list[bytes]:
     """Whole tlog records (8-byte timestamp + packet), strictly, up to the first damage."""
-    from ..mavlink.codec import packet_length
+    from fcfca_uav.mavlink.codec import packet_length
 
     data = path.read_bytes() if path.exists() else b""
     out, i = [], 0
@@ -349,7 +350,7 @@ class _Truth:
     simulator's dynamics state by a thread (monotonic time, per-vehicle sim time)."""
 
     def __init__(self, fleet, specs, origin, period_s: float = 0.02) -> None:
-        from ..mavlink.frames import geodetic_to_ned_m, ned_to_geodetic
+        from fcfca_uav.mavlink.frames import geodetic_to_ned_m, ned_to_geodetic
 
         self._fleet = fleet
         def conv(p, home):
@@ -408,6 +409,22 @@ class _Truth:
         return mono, t0, pos, spd
 
 
+def outcome_of(no_plan: bool, t_done, pair_err_m: float, tol_m: float, moving_mps: float,
+               reformed: bool = False) -> str:
+    """The verdict of a run (module docstring), for the process runs and the in-process
+    ones alike: ``no plan``, ``completed`` (a restoration started and the pairs under
+    control came within ``tol_m``, at ``t_done``, and still are; ``re-formed`` when the
+    goal was the configuration without a lost vehicle), ``held`` (the vehicles under
+    control move slower than :data:`HOLD_SPEED_MPS`), else ``not settled``."""
+    if no_plan:
+        return "no plan"
+    if t_done is not None and pair_err_m <= tol_m:
+        return "re-formed" if reformed else "completed"
+    if moving_mps < HOLD_SPEED_MPS:
+        return "held"
+    return "not settled"
+
+
 def _pair_error(q_all: np.ndarray, slots_m: np.ndarray, idx: list[int]) -> float:
     """Largest ||c_ij - x_ij|| over the pairs of ``idx`` (eq. (5) asks <= k_c sigma_ij)."""
     q, c = q_all[idx], slots_m[idx]
@@ -422,13 +439,14 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
     from sitl_harness.autopilot import VehicleSpec
     from sitl_harness.fleet import Fleet, FleetConfig, PortConfig, free_udp_port_range
 
-    from ..companion.config import load_config
-    from ..mavlink.frames import ned_to_geodetic
+    from fcfca_uav.companion.config import load_config
+    from fcfca_uav.mavlink.frames import ned_to_geodetic
 
     wall0 = time.monotonic()
     work = Path(workdir) if workdir else Path(tempfile.mkdtemp(prefix="fcfca-faults-"))
     work.mkdir(parents=True, exist_ok=True)
-    cfg = load_config(SIX_SCALED)
+    formation = shipped_file(SIX_SCALED)
+    cfg = load_config(formation)
     ids = list(cfg.ids)
     n = len(ids)
     d_s = float(cfg.formation.params.d_s_ij_m[0, 1])
@@ -447,7 +465,7 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
         if old.suffix in (".tlog", ".events"):
             old.unlink()
     cfg_path = work / "formation.toml"
-    cfg_path.write_text(SIX_SCALED.read_text())
+    cfg_path.write_text(formation.read_text(encoding="utf-8"))
     relay = None
     if fault.kind == "net_loss_latency":
         relay = NetemRelay(n, loss=fault.loss, latency_s=fault.latency_s, time_scale=speedup, seed=seed)
@@ -466,13 +484,13 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
     say = progress or (lambda _m: None)
     t_cmd = t_fault = None
     try:
-        procs["gcs"] = start_recorder(gcs_tlog, [tele_port, rec_port], ROOT)
+        procs["gcs"] = start_recorder(gcs_tlog, [tele_port, rec_port], work)
         time.sleep(0.5)
         fleet.start_background(speedup)
         truth = _Truth(fleet, specs, origin)
         for k, vid in enumerate(ids):
             procs[f"c{vid}"] = start_companion(vid, fleet.endpoint(k, "api").local_port, cfg_path, net_bases[k],
-                                               [rec_port, cmd_port], work, speedup, ROOT)
+                                               [rec_port, cmd_port], work, speedup, work)
         wait_engaged([procs[f"c{vid}"] for vid in ids], ready_s=90.0)   # six companions start slowly on a busy machine
         say(f"{fault.label}: engaged")
         time.sleep(SETTLE_S / speedup)
@@ -480,7 +498,7 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
         c = subprocess.run([py, "-m", "ground_station.cli", "command", "swap", str(SWAP[0]), str(SWAP[1]),
                             "--link", f"udpin:127.0.0.1:{cmd_port}", "--epoch", "1", "--listen", "1.0",
                             "--timeout", str(max(2.0, 10.0 / speedup)), "--json"],
-                           capture_output=True, text=True, cwd=ROOT, timeout=60)
+                           capture_output=True, text=True, cwd=work, timeout=60)
         if c.returncode not in (0, 1):
             raise RuntimeError(f"fcfca-gcs command exited {c.returncode}: {c.stderr.strip()[-400:]}")
         ev = lambda vid, name: [e for e in read_events(work / f"v{vid}.events")[0] if e[1] == name]  # noqa: E731
@@ -519,7 +537,7 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
             c = subprocess.run([py, "-m", "ground_station.cli", "command", "reform-without", str(fault.vehicle),
                                 "--link", f"udpin:127.0.0.1:{cmd_port}", "--epoch", "2", "--listen", "1.0",
                                 "--timeout", str(max(2.0, 10.0 / speedup)), "--json"],
-                               capture_output=True, text=True, cwd=ROOT, timeout=60)
+                               capture_output=True, text=True, cwd=work, timeout=60)
             if c.returncode not in (0, 1):
                 raise RuntimeError(f"fcfca-gcs command exited {c.returncode}: {c.stderr.strip()[-400:]}")
         while time.monotonic() < end:
@@ -578,14 +596,8 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
     pair_err = _pair_error(pos[-1], goal, alive_idx)
     recent = mono >= t_end - HOLD_WINDOW_S / speedup
     moving = float(spd[recent][:, alive_idx].max()) if recent.any() else math.inf
-    if any(x.startswith("no transition plan flown") for x in notes):
-        outcome = "no plan"
-    elif t_done is not None and pair_err <= tol:
-        outcome = "re-formed" if goal_epoch == 2 else "completed"
-    elif moving < HOLD_SPEED_MPS:
-        outcome = "held"
-    else:
-        outcome = "not settled"
+    outcome = outcome_of(any(x.startswith("no transition plan flown") for x in notes), t_done, pair_err, tol,
+                         moving, reformed=goal_epoch == 2)
     if fault.kind == "kill_reform" and goal_epoch == 1 and not any(x.startswith("no re-formation") for x in notes):
         notes.append("no re-formation flown (none planned)")
     if fault.vehicle is not None and t_fault is not None:
