@@ -29,8 +29,8 @@ sys.path.insert(0, str(ROOT))
 
 def one(job: tuple) -> dict:
     factor, seed, duration_s, reforecast = job
-    from fcfca_uav.scenario import compute, load_scenario, run
-    from fcfca_uav.scenario.sweep import random_swap, with_swap
+    from fcfca_lab.scenario import compute, load_scenario, run
+    from fcfca_lab.scenario.sweep import random_swap, with_swap
     sc = load_scenario(ROOT / "scenarios" / "six_missile_swap.toml")
     vs = tuple(dataclasses.replace(v, noise=dataclasses.replace(
         v.noise, position_sigma_m=v.noise.position_sigma_m * factor)) for v in sc.vehicles)

@@ -156,7 +156,7 @@ def test_an_assignment_in_the_guidance_table_names_the_right_key():
 
 def test_a_scenarios_guidance_assignment_names_formation_assignment():
     from fcfca_uav.core.errors import ParameterError
-    from fcfca_uav.scenario.loader import parse_scenario
+    from fcfca_lab.scenario.loader import parse_scenario
     text = (ROOT / "scenarios/square_diagonal_swap.toml").read_text() + '\n[guidance]\nassignment = "free"\n'
     if text.count("[guidance]") > 1:
         pytest.skip("the scenario has a [guidance] table")

@@ -132,8 +132,8 @@ def _grid9(assignment: str = "fixed"):
     """The 3x3 grid of scenarios/grid_rotation_180.toml as a companion would fly it."""
     from fcfca_uav.companion.config import parse_config
     from fcfca_uav.core.guidance import Algorithm
-    from fcfca_uav.scenario.fullstack import companion_config
-    from fcfca_uav.scenario.loader import load_scenario
+    from fcfca_lab.scenario.fullstack import companion_config
+    from fcfca_lab.scenario.loader import load_scenario
     sc = load_scenario(ROOT / "scenarios/grid_rotation_180.toml")
     text = companion_config(sc, Algorithm.FCFCA, 15600, sc.slots_m if hasattr(sc, "slots_m") else
                             np.array([v.slot_m for v in sc.vehicles]))

@@ -1,7 +1,7 @@
 """Formations of more than 8 vehicles and plans in stages, flown by companion cores.
 
 The companion core of every vehicle and the simulated autopilots in lockstep over
-the simulator's in-memory links (fcfca_uav.scenario.companions.fly: real MAVLink
+the simulator's in-memory links (fcfca_lab.scenario.companions.fly: real MAVLink
 bytes, no sockets), from the shipped scenarios through the companion formation file
 the full stack writes for them: the 16 vehicles of scenarios/grid16_shuffle.toml
 (a plan in four stages, in parts on the formation network) and the 9 of
@@ -20,9 +20,9 @@ from fcfca_uav.companion.config import parse_config
 from fcfca_uav.core.guidance import Algorithm
 from fcfca_uav.mavlink import formation as fm
 from fcfca_uav.mavlink.frames import GeoPoint, ned_to_geodetic
-from fcfca_uav.scenario.companions import Command, fly
-from fcfca_uav.scenario.fullstack import ORIGIN_LAT_DEG, ORIGIN_LON_DEG, companion_config
-from fcfca_uav.scenario.loader import load_scenario
+from fcfca_lab.scenario.companions import Command, fly
+from fcfca_lab.scenario.fullstack import ORIGIN_LAT_DEG, ORIGIN_LON_DEG, companion_config
+from fcfca_lab.scenario.loader import load_scenario
 from sitl_harness.autopilot import VehicleSpec
 
 from scenario_paths import SCENARIOS

@@ -22,8 +22,8 @@ from pathlib import Path
 import pytest
 
 from fcfca_uav.companion.eventlog import read_events
-from fcfca_uav.scenario import compute, load_scenario
-from fcfca_uav.scenario.fullstack import FullStackUnavailable, run_full_stack
+from fcfca_lab.scenario import compute, load_scenario
+from fcfca_lab.scenario.fullstack import FullStackUnavailable, run_full_stack
 
 from scenario_paths import SCENARIOS
 

@@ -1,5 +1,5 @@
 """Fixed-wings: a companion killed mid-transition, the others re-form once its loiter
-circle is behind them (in process, lockstep, seeded: fcfca_uav/scenario/companions.py).
+circle is behind them (in process, lockstep, seeded: fcfca_lab/scenario/companions.py).
 
 The outfield swap (paper IV.B: UAV1 from 60 m behind UAV0 to 100 m ahead, 27.5 m/s,
 d_s 26 m, simulated PX4 fixed-wings) with a third vehicle 250 m west. UAV0's companion is
@@ -17,7 +17,7 @@ import pytest
 from fcfca_uav.companion.config import parse_config
 from fcfca_uav.mavlink import formation as fm
 from fcfca_uav.mavlink.frames import GeoPoint, ned_to_geodetic
-from fcfca_uav.scenario.companions import Command, Kill, fly
+from fcfca_lab.scenario.companions import Command, Kill, fly
 from sitl_harness import dynamics as dyn
 from sitl_harness.autopilot import VehicleSpec
 

@@ -1,5 +1,5 @@
 """Companion killed mid-swap, the others re-form without it: companion cores and simulated
-autopilots in process, lockstep (fcfca_uav/scenario/companions.py), seeded.
+autopilots in process, lockstep (fcfca_lab/scenario/companions.py), seeded.
 
 The fault matrix's row over real processes (tests/scenario/test_fault_matrix.py) on a
 loaded machine may starve; this is the same flight, the same cores and the same
@@ -15,7 +15,7 @@ import pytest
 from fcfca_uav.companion.config import load_config
 from fcfca_uav.mavlink import formation as fm
 from fcfca_uav.mavlink.frames import GeoPoint, ned_to_geodetic
-from fcfca_uav.scenario.companions import Command, Kill, fly
+from fcfca_lab.scenario.companions import Command, Kill, fly
 from sitl_harness import dynamics as dyn
 from sitl_harness.autopilot import VehicleSpec
 
