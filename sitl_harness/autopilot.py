@@ -250,6 +250,11 @@ class Autopilot(FlightModeMixin, CommandMixin, SetpointMixin, ServicesMixin, Tel
         if spec.signing_key is not None:
             self._set_signing(bytes(spec.signing_key), spec.signing_timestamp)
         self._frozen: dict[str, codec.Message] | None = None
+        #: simulated Unix time of simulated time t: ``unix0_s + t * unix_per_sim_s``
+        #: (SYSTEM_TIME.time_unix_usec, what GPS time is on a real vehicle); unset (0)
+        #: until the fleet anchors it, as an autopilot without a GPS fix sends 0
+        self.unix0_s = 0.0
+        self.unix_per_sim_s = 1.0
 
 
     @property

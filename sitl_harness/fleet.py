@@ -24,6 +24,15 @@ Two ways to run time:
 * real time -- :meth:`Fleet.run` / :meth:`Fleet.start_background` tie simulated
   time to ``time.monotonic()`` times ``speedup``.
 
+Simulated Unix time. Every vehicle's SYSTEM_TIME carries the fleet's one simulated
+Unix time, ``unix0_s + t_s / speedup`` (anchored to the wall clock when :meth:`run`
+starts; ``speedup`` 1 in lockstep): the companions' formation clock
+(``time_scale x`` Unix time, :mod:`fcfca_uav.companion.clock`) follows it, so the
+companions of a starved fleet see the time the vehicles fly, not the wall clock.
+When the CPU is short, :meth:`run` falls behind real time and says so (a warning,
+:attr:`Fleet.behind_resets`, :meth:`Fleet.achieved_speedup`); simulated time itself
+is never skipped, and its Unix time stays continuous with it.
+
 ``transport="memory"`` replaces the sockets with in-process queues
 (:meth:`Fleet.send` / :meth:`Fleet.received`).
 """
@@ -318,6 +327,14 @@ class Fleet:
         self.t_s = 0.0
         self.ticks = 0
         self.behind_resets = 0
+        self.behind_s = 0.0                 # simulated seconds the run fell behind, in total
+        self._run_wall0: float | None = None
+        self._run_sim0 = 0.0
+        #: called after every tick, under the fleet's lock, with (t_s, vehicles):
+        #: tests read the simulator's ground truth here
+        self.on_tick = None
+        self.unix0_s = time.time()
+        self.unix_per_sim_s = 1.0
         self._arrivals = itertools.count()  # one order for all inbound datagrams
         for i, spec in enumerate(config.vehicles):
             dyn_ss, sens_ss, link_ss = children[i].spawn(3)
@@ -330,6 +347,7 @@ class Fleet:
                 self._links[(i, link)] = _VehicleLink(
                     i, link, config.faults_for(i, link), np.random.default_rng(lrng), None, None,
                     self._arrivals)
+        self._set_unix(self.unix0_s, 1.0)
         if transport == "udp":
             self._open_sockets()
 
@@ -417,6 +435,22 @@ class Fleet:
 
     # ------------------------------------------------------------------ time
 
+    def _set_unix(self, unix0_s: float, unix_per_sim_s: float) -> None:
+        self.unix0_s, self.unix_per_sim_s = unix0_s, unix_per_sim_s
+        for ap in self.vehicles:
+            ap.unix0_s, ap.unix_per_sim_s = unix0_s, unix_per_sim_s
+
+    def unix_s(self, t_s: float | None = None) -> float:
+        """The simulated Unix time of simulated time ``t_s`` (default: now)."""
+        return self.unix0_s + (self.t_s if t_s is None else t_s) * self.unix_per_sim_s
+
+    def achieved_speedup(self) -> float:
+        """Simulated seconds per wall second since :meth:`run` started (nan before)."""
+        if self._run_wall0 is None:
+            return math.nan
+        dt = time.monotonic() - self._run_wall0
+        return (self.t_s - self._run_sim0) / dt if dt > 0 else math.nan
+
     def _poll_sockets(self) -> None:
         if self._selector is None:
             return
@@ -449,6 +483,8 @@ class Fleet:
             ap.step(self.tick_s)
         self.t_s = t_next
         self.ticks += 1
+        if self.on_tick is not None:
+            self.on_tick(self.t_s, self.vehicles)
         for (i, link), vl in self._links.items():
             for data in self.vehicles[i].take_outgoing(link):
                 vl.from_vehicle.push(data, self.t_s)
@@ -487,20 +523,29 @@ class Fleet:
         """Real time: simulated time = ``speedup`` x wall time, until stopped.
 
         ``duration_s`` is in simulated seconds. Falls back to slower than real time
-        (and logs it) rather than building an unbounded backlog when the CPU is short.
+        (and logs it) rather than building an unbounded backlog when the CPU is short:
+        no simulated time is skipped, the run only re-anchors its pace. The vehicles'
+        simulated Unix time (SYSTEM_TIME) is anchored here to the wall clock and runs
+        ``1 / speedup`` Unix seconds per simulated second from then on, continuous with
+        simulated time across a fall-back: the companions follow it.
         """
         if not (isinstance(speedup, (int, float)) and math.isfinite(speedup) and speedup > 0):
             raise ValueError(f"speedup: must be a positive number, got {speedup!r}")
         stop = stop or self._stop
         wall0 = time.monotonic()
         sim0 = self.t_s
+        self._run_wall0, self._run_sim0 = wall0, sim0
+        with self._lock:
+            self._set_unix(time.time() - self.t_s / speedup, 1.0 / speedup)
         end = None if duration_s is None else sim0 + duration_s
         while not stop.is_set() and (end is None or self.t_s < end - 1e-9):
             now = time.monotonic()
             target = sim0 + (now - wall0) * speedup
             if target - self.t_s > max(1.0, 20 * self.tick_s) * speedup:
                 self.behind_resets += 1
-                log.warning("fleet falling behind real time x%g by %.2f s of sim time; resetting",
+                self.behind_s += target - self.t_s
+                log.warning("fleet falling behind real time x%g by %.2f s of sim time; running on from here "
+                            "(simulated and Unix time stay continuous)",
                             speedup, target - self.t_s)
                 wall0, sim0 = now, self.t_s
                 target = self.t_s

@@ -38,11 +38,12 @@ DEFAULT_TELEMETRY_HZ: Mapping[str, float] = {
     "VFR_HUD": 5.0,
     "HOME_POSITION": 0.5,
     "GPS_GLOBAL_ORIGIN": 0.2,
+    "SYSTEM_TIME": 1.0,       # PX4's onboard link streams it at 1 Hz; the companions' clock
 }
 
 #: Messages that can be streamed (all of them, and AUTOPILOT_VERSION, can be requested once).
 STREAMABLE: frozenset[str] = frozenset(
-    set(DEFAULT_TELEMETRY_HZ) | {"ATTITUDE_QUATERNION", "SYSTEM_TIME"}
+    set(DEFAULT_TELEMETRY_HZ) | {"ATTITUDE_QUATERNION"}
 )
 
 #: Datagram larger than this is rejected before parsing (MAVLink 2 max is 280).

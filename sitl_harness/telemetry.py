@@ -247,7 +247,9 @@ class TelemetryMixin(AutopilotBase):
                            time_usec=int(self.state.t_s * 1e6))
 
     def _msg_system_time(self) -> codec.Message:
-        return codec.build("SYSTEM_TIME", time_unix_usec=0, time_boot_ms=self._time_boot_ms())
+        unix_us = (int(round((self.unix0_s + self.state.t_s * self.unix_per_sim_s) * 1e6))
+                   if self.unix0_s > 0 else 0)
+        return codec.build("SYSTEM_TIME", time_unix_usec=unix_us, time_boot_ms=self._time_boot_ms())
 
     def _msg_autopilot_version(self) -> codec.Message:
         caps = (

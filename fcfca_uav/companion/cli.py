@@ -28,7 +28,7 @@ from dataclasses import replace
 from fcfca_uav.core.guidance import Algorithm
 from fcfca_uav.inputs import finite_float, int_range, positive_float, probability
 
-from .clock import Clock
+from .clock import FormationClock
 from .config import ConfigError, load_config, load_key, parse_hostport, with_network
 from .daemon import Companion, StartupError
 from .eventlog import EventLog
@@ -119,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
     elif accept:
         print(f"fcfca-companion: vehicle {args.id}: key rotation by signed SETUP_SIGNING enabled ({key_path})",
               file=sys.stderr, flush=True)
-    clock = Clock(cfg.companion.time_scale)
+    clock = FormationClock(cfg.companion.time_scale)
     tlog = events = None
     try:
         from fcfca_uav.mavlink.tlog import TlogWriter

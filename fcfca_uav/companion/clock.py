@@ -1,19 +1,38 @@
 """The daemon's clock: the only place in the companion that reads the time.
 
-The **formation clock** is ``time_scale x time.time()`` seconds. Every companion of a
-formation uses the same scale, so their formation clocks agree (on one machine, or on
-GPS/NTP-synchronised computers) and the time stamps of FCFCA_PEER_STATE and FCFCA_PLAN
-mean the same to everyone. With ``time_scale = K`` the companion runs K times faster than
-real time, matching ``fcfca-sitl --speedup K``: rates, timeouts and lead times in the
-configuration are in formation seconds. Pure code never reads this clock; the loop
-passes ``now_s`` in.
+The **formation clock** is ``time_scale x`` Unix time, in seconds. Every companion of a
+formation uses the same scale, so their formation clocks agree and the time stamps of
+FCFCA_PEER_STATE and FCFCA_PLAN mean the same to everyone. With ``time_scale = K`` the
+companion runs K times faster than real time, matching ``fcfca-sitl --speedup K``: rates,
+timeouts and lead times in the configuration are in formation seconds. Pure code never
+reads this clock; the loop passes ``now_s`` in.
+
+Which Unix time (:class:`FormationClock`, the daemon's): **the autopilot's**, when it
+tells it (SYSTEM_TIME ``time_unix_usec``: GPS time on a real vehicle; the simulated
+Unix time of ``sitl_harness``, which a starved simulator lets fall behind the wall
+clock), else the computer's wall clock. The vehicles fly their autopilot's time, so
+the companions plan and time their legs on it, and every vehicle of one fleet (or of
+GPS-synchronised vehicles) tells the same time: the companions' clocks agree to within
+their receive delays. :class:`AutopilotTime` (pure) maps the autopilot's boot clock
+(``time_boot_ms``, which every position sample carries) to formation time from its
+SYSTEM_TIME; it is trusted only after two samples a second apart show the autopilot's
+Unix time running at ``1 / time_scale`` of its boot clock (an autopilot simulated at
+``time_scale`` real time whose Unix time is scaled to match, like ``sitl_harness``;
+or a real vehicle at scale 1). An autopilot whose Unix time runs with its boot clock
+at another scale (ArduPilot SITL at ``--speedup 2`` keeps GPS time at simulated
+speed) is not followed: the wall clock is, as before. Between samples the clock runs
+on at ``time_scale x`` the wall clock, and it never runs back (an extrapolation that
+ran ahead of a slower autopilot waits for it), except once, when it first takes the
+autopilot's time (the step is logged).
 """
 
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
 from dataclasses import dataclass
+from enum import Enum
 
 
 @dataclass(frozen=True)
@@ -38,6 +57,134 @@ class Clock:
     @staticmethod
     def usec(t_s: float) -> int:
         return max(0, int(round(t_s * 1e6)))
+
+
+class ClockSource(str, Enum):
+    WALL = "wall"
+    AUTOPILOT = "autopilot"
+
+
+class AutopilotTime:
+    """The formation time of the autopilot's boot clock, from its SYSTEM_TIME (pure).
+
+    :meth:`system_time` takes each SYSTEM_TIME (``time_unix_usec`` 0: no time yet, as
+    before a GPS fix) and answers an event ``(name, details)`` when the verdict changes;
+    :meth:`formation_s` maps a ``time_boot_ms`` to formation seconds once the
+    autopilot's time is trusted (see the module docstring): ``scale x unix`` of the
+    anchor sample plus the boot seconds since it (formation seconds are autopilot
+    seconds). A reboot (boot time back) or a mapping that drifts more than
+    ``drift_s`` from a new sample (GPS time set, simulator re-anchored) re-learns it.
+    """
+
+    def __init__(self, scale: float, min_span_s: float = 1.0, rate_tol: float = 0.02,
+                 drift_s: float = 0.5) -> None:
+        self.scale = scale
+        self.min_span_s = min_span_s
+        self.rate_tol = rate_tol
+        self.drift_s = drift_s
+        self._first: tuple[float, float] | None = None     # (unix s, boot s)
+        self.anchor: tuple[float, float] | None = None     # (formation s, boot s) when trusted
+        self.rejected: str | None = None
+
+    def system_time(self, unix_us: int, boot_ms: int) -> tuple[str, dict] | None:
+        unix_s, boot_s = unix_us * 1e-6, boot_ms * 1e-3
+        if unix_us <= 0:
+            return None
+        if self.anchor is not None:
+            pred = self.anchor[0] + (boot_s - self.anchor[1])
+            if boot_s >= self.anchor[1] and abs(pred - self.scale * unix_s) <= self.drift_s:
+                self.anchor = (self.scale * unix_s, boot_s)
+                return None
+            why = "reboot" if boot_s < self.anchor[1] else "time jumped"
+            step = self.scale * unix_s - pred
+            self.anchor, self._first = None, (unix_s, boot_s)
+            return ("autopilot_clock_lost", {"reason": why, "step_s": round(step, 3)})
+        if self._first is None or boot_s < self._first[1] or unix_s <= self._first[0]:
+            self._first = (unix_s, boot_s)
+            return None
+        span = boot_s - self._first[1]
+        if span < self.min_span_s:
+            return None
+        ratio = span / (unix_s - self._first[0])
+        self._first = (unix_s, boot_s)
+        if abs(ratio / self.scale - 1.0) > self.rate_tol:
+            why = (f"its Unix time runs {ratio:.3g} boot seconds per second, not time_scale "
+                   f"{self.scale:g}: following the wall clock")
+            if why != self.rejected:
+                self.rejected = why
+                return ("autopilot_clock_ignored", {"reason": why})
+            return None
+        self.rejected = None
+        self.anchor = (self.scale * unix_s, boot_s)
+        return ("autopilot_clock", {"unix_s": round(unix_s, 6), "boot_s": round(boot_s, 3)})
+
+    def formation_s(self, boot_ms: int) -> float | None:
+        if self.anchor is None:
+            return None
+        return self.anchor[0] + (boot_ms * 1e-3 - self.anchor[1])
+
+
+class FormationClock:
+    """The daemon's formation clock (see the module docstring): the same interface as
+    :class:`Clock`, fed with the autopilot's time samples by :meth:`observe`.
+
+    ``wall`` is the Unix wall clock (``time.time``; tests pass their own)."""
+
+    def __init__(self, scale: float = 1.0, wall=time.time) -> None:
+        Clock(scale)                                    # validates the scale
+        self.scale = scale
+        self._wall = wall
+        self.ap = AutopilotTime(scale)
+        self.source = ClockSource.WALL
+        self._base: tuple[float, float] | None = None   # (formation s, wall s) of the last sample
+        self._offset_s = 0.0                            # wall source: formation = scale x wall + this
+        self._last = -math.inf
+
+    def wall_s(self) -> float:
+        return self._wall()
+
+    def to_wall_s(self, formation_dt_s: float) -> float:
+        return formation_dt_s / self.scale
+
+    @staticmethod
+    def usec(t_s: float) -> int:
+        return Clock.usec(t_s)
+
+    def _raw(self, wall_s: float) -> float:
+        if self._base is not None:
+            return self._base[0] + self.scale * (wall_s - self._base[1])
+        return self.scale * wall_s + self._offset_s
+
+    def now_s(self) -> float:
+        """Formation time, seconds: never less than what it said before."""
+        t = max(self._last, self._raw(self._wall()))
+        self._last = t
+        return t
+
+    def observe(self, unix_us: int | None, boot_ms: int, rx_wall_s: float) -> tuple[str, dict] | None:
+        """One autopilot time sample received at wall time ``rx_wall_s``: a SYSTEM_TIME
+        (``unix_us``) or any message with ``time_boot_ms`` (``unix_us`` None). Answers
+        an event when the clock's source changes."""
+        ev = None
+        if unix_us is not None:
+            was = self.ap.anchor is not None
+            ev = self.ap.system_time(unix_us, boot_ms)
+            if was and self.ap.anchor is None:
+                # lost: run on from where the clock is, on the wall clock
+                self._offset_s = self._raw(rx_wall_s) - self.scale * rx_wall_s
+                self._base = None
+                self.source = ClockSource.WALL
+        f = self.ap.formation_s(boot_ms)
+        if f is None:
+            return ev
+        if self.source is ClockSource.WALL:
+            step = f - self._raw(rx_wall_s)
+            self._last = -math.inf if step < 0 else self._last    # the one step back allowed
+            self.source = ClockSource.AUTOPILOT
+            if ev is not None:
+                ev = (ev[0], {**ev[1], "step_s": round(step, 3)})
+        self._base = (f, rx_wall_s)
+        return ev
 
 
 class SampleTimer:

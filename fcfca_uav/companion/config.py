@@ -22,7 +22,14 @@ The file is a core formation file (``[params]``, ``[[vehicle]]``, see
     plan_lead_s = 1.0            # a plan is flown this long after its snapshot
     offboard_warmup_s = 1.5      # PX4: stream this long before asking for OFFBOARD
     altitude_gain = 0.5          # 1/s, vertical speed per metre of altitude error
-    time_scale = 1.0             # formation clock = time_scale x wall clock
+    time_scale = 1.0             # formation clock = time_scale x Unix time (the
+                                 # autopilot's SYSTEM_TIME when it tells it, else the wall clock)
+    late_hold_s = 0.25           # the loop later than this (a tick against its period, or
+                                 # from reading inputs to sending): hold on the checked path
+                                 # (default max(0.25, 2 periods); at least one period)
+    input_age_hold_s = 0.5       # own position or a peer state older than this: hold
+                                 # (default max(0.5, 3 / state_rate_hz); at least two
+                                 # peer-state periods, at most autopilot_timeout_s)
     plan_margin_m = 0.0          # extra clearance over d_s the plan must keep
                                  # (FormationParams.margin_m: GPS noise, tracking lag);
                                  # the same as [params] margin_m, either may be set
@@ -104,6 +111,8 @@ class CompanionSettings:
     altitude_gain: float = 0.5
     time_scale: float = 1.0
     plan_margin_m: float = 0.0
+    late_hold_s: float = 0.25
+    input_age_hold_s: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -277,7 +286,8 @@ def parse_config(text: str, source: str = "<config>") -> CompanionConfig:
                                   _line(text, "companion", k))
             vals[k] = (float(v[0]), float(v[1]))
         elif k in ("rate_hz", "state_rate_hz", "status_rate_hz", "time_scale", "max_speed_mps",
-                   "max_accel_mps2", "peer_timeout_s", "autopilot_timeout_s", "altitude_gain"):
+                   "max_accel_mps2", "peer_timeout_s", "autopilot_timeout_s", "altitude_gain",
+                   "late_hold_s", "input_age_hold_s"):
             vals[k] = _num(text, "companion", k, v, lo=0, lo_open=True)
         else:
             vals[k] = _num(text, "companion", k, v, lo=0)
@@ -286,6 +296,24 @@ def parse_config(text: str, source: str = "<config>") -> CompanionConfig:
         raise ConfigError("companion.rate_hz", f"must be <= 200, got {settings.rate_hz}")
     if settings.peer_timeout_s * settings.rate_hz < 2:
         raise ConfigError("companion.peer_timeout_s", "must cover at least two guidance periods")
+    if "late_hold_s" not in vals:
+        settings = replace(settings, late_hold_s=max(defaults.late_hold_s, 2.0 / settings.rate_hz))
+    elif settings.late_hold_s * settings.rate_hz < 1.0 - 1e-9:
+        raise ConfigError("companion.late_hold_s", f"must be at least one guidance period "
+                          f"({1.0 / settings.rate_hz:g} s), got {settings.late_hold_s:g}",
+                          _line(text, "companion", "late_hold_s"))
+    if "input_age_hold_s" not in vals:
+        settings = replace(settings, input_age_hold_s=min(settings.autopilot_timeout_s, max(
+            defaults.input_age_hold_s, 3.0 / settings.state_rate_hz)))
+    else:
+        if settings.input_age_hold_s * settings.state_rate_hz < 2.0 - 1e-9:
+            raise ConfigError("companion.input_age_hold_s", f"must cover at least two peer-state periods "
+                              f"({2.0 / settings.state_rate_hz:g} s), got {settings.input_age_hold_s:g}",
+                              _line(text, "companion", "input_age_hold_s"))
+        if settings.input_age_hold_s > settings.autopilot_timeout_s:
+            raise ConfigError("companion.input_age_hold_s", f"must not exceed autopilot_timeout_s "
+                              f"({settings.autopilot_timeout_s:g} s: beyond it the stream stops), got "
+                              f"{settings.input_age_hold_s:g}", _line(text, "companion", "input_age_hold_s"))
 
     # [network]
     net = data.get("network", {})

@@ -244,6 +244,14 @@ class CompanionCore:
         self._tick_no = 0
         self._holding = False                     # a peer is stale during a transition: hold
         self._own_stale = False                   # our autopilot's position stopped updating
+        # lateness and input age (failsafe.decide): health flags, the hold's entry point
+        self.health = fm.HealthFlag(0)
+        self.peer_health: dict[int, tuple[float, fm.HealthFlag]] = {}   # vid -> (rx time, flags)
+        self._hold_entry: tuple[float, np.ndarray] | None = None        # (t, shared-frame NED)
+        self.hold_periods = 0
+        self.late_s = 0.0                         # this period's lateness (tick or read-to-send)
+        self._latency: Callable[[], float] | None = None
+        self.time_samples: list[tuple[int | None, int]] = []            # (unix us | None, boot ms)
         self._out: list[Outgoing] = []
         self._events: list[Event] = []
 
@@ -251,6 +259,13 @@ class CompanionCore:
     def take_outgoing(self) -> list[Outgoing]:
         """The datagrams queued since the last call, in order."""
         out, self._out = self._out, []
+        return out
+
+    def take_time_samples(self) -> list[tuple[int | None, int]]:
+        """The autopilot's time samples since the last call, for the daemon's clock
+        (:class:`~fcfca_uav.companion.clock.FormationClock`): (SYSTEM_TIME
+        ``time_unix_usec`` or None, ``time_boot_ms``)."""
+        out, self.time_samples = self.time_samples, []
         return out
 
     def take_events(self) -> list[Event]:
@@ -387,6 +402,7 @@ class CompanionCore:
                 # LOCAL_POSITION_NED carries float m/s; GLOBAL_POSITION_INT's int16 cm/s
                 # saturate at 327.67 m/s (the paper's missiles fly at ~1000 m/s)
                 vel = self.local_vel[1]
+            self.time_samples.append((None, int(m.time_boot_ms)))
             t_sample = self.sample_timer.observe(now, m.time_boot_ms * 1e-3)
             self.own = Track(t_sample, np.asarray(ned, float), vel, m.lat, m.lon, m.alt)
             self.ap_last_rx_s = now
@@ -403,6 +419,9 @@ class CompanionCore:
                 return
             self.local_z_m = float(m.z)
             self.local_vel = (now, np.array([m.vx, m.vy, m.vz], float))
+        elif t == "SYSTEM_TIME":
+            if self.ap_sysid is not None and m.get_srcSystem() == self.ap_sysid:
+                self.time_samples.append((int(m.time_unix_usec), int(m.time_boot_ms)))
         elif t == "COMMAND_ACK":
             self._event(now, "autopilot_ack", command=m.command, result=m.result)
         elif t == "STATUSTEXT":
@@ -532,6 +551,7 @@ class CompanionCore:
         instead of whenever each companion's own (noisy, delayed) view crosses 1."""
         if x.vehicle_id == self.id or x.vehicle_id not in self.ids:
             return
+        self.peer_health[x.vehicle_id] = (now, x.health)
         if (self.state.phase is Phase.TRANSITION and x.epoch == self.state.epoch
                 and x.phase is fm.Phase.RESTORATION):
             # the restoration leg begins where the vehicles are now: the next guidance
@@ -722,11 +742,17 @@ class CompanionCore:
                     late_s=round(now - ann.t_start_s, 3))
 
     # ------------------------------------------------------------------ the tick
-    def tick(self, now: float, still_fresh: Callable[[], bool] | None = None) -> None:
+    def tick(self, now: float, still_fresh: Callable[[], bool] | None = None, late_s: float = 0.0,
+             latency_s: Callable[[], float] | None = None) -> None:
         """One period at formation time ``now``. ``still_fresh()`` is asked right before the
         setpoint is queued; the daemon's loop passes "the clock has not moved on by more
         than one period since ``now``" (the process may have been stopped between reading
-        its inputs and sending). Tests that pass time in leave it None."""
+        its inputs and sending). ``late_s`` is how late (formation seconds) this tick runs
+        against its schedule and ``latency_s()``, asked with it, the formation seconds
+        since the inputs were read: beyond ``late_hold_s`` the companion holds
+        (:func:`fcfca_uav.companion.failsafe.decide`). Tests that pass time in leave them."""
+        self.late_s = late_s
+        self._latency = latency_s
         if self._engage_t is None:
             self._engage_t = now
         t_in = self.cpu_clock()
@@ -774,6 +800,41 @@ class CompanionCore:
             self._last["status"] = now
             self._send_status(now, link_ok)
 
+    def _timing(self, now: float) -> dict:
+        """The lateness and input-age inputs of :func:`failsafe.decide` at ``now``."""
+        ages = [now - self.own.t_s] if self.own is not None else []
+        ages += [now - p.t_s for vid, p in self.peers.items() if vid not in self.stale_ids]
+        holding = any(vid not in self.stale_ids and now - t <= self.s.peer_timeout_s and h
+                      for vid, (t, h) in self.peer_health.items())
+        late = self.late_s
+        if self._latency is not None:
+            late = max(late, float(self._latency()))
+        return dict(late_s=late, input_age_s=max(ages, default=0.0), max_late_s=self.s.late_hold_s,
+                    max_input_age_s=self.s.input_age_hold_s, peer_holding=holding)
+
+    def _on_health(self, now: float, dec: failsafe.Decision, link_ok: bool) -> None:
+        """Say a change of this companion's health: event, STATUSTEXT, FCFCA_STATUS now."""
+        if dec.health == self.health:
+            return
+        old, self.health = self.health, dec.health
+        self._event(now, "health", flags=int(dec.health), names=[f.name.lower() for f in fm.HealthFlag
+                                                                if f & dec.health],
+                    was=int(old), reason=dec.reason, late_s=round(self.late_s, 4))
+        if dec.health:
+            names = "+".join(f.name.lower() for f in fm.HealthFlag if f & dec.health)
+            self._statustext(now, f"FCFCA v{self.id}: {names}, holding on path", 4)
+        else:
+            self._statustext(now, f"FCFCA v{self.id}: on time again, resuming", 5)
+        self._send_status(now, link_ok)
+
+    def _emit_setpoint(self, now: float, intent: failsafe.Intent) -> None:
+        """The one emission point: this period's setpoint intent (shared-frame NED) to the
+        autopilot's messages. The velocity strategy here sends its velocity; a strategy
+        that carries the position on the checked path takes ``intent.pos_ned_m``."""
+        for name, fields in self.setpoints.messages(vel_ned_mps=intent.vel_ned_mps, now_s=now,
+                                                    target_system=self.ap_sysid):
+            self._send_ap(now, name, **fields)
+
     def _phase_code(self) -> fm.Phase:
         return PHASE_CODE[self.state.phase] if self.engage in STREAMING else fm.Phase.IDLE
 
@@ -806,7 +867,7 @@ class CompanionCore:
         md = self.min_distance_m if math.isfinite(self.min_distance_m) else 0.0
         self._send_net(now, fm.to_message(fm.Status(
             now, self.state.epoch, pe, float(md), float(self.state.scale), float(self.loop_dt_ms), self.id,
-            self._phase_code(), self._flags(link_ok), fam, stale_mask & 0xFF, ack_mask & 0xFF)))
+            self._phase_code(), self._flags(link_ok), fam, stale_mask & 0xFF, ack_mask & 0xFF, self.health)))
 
     def ready(self, link_ok: bool) -> bool:
         """The vehicle is ready to be engaged: the autopilot is known, armed, has a
@@ -865,25 +926,32 @@ class CompanionCore:
             altitude_known=self.local_z_m is not None, stale_peers=bool(self.stale_ids), phase=self.state.phase,
             command_finite=bool(np.all(np.isfinite(v))),
             inputs_fresh=still_fresh is None or not (streaming and link_ok and self.local_z_m is not None)
-            or bool(still_fresh()))
+            or bool(still_fresh()), **self._timing(now))
         self.decision = dec
         if dec.hold is not None and dec.hold != self._holding:
             self._holding = dec.hold
             self._event(now, "hold" if dec.hold else "hold_released", epoch=self.state.epoch,
-                        phase=self.state.phase.value, stale=sorted(self.stale_ids))
-            if dec.hold:
-                self._statustext(now, f"FCFCA v{self.id}: peer stale mid-plan, holding", 4)
+                        phase=self.state.phase.value, stale=sorted(self.stale_ids), reason=dec.reason)
+            if dec.hold and not dec.health:
+                self._statustext(now, f"FCFCA v{self.id}: {dec.reason}, holding"[:50], 4)
+        self._on_health(now, dec, link_ok)
         if dec.action is failsafe.Action.SKIP:
             self._event(now, "setpoint_skipped", reason=dec.reason)
             return
         if not dec.sends:
             return
-        if dec.action is failsafe.Action.HOLD:
-            v = np.asarray(self.gcfg.ref_velocity_mps, float)
         vz = float(np.clip(self.s.altitude_gain * (self.z_target_m - self.local_z_m), -MAX_CLIMB_MPS, MAX_CLIMB_MPS))
-        for name, fields in self.setpoints.messages(vel_ned_mps=(float(v[0]), float(v[1]), vz), now_s=now,
-                                                    target_system=self.ap_sysid):
-            self._send_ap(now, name, **fields)
+        if dec.action is failsafe.Action.HOLD:
+            if self._hold_entry is None:
+                i = self.index
+                self._hold_entry = (now, np.array([q[i, 0], q[i, 1], self.own.pos_ned_m[2]], float))
+            intent = failsafe.hold_intent(self._hold_entry[1], self._hold_entry[0], self.gcfg.ref_velocity_mps,
+                                          vz, now)
+            self.hold_periods += 1
+        else:
+            self._hold_entry = None
+            intent = failsafe.Intent((float(v[0]), float(v[1]), vz))
+        self._emit_setpoint(now, intent)
         self.setpoints_sent += 1
         self.loop_dt_ms = (self.cpu_clock() - t_in) * 1e3
         self.latencies_ms.append(self.loop_dt_ms)
@@ -895,7 +963,7 @@ class CompanionCore:
         latency = ({"n": int(lat.size), "median_ms": round(float(np.median(lat)), 3),
                     "p99_ms": round(float(np.percentile(lat, 99)), 3), "max_ms": round(float(lat.max()), 3)}
                    if lat.size else {"n": 0})
-        return dict(setpoints=self.setpoints_sent,
+        return dict(setpoints=self.setpoints_sent, hold_periods=self.hold_periods,
                     min_distance_m=round(self.min_distance_m, 2) if math.isfinite(self.min_distance_m) else None,
                     loop_latency=latency,
                     signing=(vars(self.net_parser.signing.stats) if self.net_parser.signing is not None else "off"),

@@ -9,6 +9,18 @@ only ever sent right after it was computed from inputs younger than the timeouts
 the loop stalls, or the process dies, the stream stops and the autopilot's own
 offboard-loss failsafe takes over (never stale setpoints).
 
+Time: the loop ticks on the formation clock
+(:class:`~fcfca_uav.companion.clock.FormationClock`, which follows the autopilot's own
+time when it tells it), so a starved simulator and its companions keep one time. It
+measures its own lateness -- how late each tick runs against its period, and the time
+from reading its inputs to sending -- and hands it to the core, which holds on the
+checked path beyond ``late_hold_s`` (:mod:`fcfca_uav.companion.failsafe`).
+
+Input: each loop turn reads at most :data:`MAX_DATAGRAMS_PER_TURN` datagrams from each
+link, then ticks if a tick is due: a flood on one link (garbage on the formation
+network) waits in its socket, whose kernel buffer drops the excess, instead of holding
+the tick back until the flood pauses (it used to drain both links completely first).
+
 Logs: a tlog of every MAVLink packet in and out on both links (flushed per record) and
 an event log (:class:`~fcfca_uav.companion.eventlog.EventLog`, one JSON line per event of the core).
 """
@@ -25,7 +37,7 @@ from fcfca_uav.core.guidance import GuidanceConfig
 from fcfca_uav.mavlink.tlog import TlogWriter, packet_length
 
 from . import provisioning as prov
-from .clock import Clock
+from .clock import Clock, FormationClock
 from .config import CompanionConfig
 from .core import CompanionCore, Event, Link
 from .engage import Engage
@@ -33,6 +45,9 @@ from .eventlog import EventLog
 from .links import AutopilotLink, FormationNetwork
 
 log = logging.getLogger("fcfca_uav.companion")
+
+#: At most this many datagrams are read from each link per loop turn before a due tick.
+MAX_DATAGRAMS_PER_TURN = 64
 
 __all__ = ["Companion", "EventLog", "StartupError", "Engage"]
 
@@ -46,14 +61,14 @@ class Companion:
     (:attr:`core`) behind the two links."""
 
     def __init__(self, cfg: CompanionConfig, vehicle_id: int, autopilot_url: str, *,
-                 clock: Clock | None = None, tlog: TlogWriter | None = None,
+                 clock: Clock | FormationClock | None = None, tlog: TlogWriter | None = None,
                  events: EventLog | None = None, net_loss: float = 0.0, net_seed: int = 0,
                  extra_gcs: tuple[tuple[str, int], ...] = (), key: bytes | None = None,
                  key_file: str | None = None, accept_provisioning: bool = False,
                  autopilot_key: bytes | None = None, gcfg: GuidanceConfig | None = None) -> None:
         self.cfg = cfg
         self.id = vehicle_id
-        self.clock = clock or Clock(cfg.companion.time_scale)
+        self.clock = clock or FormationClock(cfg.companion.time_scale)
         self.tlog = tlog
         self.events = events or EventLog(None, vehicle_id)
         self.key_file = key_file
@@ -145,18 +160,30 @@ class Companion:
         for ev in self.core.take_events():
             self._write(ev)
 
-    def _receive(self, now: float) -> None:
-        """Hand everything readable on both links to the core (formation time ``now``)."""
-        for data in self.ap.receive():
+    def _receive(self, now: float, max_n: int | None = None) -> bool:
+        """Hand what is readable on both links to the core (formation time ``now``), at
+        most ``max_n`` datagrams from each; the autopilot's time samples go to the clock.
+        True when a link had more than ``max_n`` waiting (read again soon)."""
+        rx_wall = self.clock.wall_s()
+        ap = self.ap.receive(max_n)
+        for data in ap:
             self._log_packets(data)
             self.core.receive(Link.AUTOPILOT, data, now)
-        for data, addr in self.net.receive():
+        observe = getattr(self.clock, "observe", None)
+        for unix_us, boot_ms in self.core.take_time_samples():
+            if observe is not None:
+                ev = observe(unix_us, boot_ms, rx_wall)
+                if ev is not None:
+                    self.events.write(now, ev[0], **ev[1])
+        net = self.net.receive(max_n)
+        for data, addr in net:
             self._log_packets(data)
             self.core.receive(Link.NETWORK, data, now, addr)
         self.flush()
+        return max_n is not None and (len(ap) >= max_n or len(net) >= max_n)
 
-    def tick(self, now: float, still_fresh=None) -> None:
-        self.core.tick(now, still_fresh)
+    def tick(self, now: float, still_fresh=None, late_s: float = 0.0, latency_s=None) -> None:
+        self.core.tick(now, still_fresh, late_s=late_s, latency_s=latency_s)
         self.flush()
 
     # ------------------------------------------------------------------ run
@@ -179,26 +206,31 @@ class Companion:
             self._receive(self.clock.now_s())
 
     def run(self) -> None:
-        """The loop, until :meth:`stop` (signal handler) is called."""
+        """The loop, until :meth:`stop` (signal handler) is called. Ticks are scheduled on
+        the formation clock, one period apart; a tick more than two periods late is
+        logged (``loop_stall``) and the schedule restarts from it."""
         period_s = self.core.period_s
-        period_wall = self.clock.to_wall_s(period_s)
-        next_tick = time.monotonic()
+        next_tick = self.clock.now_s()
+        more = False
         while not self._stop:
-            timeout = max(0.0, next_tick - time.monotonic())
+            timeout = 0.0 if more else max(0.0, self.clock.to_wall_s(next_tick - self.clock.now_s()))
             try:
-                select.select([self.ap, self.net], [], [], timeout)
+                select.select([self.ap, self.net], [], [], min(timeout, 0.5))
             except InterruptedError:
                 pass
             now = self.clock.now_s()
-            self._receive(now)
-            mono = time.monotonic()
-            if mono >= next_tick:
-                late = mono - next_tick
-                if late > 2 * period_wall:
+            read_wall = time.monotonic()
+            more = self._receive(now, MAX_DATAGRAMS_PER_TURN)
+            now = self.clock.now_s()
+            if now >= next_tick:
+                late = now - next_tick
+                if late > 2 * period_s:
                     self.events.write(now, "loop_stall", late_ms=round(late * 1e3, 1))
-                    next_tick = mono
-                self.tick(now, still_fresh=lambda: self.clock.now_s() - now <= period_s)
-                next_tick += period_wall
+                    next_tick = now
+                scale = self.clock.scale
+                self.tick(now, still_fresh=lambda: self.clock.now_s() - now <= period_s, late_s=late,
+                          latency_s=lambda: (time.monotonic() - read_wall) * scale)
+                next_tick += period_s
 
     def close(self, now: float | None = None) -> None:
         self.flush()

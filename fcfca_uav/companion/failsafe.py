@@ -9,24 +9,44 @@ companion knows this period and answers with a :class:`Decision`:
 * SILENT -- nothing is sent and nothing is said: not streaming (not engaged, or
   released), autopilot link lost, our own position stale or not yet known, a peer
   never heard of, or no local altitude to hold yet;
-* HOLD -- a peer is stale during a transition or restoration: fly the reference
-  velocity (no relative motion) until it is fresh again. A peer that goes stale has
-  stopped on its own failsafe somewhere on its path, where the others' remaining legs
-  were checked against a vehicle that moves on: flying on hit it (docs/faults.md);
+* HOLD -- send the hold setpoint (:func:`hold_intent`): the point of the checked path
+  where the vehicle is, moving with the formation's reference velocity (a multirotor
+  whose reference velocity is zero holds its position). It is safe even if it is the
+  last setpoint the vehicle ever gets, which "fly on" is not. Held when:
+
+  - this companion is **late** (``late_s``, the larger of how late this tick ran
+    against its period and how long it took from reading its inputs to sending, is
+    over ``max_late_s``): health LATE;
+  - an **input is old** (``input_age_s``, the oldest of its own position and the
+    states of its fresh peers, is over ``max_input_age_s``): health INPUT_STALE;
+  - mid-plan (transition or restoration), a peer is stale, or a peer says it holds
+    (its FCFCA_STATUS health): a peer that goes stale or holds has stopped somewhere on
+    its path, where the others' remaining legs were checked against a vehicle that
+    moves on: flying on hit it (docs/faults.md). Everyone holds together.
+
+  The hold does not use the guidance command, so it goes out even when the command
+  is not finite or the loop stalled between reading and sending;
 * SKIP -- a setpoint was due but is not sent, and the event log says why: the
-  command is not finite, or the loop stalled between reading its inputs and sending;
+  command is not finite, or the loop stalled between reading its inputs and sending
+  (for less than ``max_late_s``; beyond it the companion holds);
 * FLY -- send the guidance command.
 
 ``hold`` is whether the hold rule is in force this period (``None`` when the rule was
-not reached: the companion says "hold" / "hold released" only on a change it saw).
+not reached: the companion says "hold" / "hold released" only on a change it saw);
+``health`` the FCFCA_HEALTH_FLAGS bits of this period (0 when not reached). The
+companion resumes on its own the first period every bound is met again.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from enum import Enum
 
+import numpy as np
+
 from fcfca_uav.core.guidance import Phase
+from fcfca_uav.mavlink.formation import HealthFlag
 
 #: Phases in which a stale peer makes everyone hold.
 HOLD_PHASES = frozenset({Phase.TRANSITION, Phase.RESTORATION})
@@ -44,15 +64,42 @@ class Decision:
     action: Action
     reason: str = ""
     hold: bool | None = None
+    health: HealthFlag = HealthFlag(0)
 
     @property
     def sends(self) -> bool:
         return self.action in (Action.FLY, Action.HOLD)
 
 
+@dataclass(frozen=True)
+class Intent:
+    """One setpoint as the companion means it, in the shared (formation) NED frame:
+    where the vehicle should be (``pos_ned_m``, None: no position, velocity only) and
+    how it should move (``vel_ned_mps``). The core's one emission point turns it into
+    the messages of this autopilot."""
+
+    vel_ned_mps: tuple[float, float, float]
+    pos_ned_m: tuple[float, float, float] | None = None
+
+
+def hold_intent(entry_pos_ned_m, entry_t_s: float, ref_vel_mps, vz_mps: float, now_s: float) -> Intent:
+    """The hold setpoint at ``now_s`` of a hold entered at ``entry_t_s`` where the vehicle
+    was (``entry_pos_ned_m``, on its checked path): that point moving with the
+    formation's reference velocity ``ref_vel_mps`` [north, east] (no motion relative
+    to the formation; zero reference velocity: hold position). ``vz_mps`` is the
+    altitude hold's vertical speed."""
+    p = np.asarray(entry_pos_ned_m, float)
+    v = np.asarray(ref_vel_mps, float)
+    dt = max(0.0, now_s - entry_t_s)
+    return Intent((float(v[0]), float(v[1]), float(vz_mps)),
+                  (float(p[0] + v[0] * dt), float(p[1] + v[1] * dt), float(p[2])))
+
+
 def decide(*, streaming: bool, link_ok: bool, own_position_fresh: bool, formation_known: bool,
            altitude_known: bool, stale_peers: bool, phase: Phase, command_finite: bool,
-           inputs_fresh: bool) -> Decision:
+           inputs_fresh: bool, late_s: float = 0.0, input_age_s: float = 0.0,
+           max_late_s: float = math.inf, max_input_age_s: float = math.inf,
+           peer_holding: bool = False) -> Decision:
     """This period's setpoint decision (see the module docstring for the rules)."""
     if not own_position_fresh:
         return Decision(Action.SILENT, "own position stale or unknown")
@@ -64,11 +111,26 @@ def decide(*, streaming: bool, link_ok: bool, own_position_fresh: bool, formatio
         return Decision(Action.SILENT, "autopilot link lost")
     if not altitude_known:
         return Decision(Action.SILENT, "no local altitude yet")
-    hold = stale_peers and phase in HOLD_PHASES
-    if not hold and not command_finite:
-        return Decision(Action.SKIP, "non-finite command", hold)
-    if not inputs_fresh:
-        return Decision(Action.SKIP, "inputs older than one period (loop stalled)", hold)
+    health = HealthFlag(0)
+    if not late_s <= max_late_s:                       # nan counts as late
+        health |= HealthFlag.LATE
+    if not input_age_s <= max_input_age_s:
+        health |= HealthFlag.INPUT_STALE
+    mid_plan = phase in HOLD_PHASES
+    why = []
+    if health & HealthFlag.LATE:
+        why.append(f"late {late_s:.3g} s > {max_late_s:g} s")
+    if health & HealthFlag.INPUT_STALE:
+        why.append(f"input {input_age_s:.3g} s old > {max_input_age_s:g} s")
+    if stale_peers and mid_plan:
+        why.append("peer stale mid-plan")
+    if peer_holding and mid_plan:
+        why.append("peer holding mid-plan")
+    hold = bool(why)
     if hold:
-        return Decision(Action.HOLD, "peer stale mid-plan", hold)
-    return Decision(Action.FLY, "", hold)
+        return Decision(Action.HOLD, "; ".join(why), hold, health)
+    if not command_finite:
+        return Decision(Action.SKIP, "non-finite command", hold, health)
+    if not inputs_fresh:
+        return Decision(Action.SKIP, "inputs older than one period (loop stalled)", hold, health)
+    return Decision(Action.FLY, "", hold, health)

@@ -153,11 +153,13 @@ class AutopilotLink:
             self.send_errors += 1     # e.g. ECONNREFUSED from an earlier ICMP; counted
             return False
 
-    def receive(self) -> list[bytes]:
+    def receive(self, max_n: int | None = None) -> list[bytes]:
+        """What is readable now: every datagram, or at most ``max_n`` (the rest waits in
+        the socket for the next call)."""
         if self.serial is not None:
             return self._receive_serial()
         out = []
-        while True:
+        while max_n is None or len(out) < max_n:
             try:
                 if self.stream:
                     data = self.sock.recv(65536)
@@ -176,6 +178,7 @@ class AutopilotLink:
                     return out
                 raise
             out.append(data)
+        return out
 
     def _receive_serial(self) -> list[bytes]:
         import serial
@@ -245,9 +248,10 @@ class FormationNetwork:
         except OSError:
             pass                     # a peer not up yet (ICMP); UDP is best effort
 
-    def receive(self) -> list[tuple[bytes, tuple[str, int]]]:
+    def receive(self, max_n: int | None = None) -> list[tuple[bytes, tuple[str, int]]]:
+        """What is readable now: every datagram, or at most ``max_n``."""
         out = []
-        while True:
+        while max_n is None or len(out) < max_n:
             try:
                 data, addr = self.sock.recvfrom(65536)
             except (BlockingIOError, InterruptedError):
@@ -255,6 +259,7 @@ class FormationNetwork:
             except ConnectionRefusedError:
                 continue
             out.append((data, addr))
+        return out
 
     def close(self) -> None:
         self.sock.close()

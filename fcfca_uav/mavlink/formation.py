@@ -35,7 +35,7 @@ import numpy as np
 from .codec import Message, build, mav
 
 __all__ = [
-    "Phase", "StateFlag", "Command", "PlanStatus", "AckResult", "MAX_VEHICLES",
+    "Phase", "StateFlag", "HealthFlag", "Command", "PlanStatus", "AckResult", "MAX_VEHICLES",
     "PeerState", "FormationCommand", "Plan", "PlanAck", "Status", "Rejected", "FormationMessage",
     "decode", "to_message", "usec", "on_globe", "MESSAGE_NAMES",
 ]
@@ -58,6 +58,9 @@ Phase = _dialect_enum(IntEnum, "Phase", "FCFCA_PHASE", "FCFCA_PHASE_",
                       "RESTORATION, IDLE.")
 StateFlag = _dialect_enum(IntFlag, "StateFlag", "FCFCA_STATE_FLAGS", "FCFCA_FLAG_",
                           "State flags of a companion (FCFCA_STATE_FLAGS, a bitmask).")
+HealthFlag = _dialect_enum(IntFlag, "HealthFlag", "FCFCA_HEALTH_FLAGS", "FCFCA_HEALTH_",
+                           "Companion health (FCFCA_HEALTH_FLAGS, a bitmask): LATE, INPUT_STALE -- "
+                           "why a companion holds on its checked path.")
 Command = _dialect_enum(IntEnum, "Command", "FCFCA_COMMAND", "FCFCA_COMMAND_",
                         "Formation command (FCFCA_COMMAND): NEW_CONFIGURATION, SWAP.")
 PlanStatus = _dialect_enum(IntEnum, "PlanStatus", "FCFCA_PLAN_STATUS", "FCFCA_PLAN_",
@@ -148,6 +151,7 @@ class Status:
     autopilot: int
     stale_mask: int
     ack_mask: int
+    health: HealthFlag = HealthFlag(0)
 
 
 @dataclass(frozen=True)
@@ -252,7 +256,7 @@ def _status(m) -> Status:
             m.min_distance_m, m.scale, m.loop_dt_ms)
     return Status(m.time_usec * 1e-6, int(m.epoch), int(m.plan_epoch), float(m.min_distance_m), float(m.scale),
                   float(m.loop_dt_ms), int(m.vehicle_id), _enum(Phase, m.phase, "phase"), StateFlag(int(m.flags)),
-                  int(m.autopilot), int(m.stale_mask), int(m.ack_mask))
+                  int(m.autopilot), int(m.stale_mask), int(m.ack_mask), HealthFlag(int(getattr(m, "health", 0)) & 0x3))
 
 
 _DECODERS = {"FCFCA_PEER_STATE": _peer_state, "FCFCA_FORMATION_COMMAND": _command, "FCFCA_PLAN": _plan,
@@ -302,5 +306,5 @@ def to_message(x: FormationMessage) -> Message:
         return build("FCFCA_STATUS", time_usec=usec(x.t_s), epoch=x.epoch, plan_epoch=x.plan_epoch,
                      min_distance_m=float(x.min_distance_m), scale=float(x.scale), loop_dt_ms=float(x.loop_dt_ms),
                      vehicle_id=x.vehicle_id, phase=int(x.phase), flags=int(x.flags), autopilot=x.autopilot,
-                     stale_mask=x.stale_mask, ack_mask=x.ack_mask)
+                     stale_mask=x.stale_mask, ack_mask=x.ack_mask, health=int(x.health))
     raise TypeError(f"not a formation message: {type(x).__name__}")

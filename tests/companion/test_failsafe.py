@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from fcfca_uav.companion.failsafe import Action, decide
+from fcfca_uav.companion.failsafe import Action, decide, hold_intent
+from fcfca_uav.mavlink.formation import HealthFlag
 from fcfca_uav.core.guidance import Phase
 
 OK = dict(streaming=True, link_ok=True, own_position_fresh=True, formation_known=True, altitude_known=True,
@@ -27,8 +28,8 @@ OK = dict(streaming=True, link_ok=True, own_position_fresh=True, formation_known
     ({"stale_peers": True, "phase": Phase.RESTORATION}, Action.HOLD, "peer stale mid-plan", True),
     # holding flies the reference velocity: the guidance command is not used, finite or not
     ({"stale_peers": True, "phase": Phase.TRANSITION, "command_finite": False}, Action.HOLD, "", True),
-    # but a stalled loop sends nothing, holding or not
-    ({"stale_peers": True, "phase": Phase.TRANSITION, "inputs_fresh": False}, Action.SKIP, "loop stalled", True),
+    # and a stalled loop still sends the hold (it does not depend on the stale inputs)
+    ({"stale_peers": True, "phase": Phase.TRANSITION, "inputs_fresh": False}, Action.HOLD, "peer stale", True),
     # silence wins over everything else
     ({"link_ok": False, "stale_peers": True, "phase": Phase.TRANSITION, "command_finite": False},
      Action.SILENT, "link lost", None),
@@ -37,3 +38,46 @@ def test_decision(over, action, reason, hold):
     d = decide(**{**OK, **over})
     assert d.action is action and reason in d.reason and d.hold == hold
     assert d.sends == (action in (Action.FLY, Action.HOLD))
+
+
+B = dict(max_late_s=0.25, max_input_age_s=0.5)
+
+
+@pytest.mark.parametrize("over,action,reason,health", [
+    # within the bounds: fly
+    ({"late_s": 0.25, "input_age_s": 0.5}, Action.FLY, "", HealthFlag(0)),
+    # late (a tick late, or slow from read to send) -> hold, in any phase
+    ({"late_s": 0.3}, Action.HOLD, "late 0.3 s > 0.25 s", HealthFlag.LATE),
+    ({"late_s": 0.3, "phase": Phase.TRANSITION}, Action.HOLD, "late", HealthFlag.LATE),
+    ({"late_s": float("nan")}, Action.HOLD, "late", HealthFlag.LATE),
+    # an input older than the bound -> hold
+    ({"input_age_s": 0.6}, Action.HOLD, "input 0.6 s old > 0.5 s", HealthFlag.INPUT_STALE),
+    ({"input_age_s": 0.6, "late_s": 1.0}, Action.HOLD, "late", HealthFlag.LATE | HealthFlag.INPUT_STALE),
+    # the hold needs no guidance command and no fresh read
+    ({"late_s": 0.3, "command_finite": False, "inputs_fresh": False}, Action.HOLD, "late", HealthFlag.LATE),
+    # a stalled read within the bound still skips (the command is stale, the hold is not due)
+    ({"late_s": 0.2, "inputs_fresh": False}, Action.SKIP, "loop stalled", HealthFlag(0)),
+    # a peer that holds makes everyone hold mid-plan, not while formed
+    ({"peer_holding": True, "phase": Phase.TRANSITION}, Action.HOLD, "peer holding", HealthFlag(0)),
+    ({"peer_holding": True, "phase": Phase.RESTORATION}, Action.HOLD, "peer holding", HealthFlag(0)),
+    ({"peer_holding": True}, Action.FLY, "", HealthFlag(0)),
+    # the timeouts beyond the hold still stop the stream: silence wins
+    ({"late_s": 1.0, "own_position_fresh": False}, Action.SILENT, "own position stale", HealthFlag(0)),
+    ({"input_age_s": 1.0, "link_ok": False}, Action.SILENT, "link lost", HealthFlag(0)),
+])
+def test_lateness_and_input_age_hold(over, action, reason, health):
+    d = decide(**{**OK, **B, **over})
+    assert d.action is action and reason in d.reason and d.health == health
+    assert d.hold is (None if action is Action.SILENT else action is Action.HOLD)
+
+
+def test_hold_intent_is_the_entry_point_moving_with_the_reference_velocity():
+    # a fixed-wing formation cruising north at 27.5 m/s: the point moves with it
+    it = hold_intent((100.0, -20.0, -450.0), 10.0, (27.5, 0.0), 0.4, 12.0)
+    assert it.pos_ned_m == pytest.approx((155.0, -20.0, -450.0)) and it.vel_ned_mps == pytest.approx((27.5, 0, 0.4))
+    # a multirotor formation standing still: hold the position, whenever asked
+    for t in (10.0, 11.0, 100.0):
+        it = hold_intent((5.0, 7.0, -50.0), 10.0, (0.0, 0.0), 0.0, t)
+        assert it.pos_ned_m == (5.0, 7.0, -50.0) and it.vel_ned_mps == (0.0, 0.0, 0.0)
+    # asked before the entry time (clock steps): never behind the entry point
+    assert hold_intent((0.0, 0.0, 0.0), 10.0, (10.0, 0.0), 0.0, 9.0).pos_ned_m == (0.0, 0.0, 0.0)

@@ -61,7 +61,12 @@ def test_golden_bytes_and_back(case):
 def _scalar_defn(name: str):
     cls = type(build(name, **{k: 0 for k in build_fields(name)}))
     types = dict(zip(cls.fieldnames, cls.fieldtypes))
-    return (name, cls.id, [(k, types[k]) for k in cls.fieldnames], [])
+    ext = [k for k in cls.fieldnames if k in EXTENSIONS.get(name, ())]   # MAVLink 2 extensions
+    return (name, cls.id, [(k, types[k]) for k in cls.fieldnames if k not in ext], [(k, types[k]) for k in ext])
+
+
+#: the extension fields of the formation messages, as the dialect XML declares them
+EXTENSIONS = {"FCFCA_STATUS": ("health",)}
 
 
 def build_fields(name: str):

@@ -398,6 +398,16 @@ enums["FCFCA_STATE_FLAGS"][128] = EnumEntry("FCFCA_FLAG_SIGNING_REJECTED", """Fo
 FCFCA_STATE_FLAGS_ENUM_END = 129
 enums["FCFCA_STATE_FLAGS"][129] = EnumEntry("FCFCA_STATE_FLAGS_ENUM_END", """""")
 
+# FCFCA_HEALTH_FLAGS
+enums["FCFCA_HEALTH_FLAGS"] = Enum()
+enums["FCFCA_HEALTH_FLAGS"].bitmask = True
+FCFCA_HEALTH_LATE = 1
+enums["FCFCA_HEALTH_FLAGS"][1] = EnumEntry("FCFCA_HEALTH_LATE", """The guidance loop runs late (a tick late against its period, or slow from reading its inputs to sending): holding.""")
+FCFCA_HEALTH_INPUT_STALE = 2
+enums["FCFCA_HEALTH_FLAGS"][2] = EnumEntry("FCFCA_HEALTH_INPUT_STALE", """An input (own position, a peer state) is older than the bound: holding.""")
+FCFCA_HEALTH_FLAGS_ENUM_END = 3
+enums["FCFCA_HEALTH_FLAGS"][3] = EnumEntry("FCFCA_HEALTH_FLAGS_ENUM_END", """""")
+
 # FCFCA_COMMAND
 enums["FCFCA_COMMAND"] = Enum()
 enums["FCFCA_COMMAND"].bitmask = False
@@ -8472,22 +8482,22 @@ class MAVLink_fcfca_status_message(MAVLink_message):
 
     id = MAVLINK_MSG_ID_FCFCA_STATUS
     msgname = "FCFCA_STATUS"
-    fieldnames = ["time_usec", "epoch", "plan_epoch", "min_distance_m", "scale", "loop_dt_ms", "vehicle_id", "phase", "flags", "autopilot", "stale_mask", "ack_mask"]
-    ordered_fieldnames = ["time_usec", "epoch", "plan_epoch", "min_distance_m", "scale", "loop_dt_ms", "vehicle_id", "phase", "flags", "autopilot", "stale_mask", "ack_mask"]
-    fieldtypes = ["uint64_t", "uint32_t", "uint32_t", "float", "float", "float", "uint8_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t"]
-    fielddisplays_by_name: Dict[str, str] = {"flags": "bitmask"}
-    fieldenums_by_name: Dict[str, str] = {"phase": "FCFCA_PHASE", "flags": "FCFCA_STATE_FLAGS", "autopilot": "MAV_AUTOPILOT"}
+    fieldnames = ["time_usec", "epoch", "plan_epoch", "min_distance_m", "scale", "loop_dt_ms", "vehicle_id", "phase", "flags", "autopilot", "stale_mask", "ack_mask", "health"]
+    ordered_fieldnames = ["time_usec", "epoch", "plan_epoch", "min_distance_m", "scale", "loop_dt_ms", "vehicle_id", "phase", "flags", "autopilot", "stale_mask", "ack_mask", "health"]
+    fieldtypes = ["uint64_t", "uint32_t", "uint32_t", "float", "float", "float", "uint8_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t"]
+    fielddisplays_by_name: Dict[str, str] = {"flags": "bitmask", "health": "bitmask"}
+    fieldenums_by_name: Dict[str, str] = {"phase": "FCFCA_PHASE", "flags": "FCFCA_STATE_FLAGS", "autopilot": "MAV_AUTOPILOT", "health": "FCFCA_HEALTH_FLAGS"}
     fieldunits_by_name: Dict[str, str] = {"time_usec": "us", "min_distance_m": "m", "loop_dt_ms": "ms"}
-    native_format = bytearray(b"<QIIfffBBBBBB")
-    orders = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11]
-    lengths = [1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1]
-    array_lengths = [0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]
+    native_format = bytearray(b"<QIIfffBBBBBBB")
+    orders = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12]
+    lengths = [1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1]
+    array_lengths = [0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]
     crc_extra = 155
-    unpacker = struct.Struct("<QIIfffBBBBBB")
+    unpacker = struct.Struct("<QIIfffBBBBBBB")
     instance_field = None
     instance_offset = -1
 
-    def __init__(self, time_usec: int, epoch: int, plan_epoch: int, min_distance_m: float, scale: float, loop_dt_ms: float, vehicle_id: int, phase: int, flags: int, autopilot: int, stale_mask: int, ack_mask: int):
+    def __init__(self, time_usec: int, epoch: int, plan_epoch: int, min_distance_m: float, scale: float, loop_dt_ms: float, vehicle_id: int, phase: int, flags: int, autopilot: int, stale_mask: int, ack_mask: int, health: int = 0):
         MAVLink_message.__init__(self, MAVLink_fcfca_status_message.id, MAVLink_fcfca_status_message.msgname)
         self._fieldnames = MAVLink_fcfca_status_message.fieldnames
         self._instance_field = MAVLink_fcfca_status_message.instance_field
@@ -8504,9 +8514,10 @@ class MAVLink_fcfca_status_message(MAVLink_message):
         self.autopilot = autopilot
         self.stale_mask = stale_mask
         self.ack_mask = ack_mask
+        self.health = health
 
     def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
-        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.epoch, self.plan_epoch, self.min_distance_m, self.scale, self.loop_dt_ms, self.vehicle_id, self.phase, self.flags, self.autopilot, self.stale_mask, self.ack_mask), force_mavlink1=force_mavlink1)
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.epoch, self.plan_epoch, self.min_distance_m, self.scale, self.loop_dt_ms, self.vehicle_id, self.phase, self.flags, self.autopilot, self.stale_mask, self.ack_mask, self.health), force_mavlink1=force_mavlink1)
 
 
 # Define name on the class for backwards compatibility (it is now msgname).
@@ -23410,7 +23421,7 @@ class MAVLink(object):
         """
         self.send(self.fcfca_plan_ack_encode(digest, epoch, vehicle_id, result), force_mavlink1=force_mavlink1)
 
-    def fcfca_status_encode(self, time_usec: int, epoch: int, plan_epoch: int, min_distance_m: float, scale: float, loop_dt_ms: float, vehicle_id: int, phase: int, flags: int, autopilot: int, stale_mask: int, ack_mask: int) -> MAVLink_fcfca_status_message:
+    def fcfca_status_encode(self, time_usec: int, epoch: int, plan_epoch: int, min_distance_m: float, scale: float, loop_dt_ms: float, vehicle_id: int, phase: int, flags: int, autopilot: int, stale_mask: int, ack_mask: int, health: int = 0) -> MAVLink_fcfca_status_message:
         """
         FCFCA status of one companion (2 Hz, and at every phase change), for
         peers and the ground station.
@@ -23427,11 +23438,12 @@ class MAVLink(object):
         autopilot                 : Autopilot detected from its HEARTBEAT (0 = none yet). (type:uint8_t, values:MAV_AUTOPILOT)
         stale_mask                : Bit k set: the k-th vehicle of the formation (file order) is stale. (type:uint8_t)
         ack_mask                  : Bit k set: the k-th vehicle acknowledged plan_epoch (coordinator only; others their own bit). (type:uint8_t)
+        health                    : Companion health flags. (type:uint8_t, values:FCFCA_HEALTH_FLAGS)
 
         """
-        return MAVLink_fcfca_status_message(time_usec, epoch, plan_epoch, min_distance_m, scale, loop_dt_ms, vehicle_id, phase, flags, autopilot, stale_mask, ack_mask)
+        return MAVLink_fcfca_status_message(time_usec, epoch, plan_epoch, min_distance_m, scale, loop_dt_ms, vehicle_id, phase, flags, autopilot, stale_mask, ack_mask, health)
 
-    def fcfca_status_send(self, time_usec: int, epoch: int, plan_epoch: int, min_distance_m: float, scale: float, loop_dt_ms: float, vehicle_id: int, phase: int, flags: int, autopilot: int, stale_mask: int, ack_mask: int, force_mavlink1: bool = False) -> None:
+    def fcfca_status_send(self, time_usec: int, epoch: int, plan_epoch: int, min_distance_m: float, scale: float, loop_dt_ms: float, vehicle_id: int, phase: int, flags: int, autopilot: int, stale_mask: int, ack_mask: int, health: int = 0, force_mavlink1: bool = False) -> None:
         """
         FCFCA status of one companion (2 Hz, and at every phase change), for
         peers and the ground station.
@@ -23448,9 +23460,10 @@ class MAVLink(object):
         autopilot                 : Autopilot detected from its HEARTBEAT (0 = none yet). (type:uint8_t, values:MAV_AUTOPILOT)
         stale_mask                : Bit k set: the k-th vehicle of the formation (file order) is stale. (type:uint8_t)
         ack_mask                  : Bit k set: the k-th vehicle acknowledged plan_epoch (coordinator only; others their own bit). (type:uint8_t)
+        health                    : Companion health flags. (type:uint8_t, values:FCFCA_HEALTH_FLAGS)
 
         """
-        self.send(self.fcfca_status_encode(time_usec, epoch, plan_epoch, min_distance_m, scale, loop_dt_ms, vehicle_id, phase, flags, autopilot, stale_mask, ack_mask), force_mavlink1=force_mavlink1)
+        self.send(self.fcfca_status_encode(time_usec, epoch, plan_epoch, min_distance_m, scale, loop_dt_ms, vehicle_id, phase, flags, autopilot, stale_mask, ack_mask, health), force_mavlink1=force_mavlink1)
 
     def sensor_offsets_encode(self, mag_ofs_x: int, mag_ofs_y: int, mag_ofs_z: int, mag_declination: float, raw_press: int, raw_temp: int, gyro_cal_x: float, gyro_cal_y: float, gyro_cal_z: float, accel_cal_x: float, accel_cal_y: float, accel_cal_z: float) -> MAVLink_sensor_offsets_message:
         """

@@ -26,6 +26,11 @@
       <entry value="64" name="FCFCA_FLAG_SIGNED"><description>Formation network signed (MAVLink 2 signing with the formation key; unsigned input dropped).</description></entry>
       <entry value="128" name="FCFCA_FLAG_SIGNING_REJECTED"><description>Formation-network packets were dropped by the signing check (unsigned, bad signature, replayed or stale) since start.</description></entry>
     </enum>
+    <enum name="FCFCA_HEALTH_FLAGS" bitmask="true">
+      <description>Companion health (FCFCA_STATUS.health): why it holds on its checked path instead of flying on.</description>
+      <entry value="1" name="FCFCA_HEALTH_LATE"><description>The guidance loop runs late (a tick late against its period, or slow from reading its inputs to sending): holding.</description></entry>
+      <entry value="2" name="FCFCA_HEALTH_INPUT_STALE"><description>An input (own position, a peer state) is older than the bound: holding.</description></entry>
+    </enum>
     <enum name="FCFCA_COMMAND">
       <entry value="1" name="FCFCA_COMMAND_NEW_CONFIGURATION"><description>New target slots given for every vehicle in the message.</description></entry>
       <entry value="2" name="FCFCA_COMMAND_SWAP"><description>Exchange the slots of vehicles swap_a and swap_b.</description></entry>
@@ -107,6 +112,8 @@
       <field type="uint8_t" name="autopilot" enum="MAV_AUTOPILOT">Autopilot detected from its HEARTBEAT (0 = none yet).</field>
       <field type="uint8_t" name="stale_mask">Bit k set: the k-th vehicle of the formation (file order) is stale.</field>
       <field type="uint8_t" name="ack_mask">Bit k set: the k-th vehicle acknowledged plan_epoch (coordinator only; others their own bit).</field>
+      <extensions/>
+      <field type="uint8_t" name="health" enum="FCFCA_HEALTH_FLAGS" display="bitmask">Companion health flags.</field>
     </message>
   </messages>
 </mavlink>
