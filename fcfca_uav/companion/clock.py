@@ -21,9 +21,13 @@ Unix time running at ``1 / time_scale`` of its boot clock (an autopilot simulate
 or a real vehicle at scale 1). An autopilot whose Unix time runs with its boot clock
 at another scale (ArduPilot SITL at ``--speedup 2`` keeps GPS time at simulated
 speed) is not followed: the wall clock is, as before. Between samples the clock runs
-on at ``time_scale x`` the wall clock, and it never runs back (an extrapolation that
-ran ahead of a slower autopilot waits for it), except once, when it first takes the
-autopilot's time (the step is logged).
+on at ``time_scale x`` the wall clock, and it never runs back: an extrapolation that ran
+ahead of a slower autopilot waits for it -- at most :data:`MAX_AHEAD_S`, so a vehicle
+is never left without setpoints for longer than that (PX4 leaves OFFBOARD after 1 s
+without one). Two exceptions, each logged (``autopilot_clock`` with its ``step_s``):
+when it first takes the autopilot's time, and when the autopilot was silent for longer
+than :data:`MAX_AHEAD_S` (a stalled simulator, a link loss: the clock ran on, so the
+companion saw its inputs age and the link go) and its time comes back behind the clock.
 """
 
 from __future__ import annotations
@@ -57,6 +61,11 @@ class Clock:
     @staticmethod
     def usec(t_s: float) -> int:
         return max(0, int(round(t_s * 1e6)))
+
+
+#: Formation seconds the clock may have run ahead of the autopilot's time and still wait
+#: for it (monotonic); further ahead, it steps back to the autopilot's time.
+MAX_AHEAD_S = 0.25
 
 
 class ClockSource(str, Enum):
@@ -183,6 +192,12 @@ class FormationClock:
             self.source = ClockSource.AUTOPILOT
             if ev is not None:
                 ev = (ev[0], {**ev[1], "step_s": round(step, 3)})
+        elif self._last - f > MAX_AHEAD_S:
+            # the autopilot was silent (stalled, link lost) and the clock ran on without it
+            step = f - self._last
+            self._last = -math.inf
+            ev = ev or ("autopilot_clock", {"reason": "autopilot time behind after a silence",
+                                            "step_s": round(step, 3)})
         self._base = (f, rx_wall_s)
         return ev
 

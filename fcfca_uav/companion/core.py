@@ -753,6 +753,9 @@ class CompanionCore:
         (:func:`fcfca_uav.companion.failsafe.decide`). Tests that pass time in leave them."""
         self.late_s = late_s
         self._latency = latency_s
+        for k, t in self._last.items():
+            if t > now:                     # the clock stepped back (clock.MAX_AHEAD_S): due now
+                self._last[k] = -math.inf
         if self._engage_t is None:
             self._engage_t = now
         t_in = self.cpu_clock()

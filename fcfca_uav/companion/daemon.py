@@ -190,16 +190,28 @@ class Companion:
     def stop(self) -> None:
         self._stop = True
 
-    def wait_for_autopilot(self, timeout_wall_s: float) -> None:
-        """Send heartbeats until the autopilot's HEARTBEAT arrives; StartupError names the URL."""
+    def wait_for_autopilot(self, timeout_wall_s: float, clock_wait_s: float = 3.0) -> None:
+        """Send heartbeats until the autopilot's HEARTBEAT arrives; StartupError names the URL.
+        Then wait up to ``clock_wait_s`` formation seconds for the autopilot's time
+        (SYSTEM_TIME, :class:`~fcfca_uav.companion.clock.FormationClock`), so that the
+        clock's one step to it comes before anything time-stamped is sent."""
         deadline = time.monotonic() + timeout_wall_s
         last_hb = -math.inf
-        while self.core.family is None and not self._stop:
+        clock_deadline = None
+        while not self._stop:
+            if self.core.family is not None:
+                src = getattr(self.clock, "source", None)
+                if src is None or src.value == "autopilot" or getattr(self.clock.ap, "rejected", None):
+                    break
+                if clock_deadline is None:
+                    clock_deadline = time.monotonic() + self.clock.to_wall_s(clock_wait_s)
+                elif time.monotonic() > clock_deadline:
+                    break
             if time.monotonic() - last_hb >= 0.5:
                 last_hb = time.monotonic()
                 self.core.boot_heartbeat(self.clock.now_s())
                 self.flush()
-            if time.monotonic() > deadline:
+            if self.core.family is None and time.monotonic() > deadline:
                 raise StartupError(f"vehicle {self.id}: no PX4 or ArduPilot HEARTBEAT from the autopilot at "
                                    f"{self.ap.url.text} within {timeout_wall_s:g} s")
             select.select([self.ap, self.net], [], [], 0.05)
@@ -222,6 +234,8 @@ class Companion:
             read_wall = time.monotonic()
             more = self._receive(now, MAX_DATAGRAMS_PER_TURN)
             now = self.clock.now_s()
+            if next_tick - now > 2 * period_s:
+                next_tick = now                # the clock stepped back to the autopilot's time
             if now >= next_tick:
                 late = now - next_tick
                 if late > 2 * period_s:

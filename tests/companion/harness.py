@@ -3,12 +3,19 @@ fcfca-companion processes, and a small ground station (a UDP socket speaking the
 fcfca dialect) that sends formation commands and records everything it hears.
 
 Distances are measured from the vehicles' own telemetry (GLOBAL_POSITION_INT on
-each vehicle's ``gcs`` link), not from the companions' view.
+each vehicle's ``gcs`` link), not from the companions' view, and from the simulator's
+ground truth (:class:`GroundTruth`, every tick's true positions).
+
+Waits are in simulated time: :meth:`Scenario.sleep_sim` and :meth:`Scenario.wait_sim`
+read the fleet's clock, and their wall-clock timeouts are scaled to the speed the fleet
+achieves (a starved machine runs slower than ``speedup``), so a busy machine slows a
+test down instead of failing it. :class:`CpuHog` starves the machine on purpose.
 """
 
 from __future__ import annotations
 
 import math
+import os
 import signal
 import socket
 import subprocess
@@ -31,6 +38,75 @@ from sitl_harness.autopilot import VehicleSpec
 ROOT = Path(__file__).resolve().parents[2]
 PY = sys.executable
 HOME = GeoPoint(30.0, 120.0, 0.0)
+
+
+class GroundTruth:
+    """The simulator's truth, recorded by the fleet every tick (``Fleet.on_tick``): each
+    vehicle's true horizontal position in the HOME frame (its home offset plus its true
+    local position), keyed by simulated time."""
+
+    def __init__(self, fleet: Fleet) -> None:
+        self.offsets = np.array([geodetic_to_ned_m(ap.home.lat_deg, ap.home.lon_deg, ap.home.alt_m, HOME)[:2]
+                                 for ap in fleet.vehicles])
+        self.t: list[float] = []
+        self.pos: list[np.ndarray] = []
+        fleet.on_tick = self._on_tick
+
+    def _on_tick(self, t_s: float, vehicles) -> None:
+        self.t.append(t_s)
+        self.pos.append(self.offsets + np.array([ap.state.pos_ned_m[:2] for ap in vehicles]))
+
+    def min_distance(self, since_sim: float = -math.inf, until_sim: float = math.inf) -> tuple[float, float]:
+        """(smallest true pairwise horizontal distance, its simulated time) over the window."""
+        n = len(self.t)
+        t = np.array(self.t[:n])
+        p = np.array(self.pos[:n])
+        ok = (t >= since_sim) & (t <= until_sim)
+        if not ok.any():
+            return math.inf, math.nan
+        p = p[ok]
+        d = np.linalg.norm(p[:, :, None, :] - p[:, None, :, :], axis=-1)
+        k = p.shape[1]
+        d[:, np.arange(k), np.arange(k)] = np.inf
+        m = d.reshape(len(p), -1).min(axis=1)
+        i = int(m.argmin())
+        return float(m[i]), float(t[ok][i])
+
+    def latest(self) -> np.ndarray:
+        """(n, 2) true horizontal positions at the last tick, in the fleet's vehicle order."""
+        return np.array(self.pos[len(self.t) - 1])
+
+    def breaches(self, d_s: float, since_sim: float = -math.inf) -> int:
+        """Ticks (since ``since_sim``) at which some pair was closer than ``d_s``."""
+        n = len(self.t)
+        t = np.array(self.t[:n])
+        p = np.array(self.pos[:n])[t >= since_sim]
+        if not len(p):
+            return 0
+        d = np.linalg.norm(p[:, :, None, :] - p[:, None, :, :], axis=-1)
+        k = p.shape[1]
+        d[:, np.arange(k), np.arange(k)] = np.inf
+        return int((d.reshape(len(p), -1).min(axis=1) < d_s).sum())
+
+
+class CpuHog:
+    """One busy process per core (``python -c "while 1: pass"``), started by the test and
+    always stopped by it (use as a context manager): the machine starved on purpose."""
+
+    def __init__(self, n: int | None = None) -> None:
+        self.n = n or os.cpu_count() or 2
+        self.procs: list[subprocess.Popen] = []
+
+    def __enter__(self) -> "CpuHog":
+        for _ in range(self.n):
+            self.procs.append(subprocess.Popen([PY, "-c", "while 1: pass"]))
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for p in self.procs:
+            p.kill()
+        for p in self.procs:
+            p.wait(5)
 
 
 class Recorder:
@@ -117,6 +193,7 @@ class Scenario:
         self.config_path.write_text(config_text)
         self.procs: dict[int, Proc] = {}
         self.enc = Encoder(250, 190)
+        self.truth = GroundTruth(self.fleet)
         self.fleet.start_background(speedup)
 
     def api_url(self, instance: int) -> str:
@@ -160,8 +237,38 @@ class Scenario:
     def sim_s(self, wall_s: float) -> float:
         return wall_s * self.speedup
 
+    def sim_now(self) -> float:
+        """The fleet's simulated time, s."""
+        return self.fleet.t_s
+
+    def pace(self) -> float:
+        """Simulated seconds per wall second the fleet achieves (its ``speedup`` until it
+        has run a second; never below a tenth of it, so a timeout stays bounded)."""
+        a = self.fleet.achieved_speedup()
+        if not math.isfinite(a) or time.monotonic() - (self.fleet._run_wall0 or 0.0) < 1.0:
+            return self.speedup
+        return max(0.1 * self.speedup, min(a, self.speedup))
+
     def sleep_sim(self, sim_s: float) -> None:
-        time.sleep(sim_s / self.speedup)
+        """Wait until the simulator has flown ``sim_s`` more simulated seconds."""
+        end = self.fleet.t_s + sim_s
+        limit = time.monotonic() + 10.0 * sim_s / self.speedup + 10.0
+        while self.fleet.t_s < end:
+            assert time.monotonic() < limit, f"the simulator did not fly {sim_s} s (at {self.pace():.2f}x)"
+            time.sleep(min(0.02, max(0.001, (end - self.fleet.t_s) / self.speedup)))
+
+    def wait_sim(self, pred, timeout_sim: float, what: str, poll_sim: float = 0.1):
+        """``pred()`` true within ``timeout_sim`` simulated seconds (its value), else
+        AssertionError. The wall-clock guard is scaled to the achieved speed."""
+        end = self.fleet.t_s + timeout_sim
+        while True:
+            v = pred()
+            if v:
+                return v
+            if self.fleet.t_s >= end:
+                raise AssertionError(f"timed out after {timeout_sim} simulated s waiting for {what} "
+                                     f"(fleet at {self.pace():.2f}x real time)")
+            self.sleep_sim(min(poll_sim, max(0.0, end - self.fleet.t_s)) or self.fleet.tick_s)
 
     def positions(self, since: float = 0.0) -> dict[int, list[tuple[float, np.ndarray]]]:
         """Per sysid: (monotonic t, [north, east, down] in the HOME frame) from telemetry."""
@@ -323,3 +430,51 @@ class TcpRelay:
         self._stop.set()
         self.srv.close()
         self.udp.close()
+
+
+def six_missile_swap(tmp: Path, k: float = 2.0, d_s_m: float = 650.0) -> dict:
+    """The paper's six-missile swap at full scale (1000 m spacing, d_s = 650 m, 1020 m/s,
+    supersonic-missile limits, PX4 profile) at ``k`` x real time: command swap 2 <-> 5
+    after 8 simulated seconds, wait (in simulated time) until every companion says
+    formed, fly 6 s more. Returns what was measured, from the simulator's ground truth
+    and the companions' event logs; asserts only that the run happened (the caller
+    judges the numbers)."""
+    from fcfca_uav.companion.config import load_config
+    path = ROOT / "scenarios/formations/companion_six_missile.toml"
+    cfg = load_config(path)
+    specs = [VehicleSpec(profile="px4", limits=dyn.VehicleLimits.supersonic_missile(), home=_home(*p),
+                         pos_ned_m=(0.0, 0.0, -10000.0), vel_ned_mps=(1020.0, 0.0, 0.0), airborne=True)
+             for p in cfg.formation.positions_m]
+    sc = Scenario(tmp, specs, path.read_text(), speedup=k)
+    try:
+        for i, vid in enumerate(cfg.ids):
+            sc.start(vid, i)
+        for vid in cfg.ids:
+            sc.procs[vid].wait_line("FCFCA_COMPANION_READY", 60)
+            sc.procs[vid].wait_line("FCFCA_COMPANION_ENGAGED", 90)
+        sc.sleep_sim(8.0)
+        t_cmd = sc.sim_now()
+        wall_cmd = time.monotonic()
+        sc.send_command(1, swap=(2, 5))
+        procs = [sc.procs[v] for v in cfg.ids]
+        sc.wait_sim(lambda: all(p.events("formed") for p in procs), 240.0, "six missiles formed")
+        forming_s = sc.sim_now() - t_cmd
+        sc.sleep_sim(6.0)
+        slots = cfg.initial_slots_m[[0, 4, 2, 3, 1, 5]]
+        q = sc.truth.latest()
+        e = (slots[None, :, :] - slots[:, None, :]) - (q[None, :, :] - q[:, None, :])
+        dmin, t_min = sc.truth.min_distance(t_cmd - 1.0)
+        ann = sc.procs[1].events("plan_announced")[0][2]
+        digests = {(p.events("plan_received") or p.events("plan_announced"))[0][2]["digest"] for p in procs}
+        holds = sum(len(p.events("hold")) for p in procs)
+        health = [ev for p in procs for ev in p.events("health")]
+        return dict(cfg=cfg, min_distance_m=dmin, t_min_s=t_min - t_cmd, d_s_m=d_s_m,
+                    breaches=sc.truth.breaches(d_s_m, t_cmd - 1.0), forming_s=forming_s,
+                    wall_forming_s=time.monotonic() - wall_cmd, pair_error_m=float(np.linalg.norm(e, axis=-1).max()),
+                    announced=ann, digests=digests, holds=holds, health_events=len(health),
+                    late_events=sum(1 for ev in health if ev[2]["flags"] & 1),
+                    stale_events=sum(1 for ev in health if ev[2]["flags"] & 2),
+                    pace=sc.pace(), behind_resets=sc.fleet.behind_resets, behind_s=sc.fleet.behind_s,
+                    telemetry_min_distance_m=sc.min_distance(wall_cmd - 1.0))
+    finally:
+        sc.close()

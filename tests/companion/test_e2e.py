@@ -327,36 +327,16 @@ def test_autopilot_over_udpin_and_tcp(tmp_path):
 def test_six_missile_swap_full_scale(tmp_path):
     """The paper's six-missile swap at full scale (1000 m spacing, d_s = 650 m, 1020 m/s,
     sitl_harness supersonic-missile limits, PX4 profile), 2x real time: one plan with a
-    ~1.9 km lateral detour, formed, never within d_s."""
-    from harness import _home
-    from sitl_harness import dynamics as dyn
-    from sitl_harness.autopilot import VehicleSpec
-    path = ROOT / "scenarios/formations/companion_six_missile.toml"
-    cfg = load_config(path)
-    k = 2.0     # PX4's 1 s offboard-loss timeout is 0.5 s of wall time here
-    specs = [VehicleSpec(profile="px4", limits=dyn.VehicleLimits.supersonic_missile(), home=_home(*p),
-                         pos_ned_m=(0.0, 0.0, -10000.0), vel_ned_mps=(1020.0, 0.0, 0.0), airborne=True)
-             for p in cfg.formation.positions_m]
-    sc = Scenario(tmp_path, specs, path.read_text(), speedup=k)
-    try:
-        _engage(sc, ids=cfg.ids)
-        sc.sleep_sim(8.0)
-        t_cmd = time.monotonic()
-        sc.send_command(1, swap=(2, 5))
-        procs = [sc.procs[v] for v in cfg.ids]
-        sc.wait_until(lambda: all(p.events("formed") for p in procs), 120 / k * 1.5, "six missiles formed")
-        forming_s = (time.monotonic() - t_cmd) * k
-        ann = sc.procs[1].events("plan_announced")[0][2]
-        assert ann["status"] == "transition"
-        assert max(abs(d[1]) for d in ann["deltas_m"]) > 1500.0
-        assert len({(p.events("plan_received") or p.events("plan_announced"))[0][2]["digest"] for p in procs}) == 1
-        sc.sleep_sim(6.0)
-        # v2 and v5 exchanged: every pair within k_c sigma_ij = 250 m of the new configuration
-        err = _pair_errors(sc, cfg.initial_slots_m[[0, 4, 2, 3, 1, 5]])
-        assert err < 250.0, err
-        dmin = sc.min_distance(t_cmd - 1.0)
-        print(f"\nsix-missile swap (full scale): min distance {dmin:.1f} m (d_s 650 m), "
-              f"formed {forming_s:.1f} s after the command, largest pair error {err:.0f} m 6 s later")
-        assert dmin > 650.0
-    finally:
-        sc.close()
+    ~1.9 km lateral detour, formed, never within d_s by the simulator's ground truth
+    (harness.six_missile_swap; waits in simulated time)."""
+    from harness import six_missile_swap
+    r = six_missile_swap(tmp_path, k=2.0)     # PX4's 1 s offboard-loss timeout is 0.5 s of wall time here
+    print(f"\nsix-missile swap (full scale): min distance {r['min_distance_m']:.1f} m (d_s 650 m; telemetry "
+          f"{r['telemetry_min_distance_m']:.1f} m), formed {r['forming_s']:.1f} s after the command, largest pair "
+          f"error {r['pair_error_m']:.0f} m 6 s later; holds {r['holds']}, fleet at {r['pace']:.2f}x")
+    assert r["announced"]["status"] == "transition"
+    assert max(abs(d[1]) for d in r["announced"]["deltas_m"]) > 1500.0
+    assert len(r["digests"]) == 1
+    # v2 and v5 exchanged: every pair within k_c sigma_ij = 250 m of the new configuration
+    assert r["pair_error_m"] < 250.0, r["pair_error_m"]
+    assert r["breaches"] == 0 and r["min_distance_m"] > 650.0, r["min_distance_m"]

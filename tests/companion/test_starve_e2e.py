@@ -1,0 +1,31 @@
+"""Safety on a starved machine (issue 13): the six-missile swap flown while a CPU hog
+that the test starts itself saturates every core (one busy process per core).
+
+Measured from the simulator's ground truth (every tick's true positions, not the
+companions' view and not telemetry received by a busy test process): **zero breaches
+of d_s**. Holds (a companion that ran late, or whose inputs aged, holds on its checked
+path and says so) and slower forming are allowed, and counted in the MEASURED line.
+Waits are in simulated time, so the hog slows the test down instead of failing it.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from harness import CpuHog, six_missile_swap
+
+pytestmark = pytest.mark.e2e
+
+
+def test_six_missile_swap_under_a_cpu_hog_never_breaches_d_s(tmp_path):
+    with CpuHog() as hog:
+        r = six_missile_swap(tmp_path, k=2.0)
+    print(f"\nMEASURED six-missile swap under a CPU hog ({hog.n} busy processes): breaches {r['breaches']} ticks, "
+          f"min true distance {r['min_distance_m']:.1f} m at +{r['t_min_s']:.1f} s (d_s {r['d_s_m']:g} m), formed "
+          f"{r['forming_s']:.1f} simulated s after the command ({r['wall_forming_s']:.1f} wall s), holds "
+          f"{r['holds']}, health changes {r['health_events']} (late {r['late_events']}, input stale "
+          f"{r['stale_events']}), fleet at {r['pace']:.2f}x of 2x (fell behind {r['behind_resets']} times, "
+          f"{r['behind_s']:.1f} simulated s), largest pair error {r['pair_error_m']:.0f} m 6 s after forming")
+    assert r["breaches"] == 0 and r["min_distance_m"] > r["d_s_m"], r["min_distance_m"]
+    assert len(r["digests"]) == 1
+    assert r["pair_error_m"] < 250.0, r["pair_error_m"]
