@@ -102,6 +102,9 @@ class AlertKind(str, Enum):
     LINK_LOST = "link_lost"
     DUPLICATE_SYSID = "duplicate_sysid"
     SIGNING_REJECTED = "signing_rejected"
+    #: a companion holds on its checked path: it runs late or an input of it is old
+    #: (FCFCA_STATUS health, FCFCA_HEALTH_FLAGS)
+    COMPANION_HOLDING = "companion_holding"
 
 
 @dataclass(frozen=True)
@@ -316,7 +319,7 @@ class FleetModel:
     def _companion(self, vid: int, sysid: int, now_s: float) -> dict[str, Any]:
         c = self.companions.setdefault(vid, {"id": vid, "sysid": sysid, "phase": None, "epoch": None,
                                              "plan_epoch": None, "flags": 0, "ack": None, "last_s": now_s,
-                                             "vehicle_sysid": None, "min_distance_m": None})
+                                             "vehicle_sysid": None, "min_distance_m": None, "health": 0})
         c["sysid"] = sysid
         c["last_s"] = now_s
         return c
@@ -348,6 +351,7 @@ class FleetModel:
             c["phase"] = _name(x.phase)
             c["epoch"], c["plan_epoch"], c["flags"] = x.epoch, x.plan_epoch, int(x.flags)
             c["min_distance_m"] = x.min_distance_m
+            c["health"] = int(x.health)
             self.max_epoch = max(self.max_epoch, x.epoch, x.plan_epoch)
         elif isinstance(x, formation.PeerState):
             c["phase"] = _name(x.phase)
@@ -537,6 +541,12 @@ class FleetModel:
                 alerts.append(Alert(AlertKind.STALE, f"companion {vid}",
                                     f"companion of formation vehicle {vid} (sysid {c['sysid']}): "
                                     f"silent for {c['age_s']:.1f} s"))
+            if c["health"] and not c["stale"]:
+                why = " and ".join({"LATE": "runs late", "INPUT_STALE": "an input is old"}[f.name]
+                                   for f in formation.HealthFlag if f & c["health"])
+                alerts.append(Alert(AlertKind.COMPANION_HOLDING, f"companion {vid}",
+                                    f"companion of formation vehicle {vid} (sysid {c['sysid']}) {why}: "
+                                    f"holding on its checked path"))
             if c["flags"] & formation.StateFlag.SIGNING_REJECTED:
                 alerts.append(Alert(AlertKind.SIGNING_REJECTED, f"companion {vid}",
                                     f"companion of formation vehicle {vid} (sysid {c['sysid']}): it dropped "

@@ -230,3 +230,29 @@ def test_packet_loss_is_measured_from_sequence_gaps():
     finally:
         st.close()
         fleet.close()
+
+
+def test_companion_holding_alert_from_the_status_health_flags():
+    """FCFCA_STATUS health (FCFCA_HEALTH_FLAGS) raises a companion_holding alert naming
+    the companion and why; it goes when the companion reports healthy again."""
+    from fcfca_uav.mavlink import formation as fm
+    from fcfca_uav.mavlink.codec import Encoder, Parser
+    from ground_station.model import FleetModel
+
+    model = FleetModel()
+    enc = Encoder(201, 191)
+
+    def status(health, t):
+        x = fm.Status(t, 1, 1, 40.0, 0.5, 2.0, 1, fm.Phase.TRANSITION, fm.StateFlag.STREAMING, 12, 0, 0, health)
+        msg = Parser().feed_datagram(enc.encode(fm.to_message(x)))[0]
+        model.ingest(msg, ("net", "127.0.0.1:15601"), t)
+
+    status(fm.HealthFlag(0), 10.0)
+    assert not [a for a in model.snapshot(10.1).alerts if a.kind is AlertKind.COMPANION_HOLDING]
+    status(fm.HealthFlag.LATE | fm.HealthFlag.INPUT_STALE, 10.5)
+    got = [a for a in model.snapshot(10.6).alerts if a.kind is AlertKind.COMPANION_HOLDING]
+    assert len(got) == 1 and got[0].subject == "companion 1"
+    assert "runs late and an input is old" in got[0].message and "holding" in got[0].message
+    assert model.snapshot(10.6).as_dict()["companions"][0]["health"] == 3
+    status(fm.HealthFlag(0), 11.0)
+    assert not [a for a in model.snapshot(11.1).alerts if a.kind is AlertKind.COMPANION_HOLDING]
