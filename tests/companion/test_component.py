@@ -17,6 +17,7 @@ from fcfca_uav.companion.core import CompanionCore, Link, companion_sysid
 from fcfca_uav.companion.engage import TRANSITIONS, Engage, EngageError, Trigger, transition
 from fcfca_uav.core.coordination import evaluate
 from fcfca_uav.core.guidance import Phase
+from fcfca_uav.mavlink import formation as fm
 from fcfca_uav.mavlink import modes
 from fcfca_uav.mavlink.codec import Encoder, Parser, mav
 from fcfca_uav.mavlink.frames import GeoPoint, ned_to_geodetic
@@ -367,3 +368,68 @@ def test_a_peer_not_streaming_is_no_coordinator_and_an_obstacle(rig):
     ann = rig.comp.ann
     assert ann is not None and ann.status is cs.PlanStatus.REFUSED
     assert "vehicle 0 is stale or uncontrolled" in ann.reason
+
+
+def test_late_loop_and_old_inputs_hold_on_the_checked_path_say_so_and_resume(rig):
+    """The companion's own lateness and its inputs' age (failsafe.decide): beyond
+    late_hold_s / input_age_hold_s it sends the hold (the reference velocity: no motion
+    relative to the formation), raises FCFCA_STATUS health, logs and says it, and flies
+    the guidance command again once on time."""
+    s = rig.comp.s
+    assert (s.late_hold_s, s.input_age_hold_s) == (0.25, 0.5)        # the loader's defaults at 20 Hz
+    t = engage(rig, T0)
+    rig.ap_received(); rig.peer_received()
+    # a tick 0.4 s late against its schedule
+    rig.autopilot(t, positions_at(t)[1], mode=modes.FlightMode.OFFBOARD)
+    for v, p in positions_at(t).items():
+        if v != rig.vid:
+            rig.peer_state(v, t, p)
+    rig.comp.tick(t, late_s=0.4)
+    rig._collect()
+    assert rig.comp.decision.action.value == "hold" and rig.comp.health == fm.HealthFlag.LATE
+    sp = [m for m in rig.ap_received() if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    assert len(sp) == 1 and (sp[0].vx, sp[0].vy) == pytest.approx((27.5, 0.0))
+    net = rig.peer_received()
+    st = [fm.decode(m) for m in net if m.get_type() == "FCFCA_STATUS"]
+    assert st and st[-1].health == fm.HealthFlag.LATE                       # said at once
+    assert any("late, holding" in m.text for m in net if m.get_type() == "STATUSTEXT")
+    assert rig.events("health")[-1]["names"] == ["late"]
+    # on time again: resumes
+    t += 0.05
+    rig.step(t, positions_at(t))
+    assert rig.comp.decision.action.value == "fly" and rig.comp.health == 0
+    assert any("resuming" in m.text for m in rig.peer_received() if m.get_type() == "STATUSTEXT")
+    # a peer state 0.6 s old (vehicle 2 silent, vehicle 0 fresh): input stale -> hold
+    t_last2 = t
+    for _ in range(13):
+        t += 0.05
+        rig.step(t, positions_at(t), stale=(2,))
+    assert t - t_last2 > 0.5
+    assert rig.comp.decision.action.value == "hold" and rig.comp.health == fm.HealthFlag.INPUT_STALE
+    assert "input" in rig.events("hold")[-1]["reason"]
+    t += 0.05
+    rig.step(t, positions_at(t))
+    assert rig.comp.decision.action.value == "fly" and rig.comp.health == 0
+    # a peer that says it holds (its FCFCA_STATUS health) makes this one hold mid-plan only
+    rig.comp.peer_health[0] = (t, fm.HealthFlag.LATE)
+    t += 0.05
+    rig.step(t, positions_at(t))
+    assert rig.comp.decision.action.value == "fly"                         # formed: flies on
+    assert rig.comp._timing(t)["peer_holding"] is True                    # (mid-plan it holds: test_failsafe)
+    assert rig.comp.health == 0                                            # its own health is fine
+    rig.comp.peer_health[0] = (t - 2.0, fm.HealthFlag.LATE)                # an old status is not believed
+    assert rig.comp._timing(t)["peer_holding"] is False
+
+
+def test_late_hold_bounds_are_validated_by_the_loader():
+    from fcfca_uav.companion.config import ConfigError
+    base = three_vehicle_config(BASE_PORT)
+    for extra, key in (("late_hold_s = 0.01", "companion.late_hold_s"),          # < one period
+                       ("late_hold_s = -1", "companion.late_hold_s"),
+                       ("input_age_hold_s = 0.1", "companion.input_age_hold_s"),  # < two peer-state periods
+                       ("input_age_hold_s = 2.0", "companion.input_age_hold_s"),  # > autopilot_timeout_s
+                       ("late_hold = 0.3", "companion.late_hold")):
+        with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+            parse_config(base.replace("[companion]\n", f"[companion]\n{extra}\n"))
+    cfg = parse_config(base.replace("[companion]\n", "[companion]\nrate_hz = 4.0\nstate_rate_hz = 4.0\n"))
+    assert cfg.companion.late_hold_s == 0.5 and cfg.companion.input_age_hold_s == 0.75   # derived defaults
