@@ -251,6 +251,8 @@ class CompanionCore:
         self.hold_periods = 0
         self.late_s = 0.0                         # this period's lateness (tick or read-to-send)
         self._latency: Callable[[], float] | None = None
+        self._health_text_t = -math.inf
+        self._health_said = False                 # the last health STATUSTEXT said "holding"
         self.time_samples: list[tuple[int | None, int]] = []            # (unix us | None, boot ms)
         self._out: list[Outgoing] = []
         self._events: list[Event] = []
@@ -816,19 +818,23 @@ class CompanionCore:
                     max_input_age_s=self.s.input_age_hold_s, peer_holding=holding)
 
     def _on_health(self, now: float, dec: failsafe.Decision, link_ok: bool) -> None:
-        """Say a change of this companion's health: event, STATUSTEXT, FCFCA_STATUS now."""
-        if dec.health == self.health:
+        """Say this companion's health: every change as an event and an FCFCA_STATUS at once;
+        a STATUSTEXT when it starts holding and when it is on time again, at most one a
+        second (a starved loop flaps: the texts follow it with a delay, never flood)."""
+        if dec.health != self.health:
+            old, self.health = self.health, dec.health
+            self._event(now, "health", flags=int(dec.health), names=[f.name.lower() for f in fm.HealthFlag
+                                                                    if f & dec.health],
+                        was=int(old), reason=dec.reason, late_s=round(self.late_s, 4))
+            self._send_status(now, link_ok)
+        if now - self._health_text_t < 1.0 or bool(dec.health) == self._health_said:
             return
-        old, self.health = self.health, dec.health
-        self._event(now, "health", flags=int(dec.health), names=[f.name.lower() for f in fm.HealthFlag
-                                                                if f & dec.health],
-                    was=int(old), reason=dec.reason, late_s=round(self.late_s, 4))
+        self._health_text_t, self._health_said = now, bool(dec.health)
         if dec.health:
             names = "+".join(f.name.lower() for f in fm.HealthFlag if f & dec.health)
             self._statustext(now, f"FCFCA v{self.id}: {names}, holding on path", 4)
         else:
             self._statustext(now, f"FCFCA v{self.id}: on time again, resuming", 5)
-        self._send_status(now, link_ok)
 
     def _emit_setpoint(self, now: float, intent: failsafe.Intent) -> None:
         """The one emission point: this period's setpoint intent (shared-frame NED) to the

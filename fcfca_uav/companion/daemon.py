@@ -88,6 +88,8 @@ class Companion:
                                   autopilot_stream=self.ap.stream, key_store=self._store_key,
                                   cpu_clock=time.perf_counter)
         self._stop = False
+        self._clock_steps = 0
+        self._clock_step_t = -math.inf
 
     # the core's view, for the CLI's banners
     @property
@@ -174,13 +176,24 @@ class Companion:
             if observe is not None:
                 ev = observe(unix_us, boot_ms, rx_wall)
                 if ev is not None:
-                    self.events.write(now, ev[0], **ev[1])
+                    self._clock_event(now, ev)
         net = self.net.receive(max_n)
         for data, addr in net:
             self._log_packets(data)
             self.core.receive(Link.NETWORK, data, now, addr)
         self.flush()
         return max_n is not None and (len(ap) >= max_n or len(net) >= max_n)
+
+    def _clock_event(self, now: float, ev: tuple[str, dict]) -> None:
+        """The clock's events; its steps back after a silence at most once a second (counted)."""
+        name, det = ev
+        if name == "autopilot_clock" and "reason" in det:
+            self._clock_steps += 1
+            if now - self._clock_step_t < 1.0:
+                return
+            self._clock_step_t = now
+            det = {**det, "steps": self._clock_steps}
+        self.events.write(now, name, **det)
 
     def tick(self, now: float, still_fresh=None, late_s: float = 0.0, latency_s=None) -> None:
         self.core.tick(now, still_fresh, late_s=late_s, latency_s=latency_s)

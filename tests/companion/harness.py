@@ -50,11 +50,28 @@ class GroundTruth:
                                  for ap in fleet.vehicles])
         self.t: list[float] = []
         self.pos: list[np.ndarray] = []
+        self.setpoints: list[list[int]] = []      # per tick: each vehicle's setpoints accepted so far
         fleet.on_tick = self._on_tick
 
     def _on_tick(self, t_s: float, vehicles) -> None:
-        self.t.append(t_s)
         self.pos.append(self.offsets + np.array([ap.state.pos_ned_m[:2] for ap in vehicles]))
+        self.setpoints.append([ap.stats["setpoints_accepted"] for ap in vehicles])
+        self.t.append(t_s)
+
+    def setpoint_window(self, instance: int, t0_sim: float, t1_sim: float) -> tuple[float, float]:
+        """(setpoints the vehicle accepted per simulated second, largest simulated gap
+        between two ticks that brought one) over [t0_sim, t1_sim]: the stream as the
+        vehicle gets it, on its own clock."""
+        n = len(self.t)
+        t = np.array(self.t[:n])
+        c = np.array([row[instance] for row in self.setpoints[:n]])
+        ok = (t >= t0_sim) & (t <= t1_sim)
+        t, c = t[ok], c[ok]
+        if len(t) < 2:
+            return 0.0, t1_sim - t0_sim
+        got = t[1:][np.diff(c) > 0]
+        gaps = np.diff(np.concatenate([[t0_sim], got, [t1_sim]]))
+        return (c[-1] - c[0]) / (t1_sim - t0_sim), float(gaps.max())
 
     def min_distance(self, since_sim: float = -math.inf, until_sim: float = math.inf) -> tuple[float, float]:
         """(smallest true pairwise horizontal distance, its simulated time) over the window."""

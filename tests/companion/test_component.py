@@ -394,11 +394,16 @@ def test_late_loop_and_old_inputs_hold_on_the_checked_path_say_so_and_resume(rig
     assert st and st[-1].health == fm.HealthFlag.LATE                       # said at once
     assert any("late, holding" in m.text for m in net if m.get_type() == "STATUSTEXT")
     assert rig.events("health")[-1]["names"] == ["late"]
-    # on time again: resumes
+    # on time again: resumes at once; says so (texts at most one a second)
     t += 0.05
     rig.step(t, positions_at(t))
     assert rig.comp.decision.action.value == "fly" and rig.comp.health == 0
-    assert any("resuming" in m.text for m in rig.peer_received() if m.get_type() == "STATUSTEXT")
+    assert fm.decode([m for m in rig.peer_received() if m.get_type() == "FCFCA_STATUS"][-1]).health == 0
+    for _ in range(20):
+        t += 0.05
+        rig.step(t, positions_at(t))
+    assert [m.text for m in rig.peer_received() if m.get_type() == "STATUSTEXT"] == [
+        f"FCFCA v{rig.vid}: on time again, resuming"]
     # a peer state 0.6 s old (vehicle 2 silent, vehicle 0 fresh): input stale -> hold
     t_last2 = t
     for _ in range(13):

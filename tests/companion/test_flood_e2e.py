@@ -1,10 +1,15 @@
 """Hostile network on loopback with signing configured: a garbage flood and a replayed
 old plan (issue 5, "Hostile and broken input").
 
-Two sitl fixed-wings, two companions started with ``--key``. Companion 0 reaches its
-autopilot through :class:`SetpointTap`, a UDP relay on loopback that timestamps every
-SET_POSITION_TARGET_LOCAL_NED on its way to the vehicle: the setpoint stream is
-measured as the vehicle receives it, not as the companion reports it.
+Two sitl fixed-wings, two companions started with ``--key``. The setpoint stream is
+measured as the vehicle receives it, on the vehicle's own (simulated) clock: the
+simulator's count of accepted setpoints, read every tick
+(:meth:`harness.GroundTruth.setpoint_window`). It used to be timestamped by a relay
+thread in the test process; under load that thread shared the interpreter lock with
+the simulator's catching-up thread, read a few hundred datagrams a second at most, and
+its socket dropped the rest: 3.3 setpoints/s "at the vehicle" while the companion's
+tlog showed 60/s sent. The companion's loop reads at most 64 datagrams per link per
+turn before a due tick (a flood on its network socket cannot hold the tick back).
 
 A genuine signed swap (epoch 1) is flown and its FCFCA_PLAN captured from companion
 0's tlog. Then a separate process floods companion 0's formation-network port -- the
@@ -14,9 +19,9 @@ bit-flipped copies of genuine signed frames and unsigned well-formed FCFCA messa
 (swap commands, peer states on top of vehicle 0), paced at ``FLOOD_RATE`` packets/s;
 in the middle of it the epoch-1 plan is replayed byte for byte to both companions.
 
-Checked: the setpoint rate over the flood window is >= 90 % of nominal (20 Hz x the
-time scale) with no gap above 3 periods (or, if the machine stalled both loops, above
-the unflooded companion's largest gap + 1 period: companion 1's tap is the control); nothing changes what either vehicle does
+Checked: the setpoint rate over the flood window is >= 90 % of nominal (20 per simulated
+second) with no gap above 3 periods (or, if the machine stalled both loops, above the
+unflooded companion's largest gap + 1 period: vehicle 1 is the control); nothing changes what either vehicle does
 (epoch, no plan received or started, the relative position held within 8 m, as in
 test_signing_e2e); the rejections are counted per kind in the event log and
 FCFCA_FLAG_SIGNING_REJECTED is set; the replayed plan is counted ``replayed`` by the
@@ -29,11 +34,9 @@ import json
 import os
 import socket
 import subprocess
-import threading
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from harness import PY, ROOT, Scenario, fixed_wing_spec
@@ -51,7 +54,6 @@ RATE_HZ = 20.0
 D_S = 26.0
 FLOOD_RATE = 10000         # packets/s asked of the flooder, half to each target (it reports what it reached)
 FLOOD_WALL_S = 4.0
-SP_ID = codec.message_id("SET_POSITION_TARGET_LOCAL_NED")
 
 FLOODER = r'''
 import json, os, random, socket, sys, time
@@ -91,52 +93,6 @@ print(json.dumps({"sent": sent, "seconds": el, "rate": sent / el, "kinds": kinds
 '''
 
 
-class SetpointTap:
-    """UDP relay between a companion and its vehicle's API link, on loopback: every
-    datagram from the companion goes on to the vehicle; the vehicle's answers go back
-    to the companion. Setpoint arrivals are timestamped (``time.monotonic``)."""
-
-    def __init__(self, vehicle: tuple[str, int]) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.settimeout(0.05)
-        self.port = self.sock.getsockname()[1]
-        self.vehicle = vehicle
-        self.companion: tuple[str, int] | None = None
-        self.setpoints: list[float] = []
-        self._stop = threading.Event()
-        self._t = threading.Thread(target=self._run, daemon=True)
-        self._t.start()
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            try:
-                data, addr = self.sock.recvfrom(65536)
-            except (socket.timeout, OSError):
-                continue
-            if addr == self.vehicle:
-                if self.companion is not None:
-                    self.sock.sendto(data, self.companion)
-                continue
-            self.companion = addr
-            if data[:1] == b"\xfd" and len(data) > 10 and int.from_bytes(data[7:10], "little") == SP_ID:
-                self.setpoints.append(time.monotonic())
-            self.sock.sendto(data, self.vehicle)
-
-    def window(self, t0: float, t1: float) -> tuple[float, float]:
-        """(setpoints per wall second, largest gap in s) over [t0, t1]."""
-        ts = np.array([t for t in self.setpoints if t0 <= t <= t1])
-        if len(ts) < 2:
-            return 0.0, t1 - t0
-        gaps = np.diff(np.concatenate([[t0], ts, [t1]]))
-        return len(ts) / (t1 - t0), float(gaps.max())
-
-    def close(self) -> None:
-        self._stop.set()
-        self._t.join(1.0)
-        self.sock.close()
-
-
 def _rejections(proc) -> dict:
     ev = proc.events("signing_rejected")
     return ev[-1][2] if ev else {"total": 0, "unsigned": 0, "bad_signature": 0, "replayed": 0, "malformed": 0}
@@ -154,12 +110,10 @@ def test_garbage_flood_and_replayed_plan_change_nothing(tmp_path):
     os.chmod(kf, 0o600)
     specs = [fixed_wing_spec("px4", 0.0), fixed_wing_spec("px4", -60.0)]
     sc = Scenario(tmp_path, specs, OUTFIELD.read_text(), speedup=K)
-    tap = SetpointTap(("127.0.0.1", sc.fleet.endpoint(0, "api").local_port))
-    control = SetpointTap(("127.0.0.1", sc.fleet.endpoint(1, "api").local_port))     # not flooded
     g2 = free_udp_port_range(1)                            # a real fcfca-gcs watch --key listens here
     try:
-        sc.start(0, 0, "--key", str(kf), "--gcs", f"udp:127.0.0.1:{g2}", url=f"udpout:127.0.0.1:{tap.port}")
-        sc.start(1, 1, "--key", str(kf), "--gcs", f"udp:127.0.0.1:{g2}", url=f"udpout:127.0.0.1:{control.port}")
+        sc.start(0, 0, "--key", str(kf), "--gcs", f"udp:127.0.0.1:{g2}")
+        sc.start(1, 1, "--key", str(kf), "--gcs", f"udp:127.0.0.1:{g2}")
         for k in (0, 1):
             sc.procs[k].wait_line("FCFCA_COMPANION_READY", 20)
             sc.procs[k].wait_line("FCFCA_COMPANION_ENGAGED", 30)
@@ -173,7 +127,7 @@ def test_garbage_flood_and_replayed_plan_change_nothing(tmp_path):
             for k in range(2):
                 sc.gcs.sock.sendto(data, sc.net_addr(k))
             time.sleep(0.02)
-        sc.wait_until(lambda: p0.events("formed") and p1.events("formed"), 150 / K, "epoch 1 formed")
+        sc.wait_sim(lambda: p0.events("formed") and p1.events("formed"), 150.0, "epoch 1 formed")
         sc.sleep_sim(3.0)
         plan_id = codec.message_id("FCFCA_PLAN")
         check = Verifier(key, require_signed=True)
@@ -203,10 +157,9 @@ def test_garbage_flood_and_replayed_plan_change_nothing(tmp_path):
         n_recv0 = len(p0.events("plan_received")) + len(p0.events("plan_started"))
         n_recv1 = len(p1.events("plan_received")) + len(p1.events("plan_started"))
         added_before = len(p0.events("gcs_added"))
-        t_base0 = time.monotonic()
-        time.sleep(FLOOD_WALL_S)
-        t_base1 = time.monotonic()
-        base_rate, base_gap = tap.window(t_base0, t_base1)
+        t_base0, s_base0 = time.monotonic(), sc.sim_now()
+        sc.sleep_sim(FLOOD_WALL_S * K)
+        base_rate, base_gap = sc.truth.setpoint_window(0, s_base0, sc.sim_now())
 
         watch = subprocess.Popen([str(Path(PY).parent / "fcfca-gcs"), "watch", "--json", "--key", str(kf), "--link",
                                   f"udpin:127.0.0.1:{g2}", "--duration", str(FLOOD_WALL_S + 4.0), "--interval", "0.5"],
@@ -215,25 +168,27 @@ def test_garbage_flood_and_replayed_plan_change_nothing(tmp_path):
         targets = [list(sc.net_addr(0)), ["127.0.0.1", g2]]     # the companion's one socket, the station
         fl = subprocess.Popen([PY, str(script), json.dumps(targets), str(FLOOD_RATE), str(FLOOD_WALL_S), "7",
                                str(samples)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        t_fl0 = time.monotonic()
+        t_fl0, s_fl0 = time.monotonic(), sc.sim_now()
         time.sleep(FLOOD_WALL_S / 2)
         for pkt in plans[:3]:                                   # the old plan, replayed mid-flood
             for k in (0, 1):
                 sc.gcs.sock.sendto(pkt, sc.net_addr(k))
         out, err = fl.communicate(timeout=FLOOD_WALL_S + 20)
-        t_fl1 = time.monotonic()
+        t_fl1, s_fl1 = time.monotonic(), sc.sim_now()
         assert fl.returncode == 0, err
         flood = json.loads(out)
         w_out, w_err = watch.communicate(timeout=30)
         assert watch.returncode == 0, w_err
         snaps = [json.loads(line) for line in w_out.strip().splitlines()]
-        rate, gap = tap.window(t_fl0 + 0.2, t_fl1 - 0.2)
-        c_rate, c_gap = control.window(t_fl0 + 0.2, t_fl1 - 0.2)
-        nominal = RATE_HZ * K
-        print(f"\nflood: {flood['sent']} packets in {flood['seconds']:.2f} s = {flood['rate']:.0f}/s "
-              f"({flood['kinds']}); setpoints at the flooded vehicle {rate:.1f}/s (nominal {nominal:g}/s), "
-              f"largest gap {gap * 1e3:.0f} ms; the other vehicle meanwhile {c_rate:.1f}/s, gap {c_gap * 1e3:.0f} ms; "
-              f"before the flood {base_rate:.1f}/s, gap {base_gap * 1e3:.0f} ms")
+        edge = 0.2 * K                                          # simulated seconds off each end
+        rate, gap = sc.truth.setpoint_window(0, s_fl0 + edge, s_fl1 - edge)
+        c_rate, c_gap = sc.truth.setpoint_window(1, s_fl0 + edge, s_fl1 - edge)
+        nominal = RATE_HZ
+        print(f"\nMEASURED flood: {flood['sent']} packets in {flood['seconds']:.2f} s = {flood['rate']:.0f}/s "
+              f"({flood['kinds']}); setpoints at the flooded vehicle {rate:.1f} per simulated s (nominal "
+              f"{nominal:g}), largest gap {gap * 1e3:.0f} simulated ms; the other vehicle meanwhile {c_rate:.1f}/s, "
+              f"gap {c_gap * 1e3:.0f} ms; before the flood {base_rate:.1f}/s, gap {base_gap * 1e3:.0f} ms; "
+              f"fleet at {(s_fl1 - s_fl0) / (t_fl1 - t_fl0):.2f}x real time during the flood")
         assert flood["rate"] > 6000                             # > 3000/s at each of the two targets
         assert rate >= 0.9 * nominal, (rate, nominal)
         # no gap above 3 periods -- unless the machine itself stalled both loops at that
@@ -274,5 +229,3 @@ def test_garbage_flood_and_replayed_plan_change_nothing(tmp_path):
         assert all(not c["stale"] for c in last["companions"]), last["companions"]
     finally:
         sc.close()
-        tap.close()
-        control.close()
