@@ -482,7 +482,13 @@ def six_missile_swap(tmp: Path, k: float = 2.0, d_s_m: float = 650.0) -> dict:
         e = (slots[None, :, :] - slots[:, None, :]) - (q[None, :, :] - q[:, None, :])
         dmin, t_min = sc.truth.min_distance(t_cmd - 1.0)
         ann = sc.procs[1].events("plan_announced")[0][2]
-        digests = {(p.events("plan_received") or p.events("plan_announced"))[0][2]["digest"] for p in procs}
+        # the plan each companion flies: the last it accepted (received and verified, or its own);
+        # a starved coordinator may be out-announced by a lower-id one before the start
+        def flown(p):
+            held = [e for e in p.events() if (e[1] == "plan_received" and e[2]["result"] == "accepted")
+                    or e[1] == "plan_announced"]
+            return held[-1][2]["digest"] if held else None
+        digests = {flown(p) for p in procs}
         holds = sum(len(p.events("hold")) for p in procs)
         health = [ev for p in procs for ev in p.events("health")]
         return dict(cfg=cfg, min_distance_m=dmin, t_min_s=t_min - t_cmd, d_s_m=d_s_m,
