@@ -70,8 +70,8 @@ def test_forged_and_replayed_are_dropped_genuine_swap_flown(tmp_path):
         sc.sleep_sim(3.0)
         st = [m for _, m in sc.gcs.of("FCFCA_STATUS") if m.vehicle_id == 0]
         assert st and st[-1].flags & mav.FCFCA_FLAG_SIGNED
-        rel0 = sc.latest_positions()
-        north0 = rel0[2][0] - rel0[1][0]
+        rel0 = sc.truth.latest()                       # the simulator's truth (vehicle 0, vehicle 1)
+        north0 = rel0[1][0] - rel0[0][0]
         assert north0 == pytest.approx(-60.0, abs=8.0)
 
         # (a) forged swaps: unsigned, and signed with a wrong key
@@ -92,23 +92,23 @@ def test_forged_and_replayed_are_dropped_genuine_swap_flown(tmp_path):
             sc.gcs.sock.sendto(fake_peer_wrong.message("FCFCA_PEER_STATE", now_unix_s=time.time(), **f),
                                sc.net_addr(0))
             time.sleep(0.03)
-        sc.wait_until(lambda: _rejections(p0)["unsigned"] >= 23 and _rejections(p0)["bad_signature"] >= 23,
-                      5.0, "forgeries counted on companion 0")
-        sc.wait_until(lambda: _rejections(p1)["unsigned"] >= 3 and _rejections(p1)["bad_signature"] >= 3,
-                      5.0, "forgeries counted on companion 1")
+        sc.wait_sim(lambda: _rejections(p0)["unsigned"] >= 23 and _rejections(p0)["bad_signature"] >= 23,
+                    5.0 * K, "forgeries counted on companion 0")
+        sc.wait_sim(lambda: _rejections(p1)["unsigned"] >= 3 and _rejections(p1)["bad_signature"] >= 3,
+                    5.0 * K, "forgeries counted on companion 1")
         sc.sleep_sim(3.0)
         for p in (p0, p1):
             assert not p.events("plan_announced") and not p.events("plan_started"), p.events()
         st = [m for _, m in sc.gcs.of("FCFCA_STATUS") if m.vehicle_id == 0]
         assert st[-1].flags & mav.FCFCA_FLAG_SIGNING_REJECTED and st[-1].epoch == 0
         assert min(m.min_distance_m for m in st[-10:]) > D_S
-        rel = sc.latest_positions()
-        assert rel[2][0] - rel[1][0] == pytest.approx(north0, abs=8.0)      # slots kept
-        assert sc.min_distance() > D_S
+        rel = sc.truth.latest()
+        assert rel[1][0] - rel[0][0] == pytest.approx(north0, abs=8.0)      # slots kept
+        assert sc.truth.min_distance()[0] > D_S
 
         # (d) a genuine signed swap from fcfca-gcs is accepted and flown
         out = subprocess.run([str(BIN / "fcfca-gcs"), "command", "swap", "0", "1", "--key", str(kf),
-                              "--link", f"udpin:127.0.0.1:{g2}", "--listen", "1.0", "--timeout", "8", "--json"],
+                              "--link", f"udpin:127.0.0.1:{g2}", "--listen", "1.0", "--timeout", "20", "--json"],
                              capture_output=True, text=True, timeout=40)
         assert out.returncode == 0, (out.stdout, out.stderr)
         res = json.loads(out.stdout)
@@ -123,7 +123,7 @@ def test_forged_and_replayed_are_dropped_genuine_swap_flown(tmp_path):
         assert {("signing_rejected", "companion 0"), ("signing_rejected", "companion 1")} <= kinds, last["alerts"]
         assert all(lk["signing_rejected"] == 0 for lk in last["links"])     # its own link: all signed
         epoch = res["epoch"]
-        sc.wait_until(lambda: [e for e in p0.events("plan_started") if e[2]["epoch"] == epoch], 10, "plan started")
+        sc.wait_sim(lambda: [e for e in p0.events("plan_started") if e[2]["epoch"] == epoch], 10.0 * K, "plan started")
 
         # (c) the genuine command, replayed byte for byte, is rejected as replayed
         cmd_id = codec.message_id("FCFCA_FORMATION_COMMAND")
@@ -134,15 +134,18 @@ def test_forged_and_replayed_are_dropped_genuine_swap_flown(tmp_path):
         assert pkts
         before = [_rejections(p)["replayed"] for p in (p0, p1)]
         _send(sc, pkts[0], repeats=2)
-        sc.wait_until(lambda: all(_rejections(p)["replayed"] >= b + 2 for p, b in zip((p0, p1), before)),
-                      5.0, "replay counted")
+        sc.wait_sim(lambda: all(_rejections(p)["replayed"] >= b + 2 for p, b in zip((p0, p1), before)),
+                    5.0 * K, "replay counted")
 
         # flown: vehicle 1 ends up ahead of vehicle 0, no pair below d_s
         def swapped():
-            r = sc.latest_positions()
-            return r[2][0] - r[1][0] > 0.8 * abs(north0)
-        sc.wait_until(swapped, 25.0, "swap flown")
-        assert sc.min_distance() > D_S
+            r = sc.truth.latest()
+            return r[1][0] - r[0][0] > 0.8 * abs(north0)
+        sc.wait_sim(swapped, 25.0 * K, "swap flown")
+        dmin, _ = sc.truth.min_distance()
+        print(f"\nMEASURED signed swap: min true distance {dmin:.1f} m (d_s {D_S:g} m; telemetry "
+              f"{sc.min_distance():.1f} m), fleet at {sc.pace():.2f}x of {K:g}x")
+        assert dmin > D_S
         assert [e[2]["epoch"] for e in p0.events("plan_started")] == [epoch]
     finally:
         sc.close()
