@@ -168,8 +168,13 @@ class CompanionCore:
                  key_file: str | None = None, accept_provisioning: bool = False,
                  autopilot_key: bytes | None = None, autopilot_stream: bool = False,
                  key_store: KeyStore | None = None, cpu_clock: Callable[[], float] | None = None,
-                 setpoints: SetpointStrategy | None = None) -> None:
+                 setpoints: SetpointStrategy | None = None,
+                 unix_clock: Callable[[], float] | None = None) -> None:
         self.cfg = cfg
+        #: the signing clock (Unix s): the daemon passes the wall clock, since the formation
+        #: clock follows the autopilot's time and lags real time under a starved simulator
+        #: (signatures a ground station must not find stale); None: ``now_s / time_scale``
+        self.unix_clock = unix_clock
         self.id = vehicle_id
         self.index = cfg.index_of(vehicle_id)
         self.ids = cfg.ids
@@ -276,8 +281,9 @@ class CompanionCore:
         return out
 
     def unix_s(self, now_s: float) -> float:
-        """The Unix time of formation time ``now_s`` (signing timestamps)."""
-        return now_s / self.time_scale
+        """The Unix time for signing timestamps at formation time ``now_s``: the wall clock
+        when the daemon gave one (:attr:`unix_clock`), else ``now_s / time_scale``."""
+        return self.unix_clock() if self.unix_clock is not None else now_s / self.time_scale
 
     def receive(self, link: Link, data: bytes, now_s: float, addr: tuple[str, int] | None = None) -> None:
         """One datagram (or stream chunk) from ``link`` at formation time ``now_s``;

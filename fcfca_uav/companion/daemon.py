@@ -86,7 +86,7 @@ class Companion:
         self.core = CompanionCore(cfg, vehicle_id, gcfg=gcfg, extra_gcs=extra_gcs, key=key, key_file=key_file,
                                   accept_provisioning=accept_provisioning, autopilot_key=autopilot_key,
                                   autopilot_stream=self.ap.stream, key_store=self._store_key,
-                                  cpu_clock=time.perf_counter)
+                                  cpu_clock=time.perf_counter, unix_clock=self.clock.wall_s)
         self._stop = False
         self._clock_steps = 0
         self._clock_step_t = -math.inf
