@@ -406,7 +406,10 @@ class CompanionCore:
                 return
             ned = geodetic_to_ned_m(m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3, self.cfg.origin)
             vel = np.array([m.vx, m.vy, m.vz], float) * 0.01
-            if self.local_vel is not None and now - self.local_vel[0] <= 0.5:
+            # the two samples' own boot times, not their receipt: a receipt time is the
+            # formation clock, which runs on while a starved autopilot is silent (the
+            # saturated int16 velocity then made a 1020 m/s missile a 327 m/s one)
+            if self.local_vel is not None and abs(m.time_boot_ms * 1e-3 - self.local_vel[0]) <= 0.5:
                 # LOCAL_POSITION_NED carries float m/s; GLOBAL_POSITION_INT's int16 cm/s
                 # saturate at 327.67 m/s (the paper's missiles fly at ~1000 m/s)
                 vel = self.local_vel[1]
@@ -426,7 +429,7 @@ class CompanionCore:
                 self._rx_reject(now, "autopilot LOCAL_POSITION_NED", "non-finite z/vx/vy/vz")
                 return
             self.local_z_m = float(m.z)
-            self.local_vel = (now, np.array([m.vx, m.vy, m.vz], float))
+            self.local_vel = (m.time_boot_ms * 1e-3, np.array([m.vx, m.vy, m.vz], float))
         elif t == "SYSTEM_TIME":
             if self.ap_sysid is not None and m.get_srcSystem() == self.ap_sysid:
                 self.time_samples.append((int(m.time_unix_usec), int(m.time_boot_ms)))
