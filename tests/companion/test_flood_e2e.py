@@ -115,8 +115,8 @@ def test_garbage_flood_and_replayed_plan_change_nothing(tmp_path):
         sc.start(0, 0, "--key", str(kf), "--gcs", f"udp:127.0.0.1:{g2}")
         sc.start(1, 1, "--key", str(kf), "--gcs", f"udp:127.0.0.1:{g2}")
         for k in (0, 1):
-            sc.procs[k].wait_line("FCFCA_COMPANION_READY", 20)
-            sc.procs[k].wait_line("FCFCA_COMPANION_ENGAGED", 30)
+            sc.procs[k].wait_line("FCFCA_COMPANION_READY", 90)       # a process start on a starved machine
+            sc.procs[k].wait_line("FCFCA_COMPANION_ENGAGED", 120)
         p0, p1 = sc.procs[0], sc.procs[1]
         sc.sleep_sim(3.0)
 

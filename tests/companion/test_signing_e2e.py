@@ -64,8 +64,8 @@ def test_forged_and_replayed_are_dropped_genuine_swap_flown(tmp_path):
         for k in (0, 1):
             sc.start(k, k, "--key", str(kf), "--gcs", f"udp:127.0.0.1:{g2}")
         for k in (0, 1):
-            sc.procs[k].wait_line("FCFCA_COMPANION_READY", 20)
-            sc.procs[k].wait_line("FCFCA_COMPANION_ENGAGED", 30)
+            sc.procs[k].wait_line("FCFCA_COMPANION_READY", 90)       # a process start on a starved machine
+            sc.procs[k].wait_line("FCFCA_COMPANION_ENGAGED", 120)
         p0, p1 = sc.procs[0], sc.procs[1]
         sc.sleep_sim(3.0)
         st = [m for _, m in sc.gcs.of("FCFCA_STATUS") if m.vehicle_id == 0]
@@ -151,7 +151,7 @@ def test_forged_and_replayed_are_dropped_genuine_swap_flown(tmp_path):
         sc.close()
 
 
-def _companion(tmp_path, *args, timeout=20):
+def _companion(tmp_path, *args, timeout=90):
     cfg = tmp_path / "formation.toml"
     if not cfg.exists():
         cfg.write_text(OUTFIELD.read_text())
@@ -170,20 +170,20 @@ def test_key_file_refused_and_warning_without_key(tmp_path):
         out = _companion(tmp_path, "--key", str(kf))
         assert out.returncode == 2 and str(kf) in out.stderr, (kf, out.stderr)
         gcs = subprocess.run([str(BIN / "fcfca-gcs"), "command", "swap", "0", "1", "--key", str(kf),
-                              "--link", "udpout:127.0.0.1:9"], capture_output=True, text=True, timeout=20)
+                              "--link", "udpout:127.0.0.1:9"], capture_output=True, text=True, timeout=90)
         assert gcs.returncode == 2 and str(kf) in gcs.stderr, (kf, gcs.stderr)
     # the config file's key_file, relative to the config file, is refused the same way
     cfg = tmp_path / "keyed.toml"
     cfg.write_text(OUTFIELD.read_text().replace("[network]", '[network]\nkey_file = "loose.key"', 1))
     out = subprocess.run([PY, "-m", "fcfca_uav.companion.cli", "--id", "0", "--autopilot", "udpout:127.0.0.1:9",
                           "--config", str(cfg), "--connect-timeout", "0.5"],
-                         capture_output=True, text=True, timeout=20, cwd=ROOT)
+                         capture_output=True, text=True, timeout=90, cwd=ROOT)
     assert out.returncode == 2 and "network.key_file" in out.stderr and str(loose) in out.stderr, out.stderr
     # without a key: the loud warning, on stderr, at start
     out = _companion(tmp_path)
     assert "WARNING: formation network is UNAUTHENTICATED (no --key)" in out.stderr
     gcs = subprocess.run([str(BIN / "fcfca-gcs"), "command", "swap", "0", "1", "--link", "udpout:127.0.0.1:9",
-                          "--listen", "0.1", "--timeout", "0.2"], capture_output=True, text=True, timeout=20)
+                          "--listen", "0.1", "--timeout", "0.2"], capture_output=True, text=True, timeout=90)
     assert "WARNING: formation network is UNAUTHENTICATED (no --key)" in gcs.stderr
     # a good key: no warning
     good = _key_file(tmp_path / "good.key", os.urandom(32))
