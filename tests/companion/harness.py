@@ -472,16 +472,34 @@ def six_missile_swap(tmp: Path, k: float = 2.0, d_s_m: float = 650.0) -> dict:
         sc.sleep_sim(8.0)
         t_cmd = sc.sim_now()
         wall_cmd = time.monotonic()
-        sc.send_command(1, swap=(2, 5))
         procs = [sc.procs[v] for v in cfg.ids]
-        sc.wait_sim(lambda: all(p.events("formed") for p in procs), 240.0, "six missiles formed")
+        # as an operator would: a plan refused (a vehicle looked stale or uncontrolled when
+        # the command came: a starved simulator's silence) is commanded again, a new epoch
+        epoch, refused = 1, 0
+        sc.send_command(epoch, swap=(2, 5))
+
+        def done():
+            if all(p.events("formed") for p in procs):
+                return True
+            bad = [e for p in procs for e in p.events("plan_announced")
+                   if e[2]["epoch"] == epoch and e[2]["status"] in ("refused", "infeasible")]
+            return "again" if bad else False
+
+        while True:
+            got = sc.wait_sim(done, 240.0, "six missiles formed")
+            if got is True:
+                break
+            refused += 1
+            assert refused <= 5, "the swap was refused five times"
+            epoch += 1
+            sc.send_command(epoch, swap=(2, 5))
         forming_s = sc.sim_now() - t_cmd
         sc.sleep_sim(6.0)
         slots = cfg.initial_slots_m[[0, 4, 2, 3, 1, 5]]
         q = sc.truth.latest()
         e = (slots[None, :, :] - slots[:, None, :]) - (q[None, :, :] - q[:, None, :])
         dmin, t_min = sc.truth.min_distance(t_cmd - 1.0)
-        ann = sc.procs[1].events("plan_announced")[0][2]
+        ann = [e for p in procs for e in p.events("plan_announced") if e[2]["epoch"] == epoch][0][2]
         # the plan each companion flies: the last it accepted (received and verified, or its own);
         # a starved coordinator may be out-announced by a lower-id one before the start
         def flown(p):
@@ -494,7 +512,7 @@ def six_missile_swap(tmp: Path, k: float = 2.0, d_s_m: float = 650.0) -> dict:
         return dict(cfg=cfg, min_distance_m=dmin, t_min_s=t_min - t_cmd, d_s_m=d_s_m,
                     breaches=sc.truth.breaches(d_s_m, t_cmd - 1.0), forming_s=forming_s,
                     wall_forming_s=time.monotonic() - wall_cmd, pair_error_m=float(np.linalg.norm(e, axis=-1).max()),
-                    announced=ann, digests=digests, holds=holds, health_events=len(health),
+                    announced=ann, digests=digests, refused=refused, holds=holds, health_events=len(health),
                     late_events=sum(1 for ev in health if ev[2]["flags"] & 1),
                     stale_events=sum(1 for ev in health if ev[2]["flags"] & 2),
                     pace=sc.pace(), behind_resets=sc.fleet.behind_resets, behind_s=sc.fleet.behind_s,

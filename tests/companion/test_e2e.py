@@ -333,7 +333,8 @@ def test_six_missile_swap_full_scale(tmp_path):
     r = six_missile_swap(tmp_path, k=2.0)     # PX4's 1 s offboard-loss timeout is 0.5 s of wall time here
     print(f"\nsix-missile swap (full scale): min distance {r['min_distance_m']:.1f} m (d_s 650 m; telemetry "
           f"{r['telemetry_min_distance_m']:.1f} m), formed {r['forming_s']:.1f} s after the command, largest pair "
-          f"error {r['pair_error_m']:.0f} m 6 s later; holds {r['holds']}, fleet at {r['pace']:.2f}x")
+          f"error {r['pair_error_m']:.0f} m 6 s later; holds {r['holds']}, commands repeated {r['refused']}, "
+          f"fleet at {r['pace']:.2f}x")
     assert r["announced"]["status"] == "transition"
     assert max(abs(d[1]) for d in r["announced"]["deltas_m"]) > 1500.0
     assert len(r["digests"]) == 1

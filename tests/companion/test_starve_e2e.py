@@ -24,7 +24,7 @@ def test_six_missile_swap_under_a_cpu_hog_never_breaches_d_s(tmp_path):
           f"min true distance {r['min_distance_m']:.1f} m at +{r['t_min_s']:.1f} s (d_s {r['d_s_m']:g} m), formed "
           f"{r['forming_s']:.1f} simulated s after the command ({r['wall_forming_s']:.1f} wall s), holds "
           f"{r['holds']}, health changes {r['health_events']} (late {r['late_events']}, input stale "
-          f"{r['stale_events']}), fleet at {r['pace']:.2f}x of 2x (fell behind {r['behind_resets']} times, "
+          f"{r['stale_events']}), commands refused and repeated {r['refused']}, fleet at {r['pace']:.2f}x of 2x (fell behind {r['behind_resets']} times, "
           f"{r['behind_s']:.1f} simulated s), largest pair error {r['pair_error_m']:.0f} m 6 s after forming")
     assert r["breaches"] == 0 and r["min_distance_m"] > r["d_s_m"], r["min_distance_m"]
     assert len(r["digests"]) == 1
