@@ -94,11 +94,13 @@ class AutopilotTime:
         self._first: tuple[float, float] | None = None     # (unix s, boot s)
         self.anchor: tuple[float, float] | None = None     # (formation s, boot s) when trusted
         self.rejected: str | None = None
+        self.seen = False                                   # a SYSTEM_TIME with a time came
 
     def system_time(self, unix_us: int, boot_ms: int) -> tuple[str, dict] | None:
         unix_s, boot_s = unix_us * 1e-6, boot_ms * 1e-3
         if unix_us <= 0:
             return None
+        self.seen = True
         if self.anchor is not None:
             pred = self.anchor[0] + (boot_s - self.anchor[1])
             if boot_s >= self.anchor[1] and abs(pred - self.scale * unix_s) <= self.drift_s:

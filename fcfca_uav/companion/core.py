@@ -71,6 +71,9 @@ WAITING_REPORT_S = 5.0
 # COM_OF_LOSS_T = 1 s, ArduPilot after GUID_TIMEOUT = 3 s). Extrapolated without a bound,
 # the formation chased the ghost and flew into the stopped vehicle (docs/faults.md).
 STALE_PREDICT_S = 3.0
+# A peer state this much older than the last one is not a reordered datagram (the network
+# does not hold one that long) but the peer's clock stepping back to its autopilot's time.
+PEER_CLOCK_STEP_S = 5.0
 
 PHASE_CODE = {Phase.FORMED: fm.Phase.FORMED, Phase.FORECAST: fm.Phase.FORECAST,
               Phase.TRANSITION: fm.Phase.TRANSITION, Phase.RESTORATION: fm.Phase.RESTORATION}
@@ -491,8 +494,9 @@ class CompanionCore:
         if vid == self.id or vid not in self.ids:
             return
         prev = self.peers.get(vid)
-        if prev is not None and x.t_s <= prev.t_s:
-            return                      # reordered or duplicate
+        if prev is not None and prev.t_s - PEER_CLOCK_STEP_S < x.t_s <= prev.t_s:
+            return                      # reordered or duplicate (far older: its clock stepped back
+                                        # onto its autopilot's time, clock.FormationClock)
         ned = geodetic_to_ned_m(x.lat_e7 * 1e-7, x.lon_e7 * 1e-7, x.alt_mm * 1e-3, self.cfg.origin)
         self.peers[vid] = Track(min(x.t_s, now), np.asarray(ned, float), np.array(x.vel_ned_mps, float),
                                 x.lat_e7, x.lon_e7, x.alt_mm, x.epoch, int(x.phase), int(x.flags))

@@ -203,11 +203,14 @@ class Companion:
     def stop(self) -> None:
         self._stop = True
 
-    def wait_for_autopilot(self, timeout_wall_s: float, clock_wait_s: float = 3.0) -> None:
+    def wait_for_autopilot(self, timeout_wall_s: float, clock_wait_s: float = 15.0,
+                           no_time_wait_s: float = 5.0) -> None:
         """Send heartbeats until the autopilot's HEARTBEAT arrives; StartupError names the URL.
-        Then wait up to ``clock_wait_s`` formation seconds for the autopilot's time
-        (SYSTEM_TIME, :class:`~fcfca_uav.companion.clock.FormationClock`), so that the
-        clock's one step to it comes before anything time-stamped is sent."""
+        Then wait for the autopilot's time (SYSTEM_TIME,
+        :class:`~fcfca_uav.companion.clock.FormationClock`) to be taken or refused, so that
+        the clock's one step to it comes before anything time-stamped is sent: at most
+        ``no_time_wait_s`` wall seconds if no SYSTEM_TIME comes at all, ``clock_wait_s`` if
+        it does (a starved simulator sends its 1 Hz SYSTEM_TIME slowly)."""
         deadline = time.monotonic() + timeout_wall_s
         last_hb = -math.inf
         clock_deadline = None
@@ -217,8 +220,9 @@ class Companion:
                 if src is None or src.value == "autopilot" or getattr(self.clock.ap, "rejected", None):
                     break
                 if clock_deadline is None:
-                    clock_deadline = time.monotonic() + self.clock.to_wall_s(clock_wait_s)
-                elif time.monotonic() > clock_deadline:
+                    clock_deadline = time.monotonic()
+                waited = time.monotonic() - clock_deadline
+                if waited > clock_wait_s or (waited > no_time_wait_s and not self.clock.ap.seen):
                     break
             if time.monotonic() - last_hb >= 0.5:
                 last_hb = time.monotonic()

@@ -491,6 +491,7 @@ def six_missile_swap(tmp: Path, k: float = 2.0, d_s_m: float = 650.0) -> dict:
                 break
             refused += 1
             assert refused <= 5, "the swap was refused five times"
+            sc.sleep_sim(3.0)
             epoch += 1
             sc.send_command(epoch, swap=(2, 5))
         forming_s = sc.sim_now() - t_cmd
