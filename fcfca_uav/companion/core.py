@@ -261,6 +261,7 @@ class CompanionCore:
         self._latency: Callable[[], float] | None = None
         self._health_text_t = -math.inf
         self._health_said = False                 # the last health STATUSTEXT said "holding"
+        self._health_seen: dict[fm.HealthFlag, float] = {}             # flag -> last time raised
         self.time_samples: list[tuple[int | None, int]] = []            # (unix us | None, boot ms)
         self._out: list[Outgoing] = []
         self._events: list[Event] = []
@@ -827,8 +828,21 @@ class CompanionCore:
         late = self.late_s
         if self._latency is not None:
             late = max(late, float(self._latency()))
-        return dict(late_s=late, input_age_s=max(ages, default=0.0), max_late_s=self.s.late_hold_s,
-                    max_input_age_s=self.s.input_age_hold_s, peer_holding=holding)
+        age = max(ages, default=0.0)
+        raw = fm.HealthFlag(0)
+        if not late <= self.s.late_hold_s:
+            raw |= fm.HealthFlag.LATE
+        if not age <= self.s.input_age_hold_s:
+            raw |= fm.HealthFlag.INPUT_STALE
+        for f in fm.HealthFlag:
+            if raw & f:
+                self._health_seen[f] = now
+        recent = fm.HealthFlag(0)
+        for f, t in self._health_seen.items():
+            if 0.0 <= now - t < failsafe.RESUME_S:
+                recent |= f
+        return dict(late_s=late, input_age_s=age, max_late_s=self.s.late_hold_s,
+                    max_input_age_s=self.s.input_age_hold_s, peer_holding=holding, recent_health=recent)
 
     def _on_health(self, now: float, dec: failsafe.Decision, link_ok: bool) -> None:
         """Say this companion's health: every change as an event and an FCFCA_STATUS at once;

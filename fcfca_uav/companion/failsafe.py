@@ -34,7 +34,7 @@ companion knows this period and answers with a :class:`Decision`:
 ``hold`` is whether the hold rule is in force this period (``None`` when the rule was
 not reached: the companion says "hold" / "hold released" only on a change it saw);
 ``health`` the FCFCA_HEALTH_FLAGS bits of this period (0 when not reached). The
-companion resumes on its own the first period every bound is met again.
+companion resumes on its own once every bound has been met for :data:`RESUME_S`.
 """
 
 from __future__ import annotations
@@ -47,6 +47,9 @@ import numpy as np
 
 from fcfca_uav.core.guidance import Phase
 from fcfca_uav.mavlink.formation import HealthFlag
+
+#: A companion resumes only when its bounds have been met for this long (formation s).
+RESUME_S = 0.5
 
 #: Phases in which a stale peer makes everyone hold.
 HOLD_PHASES = frozenset({Phase.TRANSITION, Phase.RESTORATION})
@@ -99,8 +102,12 @@ def decide(*, streaming: bool, link_ok: bool, own_position_fresh: bool, formatio
            altitude_known: bool, stale_peers: bool, phase: Phase, command_finite: bool,
            inputs_fresh: bool, late_s: float = 0.0, input_age_s: float = 0.0,
            max_late_s: float = math.inf, max_input_age_s: float = math.inf,
-           peer_holding: bool = False) -> Decision:
-    """This period's setpoint decision (see the module docstring for the rules)."""
+           peer_holding: bool = False, recent_health: HealthFlag = HealthFlag(0)) -> Decision:
+    """This period's setpoint decision (see the module docstring for the rules).
+    ``recent_health``: the health flags raised within the last :data:`RESUME_S`; they
+    still hold (a starved loop flaps between late and on time several times a second,
+    and holds that start and end at different moments on different vehicles bend the
+    relative paths the plan checked)."""
     if not own_position_fresh:
         return Decision(Action.SILENT, "own position stale or unknown")
     if not formation_known:
@@ -116,8 +123,12 @@ def decide(*, streaming: bool, link_ok: bool, own_position_fresh: bool, formatio
         health |= HealthFlag.LATE
     if not input_age_s <= max_input_age_s:
         health |= HealthFlag.INPUT_STALE
+    recent = HealthFlag(recent_health) & ~health
+    health |= recent
     mid_plan = phase in HOLD_PHASES
     why = []
+    if recent:
+        why.append(f"resuming {RESUME_S:g} s after {'+'.join(f.name.lower() for f in HealthFlag if f & recent)}")
     if health & HealthFlag.LATE:
         why.append(f"late {late_s:.3g} s > {max_late_s:g} s")
     if health & HealthFlag.INPUT_STALE:

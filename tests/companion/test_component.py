@@ -394,9 +394,13 @@ def test_late_loop_and_old_inputs_hold_on_the_checked_path_say_so_and_resume(rig
     assert st and st[-1].health == fm.HealthFlag.LATE                       # said at once
     assert any("late, holding" in m.text for m in net if m.get_type() == "STATUSTEXT")
     assert rig.events("health")[-1]["names"] == ["late"]
-    # on time again: resumes at once; says so (texts at most one a second)
+    # on time again: still holding for RESUME_S (0.5 s), then resumes; says so (texts at most one a second)
     t += 0.05
     rig.step(t, positions_at(t))
+    assert rig.comp.decision.action.value == "hold" and "resuming" in rig.comp.decision.reason
+    for _ in range(10):
+        t += 0.05
+        rig.step(t, positions_at(t))
     assert rig.comp.decision.action.value == "fly" and rig.comp.health == 0
     assert fm.decode([m for m in rig.peer_received() if m.get_type() == "FCFCA_STATUS"][-1]).health == 0
     for _ in range(20):
@@ -412,8 +416,9 @@ def test_late_loop_and_old_inputs_hold_on_the_checked_path_say_so_and_resume(rig
     assert t - t_last2 > 0.5
     assert rig.comp.decision.action.value == "hold" and rig.comp.health == fm.HealthFlag.INPUT_STALE
     assert "input" in rig.events("hold")[-1]["reason"]
-    t += 0.05
-    rig.step(t, positions_at(t))
+    for _ in range(11):
+        t += 0.05
+        rig.step(t, positions_at(t))
     assert rig.comp.decision.action.value == "fly" and rig.comp.health == 0
     # a peer that says it holds (its FCFCA_STATUS health) makes this one hold mid-plan only
     rig.comp.peer_health[0] = (t, fm.HealthFlag.LATE)

@@ -81,3 +81,10 @@ def test_hold_intent_is_the_entry_point_moving_with_the_reference_velocity():
         assert it.pos_ned_m == (5.0, 7.0, -50.0) and it.vel_ned_mps == (0.0, 0.0, 0.0)
     # asked before the entry time (clock steps): never behind the entry point
     assert hold_intent((0.0, 0.0, 0.0), 10.0, (10.0, 0.0), 0.0, 9.0).pos_ned_m == (0.0, 0.0, 0.0)
+
+
+def test_a_recent_health_flag_keeps_the_hold_until_resume_s_passed():
+    d = decide(**{**OK, **B, "recent_health": HealthFlag.LATE})
+    assert d.action is Action.HOLD and d.health == HealthFlag.LATE and "resuming 0.5 s after late" in d.reason
+    d = decide(**{**OK, **B, "recent_health": HealthFlag(0)})
+    assert d.action is Action.FLY and d.health == 0
