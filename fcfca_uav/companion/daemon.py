@@ -46,8 +46,10 @@ from .links import AutopilotLink, FormationNetwork
 
 log = logging.getLogger("fcfca_uav.companion")
 
-#: At most this many datagrams are read from each link per loop turn before a due tick.
-MAX_DATAGRAMS_PER_TURN = 64
+#: At most this many datagrams are read from each link per loop turn before a due tick
+#: (64, then 16, still let a 5000/s flood on the formation network, each packet verified and
+#: written to the tlog, take 11, then 16, of 20 setpoints a second at 3x real time).
+MAX_DATAGRAMS_PER_TURN = 4
 
 __all__ = ["Companion", "EventLog", "StartupError", "Engage"]
 

@@ -8,7 +8,7 @@ simulator's count of accepted setpoints, read every tick
 thread in the test process; under load that thread shared the interpreter lock with
 the simulator's catching-up thread, read a few hundred datagrams a second at most, and
 its socket dropped the rest: 3.3 setpoints/s "at the vehicle" while the companion's
-tlog showed 60/s sent. The companion's loop reads at most 64 datagrams per link per
+tlog showed 60/s sent. The companion's loop reads at most 4 datagrams per link per
 turn before a due tick (a flood on its network socket cannot hold the tick back).
 
 A genuine signed swap (epoch 1) is flown and its FCFCA_PLAN captured from companion
