@@ -51,7 +51,7 @@ import numpy as np
 from .codec import Message, build, mav
 
 __all__ = [
-    "Phase", "StateFlag", "Command", "PlanStatus", "AckResult", "MAX_FORMATION_VEHICLES", "ROWS", "STAGE_ROWS",
+    "Phase", "StateFlag", "HealthFlag", "Command", "PlanStatus", "AckResult", "MAX_FORMATION_VEHICLES", "ROWS", "STAGE_ROWS",
     "PeerState", "FormationCommand", "Plan", "PlanAck", "Status", "Rejected", "FormationMessage",
     "CommandPart", "PlanPart", "StagePart", "Part", "Reassembly",
     "decode", "to_message", "to_messages", "usec", "on_globe", "MESSAGE_NAMES",
@@ -80,6 +80,9 @@ Phase = _dialect_enum(IntEnum, "Phase", "FCFCA_PHASE", "FCFCA_PHASE_",
                       "RESTORATION, IDLE.")
 StateFlag = _dialect_enum(IntFlag, "StateFlag", "FCFCA_STATE_FLAGS", "FCFCA_FLAG_",
                           "State flags of a companion (FCFCA_STATE_FLAGS, a bitmask).")
+HealthFlag = _dialect_enum(IntFlag, "HealthFlag", "FCFCA_HEALTH_FLAGS", "FCFCA_HEALTH_",
+                           "Companion health (FCFCA_HEALTH_FLAGS, a bitmask): LATE, INPUT_STALE -- "
+                           "why a companion holds on its checked path.")
 Command = _dialect_enum(IntEnum, "Command", "FCFCA_COMMAND", "FCFCA_COMMAND_",
                         "Formation command (FCFCA_COMMAND): NEW_CONFIGURATION, SWAP.")
 PlanStatus = _dialect_enum(IntEnum, "PlanStatus", "FCFCA_PLAN_STATUS", "FCFCA_PLAN_",
@@ -236,7 +239,7 @@ class Status:
     autopilot: int
     stale_mask: int
     ack_mask: int
-    health: int = 0
+    health: HealthFlag = HealthFlag(0)
     stage: int = 0
 
 
@@ -398,7 +401,7 @@ def _status(m) -> Status:
     return Status(m.time_usec * 1e-6, int(m.epoch), int(m.plan_epoch), float(m.min_distance_m), float(m.scale),
                   float(m.loop_dt_ms), int(m.vehicle_id), _enum(Phase, m.phase, "phase"), StateFlag(int(m.flags)),
                   int(m.autopilot), _bits(m.stale_mask, m.stale_bits), _bits(m.ack_mask, m.ack_bits),
-                  int(m.health), int(m.stage))
+                  HealthFlag(int(m.health) & 0x3), int(m.stage))
 
 
 _DECODERS = {"FCFCA_PEER_STATE": _peer_state, "FCFCA_FORMATION_COMMAND": _command, "FCFCA_PLAN": _plan,

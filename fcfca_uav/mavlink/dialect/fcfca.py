@@ -402,9 +402,9 @@ enums["FCFCA_STATE_FLAGS"][129] = EnumEntry("FCFCA_STATE_FLAGS_ENUM_END", """"""
 enums["FCFCA_HEALTH_FLAGS"] = Enum()
 enums["FCFCA_HEALTH_FLAGS"].bitmask = True
 FCFCA_HEALTH_LATE = 1
-enums["FCFCA_HEALTH_FLAGS"][1] = EnumEntry("FCFCA_HEALTH_LATE", """The guidance loop runs late against its period.""")
+enums["FCFCA_HEALTH_FLAGS"][1] = EnumEntry("FCFCA_HEALTH_LATE", """The guidance loop runs late (a tick late against its period, or slow from reading its inputs to sending): holding.""")
 FCFCA_HEALTH_INPUT_STALE = 2
-enums["FCFCA_HEALTH_FLAGS"][2] = EnumEntry("FCFCA_HEALTH_INPUT_STALE", """An input (own position, a peer state) is older than its bound.""")
+enums["FCFCA_HEALTH_FLAGS"][2] = EnumEntry("FCFCA_HEALTH_INPUT_STALE", """An input (own position, a peer state) is older than the bound: holding.""")
 FCFCA_HEALTH_FLAGS_ENUM_END = 3
 enums["FCFCA_HEALTH_FLAGS"][3] = EnumEntry("FCFCA_HEALTH_FLAGS_ENUM_END", """""")
 

@@ -27,9 +27,9 @@
       <entry value="128" name="FCFCA_FLAG_SIGNING_REJECTED"><description>Formation-network packets were dropped by the signing check (unsigned, bad signature, replayed or stale) since start.</description></entry>
     </enum>
     <enum name="FCFCA_HEALTH_FLAGS" bitmask="true">
-      <description>Companion health flags (FCFCA_STATUS.health).</description>
-      <entry value="1" name="FCFCA_HEALTH_LATE"><description>The guidance loop runs late against its period.</description></entry>
-      <entry value="2" name="FCFCA_HEALTH_INPUT_STALE"><description>An input (own position, a peer state) is older than its bound.</description></entry>
+      <description>Companion health (FCFCA_STATUS.health): why it holds on its checked path instead of flying on.</description>
+      <entry value="1" name="FCFCA_HEALTH_LATE"><description>The guidance loop runs late (a tick late against its period, or slow from reading its inputs to sending): holding.</description></entry>
+      <entry value="2" name="FCFCA_HEALTH_INPUT_STALE"><description>An input (own position, a peer state) is older than the bound: holding.</description></entry>
     </enum>
     <enum name="FCFCA_COMMAND">
       <entry value="1" name="FCFCA_COMMAND_NEW_CONFIGURATION"><description>New target slots given for every vehicle in the message.</description></entry>
