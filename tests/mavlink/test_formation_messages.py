@@ -156,7 +156,7 @@ P16 = f.Plan(9, 1, 2000.5, 2002.5, f.PlanStatus.TRANSITION, IDS16, np.stack([_R 
              np.stack([_R[::-1] * 12.0, _R], 1), np.stack([np.zeros(16), _R * 0.5], 1), 0x1122334455667788,
              tuple(range(15, -1, -1)), (np.stack([_R * -0.25, np.zeros(16)], 1),))
 S100 = f.Status(1001.0, 3, 4, 58.5, 0.75, 1.25, 1, f.Phase.TRANSITION, f.StateFlag(7), 12, (1 << 99) | 2,
-                (1 << 100) - 1, 0, 2)
+                (1 << 100) - 1, f.HealthFlag(0), 2)
 
 GOLDEN_PARTS = {
     # rows 0-7 then 8-15 (offset, total 16 at the end of each)
