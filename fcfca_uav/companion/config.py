@@ -26,6 +26,11 @@ The file is a core formation file (``[params]``, ``[[vehicle]]``, see
     plan_margin_m = 0.0          # extra clearance over d_s the plan must keep
                                  # (FormationParams.margin_m: GPS noise, tracking lag);
                                  # the same as [params] margin_m, either may be set
+    path_lead_max_m = 10.0       # the setpoint's point on the checked path leads the
+                                 # vehicle by at most this (companion/emission.py)
+    takeoff_alt_m = 30.0         # arm and take off to this many m above home, then
+                                 # join (companion/readiness.py); unset: never arm,
+                                 # wait for an airborne vehicle
 
     [network]
     host = "127.0.0.1"
@@ -50,6 +55,9 @@ The file is a core formation file (``[params]``, ``[[vehicle]]``, see
     network_port = 15601         #   this vehicle's formation-network port
     max_speed_mps = 30.0         #   limit overrides
     altitude_m = 450.0           #   hold this AMSL altitude (default: altitude at start)
+    takeoff_alt_m = 20.0         #   this vehicle's take-off altitude (overrides [companion])
+    sysid = 3                    #   its autopilot's MAVLink sysid (default: the first
+                                 #   autopilot heard); the companion sends under it
 
 ``position_m`` of each vehicle is its **initial slot** (relative to the formation
 reference point); ``target_m`` is the scenario's next configuration, which a ground
@@ -79,7 +87,8 @@ from fcfca_uav.mavlink.signing import SigningError, read_key_file
 from .guidance_settings import GuidanceSettings
 
 COMPANION_TABLES = ("companion", "origin", "network", "autopilot", "guidance")
-COMPANION_VEHICLE_KEYS = {"network_port", "max_speed_mps", "min_speed_mps", "max_accel_mps2", "altitude_m"}
+COMPANION_VEHICLE_KEYS = {"network_port", "max_speed_mps", "min_speed_mps", "max_accel_mps2", "altitude_m",
+                          "takeoff_alt_m", "sysid"}
 MAX_VEHICLES = 8  # array length of the dialect's formation messages
 
 
@@ -104,6 +113,8 @@ class CompanionSettings:
     altitude_gain: float = 0.5
     time_scale: float = 1.0
     plan_margin_m: float = 0.0
+    path_lead_max_m: float = 10.0
+    takeoff_alt_m: float | None = None
 
 
 @dataclass(frozen=True)
@@ -126,6 +137,8 @@ class VehicleSettings:
     min_speed_mps: float
     max_accel_mps2: float
     altitude_m: float | None
+    takeoff_alt_m: float | None = None
+    sysid: int | None = None
 
 
 @dataclass(frozen=True)
@@ -277,8 +290,11 @@ def parse_config(text: str, source: str = "<config>") -> CompanionConfig:
                                   _line(text, "companion", k))
             vals[k] = (float(v[0]), float(v[1]))
         elif k in ("rate_hz", "state_rate_hz", "status_rate_hz", "time_scale", "max_speed_mps",
-                   "max_accel_mps2", "peer_timeout_s", "autopilot_timeout_s", "altitude_gain"):
+                   "max_accel_mps2", "peer_timeout_s", "autopilot_timeout_s", "altitude_gain",
+                   "path_lead_max_m"):
             vals[k] = _num(text, "companion", k, v, lo=0, lo_open=True)
+        elif k == "takeoff_alt_m":
+            vals[k] = _num(text, "companion", k, v, lo=0, lo_open=True, hi=1000)
         else:
             vals[k] = _num(text, "companion", k, v, lo=0)
     settings = replace(defaults, **vals)
@@ -345,7 +361,19 @@ def parse_config(text: str, source: str = "<config>") -> CompanionConfig:
                                                     f"[{vmin}, {vmax}] m/s")
         alt_v = v.get("altitude_m")
         alt_v = None if alt_v is None else _num(text, "vehicle", "altitude_m", alt_v, idx=idx, label=lab("altitude_m"))
-        vehicles.append(VehicleSettings(vid, idx, port, vmax, vmin, amax, alt_v))
+        tko = v.get("takeoff_alt_m", settings.takeoff_alt_m)
+        tko = None if tko is None else _num(text, "vehicle", "takeoff_alt_m", tko, lo=0, lo_open=True, hi=1000,
+                                            idx=idx, label=lab("takeoff_alt_m"))
+        sysid = v.get("sysid")
+        if sysid is not None and (isinstance(sysid, bool) or not isinstance(sysid, int) or not 1 <= sysid <= 250):
+            raise ConfigError(lab("sysid"), f"must be a MAVLink system id 1..250, got {sysid!r}",
+                              _line(text, "vehicle", "sysid", idx))
+        vehicles.append(VehicleSettings(vid, idx, port, vmax, vmin, amax, alt_v, tko, sysid))
+    sysids = [v.sysid for v in vehicles]
+    for i, sid in enumerate(sysids):
+        if sid is not None and sysids.index(sid) != i:
+            raise ConfigError(f"vehicle[{i}].sysid (id {vehicles[i].id})",
+                              f"sysid {sid} is also vehicle id {vehicles[sysids.index(sid)].id}'s")
     ports = [v.network_port for v in vehicles]
     for i, p in enumerate(ports):
         if ports.index(p) != i:

@@ -23,8 +23,11 @@ Pieces:
 * :mod:`fcfca_uav.companion.failsafe` -- stream, hold or stop, and why;
 * :mod:`fcfca_uav.companion.consensus` -- one plan for everyone;
 * :mod:`fcfca_uav.mavlink.formation` -- the formation messages as typed values;
-* :class:`SetpointStrategy` -- how a velocity command becomes autopilot messages
-  (one strategy object per autopilot kind can replace :class:`VelocityLocalNed`);
+* :mod:`fcfca_uav.mavlink.setpoints` -- how the command becomes the messages this
+  autopilot accepts, one strategy per autopilot family and airframe, chosen from its
+  HEARTBEAT; :mod:`fcfca_uav.companion.emission` -- the point on the checked path each
+  setpoint carries with the velocity, and the autopilot's local frame
+  (:meth:`CompanionCore.emit_setpoint` is the one emission point);
 * the shared frame: positions from GLOBAL_POSITION_INT against the one formation
   origin of the configuration; the formation reference point is anchored every step
   at the mean offset ``mean(q_i - a_i)`` and moves at the cruise velocity (relative
@@ -38,29 +41,30 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from enum import Enum
-from typing import Any, Protocol
 
 import numpy as np
 
 from fcfca_uav.core.guidance import Algorithm, GuidanceConfig, Phase, initial_state, step
 from fcfca_uav.mavlink import formation as fm
 from fcfca_uav.mavlink import modes
+from fcfca_uav.mavlink import setpoints as sp
 from fcfca_uav.mavlink.codec import Encoder, Message, Parser, mav
 from fcfca_uav.mavlink.frames import geodetic_to_ned_m
 from fcfca_uav.mavlink.signing import Verifier
 
 from . import consensus as cs
+from . import emission
+from . import readiness as rd
 from . import failsafe
 from . import provisioning as prov
 from .clock import SampleTimer
 from .config import CompanionConfig
 from .engage import STREAMING, Engage, EngageError, Trigger, link_back_trigger, transition
 
-__all__ = ["CompanionCore", "Link", "Outgoing", "Event", "Track", "SetpointStrategy", "VelocityLocalNed",
+__all__ = ["CompanionCore", "Link", "Outgoing", "Event", "Track", "SetpointStrategy",
            "Engage", "EngageError", "Trigger", "COMPID", "companion_sysid"]
 
 COMPID = 191                   # MAV_COMP_ID_ONBOARD_COMPUTER
-VELOCITY_ONLY_MASK = 0x0DC7    # use vx, vy, vz; ignore position, acceleration, yaw, yaw rate
 PLAN_REPEAT_S = 0.1
 PLAN_REPEAT_AFTER_START_S = 2.0
 MODE_RETRY_S = 1.0
@@ -71,17 +75,25 @@ WAITING_REPORT_S = 5.0
 # COM_OF_LOSS_T = 1 s, ArduPilot after GUID_TIMEOUT = 3 s). Extrapolated without a bound,
 # the formation chased the ghost and flew into the stopped vehicle (docs/faults.md).
 STALE_PREDICT_S = 3.0
+#: what the guidance and the setpoint strategies read, at the rate the readiness
+#: machine asks for (ArduPilot's streams are off until asked)
+TELEMETRY = (rd.StreamNeed("GLOBAL_POSITION_INT", 10.0), rd.StreamNeed("LOCAL_POSITION_NED", 10.0))
+#: readiness events also said on the formation network (STATUSTEXT, for the ground station)
+READINESS_SAID = {"ready": 6, "waiting": 6, "autopilot_text": 5, "command_result": 4}
 
 PHASE_CODE = {Phase.FORMED: fm.Phase.FORMED, Phase.FORECAST: fm.Phase.FORECAST,
               Phase.TRANSITION: fm.Phase.TRANSITION, Phase.RESTORATION: fm.Phase.RESTORATION}
 F = fm.StateFlag
 
 
-def companion_sysid(index: int) -> int:
-    """The MAVLink system id of the companion of the ``index``-th vehicle of the file:
-    200 + index. Not the autopilot's sysid: sitl_harness (like a MAVLink router) drops
-    packets that carry its own sysid as loops."""
-    return 200 + index
+def companion_sysid(index: int, configured: int | None = None) -> int:
+    """The MAVLink system id the companion of the ``index``-th vehicle of the file sends
+    under before its autopilot is heard: the ``[[vehicle]] sysid`` configured, else
+    ``index + 1`` (the numbering of the fleets this project starts). Once the autopilot
+    is heard the companion takes its sysid (with compid 191, MAV_COMP_ID_ONBOARD_COMPUTER):
+    the MAVLink convention for a component of the same vehicle. ArduPilot, and our
+    simulator, drop as loops only packets carrying their own sysid *and* compid."""
+    return configured if configured is not None else index + 1
 
 
 class Link(str, Enum):
@@ -126,22 +138,7 @@ class Track:
         return self.pos_ned_m[:2] + self.vel_ned_mps[:2] * min(max(0.0, t_s - self.t_s), horizon_s)
 
 
-class SetpointStrategy(Protocol):
-    """How one velocity command reaches an autopilot: the messages (name, fields) to send."""
-
-    def messages(self, *, vel_ned_mps: tuple[float, float, float], now_s: float,
-                 target_system: int) -> list[tuple[str, dict[str, Any]]]: ...
-
-
-class VelocityLocalNed:
-    """SET_POSITION_TARGET_LOCAL_NED with velocities only (PX4 OFFBOARD, ArduPilot GUIDED)."""
-
-    def messages(self, *, vel_ned_mps, now_s, target_system):
-        vn, ve, vd = vel_ned_mps
-        return [("SET_POSITION_TARGET_LOCAL_NED", dict(
-            time_boot_ms=int(now_s * 1000) & 0xFFFFFFFF, target_system=target_system, target_component=1,
-            coordinate_frame=mav.MAV_FRAME_LOCAL_NED, type_mask=VELOCITY_ONLY_MASK, x=0.0, y=0.0, z=0.0,
-            vx=float(vn), vy=float(ve), vz=float(vd), afx=0.0, afy=0.0, afz=0.0, yaw=0.0, yaw_rate=0.0))]
+SetpointStrategy = sp.SetpointStrategy
 
 
 KeyStore = Callable[[bytes | None], None]
@@ -180,7 +177,8 @@ class CompanionCore:
         self.period_s = 1.0 / s.rate_hz
         self.gcfg = gcfg if gcfg is not None else cfg.guidance_config()
         self.state = initial_state(cfg.initial_slots_m)
-        self.sysid = companion_sysid(self.index)
+        self.sysid = companion_sysid(self.index, cfg.vehicles[self.index].sysid)
+        self._sysid_mismatch_logged: set[int] = set()
         host = cfg.network.host
         self.peer_addrs = [(host, v.network_port) for v in cfg.vehicles if v.id != vehicle_id]
         self._peer_addr = {(host, v.network_port): v.id for v in cfg.vehicles}
@@ -200,7 +198,17 @@ class CompanionCore:
         self.key_store = key_store
         self.accept_provisioning = accept_provisioning
         self.cpu_clock = cpu_clock or _no_cpu_clock
-        self.setpoints = setpoints or VelocityLocalNed()
+        #: the setpoint strategy: given, or chosen from the autopilot's HEARTBEAT
+        self.setpoints: sp.SetpointStrategy | None = setpoints
+        self._setpoints_given = setpoints is not None
+        self.setpoint_error: str | None = None      # no strategy fits this autopilot (why)
+        me = cfg.vehicles[self.index]
+        #: from a booting autopilot to "airborne and ready to join" (companion/readiness.py)
+        self.readiness = rd.Readiness(rd.ReadinessConfig(vehicle=f"vehicle {vehicle_id}",
+                                                         takeoff_alt_m=me.takeoff_alt_m, telemetry=TELEMETRY))
+        self.path = emission.PathPoint(s.path_lead_max_m)
+        self.local_frame = emission.LocalFrame()
+        self._path_clamp_logged = 0
         self.provisioning = {"accepted": 0, "refused": 0}
         self._rejected_base = 0             # counted by verifiers a key change replaced
         self._rejected_base_by: dict[str, int] = {}
@@ -297,6 +305,10 @@ class CompanionCore:
         data = self.ap_enc.message(name, now_unix_s=self.unix_s(now) if self.ap_key is not None else None, **fields)
         self._out.append(Outgoing(Link.AUTOPILOT, data))
 
+    def _send_ap_msg(self, now: float, msg: Message) -> None:
+        data = self.ap_enc.encode(msg, now_unix_s=self.unix_s(now) if self.ap_key is not None else None)
+        self._out.append(Outgoing(Link.AUTOPILOT, data))
+
     def _send_net_data(self, data: bytes, to) -> None:
         self._out.append(Outgoing(Link.NETWORK, data, tuple(to)))
 
@@ -355,6 +367,8 @@ class CompanionCore:
 
     def _on_autopilot(self, m, now: float) -> None:
         t = m.get_type()
+        if t != "HEARTBEAT" and self.ap_sysid is not None and m.get_srcSystem() == self.ap_sysid:
+            self.readiness.receive(m, now)
         if t == "HEARTBEAT":
             fam = modes.detect_autopilot(m.autopilot)
             if fam is None:
@@ -364,9 +378,20 @@ class CompanionCore:
                 return
             if self.ap_sysid is not None and m.get_srcSystem() != self.ap_sysid:
                 return                      # another vehicle heard on the link: not ours
+            want = self.cfg.vehicles[self.index].sysid
+            if want is not None and m.get_srcSystem() != want:
+                src = m.get_srcSystem()
+                if src not in self._sysid_mismatch_logged:
+                    self._sysid_mismatch_logged.add(src)
+                    self._event(now, "autopilot_ignored", sysid=src, reason=f"vehicle[{self.index}].sysid is {want}")
+                    self._statustext(now, f"FCFCA v{self.id}: autopilot sysid {src} is not {want}", 4)
+                return
             if self.family is None:
                 self.family, self.vclass, self.ap_sysid = fam, vc, m.get_srcSystem()
                 self._event(now, "autopilot_detected", autopilot=fam.value, vehicle=vc.value, sysid=self.ap_sysid)
+                self._adopt_sysid(self.ap_sysid, now)
+                self._choose_setpoints(m, now)
+            self.readiness.receive(m, now)
             self.ap_armed = bool(m.base_mode & modes.MAV_MODE_FLAG_SAFETY_ARMED)
             mode = modes.decode_mode(self.family, self.vclass, m.base_mode, m.custom_mode)
             if mode != self.ap_mode:
@@ -389,9 +414,12 @@ class CompanionCore:
                 vel = self.local_vel[1]
             t_sample = self.sample_timer.observe(now, m.time_boot_ms * 1e-3)
             self.own = Track(t_sample, np.asarray(ned, float), vel, m.lat, m.lon, m.alt)
+            self.local_frame.global_sample(m.time_boot_ms * 1e-3, ned)
             self.ap_last_rx_s = now
             me = self.cfg.vehicles[self.index]
-            if self.z_target_m is None and self.local_z_m is not None:
+            if self.z_target_m is None and self.local_z_m is not None and (
+                    me.altitude_m is not None or self.readiness.ready):
+                # the altitude at start is the one the vehicle is ready at (after its take-off)
                 alt_target = me.altitude_m if me.altitude_m is not None else m.alt * 1e-3
                 self.z_target_m = self.local_z_m + (m.alt * 1e-3 - alt_target)
                 self._event(now, "altitude_hold", alt_amsl_m=round(alt_target, 2), z_local_m=round(self.z_target_m, 2))
@@ -403,6 +431,8 @@ class CompanionCore:
                 return
             self.local_z_m = float(m.z)
             self.local_vel = (now, np.array([m.vx, m.vy, m.vz], float))
+            if math.isfinite(m.x) and math.isfinite(m.y):
+                self.local_frame.local_sample(m.time_boot_ms * 1e-3, (m.x, m.y, m.z), self.local_vel[1])
         elif t == "COMMAND_ACK":
             self._event(now, "autopilot_ack", command=m.command, result=m.result)
         elif t == "STATUSTEXT":
@@ -747,6 +777,7 @@ class CompanionCore:
                       base_mode=0, custom_mode=0, system_status=mav.MAV_STATE_ACTIVE, mavlink_version=3)
             self._send_ap(now, "HEARTBEAT", **hb)
             self._send_net_named(now, "HEARTBEAT", **hb)
+        self._readiness_step(now)
         self._engage_step(now, link_ok)
 
         q = self.positions(now)
@@ -808,12 +839,28 @@ class CompanionCore:
             now, self.state.epoch, pe, float(md), float(self.state.scale), float(self.loop_dt_ms), self.id,
             self._phase_code(), self._flags(link_ok), fam, stale_mask & 0xFF, ack_mask & 0xFF)))
 
+    def _readiness_step(self, now: float) -> None:
+        """Tick the readiness machine: send what it asks of the autopilot (telemetry
+        requests, mode, arm, take-off), log what it says, and say on the formation
+        network what a person must see (what it waits for, the autopilot's texts)."""
+        for msg in self.readiness.tick(now):
+            self._send_ap_msg(now, msg)
+        for ev in self.readiness.take_events():
+            self._event(ev.t_s, "readiness", kind=ev.kind, text=ev.text, **{
+                k: v for k, v in ev.details.items() if k not in ("kind", "text")})
+            sev = READINESS_SAID.get(ev.kind)
+            if sev is not None:
+                self._statustext(now, ev.text.replace("vehicle ", "v", 1), sev)
+
     def ready(self, link_ok: bool) -> bool:
-        """The vehicle is ready to be engaged: the autopilot is known, armed, has a
-        position and an altitude to hold, and every peer has been heard. (A readiness
-        sub-machine that requests telemetry, arms and takes off would answer here.)"""
+        """The vehicle is ready to be engaged: its readiness machine says so (telemetry
+        at its rate, airborne: taken off by it with ``takeoff_alt_m``, else by someone
+        else), the autopilot is armed, has a position and an altitude to hold, a
+        setpoint strategy and a local frame, and every peer has been heard."""
         return (link_ok and self.family is not None and self.own is not None and self.ap_armed
-                and self.z_target_m is not None and len(self.peers) == self.n - 1)
+                and self.readiness.ready
+                and self.z_target_m is not None and len(self.peers) == self.n - 1
+                and self.setpoints is not None and self.local_frame.offset_ne_m is not None)
 
     def _engage_step(self, now: float, link_ok: bool) -> None:
         e = self.engage
@@ -821,7 +868,9 @@ class CompanionCore:
             self._waiting_logged = True
             missing = [v for v in self.ids if v != self.id and v not in self.peers]
             self._event(now, "waiting", autopilot=self.family.value if self.family else None,
-                        armed=self.ap_armed, position=self.own is not None, peers_missing=missing)
+                        armed=self.ap_armed, position=self.own is not None, peers_missing=missing,
+                        readiness=self.readiness.state.value, waiting_for=self.readiness.waiting_for(now),
+                        setpoints=self.setpoint_error)
         if e is Engage.WAITING:
             if self.ready(link_ok):
                 if self.family is modes.AutopilotFamily.PX4:
@@ -880,13 +929,66 @@ class CompanionCore:
             return
         if dec.action is failsafe.Action.HOLD:
             v = np.asarray(self.gcfg.ref_velocity_mps, float)
+        pos = self.path.advance(now, self.own.predict_ne(now), v)
+        if self.emit_setpoint(now, pos, v):
+            self.loop_dt_ms = (self.cpu_clock() - t_in) * 1e3
+            self.latencies_ms.append(self.loop_dt_ms)
+
+    def _adopt_sysid(self, sysid: int, now: float) -> None:
+        """Send under the vehicle's sysid from now on (compid 191 stays)."""
+        if sysid == self.sysid:
+            return
+        self._event(now, "sysid", frm=self.sysid, to=sysid, compid=COMPID)
+        self.sysid = sysid
+        self.ap_enc = Encoder(sysid, COMPID, signing_key=self.ap_key, link_id=self.index & 0xFF)
+        self.net_enc = Encoder(sysid, COMPID, signing_key=self.key, link_id=self.index & 0xFF)
+
+    # ------------------------------------------------------------------ setpoints
+    def _choose_setpoints(self, hb, now: float) -> None:
+        """The setpoint strategy of the autopilot this HEARTBEAT names (unless one was
+        given); one that cannot fit (a fixed wing without a minimum speed) is said, and
+        nothing is ever streamed."""
+        if self._setpoints_given:
+            return
+        me = self.cfg.vehicles[self.index]
+        try:
+            self.setpoints = emission.strategy_for_vehicle(
+                hb.autopilot, hb.type, max_speed_mps=me.max_speed_mps, min_speed_mps=me.min_speed_mps,
+                max_accel_mps2=me.max_accel_mps2, max_climb_mps=MAX_CLIMB_MPS, target_system=self.ap_sysid,
+                vehicle=f"vehicle {self.id}")
+        except sp.SetpointError as exc:
+            self.setpoint_error = str(exc)
+            self._event(now, "setpoint_strategy_error", reason=self.setpoint_error)
+            self._statustext(now, f"FCFCA v{self.id}: no setpoints: {exc}", 3)
+            return
+        self._event(now, "setpoint_strategy", strategy=self.setpoints.name)
+
+    def emit_setpoint(self, now: float, path_pos_ne_m, vel_ne_mps) -> bool:
+        """The one emission point: this vehicle at ``path_pos_ne_m`` (formation frame,
+        north/east m: the point on the checked path) flying ``vel_ne_mps`` (m/s over
+        ground), at the altitude it holds, as this autopilot's strategy says it. A
+        guidance command and a hold on the checked path both come through here.
+        False (nothing sent) while the autopilot's local frame or altitude is unknown."""
+        if self.setpoints is None or self.z_target_m is None or self.local_z_m is None:
+            return False
+        local_ne = self.local_frame.to_local_ne(path_pos_ne_m)
+        if local_ne is None:
+            return False
         vz = float(np.clip(self.s.altitude_gain * (self.z_target_m - self.local_z_m), -MAX_CLIMB_MPS, MAX_CLIMB_MPS))
-        for name, fields in self.setpoints.messages(vel_ned_mps=(float(v[0]), float(v[1]), vz), now_s=now,
-                                                    target_system=self.ap_sysid):
-            self._send_ap(now, name, **fields)
+        v = np.asarray(vel_ne_mps, float)
+        lp, lv = self.local_frame.local_pos_ned_m, self.local_frame.local_vel_ned_mps
+        alt_amsl = self.own.alt_mm * 1e-3 if self.own is not None else 0.0
+        desired = sp.Desired(np.array([float(v[0]), float(v[1]), vz]),
+                             np.array([float(local_ne[0]), float(local_ne[1]), float(self.z_target_m)]))
+        vehicle = sp.VehicleState(lp, lv, origin_alt_amsl_m=alt_amsl + float(lp[2]))
+        for msg in self.setpoints.commands(now, desired, vehicle):
+            self._send_ap_msg(now, msg)
         self.setpoints_sent += 1
-        self.loop_dt_ms = (self.cpu_clock() - t_in) * 1e3
-        self.latencies_ms.append(self.loop_dt_ms)
+        if self.path.clamped > self._path_clamp_logged and (self._path_clamp_logged == 0
+                                                             or self.path.clamped % 100 == 0):
+            self._event(now, "path_point_clamped", times=self.path.clamped, max_lead_m=self.path.max_lead_m)
+            self._path_clamp_logged = self.path.clamped
+        return True
 
     # ------------------------------------------------------------------ summary
     def summary(self) -> dict:

@@ -120,6 +120,8 @@ class Companion:
         if ev.name == "engage" and d.get("to") == Engage.ENGAGED.value:
             mode = self.core.ap_mode
             print(f"FCFCA_COMPANION_ENGAGED id={self.id} mode={mode.value if mode else '?'}", flush=True)
+        elif ev.name == "readiness" and d.get("kind") != "state":
+            print(f"fcfca-companion: {d['text']}", file=sys.stderr, flush=True)   # what a person must see
         elif ev.name == "provisioning_accepted":
             log.warning("vehicle %s: formation signing key %s by %s (key file %s, fingerprint %s)", self.id,
                         {"set": "provisioned", "rotate": "rotated", "disable": "REMOVED"}[d["action"]],

@@ -163,8 +163,9 @@ def rig():
 
 
 def engage(rig: Rig, t: float) -> float:
-    """Run the PX4 procedure: warm-up stream, OFFBOARD request, heartbeat shows it."""
-    for _ in range(40):
+    """Run the PX4 procedure: readiness (telemetry at its rate), warm-up stream,
+    OFFBOARD request, heartbeat shows it."""
+    for _ in range(80):
         rig.step(t, positions_at(t))
         t += 0.05
         if rig.comp.engage is Engage.REQUESTING:
@@ -177,16 +178,22 @@ def engage(rig: Rig, t: float) -> float:
 def test_px4_procedure_streams_before_offboard_and_sets_all_axes(rig):
     t = engage(rig, T0)
     msgs = rig.ap_received()
-    names = [m.get_type() for m in msgs]
-    first_mode = names.index("COMMAND_LONG")
+    # before anything else, the telemetry the companion reads was asked for
+    intervals = [m for m in msgs if m.get_type() == "COMMAND_LONG" and m.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL]
+    assert {int(m.param1) for m in intervals} >= {33, 32}   # GLOBAL_POSITION_INT, LOCAL_POSITION_NED
+    first_mode = next(i for i, m in enumerate(msgs) if m.get_type() == "COMMAND_LONG"
+                      and m.command == mav.MAV_CMD_DO_SET_MODE)
     sp = [m for m in msgs[:first_mode] if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
     assert len(sp) >= 20                                # > 1 s at 20 Hz before the switch
     cmd = msgs[first_mode]
-    assert cmd.command == mav.MAV_CMD_DO_SET_MODE
     assert (int(cmd.param2), int(cmd.param3)) == (modes.Px4MainMode.OFFBOARD, 0)
     last = sp[-1]
-    assert last.type_mask == 0x0DC7 and last.coordinate_frame == mav.MAV_FRAME_LOCAL_NED
+    # PX4 fixed-wing: a path (position + velocity), with the airspeed by DO_CHANGE_SPEED
+    assert last.type_mask == 0x0DC0 and last.coordinate_frame == mav.MAV_FRAME_LOCAL_NED
     assert last.vx == pytest.approx(27.5, abs=0.5) and abs(last.vz) < 0.1     # formed: cruise, hold altitude
+    assert last.z == pytest.approx(-450.0, abs=0.5)
+    speeds = [m for m in msgs if m.get_type() == "COMMAND_LONG" and m.command == mav.MAV_CMD_DO_CHANGE_SPEED]
+    assert speeds and speeds[-1].param2 == pytest.approx(27.5, abs=0.5)
     assert t - T0 > 1.0
 
 

@@ -146,3 +146,188 @@ def test_limits_are_validated():
         sp.AirframeLimits(max_speed_mps=10.0, max_accel_mps2=1.0, min_speed_mps=12.0)
     with pytest.raises(sp.SetpointError, match="max_accel_mps2"):
         sp.AirframeLimits(max_speed_mps=10.0, max_accel_mps2=0.0)
+
+
+# ---------------------------------------------------------------- wired into the companion core
+from fcfca_uav.companion import emission  # noqa: E402
+from fcfca_uav.companion.config import parse_config  # noqa: E402
+from fcfca_uav.companion.core import CompanionCore, Link  # noqa: E402
+from fcfca_uav.mavlink import modes  # noqa: E402
+from fcfca_uav.mavlink.codec import Parser  # noqa: E402
+from fcfca_uav.mavlink.frames import GeoPoint, ned_to_geodetic  # noqa: E402
+
+ORIGIN = GeoPoint(30.0, 120.0, 0.0)
+
+
+def two_vehicle_config(cruise=(27.5, 0.0), vmin=21.0, vmax=33.0, extra="") -> str:
+    return f"""
+[params]
+sigma_m = 5.0
+k_c = 1.0
+d_s_m = 26.0
+mu_m = 60.0
+t_c_s = 0.02
+k_qp = 0.4
+lateral_only = true
+[origin]
+lat_deg = 30.0
+lon_deg = 120.0
+[companion]
+cruise_velocity_mps = [{cruise[0]}, {cruise[1]}]
+max_speed_mps = {vmax}
+min_speed_mps = {vmin}
+max_accel_mps2 = 1.5
+{extra}
+[network]
+base_port = 14700
+[[vehicle]]
+id = 0
+position_m = [0.0, 0.0]
+target_m = [0.0, 0.0]
+[[vehicle]]
+id = 1
+position_m = [-60.0, 0.0]
+target_m = [100.0, 0.0]
+"""
+
+
+class Vehicle:
+    """The test as vehicle 0's autopilot (``family``/``mav_type``, sysid 1) and as vehicle 1's companion.
+
+    The autopilot's local NED frame is offset from the formation frame by ``local_offset_ne``
+    (its EKF origin elsewhere), as a real one is."""
+
+    def __init__(self, family, mav_type, cfg_text, local_offset_ne=(100.0, -50.0), alt=450.0):
+        self.cfg = parse_config(cfg_text)
+        self.core = CompanionCore(self.cfg, 0)
+        self.family, self.mav_type = family, mav_type
+        self.vc = modes.vehicle_class_from_mav_type(mav_type)
+        self.ap = Encoder(1, 1)
+        self.peer = Encoder(2, 191)
+        self.off = np.asarray(local_offset_ne, float)
+        self.alt = alt
+        self.mode = modes.FlightMode.OFFBOARD
+        self.parser = Parser()
+        self.out = []
+
+    def feed(self, now, pos_ne, vel_ne):
+        ap = mav.MAV_AUTOPILOT_PX4 if self.family is modes.AutopilotFamily.PX4 else mav.MAV_AUTOPILOT_ARDUPILOTMEGA
+        enc = modes.encode_mode(self.family, self.vc, self.mode, armed=True)
+        lat, lon, alt_mm = ned_to_geodetic((pos_ne[0], pos_ne[1], -self.alt), ORIGIN).to_mavlink()
+        tb = int(now * 1000) % 2**32
+        loc = self.off + np.asarray(pos_ne)
+        for data in (
+                self.ap.message("HEARTBEAT", type=self.mav_type, autopilot=ap, base_mode=enc.base_mode,
+                                custom_mode=enc.custom_mode, system_status=4, mavlink_version=3),
+                self.ap.message("LOCAL_POSITION_NED", time_boot_ms=tb, x=float(loc[0]), y=float(loc[1]),
+                                z=-(self.alt - 50.0), vx=float(vel_ne[0]), vy=float(vel_ne[1]), vz=0.0),
+                self.ap.message("GLOBAL_POSITION_INT", time_boot_ms=tb, lat=lat, lon=lon, alt=alt_mm,
+                                relative_alt=50_000, vx=int(vel_ne[0] * 100), vy=int(vel_ne[1] * 100), vz=0, hdg=0)):
+            self.core.receive(Link.AUTOPILOT, data, now)
+        lat, lon, alt_mm = ned_to_geodetic((pos_ne[0] - 60.0, pos_ne[1], -self.alt), ORIGIN).to_mavlink()
+        self.core.receive(Link.NETWORK, self.peer.message(
+            "FCFCA_PEER_STATE", time_usec=int(now * 1e6), lat=lat, lon=lon, alt=alt_mm, vn=float(vel_ne[0]),
+            ve=float(vel_ne[1]), vd=0.0, epoch=0, vehicle_id=1, phase=0, flags=7), now, ("127.0.0.1", 14701))
+        self.core.tick(now)
+        for o in self.core.take_outgoing():
+            if o.link is Link.AUTOPILOT:
+                self.out += [(now, m) for m in self.parser.feed_datagram(o.data)]
+
+    def fly(self, t0, seconds, vel_ne=(27.5, 0.0), pos0=(0.0, 0.0), lag_s=0.0):
+        t = t0
+        while t < t0 + seconds - 1e-9:
+            p = np.asarray(pos0) + np.asarray(vel_ne) * (t - t0 - lag_s)
+            self.feed(t, p, vel_ne)
+            t = round(t + 0.05, 6)
+        return t
+
+    def sent(self, name, command=None):
+        return [(t, m) for t, m in self.out if m.get_type() == name
+                and (command is None or m.command == command)]
+
+
+def test_arducopter_gets_position_on_the_checked_path_and_velocity_in_its_own_local_frame():
+    v = Vehicle(modes.AutopilotFamily.ARDUPILOT, mav.MAV_TYPE_QUADROTOR,
+                two_vehicle_config(cruise=(3.0, 0.0), vmin=0.0, vmax=8.0))
+    v.fly(100.0, 6.0, vel_ne=(3.0, 0.0))
+    assert v.core.setpoints.name.startswith("ArduCopter GUIDED")
+    sps = v.sent("SET_POSITION_TARGET_LOCAL_NED")
+    assert len(sps) > 40
+    assert all(m.type_mask == sp.POS_VEL_TYPE_MASK for _, m in sps)
+    # every velocity the cruise, every point the checked path: on the vehicle (it flies it
+    # exactly here), in the autopilot's local frame (offset 100, -50), at the held altitude
+    for t, m in sps[5:]:
+        assert (m.vx, m.vy) == pytest.approx((3.0, 0.0), abs=0.05)
+        assert m.x == pytest.approx(100.0 + 3.0 * (t - 100.0), abs=0.2)
+        assert m.y == pytest.approx(-50.0, abs=0.2)
+        assert m.z == pytest.approx(-400.0, abs=0.01)
+    # the telemetry it reads was requested first
+    assert {int(m.param1) for _, m in v.sent("COMMAND_LONG", mav.MAV_CMD_SET_MESSAGE_INTERVAL)} == {32, 33}
+
+
+def test_the_path_point_is_the_integrated_command_not_the_vehicle_and_never_runs_away():
+    v = Vehicle(modes.AutopilotFamily.ARDUPILOT, mav.MAV_TYPE_QUADROTOR,
+                two_vehicle_config(cruise=(3.0, 0.0), vmin=0.0, vmax=8.0))
+    t = v.fly(100.0, 4.0, vel_ne=(3.0, 0.0))
+    n0 = len(v.sent("SET_POSITION_TARGET_LOCAL_NED"))
+    # the vehicle stops (a gust holds it): the point goes on along the path, at most 10 m ahead
+    for k in range(120):
+        v.feed(t + 0.05 * k, (3.0 * (t - 100.0), 0.0), (0.0, 0.0))
+    later = [m for _, m in v.sent("SET_POSITION_TARGET_LOCAL_NED")[n0:]]
+    stuck_x = 100.0 + 3.0 * (t - 100.0)
+    leads = [m.x - stuck_x for m in later]
+    assert max(leads) == pytest.approx(10.0, abs=1e-6)       # companion.path_lead_max_m
+    assert leads[5] > 0.5                                    # it did run on before the clamp
+    assert all(abs(m.y + 50.0) < 1e-6 for m in later)
+    assert v.core.path.clamped > 0
+
+
+def test_arduplane_gets_heading_speed_altitude_as_command_int_and_never_a_local_target():
+    v = Vehicle(modes.AutopilotFamily.ARDUPILOT, mav.MAV_TYPE_FIXED_WING, two_vehicle_config())
+    v.fly(100.0, 4.0)
+    assert not v.sent("SET_POSITION_TARGET_LOCAL_NED")
+    cmds = {m.command for _, m in v.sent("COMMAND_INT")}
+    assert cmds == {mav.MAV_CMD_GUIDED_CHANGE_HEADING, mav.MAV_CMD_GUIDED_CHANGE_SPEED,
+                    mav.MAV_CMD_GUIDED_CHANGE_ALTITUDE}
+    (_, hdg), *_ = v.sent("COMMAND_INT", mav.MAV_CMD_GUIDED_CHANGE_HEADING)[-1:]
+    (_, spd), *_ = v.sent("COMMAND_INT", mav.MAV_CMD_GUIDED_CHANGE_SPEED)[-1:]
+    (_, alt), *_ = v.sent("COMMAND_INT", mav.MAV_CMD_GUIDED_CHANGE_ALTITUDE)[-1:]
+    assert hdg.param2 == pytest.approx(0.0, abs=1.0) or hdg.param2 == pytest.approx(360.0, abs=1.0)
+    assert spd.param2 == pytest.approx(27.5, abs=0.3)
+    assert alt.z == pytest.approx(450.0, abs=0.5)              # AMSL: the altitude it holds
+
+
+def test_px4_fixed_wing_gets_a_path_and_the_airspeed():
+    v = Vehicle(modes.AutopilotFamily.PX4, mav.MAV_TYPE_FIXED_WING, two_vehicle_config())
+    v.fly(100.0, 4.0)
+    sps = [m for _, m in v.sent("SET_POSITION_TARGET_LOCAL_NED")]
+    assert sps and all(m.type_mask == sp.POS_VEL_TYPE_MASK for m in sps)
+    assert v.sent("COMMAND_LONG", mav.MAV_CMD_DO_CHANGE_SPEED)
+
+
+def test_a_fixed_wing_without_a_minimum_speed_is_said_and_nothing_is_streamed():
+    v = Vehicle(modes.AutopilotFamily.PX4, mav.MAV_TYPE_FIXED_WING,
+                two_vehicle_config(cruise=(10.0, 0.0), vmin=0.0, vmax=30.0))
+    v.fly(100.0, 3.0, vel_ne=(10.0, 0.0))
+    assert "vehicle 0: min_speed_mps must be > 0" in v.core.setpoint_error
+    assert not v.sent("SET_POSITION_TARGET_LOCAL_NED") and not v.sent("COMMAND_INT")
+    assert v.core.setpoints_sent == 0
+
+
+def test_path_point_restarts_on_the_vehicle_after_a_gap_and_validates():
+    p = emission.PathPoint(max_lead_m=5.0, restart_after_s=0.5)
+    assert p.advance(0.0, (1.0, 2.0), (1.0, 0.0)).tolist() == [1.0, 2.0]
+    assert p.advance(0.1, (1.0, 2.0), (1.0, 0.0)).tolist() == pytest.approx([1.1, 2.0])
+    assert p.advance(2.0, (7.0, 7.0), (1.0, 0.0)).tolist() == [7.0, 7.0]     # a gap: on the vehicle again
+    assert p.restarts == 2
+    with pytest.raises(ValueError, match="max_lead_m"):
+        emission.PathPoint(max_lead_m=0.0)
+
+
+def test_local_frame_offset_is_measured_on_one_autopilot_time():
+    f = emission.LocalFrame()
+    assert f.to_local_ne((0.0, 0.0)) is None
+    f.local_sample(10.0, (100.0, 0.0, -5.0), (20.0, 0.0, 0.0))
+    f.global_sample(10.1, (30.0, 5.0))          # the local sample moved on 0.1 s at 20 m/s
+    assert f.offset_ne_m.tolist() == pytest.approx([72.0, -5.0])
+    assert f.to_local_ne((0.0, 0.0)).tolist() == pytest.approx([72.0, -5.0])
