@@ -324,10 +324,11 @@ class FleetModel:
     def _formation_message(self, sysid: int, kind: str, msg, now_s: float) -> None:
         """The companions' dialect: phase per formation vehicle, plans and who accepted them.
 
-        Companions send under their own sysid (200 + index in the file, not the
-        autopilot's), so a companion is keyed by its formation ``vehicle_id`` and tied to
-        an autopilot row by position: the vehicle whose latest fix is within
-        ``duplicate_distance_m`` of the companion's FCFCA_PEER_STATE.
+        A companion sends under its vehicle's sysid with compid 191 (the autopilot's is
+        compid 1), so it is keyed by its formation ``vehicle_id`` and tied to the
+        autopilot row of the same sysid; a companion whose sysid has no autopilot heard
+        (a log of the formation network alone) is tied by position: the vehicle whose
+        latest fix is within ``duplicate_distance_m`` of its FCFCA_PEER_STATE.
         """
         if kind not in _MODEL_KINDS:
             return                          # commands are the station's own (or another's): not decoded
@@ -344,6 +345,9 @@ class FleetModel:
             self.max_epoch = max(self.max_epoch, x.epoch)
             return
         c = self._companion(x.vehicle_id, sysid, now_s)
+        if sysid in self.vehicles:
+            c["vehicle_sysid"] = sysid
+            self.vehicles[sysid].formation_id = c["id"]
         if isinstance(x, formation.Status):
             c["phase"] = _name(x.phase)
             c["epoch"], c["plan_epoch"], c["flags"] = x.epoch, x.plan_epoch, int(x.flags)
@@ -353,7 +357,8 @@ class FleetModel:
             c["phase"] = _name(x.phase)
             c["epoch"], c["flags"] = x.epoch, int(x.flags)
             self.max_epoch = max(self.max_epoch, x.epoch)
-            self._associate(c, x.lat_e7 / 1e7, x.lon_e7 / 1e7, x.alt_mm / 1e3, now_s)
+            if sysid not in self.vehicles:
+                self._associate(c, x.lat_e7 / 1e7, x.lon_e7 / 1e7, x.alt_mm / 1e3, now_s)
         else:
             res = _name(x.result)
             c["ack"] = f"epoch {x.epoch} {res}"

@@ -78,7 +78,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..companion.core import companion_sysid
+from ..companion.core import COMPID, companion_sysid
 from ..companion.eventlog import read_events
 from .fullstack import ChildProcess, start_companion, start_recorder, wait_engaged
 
@@ -581,7 +581,7 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
         if g:
             audit.notes.append(f"v{vid}.tlog: {g} autopilot packets missing")
         sp_id = 84                                           # SET_POSITION_TARGET_LOCAL_NED
-        logged = sum(1 for p in pk if _msgid(p) == sp_id and p[5] == companion_sysid(k))
+        logged = sum(1 for p in pk if _msgid(p) == sp_id and p[5] == companion_sysid(k) and p[6] == COMPID)
         st = vstats[k]
         got = st.get("setpoints_accepted", 0) + st.get("setpoints_ignored_not_guided", 0) \
             + st.get("setpoint_rejected", 0)

@@ -104,7 +104,7 @@ class Rig:
         self.key = key
         self.comp = CompanionCore(self.cfg, vid, extra_gcs=(GCS,), key=key)
         self.ap_enc = Encoder(AP_SYSID[vid], 1)
-        self.peer_enc = Encoder(200 + self.other, 191, signing_key=key, link_id=self.other)
+        self.peer_enc = Encoder(AP_SYSID[self.other], 191, signing_key=key, link_id=self.other)
         self.mode = modes.FlightMode.HOLD
         self.t0 = float(int(time.time())) if key is not None else T0
         self.t = self.t0
@@ -307,7 +307,7 @@ def net_input(draw, rig: Rig) -> bytes:
         return draw(st.binary(max_size=300))
     name = draw(st.sampled_from(NET_MESSAGES))
     fields = draw(message_fields(name, hints(rig)))
-    sysid = draw(st.sampled_from((200 + rig.other, 200 + rig.vid, 255, AP_SYSID[rig.vid], 1)))
+    sysid = draw(st.sampled_from((AP_SYSID[rig.other], 200 + rig.vid, 255, AP_SYSID[rig.vid], 1)))
     data = encode(Encoder(sysid, draw(st.sampled_from((191, 190, 1)))), name, fields)
     return draw(mutate_packet(data)) if kind == "mutated" else data
 
@@ -387,7 +387,7 @@ def plan_input(draw, rig: Rig) -> tuple[bytes, bool]:
                   epoch=epoch, pos_n=pad(pos, 0), pos_e=pad(pos, 1), target_n=pad(tgt, 0), target_e=pad(tgt, 1),
                   delta_n=pad(dlt, 0), delta_e=pad(dlt, 1), coordinator=draw(int_field(0, 255, (0, 1))),
                   status=status, count=n, vehicle_ids=list(ids) + [0] * (8 - n))
-    return encode(Encoder(200 + rig.other, 191), "FCFCA_PLAN", fields), good_digest
+    return encode(Encoder(AP_SYSID[rig.other], 191), "FCFCA_PLAN", fields), good_digest
 
 
 # ---------------------------------------------------------------------- rigs
@@ -467,9 +467,9 @@ def test_signed_formation_ignores_unsigned_forged_and_replayed_input(signed_rig,
     name = data.draw(st.sampled_from(NET_MESSAGES), label="message")
     fields = data.draw(message_fields(name, hints(rig)), label="fields")
     if how == "unsigned":
-        blob = encode(Encoder(200 + rig.other, 191), name, fields)
+        blob = encode(Encoder(AP_SYSID[rig.other], 191), name, fields)
     elif how == "wrong_key":
-        blob = encode(Encoder(200 + rig.other, 191, signing_key=os.urandom(32), link_id=rig.other), name, fields,
+        blob = encode(Encoder(AP_SYSID[rig.other], 191, signing_key=os.urandom(32), link_id=rig.other), name, fields,
                       signed=True)
     elif how == "flipped":
         good = bytearray(rig.encode_peer(name, fields))

@@ -39,7 +39,7 @@ def _vehicle(model, sysid: int, north_m: float, east_m: float, t: float) -> None
 
 def _peer(model, vid: int, north_m: float, east_m: float, t: float) -> None:
     g = ned_to_geodetic((north_m, east_m, -20.0), HOME)
-    _feed(model, Encoder(200 + vid, 191).message(
+    _feed(model, Encoder(vid + 1, 191).message(   # a companion: its vehicle's sysid, compid 191
         "FCFCA_PEER_STATE", time_usec=0, lat=to_e7(g.lat_deg), lon=to_e7(g.lon_deg), alt=int(g.alt_m * 1000),
         vn=0.0, ve=0.0, vd=0.0, epoch=1, vehicle_id=vid, phase=0, flags=0), t)
 
