@@ -349,12 +349,11 @@ class Autopilot(FlightModeMixin, CommandMixin, SetpointMixin, ServicesMixin, Tel
 
     def _dispatch(self, msg: codec.Message, link: str) -> None:
         name = msg.get_type()
-        if msg.get_srcSystem() == self.sysid and (
-                not self.strict or msg.get_srcComponent() == self.compid):
-            # lenient: every packet with our sysid; strict (ArduPilot's rule, and the
-            # MAVLink convention that a companion shares its vehicle's sysid): only
-            # our own sysid *and* compid
-            self._reject("rx_own_sysid", f"{name} with our own sysid ignored (loop?)")
+        if msg.get_srcSystem() == self.sysid and msg.get_srcComponent() == self.compid:
+            # ArduPilot's rule (and PX4's), in both modes: only our own sysid *and* compid
+            # is a loop; a companion shares its vehicle's sysid with compid 191 (MAVLink
+            # convention), and its packets are for us
+            self._reject("rx_own_sysid", f"{name} with our own sysid and compid ignored (loop?)")
             return
         handler = self._msg_handlers.get(name)
         if handler is None:

@@ -62,10 +62,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="boot every vehicle with this MAVLink 2 signing key (64 hex digits or 32 bytes, "
                         "mode 0600): as a provisioned autopilot, it then wants signed packets "
                         "(docs/signing.md)")
-    p.add_argument("--strict", action="store_true",
-                   help="behave as the real autopilot where it is stricter than the default "
-                        "(docs/sitl.md, Strict mode): fixed-wings ignore velocity-only setpoints, "
-                        "ArduPilot streams only HEARTBEAT until asked, loops dropped by sysid+compid")
+    strict = p.add_mutually_exclusive_group()
+    strict.add_argument("--strict", dest="lenient", action="store_false",
+                        help="behave as the real autopilot (the default; docs/sitl.md, Strict mode): "
+                             "fixed-wings ignore velocity-only setpoints, ArduPilot streams only HEARTBEAT "
+                             "until asked")
+    strict.add_argument("--lenient", dest="lenient", action="store_true",
+                        help="the lenient simulator, for comparison: every airframe obeys velocity-only "
+                             "setpoints, streams are on at boot")
     p.add_argument("--log-level", default="WARNING")
     return p
 
@@ -103,8 +107,8 @@ def main(argv: list[str] | None = None) -> int:
             ts = signing_timestamp(time.time())
             config = replace(config, vehicles=tuple(replace(v, signing_key=key, signing_timestamp=ts)
                                                     for v in config.vehicles))
-        if args.strict:
-            config = replace(config, vehicles=tuple(replace(v, strict=True) for v in config.vehicles))
+        if args.lenient:
+            config = replace(config, vehicles=tuple(replace(v, strict=False) for v in config.vehicles))
         fleet = Fleet(config)
     except (FleetConfigError, ProfileError, LinkFaultError, AutopilotError, SigningError, ValueError) as exc:
         print(f"fcfca-sitl: error: {exc}", file=sys.stderr)

@@ -84,10 +84,12 @@ class VehicleSpec:
     * ``signing_key`` / ``signing_timestamp``: a MAVLink 2 signing key the vehicle boots
       with (PX4's key file on the SD card, ArduPilot's key in its storage) and the
       stored timestamp (10 µs units since 2015-01-01); None: no key (signing off).
-    * ``strict``: behave as the real autopilot where it is stricter than the simulator's
-      lenient default (docs/sitl.md, "Strict mode"): setpoints a real fixed-wing ignores
-      are ignored and counted, accepted ones flown as the real one flies them,
-      ArduPilot's streams off until requested, the loop rule on sysid and compid.
+    * ``strict`` (default True): behave as the real autopilot (docs/sitl.md, "Strict
+      mode"): setpoints a real fixed-wing ignores are ignored and counted, accepted ones
+      flown as the real one flies them, ArduPilot's streams off until requested.
+      ``strict=False`` is the lenient simulator (every airframe obeys velocity-only
+      setpoints, streams on at boot), kept for comparison. The loop rule (drop only
+      packets with the vehicle's own sysid and compid) holds in both.
     """
 
     profile: Profile
@@ -102,7 +104,7 @@ class VehicleSpec:
     telemetry_hz: Mapping[str, float] = field(default_factory=dict)
     signing_key: bytes | None = None
     signing_timestamp: int = 0
-    strict: bool = False
+    strict: bool = True
 
     def __post_init__(self) -> None:
         if isinstance(self.profile, str):

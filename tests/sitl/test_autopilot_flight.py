@@ -313,12 +313,14 @@ def test_fixed_wing_takes_off_loiters_and_lands(profile):
 
 
 def test_fixed_wing_pair_spawned_in_offboard_flies_the_formation_setpoints():
-    """The paper's outfield setup: two fixed-wings 60 m apart at 27.5 m/s, companion-driven."""
+    """The paper's outfield setup: two fixed-wings 60 m apart at 27.5 m/s, driven by
+    velocity-only setpoints: the lenient simulator (a real fixed-wing ignores them; the
+    strict default is tested in test_strict.py)."""
     home = GeoPoint(30.0, 120.0, 50.0)
     specs = tuple(
         VehicleSpec(profile=prof, limits=dyn.VehicleLimits.fixed_wing(), home=home,
                     pos_ned_m=(0.0, 60.0 * i, -120.0), vel_ned_mps=(27.5, 0.0, 0.0),
-                    airborne=True, mode=FlightMode.OFFBOARD)
+                    airborne=True, mode=FlightMode.OFFBOARD, strict=False)
         for i, prof in enumerate(("px4", "ardupilot")))
     g = MemGcs(FleetConfig(vehicles=specs, seed=3))
     assert [ap.mode for ap in g.fleet.vehicles] == [FlightMode.OFFBOARD] * 2

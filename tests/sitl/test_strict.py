@@ -266,17 +266,18 @@ def test_streams_start_at_boot_when_not_strict_ardupilot(profile, strict):
 # --- loop rule ------------------------------------------------------------------------
 
 @pytest.mark.parametrize("strict", [False, True])
-def test_loop_rule_drops_only_own_sysid_and_compid_when_strict(strict):
-    """A companion with the vehicle's sysid and compid 191 is heard in strict mode; a
-    packet with the vehicle's own sysid and compid is a loop and dropped in both."""
+def test_loop_rule_drops_only_own_sysid_and_compid_in_both_modes(strict):
+    """A companion with the vehicle's sysid and compid 191 is heard in both modes (the
+    companion sends under its vehicle's sysid); a packet with the vehicle's own sysid
+    and compid is a loop and dropped in both."""
     comp = Client("px4", "multirotor", strict, sysid=1, compid=191)
     arm = apm.MAVLink_command_long_message(1, 1, apm.MAV_CMD_COMPONENT_ARM_DISARM, 0,
                                            1, 0, 0, 0, 0, 0, 0)
     comp.send(arm)
     acks = comp.acks(comp.run(0.5), apm.MAV_CMD_COMPONENT_ARM_DISARM)
-    assert acks == ([apm.MAV_RESULT_ACCEPTED] if strict else [])
-    assert comp.ap.armed is strict
-    assert comp.ap.stats["rx_own_sysid"] == (0 if strict else 1)
+    assert acks == [apm.MAV_RESULT_ACCEPTED]
+    assert comp.ap.armed is True
+    assert comp.ap.stats["rx_own_sysid"] == 0
     loop = Client("px4", "multirotor", strict, sysid=1, compid=1)
     loop.send(arm)
     assert loop.acks(loop.run(0.5), apm.MAV_CMD_COMPONENT_ARM_DISARM) == []
