@@ -139,7 +139,7 @@ class InstanceSpec:
 
     ``serial0_udp_port``: the autopilot sends serial0 to 127.0.0.1:PORT (None = TCP server
     on 5760 + 10 ``instance``). ``serial1_udp_port``: a second MAVLink link, e.g. a
-    ground station. ``extra_params``: NAME -> value written to a defaults file chained
+    ground station; ``serial2_udp_port``: a third. ``extra_params``: NAME -> value written to a defaults file chained
     after the airframe's own.
     """
 
@@ -148,6 +148,7 @@ class InstanceSpec:
     sysid: int
     serial0_udp_port: int | None = None
     serial1_udp_port: int | None = None
+    serial2_udp_port: int | None = None
     home_offset_ne_m: tuple[float, float] = (0.0, 0.0)
     home: tuple[float, float, float, float] = CMAC_HOME
     speedup: float = 1.0
@@ -162,7 +163,7 @@ class InstanceSpec:
             raise ValueError(f"sysid: must be in 1..254, got {self.sysid}")
         if not (math.isfinite(self.speedup) and self.speedup > 0):
             raise ValueError(f"speedup: must be > 0, got {self.speedup}")
-        for name in ("serial0_udp_port", "serial1_udp_port"):
+        for name in ("serial0_udp_port", "serial1_udp_port", "serial2_udp_port"):
             p = getattr(self, name)
             if p is not None and not 0 < p <= 65535:
                 raise ValueError(f"{name}: must be in 1..65535, got {p}")
@@ -185,6 +186,8 @@ class InstanceSpec:
             argv += ["--serial0", f"udpclient:127.0.0.1:{self.serial0_udp_port}"]
         if self.serial1_udp_port is not None:
             argv += ["--serial1", f"udpclient:127.0.0.1:{self.serial1_udp_port}"]
+        if self.serial2_udp_port is not None:
+            argv += ["--serial2", f"udpclient:127.0.0.1:{self.serial2_udp_port}"]
         return argv
 
 

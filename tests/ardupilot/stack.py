@@ -33,7 +33,8 @@ from sitl_harness.fleet import free_udp_port_range
 
 ROOT = Path(__file__).resolve().parents[2]
 #: serial1 (the ground-station link): POSITION at 10 Hz, EXTRA1 (ATTITUDE) at 4 Hz
-GCS_STREAMS = {"MAV2_POSITION": 10, "MAV2_EXTRA1": 4, "MAV2_EXT_STAT": 2}
+GCS_STREAMS = {"MAV2_POSITION": 10, "MAV2_EXTRA1": 4, "MAV2_EXT_STAT": 2,
+               "MAV3_POSITION": 10, "MAV3_EXTRA1": 4, "MAV3_EXT_STAT": 2}
 
 
 class Proc:
@@ -110,7 +111,8 @@ class ApStack:
     ``config`` (each at home = its slot, sysid = index + 1), and their companions."""
 
     def __init__(self, tmp: Path, config: Path, airframe: Airframe, speedup: float,
-                 extra_params: dict[str, float] | None = None, home_offsets_m=None) -> None:
+                 extra_params: dict[str, float] | None = None, home_offsets_m=None,
+                 record: Path | None = None) -> None:
         self.tmp = Path(tmp)
         self.config = Path(config)
         self.cfg = load_config(config)
@@ -121,13 +123,20 @@ class ApStack:
         self.net_base = free_udp_port_range(n)
         self.cmd_port = free_udp_port_range(1)
         self.gcs = GcsListener()
+        #: ``record``: the vehicles' ground-station links (serial1) and the companions'
+        #: reports go to ``fcfca-gcs record`` (this tlog); serial2 to the in-test listener
+        self.record = record
+        self.rec_port = free_udp_port_range(1) if record is not None else None
+        self.recorder: Proc | None = None
         self.vehicles = [Vehicle(v.id, k + 1, ap_base + k) for k, v in enumerate(self.cfg.vehicles)]
         slots = self.cfg.initial_slots_m if home_offsets_m is None else np.asarray(home_offsets_m, float)
         insts = free_instances(n, start=30)
         params = dict(GCS_STREAMS)
         params.update(extra_params or {})
         self.specs = [InstanceSpec(airframe, insts[k], sysid=v.sysid, serial0_udp_port=v.ap_port,
-                                   serial1_udp_port=self.gcs.port, home_offset_ne_m=tuple(slots[k]),
+                                   serial1_udp_port=self.rec_port or self.gcs.port,
+                                   serial2_udp_port=self.gcs.port if self.rec_port else None,
+                                   home_offset_ne_m=tuple(slots[k]),
                                    speedup=speedup, extra_params=params)
                       for k, v in enumerate(self.vehicles)]
         self.fleet = Fleet(self.specs, workdir=self.tmp / "sitl")
@@ -136,6 +145,10 @@ class ApStack:
 
     # ---------------------------------------------------------------- processes
     def start(self) -> None:
+        if self.record is not None:
+            self.recorder = Proc("fcfca-gcs record", [sys.executable, "-m", "ground_station.cli", "record",
+                                                      str(self.record), "--link", f"udpin:127.0.0.1:{self.rec_port}"])
+            time.sleep(1.0)
         self.fleet.start()
         for v in self.vehicles:
             v.companion = self.start_companion(v)
@@ -145,6 +158,7 @@ class ApStack:
             sys.executable, "-m", "fcfca_uav.companion.cli", "--id", str(v.vid),
             "--autopilot", f"udpin:127.0.0.1:{v.ap_port}", "--config", str(self.config),
             "--network", f"udp:127.0.0.1:{self.net_base}", "--gcs", f"udp:127.0.0.1:{self.cmd_port}",
+            *(("--gcs", f"udp:127.0.0.1:{self.rec_port}") if self.rec_port else ()),
             "--log", str(self.tmp / f"v{v.vid}.tlog"), "--event-log", str(self.tmp / f"v{v.vid}.events"),
             "--time-scale", f"{self.speedup:g}", "--connect-timeout", "60", *extra])
 
@@ -154,6 +168,8 @@ class ApStack:
                 v.companion.stop()
         self.fleet.stop()
         self.gcs.close()
+        if self.recorder is not None:
+            self.recorder.stop(signal.SIGINT)
 
     def wait(self, cond, timeout_wall_s: float, what: str) -> None:
         end = time.monotonic() + timeout_wall_s
