@@ -110,6 +110,8 @@ def cmd_run(args) -> int:
         _check_duration(sc, args.duration)
         if args.speedup is not None and not args.full_stack:
             raise ParameterError("--speedup", "paces the full stack; the in-process run goes as fast as it can")
+        if (args.autopilot != "sitl" or args.ardupilot_dir) and not args.full_stack:
+            raise ParameterError("--autopilot", "chooses the full stack's autopilots: add --full-stack")
         if args.full_stack:
             from .fullstack import FullStackUnavailable, run_full_stack
 
@@ -124,7 +126,8 @@ def cmd_run(args) -> int:
             while True:
                 try:
                     res = run_full_stack(sc, args.algorithm, args.seed, speedup=speedup,
-                                         tlog=args.tlog, duration_s=args.duration)
+                                         tlog=args.tlog, duration_s=args.duration, autopilot=args.autopilot,
+                                         ardupilot_dir=args.ardupilot_dir)
                     break
                 except FullStackUnavailable as exc:
                     if auto and "starved" in str(exc) and speedup / 2 >= K_MIN:
@@ -256,6 +259,12 @@ def add_parser(sub) -> None:
     r.add_argument("--speedup", type=_speedup, default=None, metavar="K",
                    help="full stack: run K times faster than real time, K in (0, 100]; auto: the speedup this "
                         "machine holds now, measured before the run")
+    r.add_argument("--autopilot", choices=["sitl", "ardupilot-sitl"], default="sitl",
+                   help="full stack: the autopilots: sitl (the built-in simulator, default) or ardupilot-sitl "
+                        "(ArduPilot's own SITL binaries: arducopter / arduplane)")
+    r.add_argument("--ardupilot-dir", default=None, metavar="DIR",
+                   help="--autopilot ardupilot-sitl: the binaries' directory (default $FCFCA_ARDUPILOT_SITL, "
+                        "else ../shared/ardupilot-sitl beside the checkout)")
     r.add_argument("--tlog", default=None, help="full stack: where the ground station records (default: a new temporary directory)")
     r.add_argument("--plot", default=None, metavar="PNG", help="write the run's plots")
     r.add_argument("--json", action="store_true")

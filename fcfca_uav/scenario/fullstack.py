@@ -21,6 +21,16 @@ lateral overload of ``make demo`` read 0.27 g on v1 where the vehicles' clocks g
 0.17 g). The ground station's figures (``fcfca-gcs plot``) use the same clock, so the
 two agree. The command times are taken on the fleet's clock as well.
 
+``autopilot="ardupilot-sitl"`` flies ArduPilot's own SITL binaries instead
+(``arducopter`` / ``arduplane`` from ``ardupilot_dir``, default ``$FCFCA_ARDUPILOT_SITL`` or
+``../shared/ardupilot-sitl``; :mod:`sitl_harness.ardupilot_sitl`): each vehicle boots on
+the ground at its start position, its companion takes it off (``takeoff_alt_m`` = the
+scenario's altitude) and joins; the autopilots' ground-station links (serial1, streams
+set by ``MAV2_*``) go to the recorder. The scenario clock starts when every companion
+is engaged; each vehicle's ``time_boot_ms`` is mapped onto it from the process start
+(ArduPilot SITL keeps ``--speedup`` when the CPU holds it:
+benchmarks/bench_ardupilot_clock.py).
+
 If a component is missing, :class:`FullStackUnavailable` names it.
 """
 
@@ -170,13 +180,15 @@ def start_recorder(tlog_path: Path, ports: list[int], cwd: Path) -> ChildProcess
 
 
 def start_companion(vid: int, autopilot_port: int, config: Path, network_base: int, gcs_ports: list[int],
-                    work: Path, time_scale: float, cwd: Path, extra: tuple[str, ...] = ()) -> ChildProcess:
-    """``fcfca-companion`` for vehicle ``vid``: its autopilot at ``autopilot_port``, its tlog
+                    work: Path, time_scale: float, cwd: Path, extra: tuple[str, ...] = (),
+                    autopilot_scheme: str = "udpout") -> ChildProcess:
+    """``fcfca-companion`` for vehicle ``vid``: its autopilot at ``autopilot_port``
+    (``udpin``: the companion listens there, as for ArduPilot's ``udpclient``), its tlog
     and event log ``v{vid}.tlog`` / ``v{vid}.events`` in ``work``."""
     gcs = [a for p in gcs_ports for a in ("--gcs", f"udp:127.0.0.1:{p}")]
     return ChildProcess(f"fcfca-companion {vid}", [
         sys.executable, "-m", "fcfca_uav.companion.cli", "--id", str(vid),
-        "--autopilot", f"udpout:127.0.0.1:{autopilot_port}", "--config", str(config),
+        "--autopilot", f"{autopilot_scheme}:127.0.0.1:{autopilot_port}", "--config", str(config),
         "--network", f"udp:127.0.0.1:{network_base}", *gcs, "--log", str(work / f"v{vid}.tlog"),
         "--event-log", str(work / f"v{vid}.events"), "--time-scale", str(time_scale), *extra], cwd)
 
@@ -193,9 +205,71 @@ def _events(path: Path, name: str) -> list[tuple[float, dict]]:
     return [(t, d) for t, _, d in read_events(path, name)[0]]
 
 
+AUTOPILOTS = ("sitl", "ardupilot-sitl")
+#: ArduPilot SITL's ground-station link (serial1 = MAV2_*): the recorder's streams
+ARDUPILOT_GCS_STREAMS = {"MAV2_POSITION": 10, "MAV2_EXTRA1": 4, "MAV2_EXT_STAT": 2}
+
+
+class _ArduPilotFleet:
+    """ArduPilot SITL instances standing where the simulated fleet stands: the same few
+    calls (``endpoint``-free: the companion listens on ``ap_ports[k]``), a clock of
+    ``speedup`` x the wall clock, each vehicle's boot on it."""
+
+    def __init__(self, sc: Scenario, speedup: float, tele_port: int, ardupilot_dir, origin, work: Path) -> None:
+        from sitl_harness.ardupilot_sitl import Airframe, Fleet as ApFleet, InstanceSpec, SitlNotFound, free_instances
+        from sitl_harness.fleet import free_udp_port_range
+
+        n = sc.n
+        self.speedup = speedup
+        self.ap_base = free_udp_port_range(n)
+        types = {v.limits.vehicle_type for v in sc.vehicles}
+        kinds = {t.value if hasattr(t, "value") else str(t) for t in types}
+        air = Airframe.PLANE if any("fixed" in k for k in kinds) else Airframe.COPTER
+        if len(kinds) > 1:
+            raise FullStackUnavailable(f"--autopilot ardupilot-sitl: one airframe per run, got {sorted(kinds)}")
+        heading = math.degrees(math.atan2(sc.cruise_velocity_mps[1], sc.cruise_velocity_mps[0])) % 360.0
+        params = dict(ARDUPILOT_GCS_STREAMS)
+        if air is Airframe.PLANE:
+            params["AIRSPEED_MAX"] = math.ceil(max(v.limits.max_speed_mps for v in sc.vehicles)) + 1
+        specs = []
+        insts = free_instances(n, start=40)
+        for k, v in enumerate(sc.vehicles):
+            specs.append(InstanceSpec(air, insts[k], sysid=k + 1, serial0_udp_port=self.ap_base + k,
+                                      serial1_udp_port=tele_port, home_offset_ne_m=tuple(v.position_m),
+                                      home=(origin.lat_deg, origin.lon_deg, origin.alt_m, heading),
+                                      speedup=speedup, extra_params=params))
+        try:
+            self.fleet = ApFleet(specs, binary_dir=ardupilot_dir, workdir=work / "ardupilot")
+        except SitlNotFound as exc:
+            raise FullStackUnavailable(str(exc)) from None
+        self.airframe = air
+        self.mono0 = time.monotonic()
+
+    @property
+    def t_s(self) -> float:
+        return (time.monotonic() - self.mono0) * self.speedup
+
+    def start(self) -> None:
+        self.fleet.start()
+
+    def boot_offsets_s(self) -> dict[int, float]:
+        return {k + 1: (i.t_start_wall_s - self.mono0) * self.speedup for k, i in enumerate(self.fleet.instances)}
+
+    def stop(self) -> None:
+        self.fleet.stop()
+
+
 def run_full_stack(sc: Scenario, algorithm=None, seed=None, *, speedup: float = 1.0, tlog=None,
-                   duration_s=None) -> RunResult:
-    """Fly ``sc`` with the real processes over loopback and rebuild a :class:`RunResult`."""
+                   duration_s=None, autopilot: str = "sitl", ardupilot_dir=None,
+                   sitl_profile: str = "px4") -> RunResult:
+    """Fly ``sc`` with the real processes over loopback and rebuild a :class:`RunResult`.
+    ``autopilot``: ``"sitl"`` (sitl_harness) or ``"ardupilot-sitl"`` (ArduPilot's own
+    binaries in ``ardupilot_dir``); ``sitl_profile``: the built-in simulator's autopilot
+    (``"px4"``, or ``"ardupilot"`` to compare with ArduPilot's SITL)."""
+    if autopilot not in AUTOPILOTS:
+        from ..core import ParameterError
+
+        raise ParameterError("--autopilot", f"must be one of {', '.join(AUTOPILOTS)}, got {autopilot!r}")
     _check_components()
     from sitl_harness.autopilot import VehicleSpec
     from sitl_harness.fleet import Fleet, FleetConfig, PortConfig, free_udp_port_range
@@ -228,11 +302,18 @@ def run_full_stack(sc: Scenario, algorithm=None, seed=None, *, speedup: float = 
     tele_port, rec_port, cmd_port = ports, ports + 1, ports + 2
     net_base = free_udp_port_range(n)
     cfg_path = work / "companion_formation.toml"
-    cfg_path.write_text(companion_config(sc, alg, net_base, sc.events[0].targets_m))
+    cfg_text = companion_config(sc, alg, net_base, sc.events[0].targets_m)
+    if autopilot == "ardupilot-sitl":
+        # the vehicles boot on the ground: each companion takes its own off, to the altitude
+        cfg_text = cfg_text.replace("[companion]\n", f"[companion]\ntakeoff_alt_m = {sc.altitude_m!r}\n", 1)
+    cfg_path.write_text(cfg_text)
+    if autopilot == "ardupilot-sitl":
+        return _run_on_ardupilot(sc, alg, seed, speedup, duration, work, tlog_path, origin, cfg_path, net_base,
+                                 (tele_port, rec_port, cmd_port), ardupilot_dir)
     specs = []
     for v in sc.vehicles:
         home = ned_to_geodetic((v.position_m[0], v.position_m[1], 0.0), origin)
-        specs.append(VehicleSpec(profile="px4", limits=v.limits, home=home, noise=v.noise,
+        specs.append(VehicleSpec(profile=sitl_profile, limits=v.limits, home=home, noise=v.noise,
                                  pos_ned_m=(0.0, 0.0, -sc.altitude_m),
                                  vel_ned_mps=(v.velocity_mps[0], v.velocity_mps[1], 0.0), airborne=True))
     fleet = Fleet(FleetConfig(vehicles=tuple(specs), seed=seed,
@@ -303,6 +384,82 @@ def run_full_stack(sc: Scenario, algorithm=None, seed=None, *, speedup: float = 
             procs[0].stop()
     _check_engaged(sc, work)
     tracks = flight_tracks(read_messages(tlog_path.read_bytes()), sc.n, t0, boot_offsets_s, origin)
+    return _rebuild(sc, alg, seed, tracks, work, duration, cmd_times, time.monotonic() - wall0)
+
+
+def _run_on_ardupilot(sc, alg, seed, speedup, duration, work, tlog_path, origin, cfg_path, net_base, ports,
+                      ardupilot_dir) -> RunResult:
+    """:func:`run_full_stack` on ArduPilot's own SITL (``--autopilot ardupilot-sitl``)."""
+    from ..mavlink.tlog import read_messages
+
+    tele_port, rec_port, cmd_port = ports
+    if any(f.kind == "packet_loss" for f in sc.faults):
+        raise FullStackUnavailable("--autopilot ardupilot-sitl: no faults are wired to ArduPilot's SITL")
+    apf = _ArduPilotFleet(sc, speedup, tele_port, ardupilot_dir, origin, work)
+    root = Path(__file__).resolve().parents[2]
+    py = sys.executable
+    procs: list[ChildProcess] = []
+    wall0 = time.monotonic()
+    try:
+        rec = start_recorder(tlog_path, [tele_port, rec_port], root)
+        procs.append(rec)
+        time.sleep(0.5)
+        apf.start()
+        comps = []
+        for k, v in enumerate(sc.vehicles):
+            p = start_companion(v.id, apf.ap_base + k, cfg_path, net_base, [rec_port, cmd_port], work, speedup,
+                                root, ("--algorithm", alg.value, "--connect-timeout", "60"), autopilot_scheme="udpin")
+            procs.append(p)
+            comps.append(p)
+        # ArduPilot boots, waits for its EKF (about 42 s), then the companions take off
+        wait_engaged(comps, ready_s=90.0, engaged_s=max(120.0, 400.0 / speedup))
+        t0 = apf.t_s
+        cmd_times = []
+        for e_i, ev in enumerate(sc.events):
+            wait = (t0 + ev.t_s - apf.t_s) / speedup - 1.5
+            if wait > 0:
+                time.sleep(wait)
+            if ev.kind == "swap":
+                a, b = (sc.ids[i] for i in ev.movers)
+                what = ["swap", str(a), str(b)]
+            else:
+                f = work / f"event{e_i}.toml"
+                f.write_text(companion_config(sc, alg, net_base, ev.targets_m))
+                what = [str(f)]
+            t_send = apf.t_s - t0 + 1.5 * speedup
+            c = subprocess.run([py, "-m", "ground_station.cli", "command", *what,
+                                "--link", f"udpin:127.0.0.1:{cmd_port}", "--epoch", str(e_i + 1),
+                                "--listen", "1.5", "--timeout", str(max(2.0, 10.0 / speedup)), "--json"],
+                               capture_output=True, text=True, cwd=root, timeout=60)
+            cmd_times.append(t_send)
+            if c.returncode not in (0, 1):
+                raise FullStackUnavailable(f"fcfca-gcs command exited {c.returncode}: {c.stderr.strip()[-400:]}")
+        end_s = t0 + duration + TAIL_S
+        while apf.t_s < end_s:
+            for p in procs:
+                if p.popen.poll() is not None:
+                    raise FullStackUnavailable(f"{p.name} exited {p.popen.returncode}: {' | '.join(p.err[-5:])}")
+            for inst in apf.fleet.instances:
+                if not inst.alive():
+                    raise FullStackUnavailable(f"{inst.label} exited {inst.proc.returncode}")
+            time.sleep(0.1)
+    finally:
+        for p in procs[1:]:
+            p.stop()
+        apf.stop()
+        if procs:
+            procs[0].stop()
+    _check_engaged(sc, work)
+    # each command's time: when the first companion received it (its "command" event, on
+    # the formation clock = speedup x Unix time), not when fcfca-gcs was started: on a
+    # loaded machine the command process takes seconds to start, which is not forming time
+    unix_minus_mono = time.time() - time.monotonic()
+    for e_i in range(len(cmd_times)):
+        got = [t for v in sc.vehicles for t, d in _events(work / f"v{v.id}.events", "command")
+               if d.get("epoch") == e_i + 1]
+        if got:
+            cmd_times[e_i] = (min(got) / speedup - unix_minus_mono - apf.mono0) * speedup - t0
+    tracks = flight_tracks(read_messages(tlog_path.read_bytes()), sc.n, t0, apf.boot_offsets_s(), origin)
     return _rebuild(sc, alg, seed, tracks, work, duration, cmd_times, time.monotonic() - wall0)
 
 

@@ -22,7 +22,7 @@ def test_full_stack_flies_a_scenario_on_arducopter_sitl(tmp_path):
     k = speedup("copter", 2.0)
     run = subprocess.run([sys.executable, "-m", "fcfca_uav.cli", "scenario", "run", str(SCENARIO), "--full-stack",
                           "--autopilot", "ardupilot-sitl", "--speedup", f"{k:g}", "--tlog", str(tmp_path / "run.tlog"),
-                          "--json"], capture_output=True, text=True, cwd=ROOT, timeout=900)
+                          "--duration", "60", "--json"], capture_output=True, text=True, cwd=ROOT, timeout=900)
     assert run.returncode == 0, run.stderr[-2000:]
     m = json.loads(run.stdout)
     assert m["formed"] and not m["breaches"], m
