@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import replace
 
 import pytest
 
@@ -43,6 +44,11 @@ class Rig:
         (gport,) = free_udp_ports(1)
         cfg = FleetConfig.uniform(count, profile, seed=11, ports=PortConfig(
             gcs_local_base=0, api_local_base=0, gcs_remote_port=gport, api_remote_base=0))
+        if profile == "ardupilot":
+            # MAVSDK asks ArduPilot for no streams, and a fresh ArduPilot (strict, the
+            # default) sends only HEARTBEAT until asked: with MAVSDK an operator sets the
+            # link's MAVn_* stream rates, which the lenient simulator stands for
+            cfg = lenient(cfg)
         self.fleet = Fleet(cfg)
         self.fleet.start_background(SPEEDUP)
         self.mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
@@ -56,6 +62,10 @@ class Rig:
     def close(self) -> None:
         self.mavsdk.destroy()
         self.fleet.close()
+
+
+def lenient(cfg: FleetConfig) -> FleetConfig:
+    return replace(cfg, vehicles=tuple(replace(v, strict=False) for v in cfg.vehicles))
 
 
 @pytest.fixture
@@ -168,10 +178,12 @@ def test_mavsdk_three_vehicles_with_distinct_sysids(rig_factory):
 
 
 def test_mavsdk_airborne_fixed_wing_offboard():
-    """A PX4 fixed-wing spawned cruising: MAVSDK sees it armed in the air, then turns it east."""
+    """A PX4 fixed-wing spawned cruising: MAVSDK sees it armed in the air, then turns it east
+    with velocity-only offboard setpoints: the lenient simulator (real PX4 fixed-wing
+    offboard ignores them, as the strict default does: tests/sitl/test_strict.py)."""
     (gport,) = free_udp_ports(1)
-    cfg = FleetConfig.uniform(1, "px4", "fixed-wing", airborne_alt_m=100.0, seed=2, ports=PortConfig(
-        gcs_local_base=0, api_local_base=0, gcs_remote_port=gport, api_remote_base=0))
+    cfg = lenient(FleetConfig.uniform(1, "px4", "fixed-wing", airborne_alt_m=100.0, seed=2, ports=PortConfig(
+        gcs_local_base=0, api_local_base=0, gcs_remote_port=gport, api_remote_base=0)))
     fleet = Fleet(cfg)
     fleet.start_background(SPEEDUP)
     with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as m:

@@ -29,6 +29,11 @@ def gcs(request):
                                         source_component=190, dialect="ardupilotmega")
     hb = master.wait_heartbeat(timeout=5)
     assert hb is not None and master.target_system == 1
+    if request.param == "ardupilot":
+        # ArduPilot sends only HEARTBEAT until asked: ask for every stream at 10 Hz, as a
+        # ground station (MAVProxy's "set streamrate") does on connecting
+        master.mav.request_data_stream_send(1, 1, mavutil.mavlink.MAV_DATA_STREAM_ALL, 10, 1)
+        time.sleep(0.3)
     yield master, fleet
     master.close()
     fleet.close()
