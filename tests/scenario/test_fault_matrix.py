@@ -102,7 +102,8 @@ def test_frozen_telemetry_repeats_while_the_vehicle_flies():
     from fcfca_uav.mavlink.frames import GeoPoint
 
     spec = VehicleSpec(profile="ardupilot", limits=dyn.VehicleLimits.multirotor(), home=GeoPoint(30.0, 120.0, 0.0),
-                       pos_ned_m=(0.0, 0.0, -50.0), vel_ned_mps=(5.0, 0.0, 0.0), airborne=True)
+                       pos_ned_m=(0.0, 0.0, -50.0), vel_ned_mps=(5.0, 0.0, 0.0), airborne=True,
+                       strict=False)   # streaming at boot: the freeze is what is tested, not the request
     ap = Autopilot(spec, 0, np.random.default_rng(1), np.random.default_rng(2))
     parser = Parser()
 

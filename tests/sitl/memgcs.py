@@ -26,6 +26,9 @@ MASK_POS_VEL = IGNORE_ACC | IGNORE_YAW_RATE
 class MemGcs:
     """A ground station on the in-memory transport of a lockstep fleet."""
 
+    #: ask ArduPilot vehicles for their streams at start (a ground station does)
+    REQUEST_STREAMS = True
+
     def __init__(self, config: FleetConfig) -> None:
         self.fleet = Fleet(config, transport="memory")
         self.enc = {link: codec.Encoder(255, 190) for link in ("gcs", "api")}
@@ -33,11 +36,13 @@ class MemGcs:
         self.log: list[tuple[float, int, str, codec.Message]] = []  # (t, instance, link, msg)
         # an ArduPilot vehicle streams only HEARTBEAT until asked (strict, the default):
         # ask for every stream on both links, as MAVProxy and QGroundControl do on connecting
-        for i, ap in enumerate(self.fleet.vehicles):
-            if ap.profile is ARDUPILOT:
-                for link in ("gcs", "api"):
-                    self.send("REQUEST_DATA_STREAM", instance=i, link=link, target_system=ap.sysid,
-                              target_component=1, req_stream_id=0, req_message_rate=10, start_stop=1)
+        if self.REQUEST_STREAMS:
+            for i, ap in enumerate(self.fleet.vehicles):
+                if ap.profile is ARDUPILOT:
+                    for link in ("gcs", "api"):
+                        self.fleet.send(i, link, self.enc[link].message(
+                            "REQUEST_DATA_STREAM", target_system=ap.sysid, target_component=1, req_stream_id=0,
+                            req_message_rate=10, start_stop=1))
 
     @classmethod
     def single(cls, profile="px4", vehicle_type="multirotor", **kw) -> "MemGcs":

@@ -29,7 +29,10 @@ T0 = 1_800_000_000.0        # a Unix time for the signing clocks of these tests
 
 
 class SignedGcs(MemGcs):
-    """MemGcs whose encoders sign with ``key`` (None: unsigned); time passed in."""
+    """MemGcs whose encoders sign with ``key`` (None: unsigned); time passed in. It asks
+    for no streams at start: the tests count every packet the vehicle takes or refuses."""
+
+    REQUEST_STREAMS = False
 
     def __init__(self, config: FleetConfig) -> None:
         super().__init__(config)
