@@ -368,3 +368,97 @@ def test_a_companion_restarted_in_flight_never_commands_a_takeoff(kind):
                                                        State.READY]
     assert not [m for _, m in s.sent if m.get_type() == "PARAM_SET" or (m.get_type() == "COMMAND_LONG" and m.command in (
         mav.MAV_CMD_DO_SET_MODE, mav.MAV_CMD_COMPONENT_ARM_DISARM, mav.MAV_CMD_NAV_TAKEOFF))]
+
+
+# ---------------------------------------------------------------- wired into the companion core
+def _cfg_text(companion_extra: str = "", v0_extra: str = "", v1_extra: str = "") -> str:
+    return f"""
+[params]
+sigma_m = 3.0
+k_c = 1.0
+d_s_m = 10.0
+mu_m = 40.0
+t_c_s = 0.05
+k_qp = 0.4
+[origin]
+lat_deg = 30.0
+lon_deg = 120.0
+[companion]
+max_speed_mps = 5.0
+{companion_extra}
+[[vehicle]]
+id = 0
+position_m = [0.0, 0.0]
+target_m = [0.0, 0.0]
+{v0_extra}
+[[vehicle]]
+id = 1
+position_m = [-40.0, 0.0]
+target_m = [-40.0, 0.0]
+{v1_extra}
+"""
+
+
+@pytest.mark.parametrize("kw,key", [
+    (dict(companion_extra="takeoff_alt_m = 0.0"), "companion.takeoff_alt_m"),
+    (dict(companion_extra="takeoff_alt_m = 2000.0"), "companion.takeoff_alt_m"),
+    (dict(v1_extra="takeoff_alt_m = -3.0"), "vehicle[1].takeoff_alt_m (id 1)"),
+    (dict(companion_extra="path_lead_max_m = 0.0"), "companion.path_lead_max_m"),
+    (dict(v0_extra="sysid = 0"), "vehicle[0].sysid (id 0)"),
+    (dict(v0_extra='sysid = "one"'), "vehicle[0].sysid (id 0)"),
+    (dict(v0_extra="sysid = 3", v1_extra="sysid = 3"), "vehicle[1].sysid (id 1)"),
+])
+def test_new_companion_keys_are_validated_naming_the_key(kw, key):
+    from fcfca_uav.companion.config import ConfigError, parse_config
+
+    with pytest.raises(ConfigError) as exc:
+        parse_config(_cfg_text(**kw))
+    assert key in str(exc.value)
+
+
+def test_takeoff_alt_is_per_vehicle_with_the_companion_default():
+    from fcfca_uav.companion.config import parse_config
+
+    cfg = parse_config(_cfg_text(companion_extra="takeoff_alt_m = 15.0", v1_extra="takeoff_alt_m = 20.0"))
+    assert [v.takeoff_alt_m for v in cfg.vehicles] == [15.0, 20.0]
+    assert [v.takeoff_alt_m for v in parse_config(_cfg_text()).vehicles] == [None, None]
+
+
+def _core_and_autopilot(cfg_text: str, ap_sysid: int):
+    from fcfca_uav.companion.config import parse_config
+    from fcfca_uav.companion.core import CompanionCore, Link
+    from fcfca_uav.mavlink.codec import Encoder, Parser
+
+    core = CompanionCore(parse_config(cfg_text), 0)
+    enc = Encoder(ap_sysid, 1)
+    parser = Parser()
+
+    def hb(now: float) -> list:
+        core.receive(Link.AUTOPILOT, enc.message(
+            "HEARTBEAT", type=mav.MAV_TYPE_QUADROTOR, autopilot=mav.MAV_AUTOPILOT_ARDUPILOTMEGA, base_mode=0,
+            custom_mode=0, system_status=3, mavlink_version=3), now)
+        core.tick(now)
+        return [m for o in core.take_outgoing() if o.link is Link.AUTOPILOT for m in parser.feed_datagram(o.data)]
+    return core, hb
+
+
+def test_the_companion_takes_its_vehicles_sysid_with_compid_191_and_requests_telemetry():
+    core, hb = _core_and_autopilot(_cfg_text(), ap_sysid=7)
+    assert core.sysid == 1                                   # before the autopilot: index + 1
+    out = hb(10.0) + hb(10.1)
+    assert core.sysid == 7 and core.ap_sysid == 7
+    assert {(m.get_srcSystem(), m.get_srcComponent()) for m in out} == {(7, 191)}
+    asked = {int(m.param1) for m in out if m.get_type() == "COMMAND_LONG"
+             and m.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL}
+    assert asked == {33, 32}                                 # GLOBAL_POSITION_INT, LOCAL_POSITION_NED
+    events = [e for e in core.take_events() if e.name == "readiness"]
+    assert any("vehicle 0: requesting GLOBAL_POSITION_INT" in e.details["text"] for e in events)
+
+
+def test_a_configured_sysid_ignores_another_autopilot_and_says_so():
+    core, hb = _core_and_autopilot(_cfg_text(v0_extra="sysid = 3"), ap_sysid=7)
+    out = hb(10.0) + hb(11.0)
+    assert core.family is None and core.sysid == 3
+    assert not [m for m in out if m.get_type() == "COMMAND_LONG"]     # nothing asked of a stranger
+    (ev,) = [e for e in core.take_events() if e.name == "autopilot_ignored"]
+    assert ev.details == {"sysid": 7, "reason": "vehicle[0].sysid is 3"}
