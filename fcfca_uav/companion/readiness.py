@@ -373,6 +373,9 @@ class Readiness:
         self._entered_t = 0.0
         self._now = 0.0
         self.transitions: list[tuple[float, State, Trigger, State]] = []
+        #: the commands this machine has sent: only their refusals are its to report (the
+        #: companion's setpoint strategy sends commands on the same link)
+        self._sent_commands: set[int] = set()
 
     # ------------------------------------------------------------------ public
     @property
@@ -529,6 +532,8 @@ class Readiness:
             else:
                 self._fallback(st, now_s, f"SET_MESSAGE_INTERVAL refused ({_result_name(res)})")
             return
+        if cmd not in self._sent_commands:
+            return                      # another's command (the setpoint strategy's): not ours to say
         if res not in _ACCEPTED_RESULTS:
             self._event(now_s, "command_result", f"{self.cfg.vehicle}: autopilot answered {_cmd_name(cmd)} "
                         f"with {_result_name(res)}", command=cmd, result=res)
@@ -709,6 +714,7 @@ class Readiness:
 
     def _command(self, command: int, *params: float) -> Message:
         p = list(params) + [0.0] * (7 - len(params))
+        self._sent_commands.add(command)
         return build("COMMAND_LONG", target_system=self.v.sysid, target_component=self.v.compid, command=command,
                      confirmation=0, **{f"param{i + 1}": float(x) for i, x in enumerate(p)})
 

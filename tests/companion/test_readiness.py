@@ -462,3 +462,25 @@ def test_a_configured_sysid_ignores_another_autopilot_and_says_so():
     assert not [m for m in out if m.get_type() == "COMMAND_LONG"]     # nothing asked of a stranger
     (ev,) = [e for e in core.take_events() if e.name == "autopilot_ignored"]
     assert ev.details == {"sysid": 7, "reason": "vehicle[0].sysid is 3"}
+
+
+def test_only_its_own_commands_refusals_are_reported():
+    """The setpoint strategy's commands share the link (PX4 fixed-wing DO_CHANGE_SPEED,
+    ArduPlane GUIDED_CHANGE_*): their answers are not the readiness machine's to say,
+    which would repeat a line per setpoint."""
+    from fcfca_uav.mavlink.codec import Encoder, decode_one
+
+    r = Readiness(ReadinessConfig(vehicle="vehicle 3", takeoff_alt_m=None))
+    enc = Encoder(1, 1)
+    r.receive(decode_one(enc.message("HEARTBEAT", type=mav.MAV_TYPE_FIXED_WING, autopilot=mav.MAV_AUTOPILOT_PX4,
+                                     base_mode=0, custom_mode=0, system_status=3, mavlink_version=3)), 0.0)
+    r.tick(0.0)
+    r.take_events()
+    for cmd in (mav.MAV_CMD_DO_CHANGE_SPEED, mav.MAV_CMD_COMPONENT_ARM_DISARM):
+        r.receive(decode_one(enc.message("COMMAND_ACK", command=cmd, result=mav.MAV_RESULT_UNSUPPORTED)), 0.1)
+    assert [e.kind for e in r.take_events()] == []
+    r._command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)           # one it sends (its arming step)
+    r.receive(decode_one(enc.message("COMMAND_ACK", command=mav.MAV_CMD_COMPONENT_ARM_DISARM,
+                                     result=mav.MAV_RESULT_DENIED)), 0.2)
+    (ev,) = r.take_events()
+    assert ev.kind == "command_result" and "MAV_CMD_COMPONENT_ARM_DISARM with MAV_RESULT_DENIED" in ev.text
