@@ -61,7 +61,7 @@ import numpy as np
 from fcfca_uav.mavlink import codec
 from fcfca_uav.mavlink.codec import mav
 from fcfca_uav.mavlink.frames import FastGeodetic
-from fcfca_uav.mavlink.modes import FlightMode, decode_mode, mode_name
+from fcfca_uav.mavlink.modes import AutopilotFamily, FlightMode, decode_mode, mode_name
 from fcfca_uav.mavlink.signing import Verifier
 from sitl_harness import dynamics as dyn
 from sitl_harness.base import GuidedOverrides, _Cmd, _Link, _Rejected, _Setpoint, _Stream, log
@@ -138,6 +138,8 @@ class Autopilot(FlightModeMixin, CommandMixin, SetpointMixin, ServicesMixin, Tel
         self._rng_sensors = rng_sensors
         self._geo = FastGeodetic(spec.home)
         self.stats: Counter[str] = Counter()
+        #: PX4: the speed of the last MAV_CMD_DO_CHANGE_SPEED, m/s (None: none yet)
+        self.commanded_speed_mps: float | None = None
         self._log_next_s: dict[str, float] = {}
         self._log_suppressed: Counter[str] = Counter()
         self.state = dyn.initial_state(
@@ -209,6 +211,8 @@ class Autopilot(FlightModeMixin, CommandMixin, SetpointMixin, ServicesMixin, Tel
             mav.MAV_CMD_GET_MESSAGE_INTERVAL: self._cmd_get_message_interval,
             mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_request_capabilities,
         }
+        if self.family is AutopilotFamily.PX4:
+            self._handlers[mav.MAV_CMD_DO_CHANGE_SPEED] = self._cmd_change_speed
         if self.setpoint_rules.guided_change_commands:
             self._handlers.update({
                 mav.MAV_CMD_GUIDED_CHANGE_SPEED: self._cmd_guided_change_speed,

@@ -278,6 +278,20 @@ class CommandMixin(AutopilotBase):
             return mav.MAV_RESULT_FAILED
         return None
 
+    def _cmd_change_speed(self, cmd: _Cmd) -> int:
+        """PX4's MAV_CMD_DO_CHANGE_SPEED (param1 speed type, param2 m/s, -1: no change):
+        accepted and kept (``commanded_speed_mps``). In OFFBOARD the simulator flies the
+        path setpoint's own speed (the companion's PX4 fixed-wing strategy sends the same
+        speed in both), so the command changes nothing there; PX4 applies it to its
+        mission and hold modes, which the simulator flies at cruise speed."""
+        speed = cmd.p[1]
+        if int(cmd.p[0]) not in (0, 1, 2, 3) or not math.isfinite(speed) or not (speed == -1.0 or speed > 0):
+            raise _Rejected(f"DO_CHANGE_SPEED type {cmd.p[0]!r} speed {speed!r}")
+        if speed > 0:
+            self.commanded_speed_mps = float(speed)
+        self.stats["change_speed"] += 1
+        return mav.MAV_RESULT_ACCEPTED
+
     def _cmd_guided_change_speed(self, cmd: _Cmd) -> int:
         """MAV_CMD_GUIDED_CHANGE_SPEED: param1 the speed type (airspeed 0 only), param2
         the target airspeed within [ARSPD_FBW_MIN, ARSPD_FBW_MAX], m/s."""

@@ -282,3 +282,17 @@ def test_loop_rule_drops_only_own_sysid_and_compid_in_both_modes(strict):
     loop.send(arm)
     assert loop.acks(loop.run(0.5), apm.MAV_CMD_COMPONENT_ARM_DISARM) == []
     assert loop.ap.stats["rx_own_sysid"] == 1 and not loop.ap.armed
+
+
+def test_px4_accepts_do_change_speed_and_keeps_it():
+    """The companion's PX4 fixed-wing strategy sends the airspeed as MAV_CMD_DO_CHANGE_SPEED:
+    acknowledged ACCEPTED and kept; a nonsense speed is refused."""
+    c = Client("px4", "fixed-wing", True)
+    ok = apm.MAVLink_command_long_message(1, 1, apm.MAV_CMD_DO_CHANGE_SPEED, 0, 0, 24.0, -1, 0, 0, 0, 0)
+    c.send(ok)
+    assert c.acks(c.run(0.3), apm.MAV_CMD_DO_CHANGE_SPEED) == [apm.MAV_RESULT_ACCEPTED]
+    assert c.ap.commanded_speed_mps == 24.0 and c.ap.stats["change_speed"] == 1
+    bad = apm.MAVLink_command_long_message(1, 1, apm.MAV_CMD_DO_CHANGE_SPEED, 0, 0, float("nan"), -1, 0, 0, 0, 0)
+    c.send(bad)
+    assert c.acks(c.run(0.3), apm.MAV_CMD_DO_CHANGE_SPEED) != [apm.MAV_RESULT_ACCEPTED]
+    assert c.ap.commanded_speed_mps == 24.0
