@@ -43,6 +43,7 @@ __all__ = ["VehicleTrack", "TargetCommand", "Configuration", "FlightLog", "load_
 
 G0 = 9.80665
 _POS_IGNORE = (mav.POSITION_TARGET_TYPEMASK_X_IGNORE | mav.POSITION_TARGET_TYPEMASK_Y_IGNORE)
+_VEL_IGNORE = (mav.POSITION_TARGET_TYPEMASK_VX_IGNORE | mav.POSITION_TARGET_TYPEMASK_VY_IGNORE)
 _GLOBAL_FRAMES = {int(mav.MAV_FRAME_GLOBAL_INT), int(mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT),
                   int(mav.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT), int(mav.MAV_FRAME_GLOBAL),
                   int(mav.MAV_FRAME_GLOBAL_RELATIVE_ALT)}
@@ -250,7 +251,10 @@ def load_log(data: bytes, change_m: float = 1.0, group_s: float = 0.5, positions
                              "result": int(m.result), "sysid": sysid})
                 continue
             if kind in ("SET_POSITION_TARGET_GLOBAL_INT", "SET_POSITION_TARGET_LOCAL_NED"):
-                if not (int(m.type_mask) & _POS_IGNORE):
+                # a position target (a configuration); position + velocity is a point of a
+                # path the companion streams every period (its setpoint strategies), not one
+                mask = int(m.type_mask)
+                if not (mask & _POS_IGNORE) and (mask & _VEL_IGNORE) == _VEL_IGNORE:
                     setpoints.append((t, sysid, m))
                 continue
             if compid != 1:
