@@ -27,15 +27,17 @@ def ports(gcs_port: int, api_port: int = 0) -> PortConfig:
 
 
 def copters(offsets_ne_m, profile="ardupilot", alt_m=20.0, home=HOME, gcs_port=None, mode=FlightMode.OFFBOARD,
-            api_port=0, **kw) -> Fleet:
+            api_port=0, strict=False, **kw) -> Fleet:
     """Airborne copters at ``offsets_ne_m`` [(north, east)] of ``home`` (each its own home),
-    GUIDED (ardupilot) / OFFBOARD by default, ``gcs`` links sending to ``gcs_port``."""
+    GUIDED (ardupilot) / OFFBOARD by default, ``gcs`` links sending to ``gcs_port``.
+    Lenient by default: the ground station asks ArduPilot for no streams (an operator
+    sets the telemetry port's MAVn_* rates, which the lenient simulator stands for)."""
     specs = []
     for n, e in offsets_ne_m:
         h = ned_to_geodetic((float(n), float(e), 0.0), home)
         specs.append(VehicleSpec(profile=profile, limits=dyn.VehicleLimits.multirotor(),
                                  home=GeoPoint(h.lat_deg, h.lon_deg, home.alt_m),
-                                 pos_ned_m=(0.0, 0.0, -alt_m), airborne=True, mode=mode))
+                                 pos_ned_m=(0.0, 0.0, -alt_m), airborne=True, mode=mode, strict=strict))
     return Fleet(FleetConfig(vehicles=tuple(specs), ports=ports(gcs_port, api_port), **kw))
 
 
