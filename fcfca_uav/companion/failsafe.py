@@ -9,8 +9,8 @@ companion knows this period and answers with a :class:`Decision`:
 * SILENT -- nothing is sent and nothing is said: not streaming (not engaged, or
   released), autopilot link lost, our own position stale or not yet known, a peer
   never heard of, or no local altitude to hold yet;
-* HOLD -- send the hold setpoint (:func:`hold_intent`): the point of the checked path
-  where the vehicle is, moving with the formation's reference velocity (a multirotor
+* HOLD -- send the hold setpoint: the point of the checked path where the vehicle
+  is (``emission.PathPoint``), moving with the formation's reference velocity (a multirotor
   whose reference velocity is zero holds its position). It is safe even if it is the
   last setpoint the vehicle ever gets, which "fly on" is not. Held when:
 
@@ -72,30 +72,6 @@ class Decision:
     @property
     def sends(self) -> bool:
         return self.action in (Action.FLY, Action.HOLD)
-
-
-@dataclass(frozen=True)
-class Intent:
-    """One setpoint as the companion means it, in the shared (formation) NED frame:
-    where the vehicle should be (``pos_ned_m``, None: no position, velocity only) and
-    how it should move (``vel_ned_mps``). The core's one emission point turns it into
-    the messages of this autopilot."""
-
-    vel_ned_mps: tuple[float, float, float]
-    pos_ned_m: tuple[float, float, float] | None = None
-
-
-def hold_intent(entry_pos_ned_m, entry_t_s: float, ref_vel_mps, vz_mps: float, now_s: float) -> Intent:
-    """The hold setpoint at ``now_s`` of a hold entered at ``entry_t_s`` where the vehicle
-    was (``entry_pos_ned_m``, on its checked path): that point moving with the
-    formation's reference velocity ``ref_vel_mps`` [north, east] (no motion relative
-    to the formation; zero reference velocity: hold position). ``vz_mps`` is the
-    altitude hold's vertical speed."""
-    p = np.asarray(entry_pos_ned_m, float)
-    v = np.asarray(ref_vel_mps, float)
-    dt = max(0.0, now_s - entry_t_s)
-    return Intent((float(v[0]), float(v[1]), float(vz_mps)),
-                  (float(p[0] + v[0] * dt), float(p[1] + v[1] * dt), float(p[2])))
 
 
 def decide(*, streaming: bool, link_ok: bool, own_position_fresh: bool, formation_known: bool,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from fcfca_uav.companion.failsafe import Action, decide, hold_intent
+from fcfca_uav.companion.failsafe import Action, decide
 from fcfca_uav.mavlink.formation import HealthFlag
 from fcfca_uav.core.guidance import Phase
 
@@ -69,18 +69,6 @@ def test_lateness_and_input_age_hold(over, action, reason, health):
     d = decide(**{**OK, **B, **over})
     assert d.action is action and reason in d.reason and d.health == health
     assert d.hold is (None if action is Action.SILENT else action is Action.HOLD)
-
-
-def test_hold_intent_is_the_entry_point_moving_with_the_reference_velocity():
-    # a fixed-wing formation cruising north at 27.5 m/s: the point moves with it
-    it = hold_intent((100.0, -20.0, -450.0), 10.0, (27.5, 0.0), 0.4, 12.0)
-    assert it.pos_ned_m == pytest.approx((155.0, -20.0, -450.0)) and it.vel_ned_mps == pytest.approx((27.5, 0, 0.4))
-    # a multirotor formation standing still: hold the position, whenever asked
-    for t in (10.0, 11.0, 100.0):
-        it = hold_intent((5.0, 7.0, -50.0), 10.0, (0.0, 0.0), 0.0, t)
-        assert it.pos_ned_m == (5.0, 7.0, -50.0) and it.vel_ned_mps == (0.0, 0.0, 0.0)
-    # asked before the entry time (clock steps): never behind the entry point
-    assert hold_intent((0.0, 0.0, 0.0), 10.0, (10.0, 0.0), 0.0, 9.0).pos_ned_m == (0.0, 0.0, 0.0)
 
 
 def test_a_recent_health_flag_keeps_the_hold_until_resume_s_passed():
