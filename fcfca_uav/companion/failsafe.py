@@ -43,7 +43,6 @@ import math
 from dataclasses import dataclass
 from enum import Enum
 
-import numpy as np
 
 from fcfca_uav.core.guidance import Phase
 from fcfca_uav.mavlink.formation import HealthFlag
