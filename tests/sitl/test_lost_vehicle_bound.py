@@ -19,13 +19,20 @@ from sitl_harness import dynamics as dyn
 from sitl_harness.autopilot import VehicleSpec
 from sitl_harness.fleet import FleetConfig
 
-from memgcs import MASK_VEL, MemGcs
+from memgcs import MASK_POS_VEL, MASK_VEL, MemGcs
 
 
-def fly_then_lose(spec: VehicleSpec, vel, stream_s: float, after_s: float):
+def fly_then_lose(spec: VehicleSpec, vel, stream_s: float, after_s: float, with_position: bool = False):
+    """Stream velocity setpoints (the farthest a multirotor goes on), or, for a
+    fixed-wing, a point on the path with the velocity (the setpoint a PX4 fixed-wing
+    accepts: velocity-only is ignored, as on the real one), then stop."""
     g = MemGcs(FleetConfig(vehicles=(spec,), seed=5))
-    for _ in range(int(stream_s * 20)):
-        g.setpoint(MASK_VEL, vel=vel)
+    p0 = np.array(spec.pos_ned_m, float)
+    for k in range(int(stream_s * 20)):
+        if with_position:
+            g.setpoint(MASK_POS_VEL, pos=tuple(p0 + np.array(vel, float) * (k + 1) * 0.05), vel=vel)
+        else:
+            g.setpoint(MASK_VEL, vel=vel)
         g.run(0.05)
     st = g.ap.state
     t_last = g.fleet.t_s
@@ -64,7 +71,7 @@ def test_a_px4_fixed_wing_whose_setpoints_stop_loiters_inside_the_disk():
     spec = VehicleSpec(profile="px4", limits=lim, home=GeoPoint(30.0, 120.0, 50.0),
                        pos_ned_m=(0.0, 0.0, -120.0), vel_ned_mps=(27.5, 0.0, 0.0), airborne=True,
                        mode=FlightMode.OFFBOARD)
-    g, t_last, (p, v), track = fly_then_lose(spec, (27.5, 0.0, 0.0), 4.0, 120.0)
+    g, t_last, (p, v), track = fly_then_lose(spec, (27.5, 0.0, 0.0), 4.0, 120.0, with_position=True)
     assert g.ap.mode is FlightMode.HOLD
     lv = LostVehicle(0, LostKind.FIXED_WING, t_last, p, v, FailsafeModel(loiter_radius_m=lim.loiter_radius_m))
     margin = inside(lv, track)
