@@ -27,10 +27,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from fcfca_uav.companion.eventlog import read_events  # noqa: E402
-from fcfca_uav.scenario.fullstack import run_full_stack  # noqa: E402
-from fcfca_uav.scenario.loader import load_scenario  # noqa: E402
-from fcfca_uav.scenario.metrics import compute  # noqa: E402
-from fcfca_uav.scenario.runner import run  # noqa: E402
+from fcfca_lab.scenario.fullstack import run_full_stack  # noqa: E402
+from fcfca_lab.scenario.loader import load_scenario  # noqa: E402
+from fcfca_lab.scenario.metrics import compute  # noqa: E402
+from fcfca_lab.scenario.runner import run  # noqa: E402
 
 
 def companions_forming_s(work: Path, ids) -> float | None:

@@ -158,6 +158,11 @@ def fly(cfg: CompanionConfig, specs: Sequence[VehicleSpec], *, duration_s: float
     truth_v: list[np.ndarray] = []
     view = Flight(0.0, t0_s, events, fleet, killed, truth_t, truth_q, truth_v)
     now_cmds: list[Command] = []
+    # the ground station asks for the telemetry it records (ArduPilot streams only
+    # HEARTBEAT until asked, and the simulator is as strict), as MAVProxy and QGC do
+    for k, ap in enumerate(fleet.vehicles):
+        fleet.send(k, "gcs", gcs_enc.message("REQUEST_DATA_STREAM", target_system=ap.sysid, target_component=1,
+                                             req_stream_id=0, req_message_rate=10, start_stop=1))
     for _ in range(steps):
         fleet.advance(dt)
         now = t0_s + fleet.t_s

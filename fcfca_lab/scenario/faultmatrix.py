@@ -425,6 +425,19 @@ def outcome_of(no_plan: bool, t_done, pair_err_m: float, tol_m: float, moving_mp
     return "not settled"
 
 
+def closest_and_breaches(dist: np.ndarray, ids, d_s: float):
+    """From the (T, n, n) ground-truth distances: the closest approach, the sample it
+    was at, its pair (vehicle ids), the breaches of ``d_s`` (intervals below it) and
+    the (T, pairs) distances, for the process runs and the in-process ones alike."""
+    n = dist.shape[1]
+    iu = np.triu_indices(n, 1)
+    pairs = dist[:, iu[0], iu[1]]                         # (T, P)
+    k_t, k_p = np.unravel_index(np.argmin(pairs), pairs.shape)
+    below = pairs < d_s
+    breaches = int(np.sum(below[0]) + np.sum(below[1:] & ~below[:-1]))
+    return float(pairs[k_t, k_p]), int(k_t), (ids[iu[0][k_p]], ids[iu[1][k_p]]), breaches, pairs
+
+
 def _pair_error(q_all: np.ndarray, slots_m: np.ndarray, idx: list[int]) -> float:
     """Largest ||c_ij - x_ij|| over the pairs of ``idx`` (eq. (5) asks <= k_c sigma_ij)."""
     q, c = q_all[idx], slots_m[idx]
@@ -582,16 +595,10 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
     # ---------------------------------------------------------------- measure
     mono, _, pos, spd = truth.arrays(t_cmd - 1.0)
     dist = np.linalg.norm(pos[:, :, None, :] - pos[:, None, :, :], axis=-1)
-    iu = np.triu_indices(n, 1)
-    pairs = dist[:, iu[0], iu[1]]                         # (T, P)
-    k_min = np.unravel_index(np.argmin(pairs), pairs.shape)
-    dmin = float(pairs[k_min])
-    min_pair = (ids[iu[0][k_min[1]]], ids[iu[1][k_min[1]]])
-    below = pairs < d_s
-    breaches = int(np.sum(below[0]) + np.sum(below[1:] & ~below[:-1]))
+    dmin, k_t, min_pair, breaches, pairs = closest_and_breaches(dist, ids, d_s)
     if breaches:
         notes.append(f"breach: min {dmin:.2f} m v{min_pair[0]}-v{min_pair[1]} at "
-                     f"{(mono[k_min[0]] - t_cmd) * speedup:.1f} s after the command")
+                     f"{(mono[k_t] - t_cmd) * speedup:.1f} s after the command")
     formed = [v for v in ids if ev(v, "formed")]
     pair_err = _pair_error(pos[-1], goal, alive_idx)
     recent = mono >= t_end - HOLD_WINDOW_S / speedup

@@ -43,7 +43,7 @@ from fcfca_uav.mavlink.frames import ned_to_geodetic
 from .companions import Command, Flight, Kill, Stop, fly
 from .faultmatrix import (EXPECTED, FAULT_AFTER_S, HOLD_AFTER_S, HOLD_SPEED_MPS, HOLD_WINDOW_S,
                           RUN_AFTER_COMMAND_S, SETTLE_S, SIX_SCALED, SWAP, Fault, FaultResult, LogAudit,
-                          _pair_error, outcome_of)
+                          _pair_error, closest_and_breaches, outcome_of)
 from .shipped import shipped_file
 
 __all__ = ["run_fault_in_process", "run_matrix_in_process"]
@@ -119,16 +119,10 @@ def run_fault_in_process(fault: Fault, *, seed: int = 1) -> FaultResult:
     k1 = int(np.searchsorted(r.truth_t_s, t_cmd - 1.0))
     t_s, pos, spd = r.truth_t_s[k1:], r.truth_ne_m[k1:], r.truth_speed_mps[k1:]
     dist = np.linalg.norm(pos[:, :, None, :] - pos[:, None, :, :], axis=-1)
-    iu = np.triu_indices(n, 1)
-    pairs = dist[:, iu[0], iu[1]]
-    k_min = np.unravel_index(np.argmin(pairs), pairs.shape)
-    dmin = float(pairs[k_min])
-    min_pair = (ids[iu[0][k_min[1]]], ids[iu[1][k_min[1]]])
-    below = pairs < d_s
-    breaches = int(np.sum(below[0]) + np.sum(below[1:] & ~below[:-1]))
+    dmin, k_t, min_pair, breaches, pairs = closest_and_breaches(dist, ids, d_s)
     if breaches:
         notes.append(f"breach: min {dmin:.2f} m v{min_pair[0]}-v{min_pair[1]} at "
-                     f"{t_s[k_min[0]] - t_cmd:.1f} s after the command")
+                     f"{t_s[k_t] - t_cmd:.1f} s after the command")
     flown = [e for v in ids for e in r.of(v, "plan_announced") if e.details.get("status") == "transition"]
     if not flown:
         notes.append("no transition plan flown: the run does not test the fault")

@@ -64,6 +64,17 @@ class FullStackUnavailable(RuntimeError):
     """A component the full stack needs is missing or not usable; the message names it."""
 
 
+def send_command(py: str, what: list[str], cmd_port: int, epoch: int, speedup: float, cwd) -> None:
+    """``fcfca-gcs command WHAT`` of ``epoch`` on the station's command port, as a user
+    runs it (its answers listened for 1.5 s); FullStackUnavailable when it cannot run."""
+    c = subprocess.run([py, "-m", "ground_station.cli", "command", *what,
+                        "--link", f"udpin:127.0.0.1:{cmd_port}", "--epoch", str(epoch),
+                        "--listen", "1.5", "--timeout", str(max(2.0, 10.0 / speedup)), "--json"],
+                       capture_output=True, text=True, cwd=cwd, timeout=60)
+    if c.returncode not in (0, 1):
+        raise FullStackUnavailable(f"fcfca-gcs command exited {c.returncode}: {c.stderr.strip()[-400:]}")
+
+
 @dataclass(frozen=True)
 class FlownPlan:
     """The plan the companions announced (from their event logs)."""
@@ -361,13 +372,8 @@ def run_full_stack(sc: Scenario, algorithm=None, seed=None, *, speedup: float = 
                 f.write_text(companion_config(sc, alg, net_base, ev.targets_m))
                 what = [str(f)]
             t_send = sim() - t0 + 1.5 * speedup              # when it sends, after listening
-            c = subprocess.run([py, "-m", "ground_station.cli", "command", *what,
-                                "--link", f"udpin:127.0.0.1:{cmd_port}", "--epoch", str(e_i + 1),
-                                "--listen", "1.5", "--timeout", str(max(2.0, 10.0 / speedup)), "--json"],
-                               capture_output=True, text=True, cwd=root, timeout=60)
+            send_command(py, what, cmd_port, e_i + 1, speedup, root)
             cmd_times.append(t_send)
-            if c.returncode not in (0, 1):
-                raise FullStackUnavailable(f"fcfca-gcs command exited {c.returncode}: {c.stderr.strip()[-400:]}")
         # until the fleet's clock has flown the duration and TAIL_S more (a loaded
         # machine slows it), or half as long again in wall time: the companions stop
         # after the measured window, so the autopilots' fallback (a fixed-wing loiters
@@ -434,13 +440,8 @@ def _run_on_ardupilot(sc, alg, seed, speedup, duration, work, tlog_path, origin,
                 f.write_text(companion_config(sc, alg, net_base, ev.targets_m))
                 what = [str(f)]
             t_send = apf.t_s - t0 + 1.5 * speedup
-            c = subprocess.run([py, "-m", "ground_station.cli", "command", *what,
-                                "--link", f"udpin:127.0.0.1:{cmd_port}", "--epoch", str(e_i + 1),
-                                "--listen", "1.5", "--timeout", str(max(2.0, 10.0 / speedup)), "--json"],
-                               capture_output=True, text=True, cwd=root, timeout=60)
+            send_command(py, what, cmd_port, e_i + 1, speedup, root)
             cmd_times.append(t_send)
-            if c.returncode not in (0, 1):
-                raise FullStackUnavailable(f"fcfca-gcs command exited {c.returncode}: {c.stderr.strip()[-400:]}")
         end_s = t0 + duration + TAIL_S
         while apf.t_s < end_s:
             for p in procs:

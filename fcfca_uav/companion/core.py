@@ -281,6 +281,7 @@ class CompanionCore:
         self.decision: failsafe.Decision | None = None   # this period's setpoint decision
         self._tick_no = 0
         self._holding = False                     # a peer is stale during a transition: hold
+        self._hold_why: tuple[int, frozenset] | None = None     # (health, stale) of the hold said
         self._own_stale = False                   # our autopilot's position stopped updating
         # lateness and input age (failsafe.decide): health flags, the hold's entry point
         self.health = fm.HealthFlag(0)
@@ -811,16 +812,7 @@ class CompanionCore:
                                  t_snap_s=now, t_start_s=t_start)
         for name, det in ev:
             self._event(now, name, **det)
-        self._event(now, "plan_announced", epoch=e, status=ann.status.name.lower(), reason=ann.reason,
-                    digest=f"{ann.digest:016x}", t_start=round(t_start, 3), deltas_m=ann.deltas_m,
-                    snapshot_m=ann.positions_m, compute_ms=round((self.cpu_clock() - t0) * 1e3, 2),
-                    **_plan_shape(ann))
-        if not ann.flown:
-            self._statustext(now, f"FCFCA epoch {e} {ann.status.name.lower()}: {ann.reason}"[:50], 4)
-        self.ann = ann
-        self.acks[e] = {self.id}
-        self.pending = (ann, st) if st is not None else None
-        self._broadcast_plan(now)
+        self._announce(now, e, ann, st, t_start, t0)
 
     def _maybe_auto_reform(self, now: float) -> None:
         """``reform_after_s``: the coordinator re-forms without a lost vehicle on its own
@@ -910,9 +902,15 @@ class CompanionCore:
         self._event(now, "reform_planned", epoch=e, lost=k, status=ann.status.name.lower(),
                     reason=ann.reason, tries=tries, shift_m=None if shift is None else [round(float(x), 2) for x in shift],
                     targets_m=ann.targets_m, radius_m=None if self._pending_rf is None else self._pending_rf.radius_m)
+        self._announce(now, e, ann, st, t_start, t0)
+
+    def _announce(self, now: float, e: int, ann: cs.Announcement, st, t_start: float, t0: float) -> None:
+        """The coordinator's plan of epoch ``e`` (computed from ``t0`` on the CPU clock):
+        logged, said when it is not flown, held as its own acknowledged plan, broadcast."""
         self._event(now, "plan_announced", epoch=e, status=ann.status.name.lower(), reason=ann.reason,
                     digest=f"{ann.digest:016x}", t_start=round(t_start, 3), deltas_m=ann.deltas_m,
-                    snapshot_m=ann.positions_m, compute_ms=round((self.cpu_clock() - t0) * 1e3, 2))
+                    snapshot_m=ann.positions_m, compute_ms=round((self.cpu_clock() - t0) * 1e3, 2),
+                    **_plan_shape(ann))
         if not ann.flown:
             self._statustext(now, f"FCFCA epoch {e} {ann.status.name.lower()}: {ann.reason}"[:50], 4)
         self.ann = ann
@@ -1018,8 +1016,12 @@ class CompanionCore:
 
     def _timing(self, now: float) -> dict:
         """The lateness and input-age inputs of :func:`failsafe.decide` at ``now``."""
+        # the age of its own position: a starved companion reads everything late, and its
+        # own autopilot's telemetry (loopback or serial, 10 Hz and more, no loss) shows
+        # it first. A peer state's age is the formation network's latency and loss as
+        # well, and is bounded by peer_timeout_s (a stale peer makes everyone hold): with
+        # 300 ms latency and 30 % loss a 0.5 s bound on peers held the formation for good
         ages = [now - self.own.t_s] if self.own is not None else []
-        ages += [now - p.t_s for vid, p in self.peers.items() if vid not in self.stale_ids]
         holding = any(vid not in self.stale_ids and now - t <= self.s.peer_timeout_s and h
                       for vid, (t, h) in self.peer_health.items())
         late = self.late_s
@@ -1178,8 +1180,12 @@ class CompanionCore:
             inputs_fresh=still_fresh is None or not (streaming and link_ok and self.local_z_m is not None)
             or bool(still_fresh()), **self._timing(now))
         self.decision = dec
-        if dec.hold is not None and dec.hold != self._holding:
+        # said at every change, and again when a hold goes on for another reason (a peer
+        # that was holding is now stale): the log says why the formation holds
+        if dec.hold is not None and (dec.hold != self._holding
+                                     or (dec.hold and (int(dec.health), frozenset(self.stale_ids)) != self._hold_why)):
             self._holding = dec.hold
+            self._hold_why = (int(dec.health), frozenset(self.stale_ids)) if dec.hold else None
             self._event(now, "hold" if dec.hold else "hold_released", epoch=self.state.epoch,
                         phase=self.state.phase.value, stale=sorted(self.stale_ids),
                         lost=sorted(self.lost.lost), reason=dec.reason)

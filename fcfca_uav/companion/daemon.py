@@ -244,6 +244,7 @@ class Companion:
         logged (``loop_stall``) and the schedule restarts from it."""
         period_s = self.core.period_s
         next_tick = self.clock.now_s()
+        last_tick_mono = None
         more = False
         while not self._stop:
             timeout = 0.0 if more else max(0.0, self.clock.to_wall_s(next_tick - self.clock.now_s()))
@@ -258,9 +259,21 @@ class Companion:
             if next_tick - now > 2 * period_s:
                 next_tick = now                # the clock stepped back to the autopilot's time
             if now >= next_tick:
+                # late against the schedule on the formation clock, and against the loop's
+                # own monotonic clock: after a stall the clock follows the autopilot's time
+                # from datagrams that waited in the socket, which hides the stall's length
                 late = now - next_tick
+                mono = time.monotonic()
+                if last_tick_mono is not None:
+                    late = max(late, (mono - last_tick_mono) * self.clock.scale - period_s)
+                last_tick_mono = mono
                 if late > 2 * period_s:
                     self.events.write(now, "loop_stall", late_ms=round(late * 1e3, 1))
+                    # what waited in the sockets during the stall first (the autopilot's
+                    # mode, the newest positions): a stall's tick must not act on the
+                    # first few datagrams of it
+                    self._receive(self.clock.now_s())
+                    now = self.clock.now_s()
                     next_tick = now
                 scale = self.clock.scale
                 self.tick(now, still_fresh=lambda: self.clock.now_s() - now <= period_s, late_s=late,

@@ -20,7 +20,7 @@ SCENARIO = ROOT / "scenarios" / "ardupilot" / "copter_swap_scenario.toml"
 def test_full_stack_flies_a_scenario_on_arducopter_sitl(tmp_path):
     binaries_or_skip()
     k = speedup("copter", 2.0)
-    run = subprocess.run([sys.executable, "-m", "fcfca_uav.cli", "scenario", "run", str(SCENARIO), "--full-stack",
+    run = subprocess.run([sys.executable, "-m", "fcfca_lab.cli", "scenario", "run", str(SCENARIO), "--full-stack",
                           "--autopilot", "ardupilot-sitl", "--speedup", f"{k:g}", "--tlog", str(tmp_path / "run.tlog"),
                           "--duration", "60", "--json"], capture_output=True, text=True, cwd=ROOT, timeout=900)
     assert run.returncode == 0, run.stderr[-2000:]
@@ -33,10 +33,10 @@ def test_full_stack_flies_a_scenario_on_arducopter_sitl(tmp_path):
 
 
 def test_autopilot_option_needs_the_full_stack_and_a_binary_dir_that_exists(tmp_path):
-    bad = subprocess.run([sys.executable, "-m", "fcfca_uav.cli", "scenario", "run", str(SCENARIO), "--autopilot",
+    bad = subprocess.run([sys.executable, "-m", "fcfca_lab.cli", "scenario", "run", str(SCENARIO), "--autopilot",
                           "ardupilot-sitl"], capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert bad.returncode == 2 and "--full-stack" in bad.stderr
-    missing = subprocess.run([sys.executable, "-m", "fcfca_uav.cli", "scenario", "run", str(SCENARIO), "--full-stack",
+    missing = subprocess.run([sys.executable, "-m", "fcfca_lab.cli", "scenario", "run", str(SCENARIO), "--full-stack",
                               "--autopilot", "ardupilot-sitl", "--ardupilot-dir", str(tmp_path / "none")],
                              capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert missing.returncode == 3 and str(tmp_path / "none") in missing.stderr, missing.stderr

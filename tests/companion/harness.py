@@ -34,6 +34,7 @@ from fcfca_uav.mavlink.frames import GeoPoint, geodetic_to_ned_m, ned_to_geodeti
 from sitl_harness import dynamics as dyn
 from sitl_harness.fleet import Fleet, FleetConfig, PortConfig, free_udp_port_range
 from sitl_harness.autopilot import VehicleSpec
+from sitl_harness.profiles import ARDUPILOT
 
 ROOT = Path(__file__).resolve().parents[2]
 PY = sys.executable
@@ -212,6 +213,17 @@ class Scenario:
         self.enc = Encoder(250, 190)
         self.truth = GroundTruth(self.fleet)
         self.fleet.start_background(speedup)
+        self._ask_streams()
+
+    def _ask_streams(self) -> None:
+        """An ArduPilot vehicle streams only HEARTBEAT until asked (the simulator is
+        strict, as ArduPilot is): the telemetry recorder asks on its own link, as
+        MAVProxy and QGroundControl do on connecting."""
+        for k, ap in enumerate(self.fleet.vehicles):
+            if ap.profile is ARDUPILOT:
+                data = self.enc.message("REQUEST_DATA_STREAM", target_system=ap.sysid, target_component=1,
+                                        req_stream_id=0, req_message_rate=10, start_stop=1)
+                self.telemetry.sock.sendto(data, ("127.0.0.1", self.fleet.endpoint(k, "gcs").local_port))
 
     def api_url(self, instance: int) -> str:
         ep = self.fleet.endpoint(instance, "api")

@@ -47,7 +47,7 @@ from hypothesis import strategies as st
 
 from fcfca_uav.companion import consensus as cs
 from fcfca_uav.companion.config import parse_config, with_network
-from fcfca_uav.companion.core import CompanionCore, Engage, Link
+from fcfca_uav.companion.core import PEER_CLOCK_STEP_S, CompanionCore, Engage, Link
 from fcfca_uav.core.coordination import evaluate
 from fcfca_uav.mavlink import modes
 from fcfca_uav.mavlink.codec import Encoder, Parser, build, mav
@@ -234,7 +234,10 @@ def must_reject(rig: Rig, m, link: str) -> str | None:
         if not (-90e7 <= m.lat <= 90e7 and -180e7 <= m.lon <= 180e7) or not _finite(m.vn, m.ve, m.vd):
             return "impossible state"
         prev = c.peers.get(m.vehicle_id)
-        return "not newer" if prev is not None and m.time_usec * 1e-6 <= prev.t_s else None
+        # not newer, but not far older either: a state more than PEER_CLOCK_STEP_S older is
+        # the peer's clock stepping back onto its autopilot's time, taken (and stale at once)
+        t_s = m.time_usec * 1e-6
+        return ("not newer" if prev is not None and prev.t_s - PEER_CLOCK_STEP_S < t_s <= prev.t_s else None)
     if t == "FCFCA_FORMATION_COMMAND":
         if m.epoch in c.commands or m.epoch <= c.state.epoch:
             return "old epoch"
