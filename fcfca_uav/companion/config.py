@@ -27,7 +27,7 @@ The file is a core formation file (``[params]``, ``[[vehicle]]``, see
     late_hold_s = 0.25           # the loop later than this (a tick against its period, or
                                  # from reading inputs to sending): hold on the checked path
                                  # (default max(0.25, 2 periods); at least one period)
-    input_age_hold_s = 0.5       # own position or a peer state older than this: hold
+    input_age_hold_s = 0.5       # own position older than this: hold (peers: peer_timeout_s)
                                  # (default max(0.5, 3 / state_rate_hz); at least two
                                  # peer-state periods, at most autopilot_timeout_s)
     plan_margin_m = 0.0          # extra clearance over d_s the plan must keep

@@ -140,8 +140,10 @@ class Rig:
         self.receive_net(self.peer_enc[vid].message(name, **fields), now, vid)
 
     def step(self, now: float, positions: dict, stale: tuple = ()) -> None:
-        """Feed the autopilot and the fresh peers at ``now``, then one receive + tick."""
-        self.autopilot(now, positions[self.vid], mode=self._mode)
+        """Feed the autopilot (unless this vehicle is in ``stale``) and the fresh peers at
+        ``now``, then one receive + tick."""
+        if self.vid not in stale:
+            self.autopilot(now, positions[self.vid], mode=self._mode)
         for v, p in positions.items():
             if v != self.vid and v not in stale:
                 self.peer_state(v, now, p)
@@ -415,11 +417,13 @@ def test_late_loop_and_old_inputs_hold_on_the_checked_path_say_so_and_resume(rig
         rig.step(t, positions_at(t))
     assert [m.text for m in rig.peer_received() if m.get_type() == "STATUSTEXT"] == [
         f"FCFCA v{rig.vid}: on time again, resuming"]
-    # a peer state 0.6 s old (vehicle 2 silent, vehicle 0 fresh): input stale -> hold
+    # its own position 0.6 s old (its autopilot silent, the peers fresh): input stale ->
+    # hold (a peer state's age is bounded by peer_timeout_s instead: the network's
+    # latency and loss are in it)
     t_last2 = t
     for _ in range(13):
         t += 0.05
-        rig.step(t, positions_at(t), stale=(2,))
+        rig.step(t, positions_at(t), stale=(rig.vid,))
     assert t - t_last2 > 0.5
     assert rig.comp.decision.action.value == "hold" and rig.comp.health == fm.HealthFlag.INPUT_STALE
     assert "input" in rig.events("hold")[-1]["reason"]
@@ -427,6 +431,15 @@ def test_late_loop_and_old_inputs_hold_on_the_checked_path_say_so_and_resume(rig
         t += 0.05
         rig.step(t, positions_at(t))
     assert rig.comp.decision.action.value == "fly" and rig.comp.health == 0
+    # a peer state 0.6 s old (vehicle 2 silent) is not an input-age hold: within
+    # peer_timeout_s the peer is dead-reckoned (30 % loss + 300 ms latency is that old)
+    for _ in range(13):
+        t += 0.05
+        rig.step(t, positions_at(t), stale=(2,))
+    assert rig.comp.decision.action.value == "fly" and rig.comp.health == 0
+    for _ in range(3):
+        t += 0.05
+        rig.step(t, positions_at(t))
     # a peer that says it holds (its FCFCA_STATUS health) makes this one hold mid-plan only
     rig.comp.peer_health[0] = (t, fm.HealthFlag.LATE)
     t += 0.05
