@@ -279,7 +279,7 @@ def run_full_stack(sc: Scenario, algorithm=None, seed=None, *, speedup: float = 
     binaries in ``ardupilot_dir``); ``sitl_profile``: the built-in simulator's autopilot
     (``"px4"``, or ``"ardupilot"`` to compare with ArduPilot's SITL)."""
     if autopilot not in AUTOPILOTS:
-        from ..core import ParameterError
+        from fcfca_uav.core import ParameterError
 
         raise ParameterError("--autopilot", f"must be one of {', '.join(AUTOPILOTS)}, got {autopilot!r}")
     _check_components()
@@ -403,7 +403,7 @@ def run_full_stack(sc: Scenario, algorithm=None, seed=None, *, speedup: float = 
 def _run_on_ardupilot(sc, alg, seed, speedup, duration, work, tlog_path, origin, cfg_path, net_base, ports,
                       ardupilot_dir) -> RunResult:
     """:func:`run_full_stack` on ArduPilot's own SITL (``--autopilot ardupilot-sitl``)."""
-    from ..mavlink.tlog import read_messages
+    from fcfca_uav.mavlink.tlog import read_messages
 
     tele_port, rec_port, cmd_port = ports
     if any(f.kind == "packet_loss" for f in sc.faults):
