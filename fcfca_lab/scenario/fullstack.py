@@ -75,6 +75,29 @@ def send_command(py: str, what: list[str], cmd_port: int, epoch: int, speedup: f
         raise FullStackUnavailable(f"fcfca-gcs command exited {c.returncode}: {c.stderr.strip()[-400:]}")
 
 
+def send_events(sc, alg, net_base: int, work, py: str, cmd_port: int, speedup: float, cwd, sim, t0: float
+                ) -> list[float]:
+    """Every event of scenario ``sc`` sent by ``fcfca-gcs command`` at its time on the
+    vehicles' clock ``sim()`` (flown from ``t0``); the times it went out, in flight
+    seconds from ``t0`` (fcfca-gcs listens 1.5 s before it sends)."""
+    cmd_times = []
+    for e_i, ev in enumerate(sc.events):
+        wait = (t0 + ev.t_s - sim()) / speedup - 1.5
+        if wait > 0:
+            time.sleep(wait)
+        if ev.kind == "swap":
+            a, b = (sc.ids[i] for i in ev.movers)
+            what = ["swap", str(a), str(b)]
+        else:
+            f = work / f"event{e_i}.toml"
+            f.write_text(companion_config(sc, alg, net_base, ev.targets_m))
+            what = [str(f)]
+        t_send = sim() - t0 + 1.5 * speedup
+        send_command(py, what, cmd_port, e_i + 1, speedup, cwd)
+        cmd_times.append(t_send)
+    return cmd_times
+
+
 @dataclass(frozen=True)
 class FlownPlan:
     """The plan the companions announced (from their event logs)."""
@@ -359,21 +382,7 @@ def run_full_stack(sc: Scenario, algorithm=None, seed=None, *, speedup: float = 
         sim = lambda: fleet.t_s  # noqa: E731
         t0 = sim()
         boot_offsets_s = {k + 1: float(fleet.vehicle(k).boot_t_s) for k in range(n)}
-        cmd_times = []
-        for e_i, ev in enumerate(sc.events):
-            wait = (t0 + ev.t_s - sim()) / speedup - 1.5       # fcfca-gcs listens 1.5 s first
-            if wait > 0:
-                time.sleep(wait)
-            if ev.kind == "swap":
-                a, b = (sc.ids[i] for i in ev.movers)
-                what = ["swap", str(a), str(b)]
-            else:
-                f = work / f"event{e_i}.toml"
-                f.write_text(companion_config(sc, alg, net_base, ev.targets_m))
-                what = [str(f)]
-            t_send = sim() - t0 + 1.5 * speedup              # when it sends, after listening
-            send_command(py, what, cmd_port, e_i + 1, speedup, root)
-            cmd_times.append(t_send)
+        cmd_times = send_events(sc, alg, net_base, work, py, cmd_port, speedup, root, sim, t0)
         # until the fleet's clock has flown the duration and TAIL_S more (a loaded
         # machine slows it), or half as long again in wall time: the companions stop
         # after the measured window, so the autopilots' fallback (a fixed-wing loiters
@@ -427,21 +436,7 @@ def _run_on_ardupilot(sc, alg, seed, speedup, duration, work, tlog_path, origin,
         # ArduPilot boots, waits for its EKF (about 42 s), then the companions take off
         wait_engaged(comps, ready_s=90.0, engaged_s=max(120.0, 400.0 / speedup))
         t0 = apf.t_s
-        cmd_times = []
-        for e_i, ev in enumerate(sc.events):
-            wait = (t0 + ev.t_s - apf.t_s) / speedup - 1.5
-            if wait > 0:
-                time.sleep(wait)
-            if ev.kind == "swap":
-                a, b = (sc.ids[i] for i in ev.movers)
-                what = ["swap", str(a), str(b)]
-            else:
-                f = work / f"event{e_i}.toml"
-                f.write_text(companion_config(sc, alg, net_base, ev.targets_m))
-                what = [str(f)]
-            t_send = apf.t_s - t0 + 1.5 * speedup
-            send_command(py, what, cmd_port, e_i + 1, speedup, root)
-            cmd_times.append(t_send)
+        cmd_times = send_events(sc, alg, net_base, work, py, cmd_port, speedup, root, lambda: apf.t_s, t0)
         end_s = t0 + duration + TAIL_S
         while apf.t_s < end_s:
             for p in procs:
