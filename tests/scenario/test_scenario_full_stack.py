@@ -6,7 +6,11 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
+
+from fcfca_uav.companion.eventlog import read_events
+from fcfca_uav.core.solver import plan
 
 from fcfca_lab.scenario import compute, load_scenario, run
 from fcfca_lab.scenario.fullstack import run_full_stack
@@ -28,9 +32,24 @@ def test_outfield_full_stack_agrees_with_in_process(tmp_path):
         assert m.min_distance_m > 26.0
         assert list(m.transition_m) == [1]
     # the same plan up to its side (both sides cost the same; the noise at the snapshot
-    # decides) and what the snapshot moment changes
+    # decides) and what the snapshot changes: the lateral detour grows about 2.7 m per
+    # metre of along-track gap at the snapshot (105.7 m from the nominal -60 m gap, 132.3 m
+    # from -50 m), and the full stack's fixed-wings are 4 m off their slots in a gust.
+    # So each transition is judged against the planner's answer for its own snapshot:
+    # the full stack's, exactly (to the millimetre of the announcement), from its
+    # coordinator's event log; and both near the nominal one.
     assert full.transition_m[1][0] == 0.0
-    assert abs(abs(full.transition_m[1][1]) - abs(fast.transition_m[1][1])) < 10.0
+    ann = [d for _, _, d in read_events(tmp_path / "v0.events", "plan_announced")[0]]
+    ann += [d for _, _, d in read_events(tmp_path / "v1.events", "plan_announced")[0]]
+    assert len(ann) == 1, ann
+    snap = np.asarray(ann[0]["snapshot_m"], float)
+    replan = plan(snap, np.asarray(sc.events[0].targets_m, float), sc.params)
+    assert replan.ok
+    assert np.allclose(replan.transition_m, np.asarray(ann[0]["deltas_m"], float), atol=2e-3), (replan, ann[0])
+    assert abs(abs(full.transition_m[1][1]) - abs(replan.transition_m[1][1])) < 2e-3
+    nominal = plan(np.array([[0.0, 0.0], [-60.0, 0.0]]), np.asarray(sc.events[0].targets_m, float), sc.params)
+    for m in (fast, full):
+        assert abs(abs(m.transition_m[1][1]) - abs(nominal.transition_m[1][1])) < 30.0, (m.transition_m, nominal)
     # roughly the same forming time (companion loop, PX4 setpoint tracking, reference anchoring differ)
     assert abs(full.forming_time_s - fast.forming_time_s) < 0.4 * fast.forming_time_s
     # the ground station's figures of the same tlog, on the vehicles' clocks: the same
