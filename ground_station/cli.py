@@ -60,6 +60,9 @@ def _add_links(p: argparse.ArgumentParser) -> None:
     p.add_argument("--key", metavar="FILE",
                    help="formation MAVLink 2 signing key (64 hex digits, mode 0600): sign commands, "
                         "accept only signed packets")
+    p.add_argument("--stream-rate", type=int_range(0, 50), default=4, metavar="HZ",
+                   help="ask an autopilot that sends only heartbeats (ArduPilot's stream rates default "
+                        "to 0) for all its streams at this rate, as MAVProxy does (4; 0: never ask)")
 
 
 class KeyFileError(ValueError):
@@ -94,7 +97,8 @@ def _open_station(args, record=None):
         for lk in links:
             lk.close()
         raise
-    return Station(links, FleetModel(cfg), record=record, key=key)
+    return Station(links, FleetModel(cfg), record=record, key=key,
+                   stream_rate_hz=float(getattr(args, "stream_rate", 4)))
 
 
 def _live(args):

@@ -16,10 +16,23 @@ With a formation ``key`` the station signs what it sends (MAVLink 2 signing) and
 signed, replayed and stale packets are still recorded (the tlog is what arrived) but
 never reach the model; they are counted per link (``signing_rejected``) and raise a
 ``signing_rejected`` alert.
+
+Telemetry streams: ArduPilot's stream rates (``SRn_*`` / ``MAVn_*``) default to 0 on
+every link a companion or an operator has not configured, so a station that only
+listens hears its heartbeats and nothing else. As MAVProxy does, the station asks each
+autopilot it hears for its streams (``REQUEST_DATA_STREAM``, ``MAV_DATA_STREAM_ALL`` at
+``stream_rate_hz``, default 4 Hz as MAVProxy's ``streamrate``), sent to the address the
+heartbeat came from. Unlike MAVProxy it asks only an autopilot that has sent no
+GLOBAL_POSITION_INT for :data:`STREAM_WAIT_S` since it was first heard (or since the
+last request; ArduPilot with its streams off still sends STATUSTEXT and TIMESYNC): rates an operator set, or a companion asked for on that link, are never
+overridden, and PX4, which streams from boot, is never asked. It asks again every
+:data:`STREAM_WAIT_S` while the autopilot stays silent (a lost request, a rebooted
+vehicle). ``stream_rate_hz=0`` (``--stream-rate 0``) never asks.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from collections import OrderedDict
 from typing import BinaryIO, Callable
@@ -37,6 +50,14 @@ GCS_SYSID = 255
 GCS_COMPID = 190  # MAV_COMP_ID_MISSIONPLANNER, as MAVProxy
 #: Sender addresses a station keeps a parser for (a flood from many ports cannot grow it)
 MAX_SENDERS = 256
+#: Seconds (station clock) an autopilot may send only heartbeats before it is asked
+#: for its streams, and between two requests to one that stays silent
+STREAM_WAIT_S = 2.0
+#: What shows that an autopilot streams to the station (ArduPilot sends STATUSTEXT,
+#: TIMESYNC and others with its streams off; the view needs the position)
+_STREAMED = frozenset({"GLOBAL_POSITION_INT"})
+#: Heartbeat types that are not autopilots (never asked for streams)
+_NOT_AUTOPILOTS = frozenset({mav.MAV_TYPE_GCS, mav.MAV_TYPE_ONBOARD_CONTROLLER})
 
 
 def split_packets(datagram: bytes) -> tuple[list[bytes], int]:
@@ -66,7 +87,7 @@ class Station:
 
     def __init__(self, links: list[UdpLink], model: FleetModel, record: BinaryIO | None = None,
                  clock: Callable[[], float] = time.time, heartbeat_hz: float = 1.0,
-                 key: bytes | None = None) -> None:
+                 key: bytes | None = None, stream_rate_hz: float = 4.0) -> None:
         self.linkset = LinkSet(links)
         self.model = model
         self.clock = clock
@@ -81,6 +102,12 @@ class Station:
         self._hb_period = 1.0 / heartbeat_hz if heartbeat_hz > 0 else None
         self._next_hb = 0.0
         self.listeners: list[Callable[[Message, tuple[str, str], float], None]] = []
+        if not (math.isfinite(stream_rate_hz) and 0.0 <= stream_rate_hz <= 65535.0):
+            raise ValueError(f"stream_rate_hz must be in [0, 65535] Hz, got {stream_rate_hz!r}")
+        self.stream_rate_hz = float(stream_rate_hz)
+        # (link, address, sysid, compid) of an autopilot -> [the time from which it must
+        # send more than heartbeats, whether anything else came, requests sent]
+        self._autopilots: dict[tuple[str, tuple[str, int], int, int], list] = {}
         now = clock()
         for lk in links:
             model.add_link(lk.name, now)
@@ -140,11 +167,48 @@ class Station:
                                      else None)
             source = (lk.name, f"{addr[0]}:{addr[1]}")
             for m in msgs:
+                self._watch_streams(lk, addr, m, t)
                 self.model.ingest(m, source, t)
                 for fn in self.listeners:
                     fn(m, source, t)
                 count += 1
         return count
+
+    def _watch_streams(self, lk: UdpLink, addr: tuple[str, int], m: Message, t: float) -> None:
+        """Ask a silent autopilot for its streams (the module docstring says when)."""
+        if self.stream_rate_hz <= 0.0:
+            return
+        key = (lk.name, addr, m.get_srcSystem(), m.get_srcComponent())
+        st = self._autopilots.get(key)
+        if m.get_type() != "HEARTBEAT":
+            if st is not None and m.get_type() in _STREAMED:
+                st[1] = True
+            return
+        if st is None:
+            if m.autopilot == mav.MAV_AUTOPILOT_INVALID or m.type in _NOT_AUTOPILOTS:
+                return
+            if len(self._autopilots) >= MAX_SENDERS:
+                return
+            self._autopilots[key] = [t + STREAM_WAIT_S, False, 0]
+            return
+        if st[1] or t < st[0]:
+            return
+        st[0] = t + STREAM_WAIT_S
+        st[2] += 1
+        data = self.encoder.message("REQUEST_DATA_STREAM", now_unix_s=t if self.key is not None else None,
+                                    target_system=key[2], target_component=key[3],
+                                    req_stream_id=mav.MAV_DATA_STREAM_ALL,
+                                    req_message_rate=max(1, int(round(self.stream_rate_hz))), start_stop=1)
+        self._record(data, t)
+        lk.send(data, to=addr)
+
+    def streams_requested(self) -> dict[tuple[int, int], int]:
+        """(sysid, compid) of each autopilot asked for its streams -> requests sent."""
+        out: dict[tuple[int, int], int] = {}
+        for (_, _, sysid, compid), st in self._autopilots.items():
+            if st[2]:
+                out[(sysid, compid)] = out.get((sysid, compid), 0) + st[2]
+        return out
 
     def run_for(self, duration_s: float, on_tick: Callable[[float], None] | None = None,
                 tick_s: float = 0.25) -> None:

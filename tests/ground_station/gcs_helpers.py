@@ -30,8 +30,8 @@ def copters(offsets_ne_m, profile="ardupilot", alt_m=20.0, home=HOME, gcs_port=N
             api_port=0, strict=False, **kw) -> Fleet:
     """Airborne copters at ``offsets_ne_m`` [(north, east)] of ``home`` (each its own home),
     GUIDED (ardupilot) / OFFBOARD by default, ``gcs`` links sending to ``gcs_port``.
-    Lenient by default: the ground station asks ArduPilot for no streams (an operator
-    sets the telemetry port's MAVn_* rates, which the lenient simulator stands for)."""
+    Lenient by default (the telemetry port streams from boot, as when an operator set its
+    MAVn_* rates); ``strict=True`` streams only once asked, as ArduPilot does."""
     specs = []
     for n, e in offsets_ne_m:
         h = ned_to_geodetic((float(n), float(e), 0.0), home)
