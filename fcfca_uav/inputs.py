@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import signal
 import sys
 from pathlib import Path
@@ -31,6 +32,7 @@ __all__ = ["InputFileError", "read_text", "finite_float", "positive_float", "non
 
 EXIT_SIGINT = 128 + signal.SIGINT    # 130, as a shell reports a command stopped by Ctrl-C
 EXIT_SIGTERM = 128 + signal.SIGTERM  # 143
+EXIT_SIGPIPE = 128 + signal.SIGPIPE  # 141, as a C tool killed by SIGPIPE (`... | head`)
 
 
 class InputFileError(ParameterError):
@@ -140,7 +142,12 @@ def _on_sigterm(signum, frame):
 def exit_on_interrupt(main, prog: str):
     """Wrap a CLI ``main(argv) -> int``: SIGTERM raises :class:`Interrupted` in the main
     thread; a KeyboardInterrupt that reaches the top prints one line and returns
-    130 (143 for SIGTERM). ``main``'s own cleanup runs on the way up."""
+    130 (143 for SIGTERM). A reader that closed its end of stdout (``fcfca plan --json |
+    head``) ends the command quietly with 141, as a C tool killed by SIGPIPE: stdout is
+    pointed at /dev/null first, so that the interpreter's last flush does not raise a
+    second time (the recipe of Python's ``signal`` documentation); never the codes the
+    commands give their own meaning (0 ok, 1 no safe plan, 2 bad input).
+    ``main``'s own cleanup runs on the way up."""
 
     def wrapped(argv: list[str] | None = None) -> int:
         old = None
@@ -156,6 +163,13 @@ def exit_on_interrupt(main, prog: str):
         except KeyboardInterrupt:
             print(f"{prog}: interrupted", file=sys.stderr, flush=True)
             return EXIT_SIGINT
+        except BrokenPipeError:
+            try:
+                devnull = os.open(os.devnull, os.O_WRONLY)
+                os.dup2(devnull, sys.stdout.fileno())
+            except (OSError, ValueError):     # no real stdout (a test's capture)
+                pass
+            return EXIT_SIGPIPE
         finally:
             if old is not None:
                 try:
