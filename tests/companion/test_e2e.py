@@ -245,7 +245,9 @@ def test_autopilot_link_cut_is_logged_and_reported(tmp_path):
         t_start = time.monotonic()
         _engage(sc)
         p0 = sc.procs[0]
-        assert (time.monotonic() - t_start) * K < 15.0, "engaged too late for the cut window"
+        # on the simulator's clock (the cut window is simulated time; a loaded machine
+        # takes longer in wall time, which says nothing about the window)
+        assert sc.sim_now() < 15.0, f"engaged at {sc.sim_now():.1f} simulated s: too late for the cut window"
         sc.wait_until(lambda: [e for e in p0.events("engage") if e[2]["to"] == "lost"], 30 / K + 5, "link lost")
         lost = [e for e in p0.events("engage") if e[2]["to"] == "lost"][0][2]
         assert lost["reason"] == "no autopilot telemetry" and lost["age_s"] > 1.5

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -80,10 +79,10 @@ def test_watch_json_and_record_against_sitl(tmp_path):
     fleet = copters([(0.0, 0.0), (0.0, 10.0)], gcs_port=g)
     try:
         fleet.start_background(2.0)
-        t0 = time.monotonic()
+        # --duration ends it (gcs()'s 60 s timeout fails a watch that never stops; no wall
+        # bound tighter than that: a loaded machine takes 11 s to start the process)
         out = gcs("watch", "--link", f"udpin:127.0.0.1:{g}", "--json", "--interval", "0.5", "--duration", "2.5",
                   "--record", tmp_path / "w.tlog")
-        assert time.monotonic() - t0 < 10
         assert out.returncode == 0, out.stderr
         snaps = [json.loads(line) for line in out.stdout.splitlines()]
         assert len(snaps) >= 4
