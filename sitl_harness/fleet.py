@@ -433,6 +433,15 @@ class Fleet:
             "send_errors": vl.send_errors,
         }
 
+    def set_link_faults(self, instance: int, link: str, faults: LinkFaults) -> None:
+        """Replace the faults of one link, both directions, from now on (a cut scheduled
+        relative to something that happened in the run, e.g. after the companions
+        engaged, which a loaded machine delays by tens of simulated seconds)."""
+        with self._lock:
+            vl = self._links[(instance, link)]
+            vl.to_vehicle.faults = faults
+            vl.from_vehicle.faults = faults
+
     # ------------------------------------------------------------------ time
 
     def _set_unix(self, unix0_s: float, unix_per_sim_s: float) -> None:

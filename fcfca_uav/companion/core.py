@@ -70,6 +70,8 @@ COMPID = 191                   # MAV_COMP_ID_ONBOARD_COMPUTER
 PLAN_REPEAT_S = 0.1
 PLAN_REPEAT_AFTER_START_S = 2.0
 MODE_RETRY_S = 1.0
+#: After a link loss, telemetry without a HEARTBEAT for this long (s) leaves the mode unknown
+LINK_BACK_MODE_WAIT_S = 3.0
 MAX_CLIMB_MPS = 3.0
 WAITING_REPORT_S = 5.0
 # A silent peer is dead-reckoned from its last state for at most this long, then held
@@ -259,6 +261,9 @@ class CompanionCore:
         self._engage_t: float | None = None         # set by the first call that passes the time
         self._waiting_logged = False
         self._before_loss = Engage.WAITING
+        self._lost_t = -math.inf             # when the autopilot link was declared lost
+        self._link_back_t: float | None = None   # when its telemetry came back
+        self.ap_mode_t = -math.inf           # when the autopilot's mode was last heard (HEARTBEAT)
         self._mode_sent_t = -math.inf
         # formation
         self.peers: dict[int, Track] = {}
@@ -446,6 +451,7 @@ class CompanionCore:
             if mode != self.ap_mode:
                 self._event(now, "autopilot_mode", mode=mode.value if mode else None, armed=self.ap_armed)
                 self.ap_mode = mode
+            self.ap_mode_t = now
             self.ap_last_rx_s = now
         elif t == "GLOBAL_POSITION_INT":
             if self.ap_sysid is not None and m.get_srcSystem() != self.ap_sysid:
@@ -973,9 +979,13 @@ class CompanionCore:
         link_ok = self._link_ok(now)
         if not link_ok and self.ap_last_rx_s is not None and self.engage is not Engage.LOST:
             self._before_loss = self.engage
+            self._lost_t = now
             self._fire(Trigger.LINK_LOST, now, reason="no autopilot telemetry", age_s=round(now - self.ap_last_rx_s, 3))
             self._statustext(now, f"FCFCA v{self.id}: autopilot link lost", 3)
-        if link_ok and self.engage is Engage.LOST:
+        if link_ok and self.engage is Engage.LOST and self._mode_heard_since_loss(now):
+            # the mode heard after the link came back decides (the one from before the loss
+            # said OFFBOARD while the autopilot's own failsafe had left it: the companion
+            # re-engaged for a moment, then released)
             trig = link_back_trigger(self._before_loss, self.ap_mode is modes.FlightMode.OFFBOARD)
             self._fire(trig, now, reason={Trigger.LINK_BACK_NOT_OFFBOARD: "autopilot link back, not offboard"}
                        .get(trig, "autopilot link back"))
@@ -1119,6 +1129,20 @@ class CompanionCore:
                 and self.readiness.ready
                 and self.z_target_m is not None and len(self.peers) == self.n - 1
                 and self.setpoints is not None and self.local_frame.offset_ne_m is not None)
+
+    def _mode_heard_since_loss(self, now: float) -> bool:
+        """Whether the autopilot's mode is known again after a link loss: a HEARTBEAT
+        heard after the loss was declared, or :data:`LINK_BACK_MODE_WAIT_S` of telemetry
+        without one (the mode is then unknown and taken as not offboard: ``ap_mode`` is
+        cleared, the safe side)."""
+        if self._link_back_t is None:
+            self._link_back_t = now
+        if self.ap_mode_t < self._lost_t:
+            if now - self._link_back_t < LINK_BACK_MODE_WAIT_S:
+                return False
+            self.ap_mode = None
+        self._link_back_t = None
+        return True
 
     def _engage_step(self, now: float, link_ok: bool) -> None:
         e = self.engage

@@ -463,3 +463,61 @@ def test_late_hold_bounds_are_validated_by_the_loader():
             parse_config(base.replace("[companion]\n", f"[companion]\n{extra}\n"))
     cfg = parse_config(base.replace("[companion]\n", "[companion]\nrate_hz = 4.0\nstate_rate_hz = 4.0\n"))
     assert cfg.companion.late_hold_s == 0.5 and cfg.companion.input_age_hold_s == 0.75   # derived defaults
+
+
+def _positions_only(rig: Rig, t: float) -> None:
+    """The autopilot's position messages without its HEARTBEAT (what comes first after
+    a cut: positions stream at 10 Hz, the heartbeat at 1 Hz)."""
+    g = ned_to_geodetic((positions_at(t)[rig.vid][0], 0.0, -450.0), ORIGIN)
+    lat, lon, alt_mm = g.to_mavlink()
+    rig.receive_ap(rig.ap_enc.message("GLOBAL_POSITION_INT", time_boot_ms=int(t * 1000) % 2**32, lat=lat, lon=lon,
+                                      alt=alt_mm, relative_alt=alt_mm, vx=2750, vy=0, vz=0, hdg=0), t)
+    rig.receive_ap(rig.ap_enc.message("LOCAL_POSITION_NED", time_boot_ms=int(t * 1000) % 2**32, x=0.0, y=0.0,
+                                      z=-450.0, vx=0.0, vy=0.0, vz=0.0), t)
+    for v, p in positions_at(t).items():
+        if v != rig.vid:
+            rig.peer_state(v, t, p)
+
+
+def _lose_link(rig: Rig, t: float) -> float:
+    for _ in range(40):                            # 2 s of autopilot silence
+        for v, p in positions_at(t).items():
+            if v != rig.vid:
+                rig.peer_state(v, t, p)
+        rig.tick(t)
+        t += 0.05
+    assert rig.comp.engage is Engage.LOST
+    return t
+
+
+@pytest.mark.parametrize("mode,then", [(modes.FlightMode.HOLD, Engage.RELEASED),
+                                       (modes.FlightMode.OFFBOARD, Engage.ENGAGED)])
+def test_after_a_link_loss_the_mode_heard_after_it_decides(rig, mode, then):
+    """The autopilot's failsafe may have left OFFBOARD during the cut: the mode known
+    from before the loss (OFFBOARD) must not re-engage the companion; the first
+    HEARTBEAT after the link came back decides."""
+    t = _lose_link(rig, engage(rig, T0))
+    for _ in range(10):                            # 0.5 s of positions, no heartbeat yet
+        _positions_only(rig, t)
+        rig.tick(t)
+        t += 0.05
+    assert rig.comp.engage is Engage.LOST
+    rig._mode = mode
+    rig.step(t, positions_at(t))
+    assert rig.comp.engage is then
+    lost_after = [(e["frm"], e["to"]) for e in rig.events("engage")]
+    assert lost_after[lost_after.index(("engaged", "lost")) + 1] == ("lost", then.value)
+
+
+def test_telemetry_back_without_a_heartbeat_releases_after_the_wait(rig):
+    from fcfca_uav.companion.core import LINK_BACK_MODE_WAIT_S
+    t = _lose_link(rig, engage(rig, T0))
+    t_back = t
+    while rig.comp.engage is Engage.LOST:
+        assert t - t_back < LINK_BACK_MODE_WAIT_S + 0.2, "still lost"
+        _positions_only(rig, t)
+        rig.tick(t)
+        t += 0.05
+    assert t - t_back >= LINK_BACK_MODE_WAIT_S
+    assert rig.comp.engage is Engage.RELEASED        # the mode is unknown: not offboard
+    assert rig.comp.ap_mode is None

@@ -234,28 +234,29 @@ def test_kill_companion_mid_transition_then_stale_peer_blocks(tmp_path):
 
 
 def test_autopilot_link_cut_is_logged_and_reported(tmp_path):
-    """Vehicle 0's API link is cut from 16 to 22 s of simulated time: its companion
-    declares the link lost, tells the ground station, and stops its stream; PX4 falls
-    back to HOLD; when the link returns the companion reports it and stays released."""
+    """Vehicle 0's API link is cut for 6 s of simulated time, from 2 s after both
+    companions engaged: its companion declares the link lost, tells the ground station,
+    and stops its stream; PX4 falls back to HOLD; when the link returns the companion
+    reports it and stays released. (The cut is scheduled from the engagement, not at a
+    fixed simulated time: on a loaded machine the processes took 47 simulated s to
+    engage, past a window fixed at 16-22 s.)"""
     from sitl_harness.link import LinkFaults
     specs = [fixed_wing_spec("px4", 0.0), fixed_wing_spec("px4", -60.0)]
-    sc = Scenario(tmp_path, specs, OUTFIELD.read_text(), speedup=K,
-                  faults={(0, "api"): LinkFaults(cut_windows=((16.0, 22.0),))})
+    sc = Scenario(tmp_path, specs, OUTFIELD.read_text(), speedup=K)
     try:
         t_start = time.monotonic()
         _engage(sc)
         p0 = sc.procs[0]
-        # on the simulator's clock (the cut window is simulated time; a loaded machine
-        # takes longer in wall time, which says nothing about the window)
-        assert sc.sim_now() < 15.0, f"engaged at {sc.sim_now():.1f} simulated s: too late for the cut window"
-        sc.wait_until(lambda: [e for e in p0.events("engage") if e[2]["to"] == "lost"], 30 / K + 5, "link lost")
+        t_cut = sc.sim_now() + 2.0
+        sc.fleet.set_link_faults(0, "api", LinkFaults(cut_windows=((t_cut, t_cut + 6.0),)))
+        sc.wait_sim(lambda: [e for e in p0.events("engage") if e[2]["to"] == "lost"], 15.0, "link lost")
         lost = [e for e in p0.events("engage") if e[2]["to"] == "lost"][0][2]
         assert lost["reason"] == "no autopilot telemetry" and lost["age_s"] > 1.5
         texts = [m.text for _, m in sc.gcs.of("STATUSTEXT")]
         assert any("v0: autopilot link lost" in t for t in texts), texts
         st = [m for _, m in sc.gcs.of("FCFCA_STATUS") if m.vehicle_id == 0]
         assert any(not (m.flags & 1) for m in st)           # FCFCA_FLAG_AUTOPILOT_OK cleared
-        sc.wait_until(lambda: [e for e in p0.events("engage") if e[2]["frm"] == "lost"], 30 / K + 5, "link back")
+        sc.wait_sim(lambda: [e for e in p0.events("engage") if e[2]["frm"] == "lost"], 20.0, "link back")
         back = [e for e in p0.events("engage") if e[2]["frm"] == "lost"][0][2]
         assert back["to"] == "released"                      # PX4 is in HOLD after its own failsafe
         assert any(m is modes.FlightMode.HOLD for _, m in sc.modes(1, t_start))
