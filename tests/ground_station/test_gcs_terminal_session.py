@@ -135,15 +135,17 @@ def test_a_person_replays_the_straight_log_and_sees_the_forecast_and_the_breach(
         tm.start()
         tm.type(f"cd {ROOT} && fcfca-gcs replay {shared_data / 'arducopter-swap-straight.tlog'} --speed 10")
         # 128.6 s of log at x10; the view redraws every 0.25 s of wall time
-        # before the new configuration: the hold, forecast safe
-        hold = tm.wait_for(lambda s: "configuration #0" in s, 15, "the first configuration")
+        # before the new configuration: the hold, forecast safe. The first wait includes
+        # the process's start (numpy, scipy and rich imported: 15 s and more on a
+        # loaded machine); the later ones are the replay's own pace, with room for load
+        hold = tm.wait_for(lambda s: "configuration #0" in s, 90, "the first configuration")
         assert "forecast collisions: none" in hold
-        swap = tm.wait_for(lambda s: "configuration #1" in s, 15, "the swap configuration")
+        swap = tm.wait_for(lambda s: "configuration #1" in s, 45, "the swap configuration")
         assert "forecast collisions: 1-2" in swap and "FCFCA plan ok: 2: dc=(0.0, 77.0)" in swap
-        breach = tm.wait_for(lambda s: "BREACH" in s, 10, "the breach in the replayed flight")
+        breach = tm.wait_for(lambda s: "BREACH" in s, 30, "the breach in the replayed flight")
         assert re.search(r"vehicles 1 and 2 are [0-9.]+ m apart", breach)
-        done = tm.wait_for(lambda s: "forecast re-run at each new configuration" in s, 20, "the final report")
+        done = tm.wait_for(lambda s: "forecast re-run at each new configuration" in s, 60, "the final report")
         assert "min 1-2 0.08 m at 73.9 s; forecast matches the flight" in done
-        tm.wait_for(lambda s: s.rstrip().endswith("#"), 5, "the shell prompt")
+        tm.wait_for(lambda s: s.rstrip().endswith("#"), 30, "the shell prompt")
     finally:
         tm.kill()
