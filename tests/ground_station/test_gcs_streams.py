@@ -43,31 +43,19 @@ def test_a_silent_ardupilot_is_asked_for_its_streams_and_streams():
         fleet.close()
 
 
-def test_with_stream_rate_0_the_station_only_listens_and_hears_no_position():
+@pytest.mark.parametrize("profile,rate,streams", [("ardupilot", 0.0, False),   # --stream-rate 0: only listens
+                                                   ("px4", 4.0, True)])         # streams from boot: never asked
+def test_the_station_asks_nobody_it_need_not_ask(profile, rate, streams):
     g = free_port()
-    fleet = copters([(0.0, 0.0)], profile="ardupilot", gcs_port=g, strict=True)
-    st = _station(g, 0.0)
+    fleet = copters([(0.0, 0.0)], profile=profile, gcs_port=g, strict=True)
+    st = _station(g, rate)
     try:
         fleet.start_background(1.0)
         run_until(st, lambda s: len(s.vehicles) == 1 and s.vehicles[0]["heartbeat_age_s"] is not None,
                   10.0, "the vehicle's heartbeat")
         st.run_for(2 * STREAM_WAIT_S + 1.0)
         snap = st.model.snapshot(st.clock())
-        assert not snap.vehicles[0]["pos_ned_m"]
-        assert st.streams_requested() == {}
-    finally:
-        st.close()
-        fleet.close()
-
-
-def test_px4_which_streams_from_boot_is_never_asked():
-    g = free_port()
-    fleet = copters([(0.0, 0.0)], profile="px4", gcs_port=g, strict=True)
-    st = _station(g, 4.0)
-    try:
-        fleet.start_background(1.0)
-        run_until(st, lambda s: len(s.vehicles) == 1 and s.vehicles[0]["pos_ned_m"], 10.0, "the PX4 position")
-        st.run_for(2 * STREAM_WAIT_S + 1.0)
+        assert bool(snap.vehicles[0]["pos_ned_m"]) is streams
         assert st.streams_requested() == {}
     finally:
         st.close()
