@@ -21,6 +21,7 @@ from fcfca_uav.mavlink import formation as fm
 from fcfca_uav.mavlink import modes
 from fcfca_uav.mavlink.codec import Encoder, Parser, mav
 from fcfca_uav.mavlink.frames import GeoPoint, ned_to_geodetic
+from paper_params import PAPER_PARAMS_TOML
 
 ORIGIN = GeoPoint(30.0, 120.0, 0.0)
 T0 = 1000.0
@@ -31,15 +32,7 @@ GCS = ("127.0.0.1", 9999)
 def three_vehicle_config(base: int, algorithm: str = "fcfca") -> str:
     return f"""
 name = "three in a row"
-[params]
-sigma_m = 5.0
-k_c = 1.0
-d_s_m = 26.0
-mu_m = 60.0
-t_c_s = 0.02
-k_qp = 0.4
-lateral_only = true
-[origin]
+{PAPER_PARAMS_TOML}[origin]
 lat_deg = 30.0
 lon_deg = 120.0
 alt_m = 0.0

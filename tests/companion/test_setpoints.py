@@ -12,6 +12,7 @@ import pytest
 
 from fcfca_uav.mavlink import setpoints as sp
 from fcfca_uav.mavlink.codec import Encoder, decode_one, mav
+from paper_params import PAPER_PARAMS_TOML
 
 COPTER_LIM = sp.AirframeLimits(max_speed_mps=10.0, max_accel_mps2=3.0, max_climb_mps=2.0)
 PLANE_LIM = sp.AirframeLimits(max_speed_mps=30.0, min_speed_mps=20.0, max_accel_mps2=2.0, max_climb_mps=3.0,
@@ -161,15 +162,7 @@ ORIGIN = GeoPoint(30.0, 120.0, 0.0)
 
 def two_vehicle_config(cruise=(27.5, 0.0), vmin=21.0, vmax=33.0, extra="") -> str:
     return f"""
-[params]
-sigma_m = 5.0
-k_c = 1.0
-d_s_m = 26.0
-mu_m = 60.0
-t_c_s = 0.02
-k_qp = 0.4
-lateral_only = true
-[origin]
+{PAPER_PARAMS_TOML}[origin]
 lat_deg = 30.0
 lon_deg = 120.0
 [companion]

@@ -21,20 +21,13 @@ from ground_station.replay import forecast_rerun
 from sitl_harness.fleet import free_udp_port_range
 
 from gcs_helpers import HOME, Sink, copters, free_port, start_companions, station, stop
+from paper_params import PAPER_PARAMS_TOML
 
 BIN = Path(sys.executable).parent
 
 FORMATION = """\
 name = "two-copter swap"
-[params]
-sigma_m = 5.0
-k_c = 1.0
-d_s_m = 26.0
-mu_m = 60.0
-t_c_s = 0.02
-k_qp = 0.4
-lateral_only = true
-heading_deg = 0.0
+""" + PAPER_PARAMS_TOML + """heading_deg = 0.0
 
 [origin]
 lat_deg = {lat}
