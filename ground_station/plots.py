@@ -226,7 +226,11 @@ def write_figures(log: FlightLog, params: StationParams, out_dir: str | Path, ti
     ax.set_xlabel("flight time (s)")
     ax.set_ylabel("m")
     ax.grid(True, alpha=0.3)
-    ax.legend()
+    if data["config_error"]["pairs"]:
+        ax.legend()
+    else:
+        ax.text(0.5, 0.5, "no configuration in the log gives every vehicle a slot\n"
+                "(or one vehicle only): no configuration error to draw", ha="center", va="center", transform=ax.transAxes)
     ax.set_title("configuration error (Fig. 8(b)); dotted: new configuration")
     fig.tight_layout()
     fig.savefig(out / "config_error.png", dpi=100)

@@ -102,7 +102,8 @@ class FormationParams:
             if not np.allclose(d_s, d_s.T):
                 raise ParameterError("d_s_m", "per-pair matrix must be symmetric")
         np.fill_diagonal(d_s, 0.0)
-        margin = self.mu_m - self.k_c * sigma_ij - d_s
+        with np.errstate(over="ignore"):       # 1e308-sized inputs: an infinite k_c*sigma fails below
+            margin = self.mu_m - self.k_c * sigma_ij - d_s
         off = ~np.eye(n, dtype=bool)
         bad = np.argwhere(off & (margin <= 0))
         if bad.size:
@@ -110,7 +111,7 @@ class FormationParams:
             raise ParameterError(
                 "mu_m", f"design condition mu - k_c*sigma_ij > d_s fails for pair ({i}, {j}): "
                 f"{self.mu_m} - {self.k_c}*{sigma_ij[i, j]:.4g} = "
-                f"{self.mu_m - self.k_c * sigma_ij[i, j]:.4g} <= d_s = {d_s[i, j]:.4g}")
+                f"{margin[i, j] + d_s[i, j]:.4g} <= d_s = {d_s[i, j]:.4g}")
         d_s.setflags(write=False)
         sigma_ij.setflags(write=False)
         object.__setattr__(self, "_d_s", d_s)
