@@ -267,6 +267,8 @@ class CompanionCore:
         self._mode_sent_t = -math.inf
         # formation
         self.peers: dict[int, Track] = {}
+        self.peer_epoch: dict[int, int] = {}      # the newest flown epoch each peer reported
+        self._behind_said = False
         self.commands: dict[int, dict] = {}        # epoch -> decoded command
         self.max_cmd_epoch = 0
         self.ann: cs.Announcement | None = None    # newest plan held (received or own)
@@ -556,6 +558,7 @@ class CompanionCore:
         if prev is not None and prev.t_s - PEER_CLOCK_STEP_S < x.t_s <= prev.t_s:
             return                      # reordered or duplicate (far older: its clock stepped back
                                         # onto its autopilot's time, clock.FormationClock)
+        self.peer_epoch[vid] = max(self.peer_epoch.get(vid, 0), int(x.epoch))
         ned = geodetic_to_ned_m(x.lat_e7 * 1e-7, x.lon_e7 * 1e-7, x.alt_mm * 1e-3, self.cfg.origin)
         self.peers[vid] = Track(min(x.t_s, now), np.asarray(ned, float), np.array(x.vel_ned_mps, float),
                                 x.lat_e7, x.lon_e7, x.alt_mm, x.epoch, int(x.phase), int(x.flags))
@@ -626,6 +629,7 @@ class CompanionCore:
         if x.vehicle_id == self.id or x.vehicle_id not in self.ids:
             return
         self.peer_health[x.vehicle_id] = (now, x.health)
+        self.peer_epoch[x.vehicle_id] = max(self.peer_epoch.get(x.vehicle_id, 0), int(x.epoch))
         if (self.state.phase is Phase.TRANSITION and x.epoch == self.state.epoch
                 and x.phase is fm.Phase.RESTORATION):
             # the restoration leg begins where the vehicles are now: the next guidance
@@ -1128,7 +1132,25 @@ class CompanionCore:
         return (link_ok and self.family is not None and self.own is not None and self.ap_armed
                 and self.readiness.ready
                 and self.z_target_m is not None and len(self.peers) == self.n - 1
-                and self.setpoints is not None and self.local_frame.offset_ne_m is not None)
+                and self.setpoints is not None and self.local_frame.offset_ne_m is not None
+                and self.behind_formation() is None)
+
+    def behind_formation(self) -> tuple[int, int] | None:
+        """(the newest epoch a peer flies, the peer) when it is newer than every epoch
+        this companion knows (flown, pending or announced), else None.
+
+        A companion restarted in flight begins at epoch 0 with its file's slots; the
+        formation may fly a newer configuration (or one re-formed without this vehicle),
+        so engaging would fly it towards a slot the others no longer keep clear. It does
+        not engage: it says so (``behind_formation``, STATUSTEXT) and waits, its vehicle
+        in the autopilot's own mode, until it hears that epoch's plan (the coordinator
+        repeats a plan to every peer that has not acknowledged it)."""
+        if not self.peer_epoch:
+            return None
+        vid, e = max(self.peer_epoch.items(), key=lambda kv: (kv[1], -kv[0]))
+        known = max(self.state.epoch, self.ann.epoch if self.ann is not None else 0,
+                    self.pending[0].epoch if self.pending is not None else 0)
+        return (e, vid) if e > known else None
 
     def _mode_heard_since_loss(self, now: float) -> bool:
         """Whether the autopilot's mode is known again after a link loss: a HEARTBEAT
@@ -1153,6 +1175,10 @@ class CompanionCore:
                         armed=self.ap_armed, position=self.own is not None, peers_missing=missing,
                         readiness=self.readiness.state.value, waiting_for=self.readiness.waiting_for(now),
                         setpoints=self.setpoint_error)
+        if e is Engage.WAITING and not self._behind_said and (b := self.behind_formation()) is not None:
+            self._behind_said = True
+            self._event(now, "behind_formation", epoch=self.state.epoch, formation_epoch=b[0], peer=b[1])
+            self._statustext(now, f"FCFCA v{self.id}: formation epoch {b[0]}, mine {self.state.epoch}: waiting", 4)
         if e is Engage.WAITING:
             if self.ready(link_ok):
                 if self.family is modes.AutopilotFamily.PX4:

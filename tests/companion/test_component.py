@@ -121,11 +121,11 @@ class Rig:
         return out
 
     # --- the test as the other companions
-    def peer_state(self, vid: int, t_s: float, pos_ne, vel_ne=(27.5, 0.0), flags: int = 7) -> None:
+    def peer_state(self, vid: int, t_s: float, pos_ne, vel_ne=(27.5, 0.0), flags: int = 7, epoch: int = 0) -> None:
         g = ned_to_geodetic((pos_ne[0], pos_ne[1], -450.0), ORIGIN)
         lat, lon, alt = g.to_mavlink()
         data = self.peer_enc[vid].message("FCFCA_PEER_STATE", time_usec=int(t_s * 1e6), lat=lat, lon=lon, alt=alt,
-                                          vn=float(vel_ne[0]), ve=float(vel_ne[1]), vd=0.0, epoch=0,
+                                          vn=float(vel_ne[0]), ve=float(vel_ne[1]), vd=0.0, epoch=epoch,
                                           vehicle_id=vid, phase=0, flags=flags)
         self.receive_net(data, t_s, vid)
 
@@ -514,3 +514,29 @@ def test_telemetry_back_without_a_heartbeat_releases_after_the_wait(rig):
     assert t - t_back >= LINK_BACK_MODE_WAIT_S
     assert rig.comp.engage is Engage.RELEASED        # the mode is unknown: not offboard
     assert rig.comp.ap_mode is None
+
+
+def test_a_companion_restarted_behind_the_formation_does_not_engage_and_says_so(rig):
+    """Restarted in flight, a companion begins at epoch 0 with its file's slots while
+    its peers fly epoch 2: engaging would fly it towards a slot the others no longer
+    keep clear. It waits, says why once, and never streams a setpoint or asks for
+    OFFBOARD."""
+    t = T0
+    for _ in range(120):                              # 6 s: far beyond warm-up
+        rig.autopilot(t, positions_at(t)[rig.vid])
+        for v, p in positions_at(t).items():
+            if v != rig.vid:
+                rig.peer_state(v, t, p, epoch=2)
+        rig.tick(t)
+        t += 0.05
+    assert rig.comp.engage is Engage.WAITING
+    assert rig.comp.behind_formation() == (2, 0)
+    assert rig.events("behind_formation") == [{"epoch": 0, "formation_epoch": 2, "peer": 0}]
+    texts = [m.text for m in rig.peer_received() if m.get_type() == "STATUSTEXT"]
+    assert any("formation epoch 2, mine 0: waiting" in x for x in texts), texts
+    sent = {m.get_type() for m in rig.ap_received()}
+    assert "SET_POSITION_TARGET_LOCAL_NED" not in sent
+    # the same companion among peers at its own epoch engages
+    fresh = Rig()
+    engage(fresh, T0)
+    assert fresh.comp.behind_formation() is None and not fresh.events("behind_formation")
