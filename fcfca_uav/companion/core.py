@@ -1143,8 +1143,8 @@ class CompanionCore:
         formation may fly a newer configuration (or one re-formed without this vehicle),
         so engaging would fly it towards a slot the others no longer keep clear. It does
         not engage: it says so (``behind_formation``, STATUSTEXT) and waits, its vehicle
-        in the autopilot's own mode, until it hears that epoch's plan (the coordinator
-        repeats a plan to every peer that has not acknowledged it)."""
+        in the autopilot's own mode, until it holds a plan of that epoch or newer (the
+        next command's plan, which every companion hears and checks)."""
         if not self.peer_epoch:
             return None
         vid, e = max(self.peer_epoch.items(), key=lambda kv: (kv[1], -kv[0]))
