@@ -19,9 +19,16 @@ Scheme (see docs/companion.md for why):
 
 Stale peers: a vehicle whose state is older than ``peer_timeout_s``, or whose companion
 is not streaming setpoints (its autopilot left OFFBOARD), cannot be told anything. It is modelled as an obstacle at its predicted position (its target is its
-predicted relative position); a command that would move it, or a plan that gives it a
-transition vector, is REFUSED; the exact check then guarantees that no transition
-path of the others comes within d_s of it.
+predicted relative position); a command that would move it is REFUSED. The planner
+is told that it may not move (``immovable``, :func:`fcfca_uav.core.solver.plan`): it
+is never the mover of a coordinated pair, keeps its slot and its place on every
+stage, so the others detour around it; a plan that would still give it a transition
+vector is REFUSED (the last word); the exact check then guarantees that no transition
+path of the others comes within d_s of it. A receiver recomputes with the vehicles it
+sees stale that the announcement keeps where they are (commanded target = snapshot
+position, float32-exact): the coordinator's immovable set whenever their views agree
+(a lost vehicle: always, after ``lost_after_s``); where they differ, the digests
+differ and the receiver falls back to the exact check of the announced plan.
 
 Plans in stages and free assignments. The announcement carries the snapshot, the
 commanded targets, the slot each vehicle takes (``slots``: its own unless the
@@ -185,6 +192,19 @@ def compute(state: GuidanceState, config: GuidanceConfig, *, epoch: int, coordin
     return _plan(state, config, epoch, coordinator, ids, pos, tgt, stale, t_snap_s, t_start_s)
 
 
+def refused(epoch: int, coordinator: int, t_snap_s: float, t_start_s: float, ids, positions_m, reason: str,
+            targets_m=None) -> Announcement:
+    """A REFUSED announcement for ``epoch``: the snapshot (float32), the targets
+    (default: the snapshot, nobody moves), no transition, and the reason. Digest
+    included: a receiver acknowledges it and keeps its slots."""
+    pos = f32(positions_m)
+    tgt = pos if targets_m is None else f32(targets_m)
+    if not reason:
+        raise ParameterError("reason", "a refused plan says why")
+    return _ann(epoch, coordinator, t_snap_s, t_start_s, PlanStatus.REFUSED, ids, pos, tgt, np.zeros_like(pos),
+                reason)
+
+
 def _ann(epoch, coordinator, t_snap, t_start, status, ids, pos, tgt, d, reason="", slots=(), legs=()
          ) -> Announcement:
     ident = tuple(range(len(ids)))
@@ -211,8 +231,9 @@ def _fly(config: GuidanceConfig, ann: Announcement, plan, t_start: float) -> Gui
 
 def _plan(state, config, epoch, coordinator, ids, pos, tgt, stale, t_snap, t_start):
     zero = np.zeros_like(pos)
+    immovable = tuple(k for k, s_ in enumerate(stale) if s_)       # obstacles where they are
     try:
-        out = new_configuration(state, snapshot_config(config, t_start), pos, t_start, tgt)
+        out = new_configuration(state, snapshot_config(config, t_start), pos, t_start, tgt, immovable=immovable)
     except ParameterError as exc:
         return _ann(epoch, coordinator, t_snap, t_start, PlanStatus.REFUSED, ids, pos, tgt, zero, str(exc)), None, ()
     st = out.state
@@ -238,12 +259,15 @@ def _plan(state, config, epoch, coordinator, ids, pos, tgt, stale, t_snap, t_sta
     return ann, _fly(config, ann, p, t_start), out.events
 
 
-def verify(state: GuidanceState, config: GuidanceConfig, ann: Announcement, ids
+def verify(state: GuidanceState, config: GuidanceConfig, ann: Announcement, ids, stale=()
            ) -> tuple[AckResult, GuidanceState | None, str]:
     """A receiver's check of an announcement: recompute, compare, or exact-check.
 
-    Returns the ack result, the state to fly from ``ann.t_start_s`` (None if nothing
-    is flown) and a note for the event log.
+    ``stale``: the indices this receiver sees stale or uncontrolled (lost); those the
+    announcement keeps where they are (target = snapshot position) are immovable in
+    the recomputation, as on the coordinator (module docstring). Returns the ack
+    result, the state to fly from ``ann.t_start_s`` (None if nothing is flown) and a
+    note for the event log.
     """
     n = len(ids)
     if tuple(ann.ids) != tuple(ids) or ann.positions_m.shape != (n, 2):
@@ -258,9 +282,9 @@ def verify(state: GuidanceState, config: GuidanceConfig, ann: Announcement, ids
         return AckResult.MISMATCH, None, "digest does not match the announced content"
     if not ann.flown:
         return AckResult.ACCEPTED, None, f"plan {ann.status.name.lower()}: {ann.reason or 'slots kept'}"
-    stale = [False] * n
+    kept = [k in set(stale) and bool(np.array_equal(ann.targets_m[k], ann.positions_m[k])) for k in range(n)]
     mine, st, _ = _plan(state, config, ann.epoch, ann.coordinator, ids, ann.positions_m, ann.targets_m,
-                        stale, ann.t_snap_s, ann.t_start_s)
+                        kept, ann.t_snap_s, ann.t_start_s)
     if mine.digest == ann.digest and st is not None:
         legs = len(ann.legs_m)
         return AckResult.ACCEPTED, st, "recomputed: identical" + (f" ({legs} stages)" if legs > 1 else "")

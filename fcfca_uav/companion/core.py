@@ -688,7 +688,8 @@ class CompanionCore:
             self._ack(now, ann, cs.AckResult.OLD_EPOCH)
             return
         gc, rf = self.lost.config_for(self.gcfg, ann.t_start_s)          # lost peers: grown d_s
-        result, st, note = cs.verify(self.state, gc, ann, self.ids)
+        seen_stale = [k for k, vid in enumerate(self.ids) if not self.controlled(vid, now)]   # immovable, as planned
+        result, st, note = cs.verify(self.state, gc, ann, self.ids, stale=seen_stale)
         self._event(now, "plan_received", epoch=ann.epoch, coordinator=ann.coordinator,
                     status=ann.status.name.lower(), result=result.name.lower(), note=note,
                     digest=f"{ann.digest:016x}", t_start=round(ann.t_start_s, 3), deltas_m=ann.deltas_m,
@@ -856,7 +857,7 @@ class CompanionCore:
         if not why:
             gc, rf = self.lost.config_for(self.gcfg, t_start)
             obst = {self.ids.index(v): cs.f32(x_start)[self.ids.index(v)] for v in rf.lost}
-            # the lost vehicles' slots are where they are (the consensus refuses to move a stale one)
+            # the lost vehicles' slots are where they are: the planner may not move them
             slots = np.array(self.state.targets_m, float)
             for j, p in obst.items():
                 slots[j] = p
@@ -895,10 +896,7 @@ class CompanionCore:
                 why = "no configuration without it clears its obstacle inside the corridor"
             self._pending_rf = rf
         if ann is None:
-            pos = cs.f32(x_start)
-            ann = cs._ann(e, self.id, now, t_start, cs.PlanStatus.REFUSED, self.ids, pos, pos,
-                          np.zeros_like(pos), why)
-            st = None
+            ann, st = cs.refused(e, self.id, now, t_start, self.ids, x_start, why), None
         self._event(now, "reform_planned", epoch=e, lost=k, status=ann.status.name.lower(),
                     reason=ann.reason, tries=tries, shift_m=None if shift is None else [round(float(x), 2) for x in shift],
                     targets_m=ann.targets_m, radius_m=None if self._pending_rf is None else self._pending_rf.radius_m)

@@ -267,13 +267,17 @@ def relative_positions(config: GuidanceConfig, positions_m, t_s: float) -> np.nd
 
 
 def new_configuration(state: GuidanceState, config: GuidanceConfig, positions_m, t_s: float,
-                      targets_m) -> StepOutput:
+                      targets_m, *, immovable=()) -> StepOutput:
     """A new target configuration arrives: forecast, coordinate, and start flying.
 
     For FCFCA an infeasible plan is reported and **not flown**: the formation goes on
     with what it was doing (its previous slots, or the checked plan it was flying).
     The baseline simply takes the new slots. The returned ``velocity_cmd_mps`` is
     None here: the next :func:`step` computes the commands.
+
+    ``immovable``: indices of vehicles that may not move (lost, or not under formation
+    control), whose targets are their positions: the planner never moves them
+    (:func:`fcfca_uav.core.solver.plan`). Default none.
     """
     x = relative_positions(config, positions_m, t_s)
     tgt = np.array(targets_m, dtype=float)
@@ -285,7 +289,7 @@ def new_configuration(state: GuidanceState, config: GuidanceConfig, positions_m,
         st = GuidanceState(_advance(phase, Phase.RESTORATION), tgt, zero, 0.0, epoch)
         return StepOutput(st, None, (("configuration", {"epoch": epoch}),))
     p = make_plan(x, tgt, config.params, mode=config.mode, solver=config.solver,
-                  assignment=config.assignment, speed_mps=_relative_speed(config))
+                  assignment=config.assignment, speed_mps=_relative_speed(config), immovable=immovable)
     events = [("forecast", {"epoch": epoch, "collisions": [list(c) for c in p.forecast.collisions]})]
     if p.status is PlanStatus.INFEASIBLE:
         events.append(("infeasible", {"epoch": epoch, "reason": p.reason}))

@@ -51,6 +51,10 @@ from .forecast import Forecast, ForecastMode, forecast, pairwise
 from .params import FormationParams
 
 
+#: How far (metres) an immovable vehicle's target may be from its position (:func:`plan`).
+IMMOVABLE_TOL_M = 1e-3
+
+
 class PlanStatus(str, Enum):
     """Outcome of planning."""
 
@@ -185,6 +189,7 @@ class _Problem:
     params: FormationParams
     mode: CheckMode
     options: SolverOptions
+    immovable: frozenset = frozenset()
     q: np.ndarray = field(init=False)
     c: np.ndarray = field(init=False)
     _checkers: dict = field(init=False, default_factory=dict)
@@ -469,11 +474,18 @@ def _worst_failing(ev: Evaluation) -> tuple[int, int] | None:
 
 
 def _mover_order(prob: _Problem, pair: tuple[int, int]) -> list[int]:
-    """Which vehicle of a pair to try first: the one farther from its new slot (the
-    vehicle that is reconfiguring, as UAV1 in the paper's outfield swap), then the
-    lower index. Only breaks ties between equally cheap plans."""
+    """The vehicles of a pair that may move, the one to try first first: the one
+    farther from its new slot (the vehicle that is reconfiguring, as UAV1 in the
+    paper's outfield swap), then the lower index. Only breaks ties between equally
+    cheap plans. An immovable vehicle (:func:`plan`'s ``immovable``) is never listed."""
     err = np.linalg.norm(prob.targets - prob.positions, axis=1)
-    return sorted(pair, key=lambda v: (-round(float(err[v]), 9), v))
+    return sorted((v for v in pair if v not in prob.immovable), key=lambda v: (-round(float(err[v]), 9), v))
+
+
+def _both_immovable(prob: _Problem, pair: tuple[int, int], clearance_m: float) -> str:
+    k, l = pair
+    return (f"pair ({k}, {l}) is forecast to collide and neither may move: vehicles {k} and {l} are "
+            f"immovable (clearance {clearance_m:.1f} m)")
 
 
 def _cascade(prob, deltas, fixed, coordinated, solver, rng, bound: float = math.inf):
@@ -493,6 +505,8 @@ def _cascade(prob, deltas, fixed, coordinated, solver, rng, bound: float = math.
         if pair is None:
             return deltas, coordinated
         k, l = pair
+        if all(v in prob.immovable for v in pair):
+            return None, _both_immovable(prob, pair, float(ev.clearance_m[k, l]))
         movers = [v for v in _mover_order(prob, (k, l)) if v not in fixed]
         if not movers:
             return None, (f"pair ({k}, {l}) is forecast to collide and both vehicles are "
@@ -519,7 +533,8 @@ def _cascade(prob, deltas, fixed, coordinated, solver, rng, bound: float = math.
 def plan(positions_m, targets_m, params: FormationParams, *,
          mode: CheckMode | str = CheckMode.SAFE, solver: SolverKind | str = SolverKind.DEFAULT,
          seed: int = 0, options: SolverOptions | None = None,
-         assignment: Assignment | str = Assignment.FIXED, speed_mps: float | None = None) -> Plan:
+         assignment: Assignment | str = Assignment.FIXED, speed_mps: float | None = None,
+         immovable=()) -> Plan:
     """The whole plan for a new target configuration.
 
     ``positions_m`` (current q_i) and ``targets_m`` (new c_i) are (n, 2) arrays,
@@ -542,6 +557,16 @@ def plan(positions_m, targets_m, params: FormationParams, *,
        ``speed_mps``). ``"paper"`` mode stays the paper's single transition.
     4. ``INFEASIBLE`` with a reason: two targets within d_s + margin of each other
        (every plan ends there), or no staged construction inside the corridor.
+
+    ``immovable``: indices of vehicles that may not move (a vehicle whose companion is
+    lost or not under formation control: nobody can tell it anything). Each one's
+    target must be its position (within :data:`IMMOVABLE_TOL_M`; a
+    :class:`ParameterError` names the vehicle otherwise): it is an obstacle where it
+    is. It is never a mover (its Δc is exactly zero, on every leg), keeps its own slot
+    under free assignment (the others share the remaining slots), and every stage
+    target of it is its target, where it is. A forecast collision of two immovable
+    vehicles cannot be coordinated: ``INFEASIBLE``, the reason naming both. Default:
+    none, the paper's planner unchanged.
     """
     mode = CheckMode(mode)
     solver = SolverKind(solver)
@@ -555,22 +580,27 @@ def plan(positions_m, targets_m, params: FormationParams, *,
     if pos.shape != (n, 2) or not np.all(np.isfinite(pos)):
         raise ParameterError("position_m", f"need {n} finite [north, east] positions, got shape {pos.shape}")
     params.check_targets(tgt)
+    imm = _immovable(immovable, pos, tgt)
     slots = tuple(range(n))
     if assignment is Assignment.FREE:
-        cost = np.sum((pos[:, None, :] - tgt[None, :, :]) ** 2, axis=-1)
-        _, cols = linear_sum_assignment(cost)
+        mov = np.array([k for k in range(n) if k not in imm], dtype=int)
+        cols = np.arange(n)
+        if mov.size:
+            cost = np.sum((pos[mov][:, None, :] - tgt[mov][None, :, :]) ** 2, axis=-1)
+            _, c = linear_sum_assignment(cost)
+            cols[mov] = mov[c]
         slots = tuple(int(c) for c in cols)
         tgt = tgt[cols]
-    base = _plan_single(pos, tgt, params, mode, solver, seed, options)
+    base = _plan_single(pos, tgt, params, mode, solver, seed, options, imm)
     if base.ok and base.needs_transition:
         base = _snapped(base, pos, tgt, params, mode)
     if base.ok:
         stages = (tgt + base.transition_m,) if base.needs_transition else ()
-        return _finish(base, tgt, slots, stages, base.strategy, speed_mps, pos, params)
+        return _finish(base, tgt, slots, stages, base.strategy, speed_mps, pos, params, imm)
     if mode is not CheckMode.SAFE:
         return replace(base, targets_m=tgt, slots=slots, strategy=Strategy.NONE)
     # 3a. the cascade with backtracking
-    prob = _Problem(pos, tgt, params, mode, options or SolverOptions())
+    prob = _Problem(pos, tgt, params, mode, options or SolverOptions(), imm)
     if len(base.forecast.collisions) <= (options or SolverOptions()).backtrack_max_collisions:
         found = _backtrack(prob, solver, np.random.default_rng(seed), (options or SolverOptions()).backtrack_nodes)
         if found is not None:
@@ -580,7 +610,7 @@ def plan(positions_m, targets_m, params: FormationParams, *,
                 total, records = _total_cost(prob, out, coord)
                 p = Plan(PlanStatus.OK, out, base.forecast, tuple(records), total, ev, mode=mode, solver=solver)
                 p = _snapped(p, pos, tgt, params, mode)
-                return _finish(p, tgt, slots, (tgt + out,), Strategy.BACKTRACKING, speed_mps, pos, params)
+                return _finish(p, tgt, slots, (tgt + out,), Strategy.BACKTRACKING, speed_mps, pos, params, imm)
     # 4. (checked first) a reason that no plan can exist
     c = pairwise(tgt)
     dist = np.linalg.norm(c, axis=-1)
@@ -588,7 +618,8 @@ def plan(positions_m, targets_m, params: FormationParams, *,
     bad = np.argwhere(np.triu(dist <= clear, 1))
     if bad.size:
         i, j = (int(x) for x in bad[0])
-        why = (f"targets of vehicles {i} and {j} are {dist[i, j]:.1f} m apart: every plan ends there, and "
+        both = (f" (vehicles {i} and {j} are immovable: neither may move)" if i in imm and j in imm else "")
+        why = (f"targets of vehicles {i} and {j} are {dist[i, j]:.1f} m apart{both}: every plan ends there, and "
                f"the check needs more than d_s + margin = {clear[i, j]:.1f} m")
         return replace(base, reason=why, targets_m=tgt, slots=slots, strategy=Strategy.NONE)
     # 3b. plans in stages: the candidates by estimated forming time, the first that
@@ -596,7 +627,7 @@ def plan(positions_m, targets_m, params: FormationParams, *,
     cands = []
     tried_corridor = False
     for kind, stages in _staged_candidates(pos, tgt, params):
-        stages = staging.dedupe(pos, stages, tgt)
+        stages = staging.dedupe(pos, staging.pinned(stages, tgt, imm), tgt)
         if not stages:
             continue
         if not staging.inside_corridor(params, stages):
@@ -621,7 +652,7 @@ def plan(positions_m, targets_m, params: FormationParams, *,
     delta0 = stages[0] - tgt
     p = Plan(PlanStatus.OK, delta0, base.forecast, (), math.nan, ev, mode=mode, solver=solver,
              staged_evaluation=sev)
-    return _finish(p, tgt, slots, tuple(stages), kind, speed_mps, pos, params)
+    return _finish(p, tgt, slots, tuple(stages), kind, speed_mps, pos, params, imm)
 
 
 def _snapped(p: Plan, pos, tgt, params: FormationParams, mode: CheckMode) -> Plan:
@@ -669,7 +700,32 @@ def _snapped(p: Plan, pos, tgt, params: FormationParams, mode: CheckMode) -> Pla
                    group_cost_m=total if p.coordinated else p.group_cost_m)
 
 
-def _finish(p: Plan, tgt, slots, stages, strategy, speed_mps, pos, params) -> Plan:
+def _immovable(immovable, pos: np.ndarray, tgt: np.ndarray) -> frozenset:
+    """The immovable indices, checked: each in the formation, its target its position."""
+    n = len(pos)
+    out = set()
+    for v in immovable:
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 0 <= int(v) < n:
+            raise ParameterError("immovable", f"vehicle index {v!r} is not in a formation of {n}")
+        k = int(v)
+        off = float(np.linalg.norm(tgt[k] - pos[k]))
+        if not off <= IMMOVABLE_TOL_M:
+            raise ParameterError("immovable", f"vehicle {k} may not move, but its target is {off:.3f} m from "
+                                              f"its position (an immovable vehicle's target is where it is)")
+        out.add(k)
+    return frozenset(out)
+
+
+def _finish(p: Plan, tgt, slots, stages, strategy, speed_mps, pos, params, imm: frozenset = frozenset()) -> Plan:
+    for k in imm:
+        # the last word on an immovable vehicle: its own slot, zero on every leg
+        if slots[k] != k or any(np.any(np.asarray(s, float)[k] != tgt[k]) for s in stages) \
+                or np.any(p.transition_m[k] != 0.0):
+            z = np.zeros_like(np.asarray(tgt, float))
+            return replace(p, status=PlanStatus.INFEASIBLE, transition_m=z, coordinated=(), group_cost_m=math.inf,
+                           reason=f"the plan found would move vehicle {k}, which is immovable",
+                           targets_m=np.array(tgt, float), slots=tuple(slots), stages_m=(),
+                           strategy=Strategy.NONE, staged_evaluation=None)
     stages = tuple(np.array(s, float) for s in stages)
     for s in stages:
         s.setflags(write=False)
@@ -693,7 +749,8 @@ def _staged_candidates(pos, tgt, params):
 def _backtrack(prob: _Problem, solver, rng, budget: int):
     """Depth-first cascade over every mover and side, cheapest first, within ``budget``
     nodes; a vehicle already coordinated may move again when both of a failing
-    pair's vehicles are (the exact check of all pairs runs at every node).
+    pair's vehicles are (the exact check of all pairs runs at every node) -- an
+    immovable one never does.
     Returns (deltas, coordinated) of the cheapest complete plan found, or None."""
     n = prob.params.n
     best: list = []
@@ -712,6 +769,8 @@ def _backtrack(prob: _Problem, solver, rng, budget: int):
             return
         k, l = pair
         movers = [v for v in _mover_order(prob, (k, l)) if v not in fixed] or _mover_order(prob, (k, l))
+        if not movers:
+            return                      # both immovable: a dead branch
         kids = []
         for mover in movers:
             for cand in _candidates(prob, deltas, k, l, mover, solver, rng):
@@ -735,16 +794,17 @@ def _backtrack(prob: _Problem, solver, rng, budget: int):
 
 
 def _plan_single(pos, tgt, params: FormationParams, mode: CheckMode, solver: SolverKind,
-                 seed: int, options: SolverOptions | None) -> Plan:
+                 seed: int, options: SolverOptions | None, immovable: frozenset = frozenset()) -> Plan:
     """Forecast, coordinate and cascade: the paper's single-transition FCFCA plan.
 
     ``positions_m`` (current q_i) and ``targets_m`` (new c_i) are (n, 2) arrays,
     [north, east] metres in the shared frame. ``mode`` selects the forecast and the
     transition check together (``"safe"`` or ``"paper"``). Never raises for an
     infeasible geometry: that is a :class:`Plan` with status ``INFEASIBLE``.
+    ``immovable``: indices never chosen as a mover (their Δc stays zero).
     """
     n = params.n
-    prob = _Problem(pos, tgt, params, mode, options or SolverOptions())
+    prob = _Problem(pos, tgt, params, mode, options or SolverOptions(), immovable)
     fc = forecast(pos, tgt, params, ForecastMode(mode.value))
     zero = np.zeros((n, 2))
     ev0 = prob.evaluate(zero)
@@ -779,6 +839,9 @@ def _branch_and_cascade(prob: _Problem, first, solver, rng, reasons: list[str]):
     n = prob.params.n
     zero = np.zeros((n, 2))
     k, l = first
+    if all(v in prob.immovable for v in first):
+        reasons.append(_both_immovable(prob, first, float(prob.evaluate(zero).clearance_m[k, l])))
+        return None
     branches = []
     for mover in _mover_order(prob, (k, l)):
         for cand in _candidates(prob, zero, k, l, mover, solver, rng):

@@ -70,6 +70,22 @@ def dedupe(pos: np.ndarray, stages: list[np.ndarray], tgt: np.ndarray) -> list[n
     return out
 
 
+def pinned(stages: list[np.ndarray], tgt: np.ndarray, immovable) -> list[np.ndarray]:
+    """The stages with every immovable vehicle's row (indices) set to its target, where
+    it is: the constructions move every vehicle, an immovable one may not move. Pinned,
+    a construction loses the guarantee its module docstring gives it (the vehicle that
+    stays may sit in a lane), so only the exact check (:func:`robust_ok`) decides."""
+    if not immovable:
+        return stages
+    idx = sorted(immovable)
+    out = []
+    for st in stages:
+        st = np.array(st, float)
+        st[idx] = tgt[idx]
+        out.append(st)
+    return out
+
+
 def switch_clearance(params: FormationParams) -> float:
     """D: the separation the constructions aim for, d_s + margin plus twice the
     widest formed band (a switch happens anywhere within k_c σ of a stage)."""
