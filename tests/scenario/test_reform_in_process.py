@@ -3,8 +3,10 @@ autopilots in process, lockstep (fcfca_lab/scenario/companions.py), seeded.
 
 The fault matrix's row over real processes (tests/scenario/test_fault_matrix.py) on a
 loaded machine may starve; this is the same flight, the same cores and the same
-simulated ArduCopters, deterministic. Distances from every vehicle's own telemetry
-(the simulator's position), the dead one's included. Marked e2e for its length.
+simulated ArduCopters, deterministic, for every vehicle of the six as the dead one (the
+planner is told that the lost vehicle may not move: it is never a mover of the
+re-formation). Distances from every vehicle's own telemetry and from the simulator's
+ground truth, the dead one's included. Marked e2e for its length (about 25 s each).
 """
 
 from __future__ import annotations
@@ -40,15 +42,13 @@ def pair_error(q: np.ndarray, c: np.ndarray) -> float:
     return float(np.linalg.norm(e, axis=-1).max())
 
 
-@pytest.mark.parametrize("dead", [2, pytest.param(3, marks=pytest.mark.xfail(strict=False, reason=(
-    "open (issue 13, item 3): with v3 lost the re-formation is refused ('the plan would move vehicle 3, which "
-    "is stale or uncontrolled', 8 translated configurations tried): the planner is not told that a lost vehicle "
-    "may not move, and the consensus refuses a plan that moves it")))])
+@pytest.mark.parametrize("dead", [1, 2, 3, 4, 5, 6])
 def test_companion_killed_the_rest_re_form_without_it_no_breach(dead):
     swap = Command(T_CMD, fm.FormationCommand(1, fm.Command.SWAP, swap=(2, 5)))
     t_kill = T_CMD + 1.0 + 5.0                        # 5 s into the transition (plan_lead_s 1 s)
     reform = Command(t_kill + 7.0, fm.FormationCommand(2, fm.Command.REFORM_WITHOUT, swap=(dead, dead)))
-    r = fly(CFG, specs(), duration_s=t_kill + 60.0, commands=[swap, reform], kills=[Kill(dead, t_kill)], seed=4)
+    r = fly(CFG, specs(), duration_s=t_kill + 60.0, commands=[swap, reform], kills=[Kill(dead, t_kill)], seed=4,
+            control=lambda f: ())                     # records the ground truth
     alive = [v for v in CFG.ids if v != dead]
     assert all(r.of(v, "plan_started") for v in alive)
     assert not any(e.details.get("phase") == "formed" for e in r.of(alive[0], "plan_started"))
@@ -68,11 +68,23 @@ def test_companion_killed_the_rest_re_form_without_it_no_breach(dead):
     q = np.array([r.last_ne_m[v] for v in ids])
     tgt = np.array(rp[0]["targets_m"], float)
     err = pair_error(q[idx], tgt[idx])
-    print(f"\nkill v{dead}: re-formed, pair error {err:.2f} m, shift {rp[0]['shift_m']}, "
-          f"radius {rp[0]['radius_m'][dead]:.2f} m, tries {rp[0]['tries']}, min distance {r.min_distance_m:.2f} m "
-          f"(d_s {D_S}), {r.sim_s:.0f} s flown in {r.wall_s:.0f} s")
+    # from ground truth: when the five first came within k_c sigma_ij of the re-formation
+    # (after the command), and the closest any two came -- the dead one included
+    t_re = reform.t_s
+    tr = r.truth_t_s >= t_re
+    errs = np.array([pair_error(x[idx], tgt[idx]) for x in r.truth_ne_m[tr]])
+    formed = np.nonzero(errs <= 10.0)[0]
+    t_formed = float(r.truth_t_s[tr][formed[0]] - t_re) if formed.size else None
+    dist = np.linalg.norm(r.truth_ne_m[:, :, None] - r.truth_ne_m[:, None, :], axis=-1)
+    dist[:, np.arange(6), np.arange(6)] = np.inf
+    truth_min = float(dist.min())
+    print(f"\nkill v{dead}: re-formed {t_formed} s after the command, pair error {err:.2f} m, shift "
+          f"{rp[0]['shift_m']}, radius {rp[0]['radius_m'][dead]:.2f} m, tries {rp[0]['tries']}, min distance "
+          f"{r.min_distance_m:.2f} m telemetry / {truth_min:.2f} m ground truth (d_s {D_S}), "
+          f"{r.sim_s:.0f} s flown in {r.wall_s:.0f} s")
     assert err <= 10.0
-    assert r.min_distance_m > D_S
+    assert t_formed is not None and t_formed < 45.0
+    assert r.min_distance_m > D_S and truth_min > D_S
     # and clear of the dead vehicle's disk by d_s at the end
     dq = np.linalg.norm(q[idx] - q[ids.index(dead)], axis=1)
     assert dq.min() > D_S + rp[0]["radius_m"][dead]
