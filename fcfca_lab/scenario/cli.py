@@ -230,7 +230,7 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_faults(args) -> int:
-    from .faultmatrix import SIX_SCALED, full_matrix, quick_matrix, render, run_matrix
+    from .faultmatrix import SIX_SCALED, full_matrix, in_process_matrix, quick_matrix, render, run_matrix
     from .shipped import ShippedFileMissing, shipped_file
 
     try:
@@ -238,7 +238,7 @@ def cmd_faults(args) -> int:
     except ShippedFileMissing as exc:
         print(f"fcfca scenario faults: {exc}", file=sys.stderr)
         return 2
-    faults = quick_matrix() if args.quick else full_matrix()
+    faults = quick_matrix() if args.quick else in_process_matrix() if args.in_process else full_matrix()
     if args.only:
         kinds = {f.kind for f in faults}
         want = [k.strip() for k in args.only.split(",") if k.strip()]
@@ -344,7 +344,8 @@ def add_parser(sub) -> None:
     f.add_argument("--seed", type=int_range(0), default=1)
     f.add_argument("--workdir", default=None, help="keep every run's logs here (default a new temporary directory)")
     f.add_argument("--only", default=None, metavar="KIND[,KIND]",
-                   help="only these fault kinds (none, kill_companion, kill_gcs, net_loss_latency, freeze_telemetry)")
+                   help="only these fault kinds (none, kill_companion, kill_gcs, net_loss_latency, freeze_telemetry, "
+                        "kill_reform; in process also kill_reform_fixed_wing)")
     f.add_argument("--in-process", action="store_true",
                    help="companion cores and simulated autopilots in this process, seeded, no sockets "
                         "(--speedup, --jobs and --workdir do not apply)")

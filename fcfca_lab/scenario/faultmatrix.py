@@ -115,6 +115,8 @@ class Fault:
             return f"companion v{self.vehicle} killed"
         if self.kind == "kill_reform":
             return f"companion v{self.vehicle} killed, re-formed"
+        if self.kind == "kill_reform_fixed_wing":
+            return f"fixed-wing v{self.vehicle} companion killed, re-formed"
         if self.kind == "kill_gcs":
             return "ground station killed"
         if self.kind == "net_loss_latency":
@@ -130,6 +132,17 @@ def full_matrix(ids=(1, 2, 3, 4, 5, 6)) -> list[Fault]:
             + [Fault("kill_reform", v) for v in (2, 3)])
 
 
+#: Fault kinds only the in-process runs fly (:mod:`fcfca_lab.scenario.faults_in_process`).
+IN_PROCESS_ONLY = frozenset({"kill_reform_fixed_wing"})
+
+
+def in_process_matrix(ids=(1, 2, 3, 4, 5, 6)) -> list[Fault]:
+    """:func:`full_matrix` with a re-formation row for every vehicle of the six, and the
+    fixed-wing re-formation row (three simulated fixed-wings, v0 killed)."""
+    rows = [f for f in full_matrix(ids) if f.kind != "kill_reform"]
+    return rows + [Fault("kill_reform", v) for v in ids] + [Fault("kill_reform_fixed_wing", 0)]
+
+
 def quick_matrix() -> list[Fault]:
     """A representative subset: one companion kill (v3, a vehicle that detours in the
     plan), the station, loss + latency, frozen telemetry."""
@@ -139,7 +152,8 @@ def quick_matrix() -> list[Fault]:
 
 #: What the formation does under each fault kind (docs/faults.md says the same).
 EXPECTED = {"none": "completed", "kill_companion": "held", "kill_gcs": "completed",
-            "net_loss_latency": "completed", "freeze_telemetry": "held", "kill_reform": "re-formed"}
+            "net_loss_latency": "completed", "freeze_telemetry": "held", "kill_reform": "re-formed",
+            "kill_reform_fixed_wing": "re-formed"}
 
 
 @dataclass

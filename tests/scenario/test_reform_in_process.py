@@ -78,7 +78,7 @@ def test_companion_killed_the_rest_re_form_without_it_no_breach(dead):
     dist = np.linalg.norm(r.truth_ne_m[:, :, None] - r.truth_ne_m[:, None, :], axis=-1)
     dist[:, np.arange(6), np.arange(6)] = np.inf
     truth_min = float(dist.min())
-    print(f"\nkill v{dead}: re-formed {t_formed} s after the command, pair error {err:.2f} m, shift "
+    print(f"\nkill v{dead}: re-formed {t_formed:.1f} s after the command, pair error {err:.2f} m, shift "
           f"{rp[0]['shift_m']}, radius {rp[0]['radius_m'][dead]:.2f} m, tries {rp[0]['tries']}, min distance "
           f"{r.min_distance_m:.2f} m telemetry / {truth_min:.2f} m ground truth (d_s {D_S}), "
           f"{r.sim_s:.0f} s flown in {r.wall_s:.0f} s")
