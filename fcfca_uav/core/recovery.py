@@ -37,15 +37,17 @@ The radius grows with τ and is bounded: a plan is checked with the radius at th
 of its horizon (``age at t_start + horizon_s``), so it holds for as long as the plan is
 flown.
 
-How the planner sees it -- no new planner input (the planner's API is unchanged):
+How the planner sees it:
 
 * the lost vehicle is a vehicle of the formation whose target is its obstacle centre,
-  that is never given a transition it must fly (its companion cannot fly one): the
-  companion anchors the formation reference on it (:func:`anchor_offset`), so that it
-  is, by definition, at its active target, and every relative path to it is the
-  straight line the check reasons about -- even when the plan's transition vector of
-  the lost vehicle is not zero (only relative targets matter to the check, and the
-  reference follows the lost vehicle);
+  and it is **immovable** (:func:`fcfca_uav.core.solver.plan`'s ``immovable``): never the
+  mover of a coordinated pair, its own slot, its place on every stage -- its companion
+  cannot fly anything, so its transition vector is exactly zero and the others detour
+  around it (without that input the cheapest plan often moved it, and the consensus
+  refused such a plan: the six-vehicle swap with v3 lost had no re-formation). The
+  companion also anchors the formation reference on it (:func:`anchor_offset`), so
+  that it is, by definition, at its active target, and every relative path to it is
+  the straight line the check reasons about;
 * its safe distance to every other vehicle is ``d_s + radius`` (:func:`obstacle_params`,
   a per-pair d_s matrix), so the exact check keeps every path d_s + margin from the
   whole obstacle disk.

@@ -198,8 +198,6 @@ def test_quick_fault_matrix_full_stack(tmp_path):
 
 
 @pytest.mark.e2e
-@pytest.mark.xfail(strict=False, reason="open (issue 13, item 3): on a clean clone the row ended 'held' (no breach, "
-                   "30.0 m): the re-formation was not flown; see test_reform_in_process's v3 case")
 def test_companion_killed_the_rest_re_form_without_it_full_stack(tmp_path):
     """Companion 2 (the middle of the front row, swapping with 5) killed mid-transition;
     once the others see it lost, ``fcfca-gcs command reform-without 2``: from ground
