@@ -307,6 +307,10 @@ def run_fixed_wing_reform(fault: Fault = Fault("kill_reform_fixed_wing", 0), *, 
     pair_err = _pair_error(pos[-1], goal, alive_idx)
     outcome = outcome_of(not flown, st["done"], pair_err, tol, math.inf, reformed=st["slots"] is not None)
     wait = [e.details.get("behind_m") for k in alive_idx for e in r.of(ids[k], "reform_waiting")]
+    notes.append((f"the others waited until v{fault.vehicle}'s loiter circle was behind them ({wait[0]:.0f} m to go "
+                  "at first)" if wait else "no wait: the circle was already behind")
+                 + f"; v{fault.vehicle} {float(min(np.linalg.norm(pos[-1][alive_idx] - pos[-1][dead], axis=1))):.0f} m "
+                   "from the nearest other at the end")
     counters: dict = {
         "fault_after_command_s": None if st["fault"] is None else round(st["fault"] - st["cmd"], 2),
         "completed_after_command_s": None if st["done"] is None else round(st["done"] - st["cmd"], 2),

@@ -17,6 +17,9 @@ Structure of the search (deterministic: same inputs, same plan, on every compani
   the *first* safe radius. The default solver finds it on a fixed grid refined by
   bisection, on the two lateral rays (``lateral_only``) or on 72 rays refined by a
   golden-section search on the angle (free 2-D).
+* A vehicle that may not move (``immovable``: lost, or not under formation control)
+  is never a mover: the other vehicle of its pair moves, and a failing pair of two
+  such vehicles ends the branch as infeasible, naming both (:func:`plan`).
 * The first collision is branched over both movers and over each ray family's best
   ray (both sides); every branch is cascaded to the end and the cheapest complete
   plan wins. Ties keep the enumeration order (lower vehicle, right side first).
