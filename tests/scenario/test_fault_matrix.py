@@ -136,7 +136,10 @@ def test_matrix_lists_every_fault_of_the_issue():
     assert {f.vehicle for f in full if f.kind == "kill_reform"} == {2, 3}
     nl = [f for f in full if f.kind == "net_loss_latency"][0]
     assert (nl.loss, nl.latency_s) == (0.3, 0.3)
-    assert set(fm.EXPECTED) == set(kinds)
+    assert set(fm.EXPECTED) == set(kinds) | fm.IN_PROCESS_ONLY
+    inproc = fm.in_process_matrix()
+    assert {f.vehicle for f in inproc if f.kind == "kill_reform"} == set(range(1, 7))
+    assert [f.vehicle for f in inproc if f.kind == "kill_reform_fixed_wing"] == [0]
     with pytest.raises(ValueError, match="--jobs"):
         fm.run_matrix(fm.quick_matrix(), jobs=3)
 
@@ -195,8 +198,6 @@ def test_quick_fault_matrix_full_stack(tmp_path):
 
 
 @pytest.mark.e2e
-@pytest.mark.xfail(strict=False, reason="open (issue 13, item 3): on a clean clone the row ended 'held' (no breach, "
-                   "30.0 m): the re-formation was not flown; see test_reform_in_process's v3 case")
 def test_companion_killed_the_rest_re_form_without_it_full_stack(tmp_path):
     """Companion 2 (the middle of the front row, swapping with 5) killed mid-transition;
     once the others see it lost, ``fcfca-gcs command reform-without 2``: from ground
