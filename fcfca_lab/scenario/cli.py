@@ -1,9 +1,14 @@
 """``fcfca scenario run|compare|sweep|faults``: thin — parse, load, build, run, print.
 
+``run`` flies the scenario with companion cores in process by default
+(:mod:`.companion_run`); ``--engine guidance`` flies the formation-wide guidance step
+(:mod:`.runner`), ``--full-stack`` the real processes (:mod:`.fullstack`).
+
 Exit codes: 0 success; 1 the run did not achieve its goal (not formed, a breach of
 d_s, no safe plan; for a sweep: any FCFCA breach; for the fault matrix: any run not
 ok); 2 bad input (the message names the key and the line); 3 a component of the full
-stack is missing or does not start.
+stack is missing or does not start, or the companions did not fly the scenario (one
+never engaged its autopilot, or lost it).
 """
 
 from __future__ import annotations
@@ -11,12 +16,18 @@ from __future__ import annotations
 import json
 import math
 import sys
+from dataclasses import replace
 
 from fcfca_uav.core import ParameterError
 from fcfca_uav.inputs import InputFileError, count, int_range, positive_float, read_text
 
 #: the full stack's speedup: K in (0, 100] or ``auto`` (measured, :mod:`.calibrate`)
 SPEEDUP_MAX = 100.0
+#: what flies an in-process run: companion cores (default of ``run``) or the guidance step
+ENGINES = ("companions", "guidance")
+#: how the summary names what flew the run (RunResult.engine)
+ENGINE_TEXT = {"companions": "companion cores in process", "guidance": "guidance step in process",
+               "full-stack": "full stack"}
 
 
 def _speedup(text: str):
@@ -77,8 +88,11 @@ def _print_metrics(m, res, out, sysids: dict[int, int] | None = None) -> None:
     def v(vid):
         return vehicle_name(vid, sysids)
 
-    print(f"{res.scenario.name}: {res.algorithm.value}, seed {res.seed}, {res.t_s[-1]:.0f} s simulated "
-          f"in {res.wall_s:.2f} s wall ({res.t_s[-1] / max(res.wall_s, 1e-9):.0f}x real time)", file=out)
+    print(f"{res.scenario.name}: {res.algorithm.value}, seed {res.seed}, {ENGINE_TEXT.get(res.engine, res.engine)}, "
+          f"{res.t_s[-1]:.0f} s simulated in {res.wall_s:.2f} s wall "
+          f"({res.t_s[-1] / max(res.wall_s, 1e-9):.0f}x real time)", file=out)
+    if res.engaged_s is not None:
+        print(f"companions engaged: every one by t = {res.engaged_s:.1f} s", file=out)
     print(f"event: {m.event_label} at t = {m.event_t_s:g} s", file=out)
     if m.infeasible:
         print(f"plan: INFEASIBLE — {m.infeasible} (not flown; slots kept)", file=out)
@@ -119,6 +133,9 @@ def cmd_run(args) -> int:
             raise ParameterError("--speedup", "paces the full stack; the in-process run goes as fast as it can")
         if (args.autopilot != "sitl" or args.ardupilot_dir) and not args.full_stack:
             raise ParameterError("--autopilot", "chooses the full stack's autopilots: add --full-stack")
+        if args.engine is not None and args.full_stack:
+            raise ParameterError("--engine", "chooses what flies the in-process run; --full-stack flies the "
+                                             "processes: give one of them")
         if args.full_stack:
             from .fullstack import FullStackUnavailable, run_full_stack
 
@@ -145,10 +162,19 @@ def cmd_run(args) -> int:
                         continue
                     print(f"{prog}: --full-stack: {exc}", file=sys.stderr)
                     return 3
-        else:
+            res = replace(res, engine="full-stack")
+        elif args.engine == "guidance":
             from .runner import run
 
             res = run(sc, args.algorithm, args.seed, args.duration)
+        else:
+            from .companion_run import CompanionRunError, run_companions
+
+            try:
+                res = run_companions(sc, args.algorithm, args.seed, args.duration)
+            except CompanionRunError as exc:
+                print(f"{prog}: {exc}", file=sys.stderr)
+                return 3
         from .metrics import compute
 
         m = compute(res)
@@ -159,7 +185,9 @@ def cmd_run(args) -> int:
         from .compare import to_json, Comparison
 
         d = to_json(Comparison(sc, res.seed, (res, m), (res, m)))["fcfca"]
-        json.dump({"scenario": sc.name, "algorithm": res.algorithm.value, "seed": res.seed, **d}, sys.stdout, indent=2)
+        json.dump({"scenario": sc.name, "algorithm": res.algorithm.value, "seed": res.seed, "engine": res.engine,
+                   "engaged_s": None if res.engaged_s is None else round(res.engaged_s, 3), **d},
+                  sys.stdout, indent=2)
         sys.stdout.write("\n")
     # the full stack's autopilots: vehicle k of the file is sysid k + 1 (fullstack.py)
     sysids = {vid: k + 1 for k, vid in enumerate(sc.ids)} if args.full_stack else None
@@ -289,8 +317,12 @@ def add_parser(sub) -> None:
     sp = sub.add_parser("scenario", help="run scenario files: one run, FCFCA vs baseline, Monte Carlo")
     ss = sp.add_subparsers(dest="scenario_command", required=True)
 
-    r = ss.add_parser("run", help="fly a scenario (in process by default, faster than real time)")
+    r = ss.add_parser("run", help="fly a scenario (companion cores in process by default, faster than real time)")
     r.add_argument("file", help="scenario file (TOML), e.g. scenarios/six_missile_swap.toml")
+    r.add_argument("--engine", choices=ENGINES, default=None,
+                   help="in process: companions (default: one companion core per vehicle and simulated "
+                        "autopilots, the formation network in memory) or guidance (one formation-wide "
+                        "guidance step on the vehicle dynamics, several times faster)")
     r.add_argument("--algorithm", choices=["fcfca", "baseline"], default=None, help="override the file's algorithm")
     r.add_argument("--seed", type=int_range(0), default=None, help="override the file's seed")
     r.add_argument("--duration", type=positive_float(), default=None, help="override duration_s (simulated seconds)")

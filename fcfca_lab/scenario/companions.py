@@ -24,6 +24,21 @@ Every guidance period (``1 / rate_hz`` of simulated time):
    the fault matrix's rows, flown in process (:mod:`fcfca_lab.scenario.faults_in_process`).
 
 Formation time is ``t0_s`` + the fleet's simulated time (``time_scale`` 1).
+
+Faults on the formation network: ``net_faults`` is one
+:class:`~sitl_harness.link.LinkFaults` for every pipe, or a sequence of
+:class:`NetFault` windows, each in force on the links of some vehicles over an
+interval of simulated time (a scenario's ``[[fault]]`` entries,
+:mod:`fcfca_lab.scenario.companion_run`). Where windows overlap on a link their
+faults compose (:func:`compose`) into the one :class:`LinkFaults` a
+:class:`FaultyPipe` applies: a datagram is pushed into the pipe of the window in
+force when it is sent, so what happens to it is decided by the simulator's model
+alone.
+
+What is recorded every period (:class:`FlightResult`): the ground truth of every
+vehicle (position, velocity, applied acceleration, signed lateral acceleration, from
+its dynamics state), the horizontal velocity its companion last commanded (decoded
+from the setpoints on the autopilot link), and the distances the ground station sees.
 """
 
 from __future__ import annotations
@@ -35,6 +50,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+import itertools
+
+from sitl_harness import dynamics as dyn
 from sitl_harness.fleet import Fleet, FleetConfig, PortConfig
 from sitl_harness.autopilot import VehicleSpec
 from sitl_harness.link import NO_FAULTS, FaultyPipe, LinkFaults
@@ -44,6 +62,12 @@ from fcfca_uav.companion.core import CompanionCore, Event, Link
 from fcfca_uav.mavlink import formation as fm
 from fcfca_uav.mavlink.codec import Encoder, Parser
 from fcfca_uav.mavlink.frames import geodetic_to_ned_m
+
+#: the setpoint messages whose velocity is recorded as the companion's command, and
+#: their MAVLink 2 message ids (bytes 7..9 of a frame: decoded only when they match)
+_SETPOINTS = ("SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT")
+_SETPOINT_IDS = (bytes((84, 0, 0)), bytes((86, 0, 0)))
+_GLOBAL_POSITION_INT_ID = bytes((33, 0, 0))
 
 #: The ground station's address on the in-memory formation network.
 GCS_ADDR = ("127.0.0.1", 14550)
@@ -70,13 +94,89 @@ class Stop:
     """A ``control`` action: end the run after this period."""
 
 
+@dataclass(frozen=True)
+class NetFault:
+    """``faults`` on every formation-network link to or from a vehicle of ``vehicles``
+    (ids; None: every link, the ground station's included) over [``start_s``, ``end_s``)
+    of simulated time. A datagram between two such vehicles meets the fault once: it is
+    the link's fault, not each end's."""
+
+    faults: LinkFaults
+    vehicles: frozenset[int] | None = None
+    start_s: float = 0.0
+    end_s: float = math.inf
+
+    def applies(self, src, dst) -> bool:
+        return self.vehicles is None or src in self.vehicles or dst in self.vehicles
+
+
+def compose(faults: Sequence[LinkFaults]) -> LinkFaults:
+    """The faults of several windows in force at once on one link: a datagram passes
+    only if every one lets it pass (loss 1 - prod(1 - p)), latencies and jitters add,
+    a cut in any is a cut."""
+    if not faults:
+        return NO_FAULTS
+    keep = 1.0
+    for f in faults:
+        keep *= 1.0 - f.loss
+    return LinkFaults(loss=1.0 - keep, latency_s=sum(f.latency_s for f in faults),
+                      jitter_s=sum(f.jitter_s for f in faults), cut=any(f.cut for f in faults),
+                      cut_windows=tuple(w for f in faults for w in f.cut_windows))
+
+
+class _ScheduledPipe:
+    """One direction of one formation-network link whose faults change at fixed times:
+    one :class:`FaultyPipe` per interval of constant faults (sharing one arrival count,
+    so the datagrams come out in one order); a datagram goes into the pipe of the
+    interval in force when it is pushed. ``t0_s``: formation time at simulated time 0."""
+
+    def __init__(self, windows: Sequence[NetFault], rng: np.random.Generator, t0_s: float) -> None:
+        order = itertools.count()
+        cuts = sorted({0.0, *(w.start_s for w in windows), *(w.end_s for w in windows if math.isfinite(w.end_s))})
+        self._starts: list[float] = []
+        self.pipes: list[FaultyPipe] = []
+        for a in cuts:
+            f = compose([w.faults for w in windows if w.start_s <= a < w.end_s])
+            if self.pipes and f == self.pipes[-1].faults:
+                continue
+            self._starts.append(t0_s + a)
+            self.pipes.append(FaultyPipe(f, rng, order))
+
+    def push(self, data: bytes, t_s: float) -> None:
+        k = 0
+        while k + 1 < len(self._starts) and self._starts[k + 1] <= t_s + 1e-9:
+            k += 1
+        self.pipes[k].push(data, t_s)
+
+    def pop_due_keyed(self, t_s: float) -> list[tuple[float, int, bytes]]:
+        if len(self.pipes) == 1:
+            return self.pipes[0].pop_due_keyed(t_s)
+        out = [x for p in self.pipes for x in p.pop_due_keyed(t_s)]
+        out.sort(key=lambda x: (x[0], x[1]))
+        return out
+
+    @property
+    def passed(self) -> int:
+        return sum(p.passed for p in self.pipes)
+
+    @property
+    def dropped_loss(self) -> int:
+        return sum(p.dropped_loss for p in self.pipes)
+
+    @property
+    def dropped_cut(self) -> int:
+        return sum(p.dropped_cut for p in self.pipes)
+
+
 @dataclass
 class Flight:
     """What a ``control`` callback sees after each period: simulated time ``sim_s``,
     formation time ``now_s``, every core's events so far, the fleet (to freeze a
     vehicle's telemetry), the killed companions, and the ground truth so far:
     ``truth_ne_m[k]`` (n, 2) [north, east] m in the formation's frame and
-    ``truth_speed_mps[k]`` (n,) at ``truth_t_s[k]``."""
+    ``truth_speed_mps[k]`` (n,) at ``truth_t_s[k]`` (the first sample at simulated
+    time 0, before the first period); ``cores`` the companion cores by vehicle id
+    (read them, do not drive them)."""
 
     sim_s: float
     now_s: float
@@ -86,6 +186,7 @@ class Flight:
     truth_t_s: list[float]
     truth_ne_m: list[np.ndarray]
     truth_speed_mps: list[np.ndarray]
+    cores: dict[int, CompanionCore] = field(default_factory=dict)
 
     def of(self, vehicle_id: int, name: str) -> list[Event]:
         return [e for e in self.events[vehicle_id] if e.name == name]
@@ -105,23 +206,34 @@ class FlightResult:
     sim_s: float
     wall_s: float
     network: dict[str, int] = field(default_factory=dict)
-    #: ground truth per period: times (T,), positions (T, n, 2) in the formation's frame, speeds (T, n)
+    #: ground truth per period, from simulated time 0: times (T,), positions (T, n, 2)
+    #: [north, east] m in the formation's frame, speeds (T, n) m/s
     truth_t_s: np.ndarray | None = None
     truth_ne_m: np.ndarray | None = None
     truth_speed_mps: np.ndarray | None = None
+    #: (T, n, 2) ground velocity [north, east] m/s; (T, n, 2) horizontal acceleration the
+    #: airframe applied m/s^2; (T, n) signed lateral acceleration m/s^2
+    #: (:func:`sitl_harness.dynamics.lateral_accel_mps2`); (T, n, 2) the horizontal
+    #: velocity each companion last commanded (0 before its first setpoint)
+    truth_vel_mps: np.ndarray | None = None
+    truth_accel_mps2: np.ndarray | None = None
+    truth_lat_accel_mps2: np.ndarray | None = None
+    cmd_vel_mps: np.ndarray | None = None
 
     def of(self, vehicle_id: int, name: str) -> list[Event]:
         return [e for e in self.events[vehicle_id] if e.name == name]
 
 
 def fly(cfg: CompanionConfig, specs: Sequence[VehicleSpec], *, duration_s: float,
-        commands: Sequence[Command] = (), kills: Sequence[Kill] = (), net_faults: LinkFaults = NO_FAULTS,
+        commands: Sequence[Command] = (), kills: Sequence[Kill] = (),
+        net_faults: LinkFaults | Sequence[NetFault] = NO_FAULTS,
         seed: int = 0, t0_s: float = 1000.0,
         control: Callable[[Flight], Iterable[object]] | None = None) -> FlightResult:
     """Fly the formation of ``cfg`` (one companion per vehicle, ``specs[k]`` its
     autopilot) for ``duration_s`` simulated seconds (or until ``control`` returns
     :class:`Stop`). ``control`` returns actions: a :class:`Command` (sent now, its
-    ``t_s`` ignored), a :class:`Kill` (now), :class:`Stop`."""
+    ``t_s`` ignored), a :class:`Kill` (now), :class:`Stop`. ``net_faults``: one
+    :class:`LinkFaults` for every formation-network pipe, or :class:`NetFault` windows."""
     if len(specs) != len(cfg.ids):
         raise ValueError(f"specs: one per vehicle of {cfg.source} ({len(cfg.ids)}), got {len(specs)}")
     if cfg.companion.time_scale != 1.0:
@@ -138,7 +250,15 @@ def fly(cfg: CompanionConfig, specs: Sequence[VehicleSpec], *, duration_s: float
     vid_at = {a: vid for vid, a in addr_of.items()}
     rngs = iter(np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(len(ids) * (len(ids) + 1)))
     # one pipe per (sender, receiver); the ground station is sender "gcs"
-    pipes = {(a, b): FaultyPipe(net_faults, next(rngs)) for a in list(ids) + ["gcs"] for b in ids if a != b}
+    if isinstance(net_faults, LinkFaults):
+        pipes = {(a, b): FaultyPipe(net_faults, next(rngs)) for a in list(ids) + ["gcs"] for b in ids if a != b}
+    else:
+        windows = tuple(net_faults)
+        for w in windows:
+            if not isinstance(w, NetFault):
+                raise TypeError(f"net_faults: LinkFaults or NetFault windows, got {w!r}")
+        pipes = {(a, b): _ScheduledPipe([w for w in windows if w.applies(a, b)], next(rngs), t0_s)
+                 for a in list(ids) + ["gcs"] for b in ids if a != b}
     gcs_enc = Encoder(GCS_SYSID, GCS_COMPID)
     pending = sorted(commands, key=lambda c: c.t_s)
     killed: set[int] = set()
@@ -156,7 +276,32 @@ def fly(cfg: CompanionConfig, specs: Sequence[VehicleSpec], *, duration_s: float
     truth_t: list[float] = []
     truth_q: list[np.ndarray] = []
     truth_v: list[np.ndarray] = []
-    view = Flight(0.0, t0_s, events, fleet, killed, truth_t, truth_q, truth_v)
+    rec_vel: list[np.ndarray] = []
+    rec_acc: list[np.ndarray] = []
+    rec_lat: list[np.ndarray] = []
+    rec_cmd: list[np.ndarray] = []
+    cmd_now = np.zeros((len(ids), 2))
+    sp_parser = Parser()
+
+    def sample() -> None:
+        q, v = np.zeros((len(ids), 2)), np.zeros((len(ids), 2))
+        a, lat = np.zeros((len(ids), 2)), np.zeros(len(ids))
+        for k in range(len(ids)):
+            st = fleet.vehicle(k).state
+            q[k] = home_ne[k] + np.asarray(st.pos_ned_m[:2], float)
+            v[k] = st.vel_ned_mps[:2]
+            a[k] = st.accel_ned_mps2[:2]
+            lat[k] = dyn.lateral_accel_mps2(st)
+        truth_t.append(fleet.t_s)
+        truth_q.append(q)
+        truth_v.append(np.hypot(v[:, 0], v[:, 1]))
+        rec_vel.append(v)
+        rec_acc.append(a)
+        rec_lat.append(lat)
+        rec_cmd.append(cmd_now.copy())
+
+    view = Flight(0.0, t0_s, events, fleet, killed, truth_t, truth_q, truth_v, cores)
+    sample()
     now_cmds: list[Command] = []
     # the ground station asks for the telemetry it records (ArduPilot streams only
     # HEARTBEAT until asked, and the simulator is as strict), as MAVProxy and QGC do
@@ -194,6 +339,10 @@ def fly(cfg: CompanionConfig, specs: Sequence[VehicleSpec], *, duration_s: float
             for out in core.take_outgoing():
                 if out.link is Link.AUTOPILOT:
                     fleet.send(k, "api", out.data)
+                    if out.data[7:10] in _SETPOINT_IDS:       # the velocity it commanded
+                        for m in sp_parser.feed_datagram(out.data):
+                            if m.get_type() in _SETPOINTS:
+                                cmd_now[k] = (m.vx, m.vy)
                     continue
                 for addr in out.to:
                     dst = vid_at.get(addr)
@@ -202,6 +351,8 @@ def fly(cfg: CompanionConfig, specs: Sequence[VehicleSpec], *, duration_s: float
             events[vid] += core.take_events()
         for k, vid in enumerate(ids):
             for data in fleet.received(k, "gcs"):
+                if data[:1] == b"\xfd" and data[7:10] != _GLOBAL_POSITION_INT_ID:
+                    continue                 # a MAVLink 2 frame of another message: not decoded
                 for m in telemetry[vid].feed_datagram(data):
                     if m.get_type() == "GLOBAL_POSITION_INT" and not (m.lat == 0 and m.lon == 0):
                         last[vid] = np.asarray(geodetic_to_ned_m(m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3,
@@ -211,15 +362,8 @@ def fly(cfg: CompanionConfig, specs: Sequence[VehicleSpec], *, duration_s: float
             d = np.linalg.norm(q[:, None, :] - q[None, :, :], axis=-1)
             d[np.eye(len(ids), dtype=bool)] = np.inf
             dmin = min(dmin, float(d.min()))
+        sample()
         if control is not None:
-            q, v = np.zeros((len(ids), 2)), np.zeros(len(ids))
-            for k in range(len(ids)):
-                st = fleet.vehicle(k).state
-                q[k] = home_ne[k] + np.asarray(st.pos_ned_m[:2], float)
-                v[k] = math.hypot(float(st.vel_ned_mps[0]), float(st.vel_ned_mps[1]))
-            truth_t.append(sim)
-            truth_q.append(q)
-            truth_v.append(v)
             view.sim_s, view.now_s = sim, now
             stop = False
             for act in control(view) or ():
@@ -236,5 +380,6 @@ def fly(cfg: CompanionConfig, specs: Sequence[VehicleSpec], *, duration_s: float
     fleet.close()
     net = {"passed": sum(p.passed for p in pipes.values()), "lost": sum(p.dropped_loss for p in pipes.values()),
            "cut": sum(p.dropped_cut for p in pipes.values())}
-    truth = ((np.asarray(truth_t), np.asarray(truth_q), np.asarray(truth_v)) if truth_t else (None, None, None))
-    return FlightResult(events, cores, dmin, last, fleet.t_s, time.perf_counter() - wall0, net, *truth)
+    return FlightResult(events, cores, dmin, last, fleet.t_s, time.perf_counter() - wall0, net,
+                        np.asarray(truth_t), np.asarray(truth_q), np.asarray(truth_v), np.asarray(rec_vel),
+                        np.asarray(rec_acc), np.asarray(rec_lat), np.asarray(rec_cmd))

@@ -74,6 +74,11 @@ class RunResult:
     events: list[EventRecord] = field(default_factory=list)
     guidance_events: list[tuple[float, str, dict]] = field(default_factory=list)
     wall_s: float = 0.0
+    #: what flew it: "guidance" (this module's formation-wide step), "companions"
+    #: (companion cores in process, :mod:`.companion_run`) or "full-stack"
+    engine: str = "guidance"
+    #: companions: the time the last of them engaged its autopilot (s)
+    engaged_s: float | None = None
 
     @property
     def dt_s(self) -> float:
