@@ -31,6 +31,7 @@ from sitl_harness import dynamics as dyn
 from fcfca_uav.core.forecast import forecast as core_forecast
 from fcfca_uav.core import guidance as g
 from fcfca_uav.core.guidance import Algorithm
+from fcfca_uav.core.recovery import anchor_offset
 from fcfca_uav.companion.guidance_settings import GuidanceSettings
 from .loader import Scenario
 
@@ -166,10 +167,19 @@ class _Links:
 
 
 def run(sc: Scenario, algorithm: Algorithm | str | None = None, seed: int | None = None,
-        duration_s: float | None = None, guidance: dict | None = None) -> RunResult:
+        duration_s: float | None = None, guidance: dict | None = None, anchored: bool = False) -> RunResult:
     """Fly ``sc`` in process and record it. ``algorithm``/``seed``/``duration_s`` override the file;
     ``guidance`` overrides fields of the core :class:`~fcfca_uav.core.guidance.GuidanceConfig`
-    (e.g. ``{"reforecast": False}``: the plan flown as made at the event, for comparison)."""
+    (e.g. ``{"reforecast": False}``: the plan flown as made at the event, for comparison).
+
+    ``anchored``: the formation reference re-anchored every step at the mean offset
+    ``mean(q_i - a_i)`` of the vehicles from their active targets, as every companion
+    anchors it (:func:`fcfca_uav.core.recovery.anchor_offset`), instead of the fixed
+    reference ``cruise_velocity * t``. With a fixed reference every vehicle returns to
+    its own absolute slot; anchored, the formation's own mean moves with it, so after a
+    detour the detoured vehicles and the others close the gap together. That is why the
+    companion cores form the six-missile swap faster than this runner does by default
+    (docs/scenarios.md, "Two engines"); kept for that comparison."""
     import time as _time
 
     wall0 = _time.perf_counter()
@@ -216,6 +226,9 @@ def run(sc: Scenario, algorithm: Algorithm | str | None = None, seed: int | None
             if v.noise.gps_sigma_m > 0:
                 meas[i] = dyn.measured_position_ned_m(states[i], gps[i], v.noise)[:2]
         seen = links.seen(t, meas, V)
+        if anchored:
+            ref0 = anchor_offset(seen, st.active_targets_m, ())
+            cfg = replace(cfg, ref_origin_m=(float(ref0[0]), float(ref0[1])), ref_t_s=t)
         while pending and pending[0].t_s <= t + 1e-9:
             ev = pending.pop(0)
             rel = g.relative_positions(cfg, seen, t)
@@ -253,6 +266,7 @@ def run(sc: Scenario, algorithm: Algorithm | str | None = None, seed: int | None
                 command = dyn.Command.goto(vel_ned_mps=(float(c[i, 0]), float(c[i, 1]), 0.0))
                 last_cmd[i] = command
             states[i] = dyn.step(states[i], command, dt, air[i], sc.vehicles[i].limits, sc.vehicles[i].noise)
+    # rel_m: relative to the file's reference (cruise_velocity * t), anchored or not
     ref = np.asarray(sc.cruise_velocity_mps)[None, None, :] * t_arr[:, None, None]
     return RunResult(sc, alg, seed, t_arr, pos, pos - ref, vel, acc, lat, cmd, phase, tg, act,
                      res_events, gev, _time.perf_counter() - wall0)

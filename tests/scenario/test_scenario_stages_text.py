@@ -38,7 +38,7 @@ def test_a_rotation_prints_its_stage_and_the_slots(square, capsys):
     plan = res.events[0].plan
     assert plan.strategy.value == "rotation" and len(plan.stages_m) == 1
     assert m.staged and m.strategy == "rotation"
-    assert main(["scenario", "run", str(SCENARIOS / "square_diagonal_swap.toml"),
+    assert main(["scenario", "run", str(SCENARIOS / "square_diagonal_swap.toml"), "--engine", "guidance",
                  "--duration", f"{sc.events[0].t_s + 2.0:g}"]) in (0, 1)
     out = capsys.readouterr().out
     assert "transition vectors" not in out
