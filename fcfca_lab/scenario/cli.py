@@ -212,7 +212,13 @@ def cmd_compare(args) -> int:
     try:
         sc = _swap(sc, args.swap)
         _check_duration(sc, args.duration)
-        cmp = compare(sc, args.seed, args.duration)
+        from .companion_run import CompanionRunError
+
+        try:
+            cmp = compare(sc, args.seed, args.duration, engine=args.engine)
+        except CompanionRunError as exc:
+            print(f"{prog}: {exc}", file=sys.stderr)
+            return 3
     except ParameterError as exc:
         print(f"{prog}: {exc}", file=sys.stderr)
         return 2
@@ -345,6 +351,9 @@ def add_parser(sub) -> None:
 
     c = ss.add_parser("compare", help="FCFCA and the baseline on the same seed, with the paper's figures")
     c.add_argument("file")
+    c.add_argument("--engine", choices=ENGINES, default="guidance",
+                   help="guidance (default: the formation-wide guidance step) or companions (companion cores "
+                        "and simulated autopilots in process, several times slower)")
     c.add_argument("--seed", type=int_range(0), default=None)
     c.add_argument("--duration", type=positive_float(), default=None)
     c.add_argument("--swap", default=None, metavar="A,B")

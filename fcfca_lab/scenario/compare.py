@@ -30,11 +30,23 @@ class Comparison:
         return 100.0 * (f - b) / b
 
 
-def compare(sc: Scenario, seed: int | None = None, duration_s: float | None = None) -> Comparison:
+def compare(sc: Scenario, seed: int | None = None, duration_s: float | None = None,
+            engine: str = "guidance") -> Comparison:
+    """Both algorithms on ``sc`` and ``seed``, flown by ``engine``: "guidance" (the
+    formation-wide guidance step, :func:`.runner.run`) or "companions" (companion cores
+    in process, :func:`.companion_run.run_companions`)."""
     seed = sc.seed if seed is None else seed
+    if engine == "companions":
+        from .companion_run import run_companions as fly
+    elif engine == "guidance":
+        fly = run
+    else:
+        from fcfca_uav.core import ParameterError
+
+        raise ParameterError("--engine", f"one of companions, guidance; got {engine!r}")
     out = {}
     for alg in ("fcfca", "baseline"):
-        r = run(sc, alg, seed, duration_s)
+        r = fly(sc, alg, seed, duration_s)
         out[alg] = (r, compute(r))
     return Comparison(sc, seed, out["fcfca"], out["baseline"])
 
@@ -113,7 +125,9 @@ def render(cmp: Comparison, file=None) -> None:
 
     con = Console(file=file, width=160)
     sc = cmp.scenario
-    t = Table(title=f"{sc.name} — seed {cmp.seed}, event '{cmp.fcfca[1].event_label}' at t = {cmp.fcfca[1].event_t_s:g} s",
+    how = {"companions": ", companion cores"}.get(cmp.fcfca[0].engine, "")
+    t = Table(title=f"{sc.name} — seed {cmp.seed}{how}, event '{cmp.fcfca[1].event_label}' at t = "
+                    f"{cmp.fcfca[1].event_t_s:g} s",
               show_lines=False)
     for col in ("metric", "FCFCA", "baseline", "paper FCFCA", "paper baseline"):
         t.add_column(col, overflow="fold")

@@ -176,12 +176,17 @@ def six():
 def test_six_missiles_through_companion_cores_fcfca_forms_cleanly_and_the_baseline_does_not(six):
     sc, out = six
     (fr, f), (br, b) = out["fcfca"], out["baseline"]
+    print(f"\ncompanion cores: FCFCA formed after {f.forming_time_s:.1f} s, min {f.min_distance_m:.1f} m, effort "
+          f"{f.control_effort_mps:.0f} m/s ({fr.wall_s:.0f} s wall); baseline formed after {b.forming_time_s} s, "
+          f"min d25 {b.pair_min_distance_m[(2, 5)]:.1f} m, {len(b.breaches)} breaches, chain {b.chain_effect_count}, "
+          f"approach-retreat {b.approach_retreat[(2, 5)]}, effort {b.control_effort_mps:.0f} m/s ({br.wall_s:.0f} s wall)")
     assert f.forecast_pairs == ((2, 5),) and len(f.coordinated) == 3 and len(f.transition_m) == 3
     for v in f.transition_m.values():
         assert v[0] == 0.0 and abs(v[1]) > 1000.0
     assert f.formed and not f.breaches and not f.chain and not f.pre_event_breaches
     assert f.min_distance_m > 650.0
     assert b.pair_min_distance_m[(2, 5)] < 650.0 and b.breaches and b.approach_retreat[(2, 5)] >= 2
+    assert b.chain_effect_count >= 1
     assert (not b.formed) or b.forming_time_s > f.forming_time_s
     assert b.control_effort_mps > 2 * f.control_effort_mps
     for res, m in out.values():
@@ -217,3 +222,11 @@ def test_outfield_swap_through_companion_cores_keeps_d_s():
     assert b.breaches and b.pair_min_distance_m[(0, 1)] < 26.0
     assert (not b.formed) or b.forming_time_s > f.forming_time_s
     assert math.isfinite(b.control_effort_mps) and b.control_effort_mps > f.control_effort_mps
+
+
+def test_compare_flies_both_algorithms_through_companion_cores_when_asked(capsys):
+    assert main(["scenario", "compare", str(QUAD), "--engine", "companions", "--duration", "18", "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    f, b = d["fcfca"], d["baseline"]
+    assert f["formed"] and f["breaches"] == [] and f["chain_effect"] == []
+    assert b["breaches"] and min(x["min_distance_m"] for x in b["breaches"]) < 4.0
