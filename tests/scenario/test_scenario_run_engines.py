@@ -19,12 +19,15 @@ import pytest
 
 from fcfca_lab.cli import main
 from fcfca_lab.scenario import compute, load_scenario, parse_scenario, run
-from fcfca_lab.scenario.companion_run import run_companions, scenario_faults
+from fcfca_lab.scenario.companion_run import companion_formation, run_companions, scenario_faults
+from fcfca_lab.scenario.runner import guidance_config
+from fcfca_uav.core.guidance import Algorithm
 from fcfca_lab.scenario.companions import NetFault, _ScheduledPipe, compose
 from fcfca_uav.core import ParameterError
 from sitl_harness.link import LinkFaults
 
 from scenario_paths import SCENARIOS
+from test_same_guidance import SHIPPED, assert_same
 
 QUAD = SCENARIOS / "quad_column_swap.toml"
 
@@ -61,6 +64,16 @@ def test_the_column_swap_flown_by_companion_cores(quad):
     assert np.linalg.norm(res.vel_mps, axis=-1).max() <= sc.vehicles[0].limits.max_speed_mps + 1e-6
     assert np.abs(res.cmd_mps[res.t_s > res.engaged_s]).max() > 0.0
     assert set(res.phase.tolist()) >= {0, 2, 3}                    # formed, transition, restoration
+
+
+@pytest.mark.parametrize("alg", list(Algorithm))
+@pytest.mark.parametrize("name", SHIPPED)
+def test_the_companion_engine_flies_the_guidance_configuration_of_the_file(name, alg):
+    sc = load_scenario(SCENARIOS / name)
+    cfg = companion_formation(sc, alg)
+    assert_same(guidance_config(sc, alg), cfg.guidance_config(), name)
+    assert cfg.companion.rate_hz == sc.rate_hz and cfg.companion.time_scale == 1.0
+    np.testing.assert_array_equal(cfg.initial_slots_m, sc.slots_m)
 
 
 def test_the_same_seed_flies_the_same_run(quad):
