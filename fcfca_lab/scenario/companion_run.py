@@ -16,8 +16,10 @@ Decisions (docs/scenarios.md, "Two engines"):
 * **Time.** Scenario time is the simulator's: t = 0 is the fleet's start, with every
   vehicle at its ``position_m`` (home) and velocity, as in the guidance runner. The
   companions engage in the first seconds (their offboard warm-up, then the mode switch;
-  :attr:`RunResult.engaged_s` says when the last one did); an event whose time comes
-  before that is refused (nothing would be measured that the file means). Each event
+  :attr:`RunResult.engaged_s` says when the last one did). Until then each autopilot
+  flies its own hold mode (a multirotor brakes to a hover, a fixed-wing begins its
+  loiter), as a real one does before OFFBOARD. An event whose time comes before the
+  engagement is refused (nothing would be measured that the file means). Each event
   is the ground station's command at ``t_s`` (a swap as ``SWAP``, any other event as
   ``NEW_CONFIGURATION`` with every vehicle's slot); its forming time counts from the
   command, so the companions' ``plan_lead_s`` is part of it.

@@ -312,9 +312,11 @@ def fly(cfg: CompanionConfig, specs: Sequence[VehicleSpec], *, duration_s: float
         fleet.advance(dt)
         now = t0_s + fleet.t_s
         sim = fleet.t_s
-        for k in [c for c in kills if c.t_s <= sim and c.vehicle_id not in killed]:
+        # the fleet's clock is a sum of periods (30 x 0.1 s = 2.9999999999999996 s): a time
+        # that has come within rounding has come
+        for k in [c for c in kills if c.t_s <= sim + 1e-9 and c.vehicle_id not in killed]:
             killed.add(k.vehicle_id)
-        while now_cmds or (pending and pending[0].t_s <= sim):
+        while now_cmds or (pending and pending[0].t_s <= sim + 1e-9):
             c = now_cmds.pop(0) if now_cmds else pending.pop(0)
             for msg in fm.to_messages(c.command):     # parts beyond 8 vehicles
                 data = gcs_enc.encode(msg)
