@@ -296,11 +296,14 @@ class _ArduPilotFleet:
 
 def run_full_stack(sc: Scenario, algorithm=None, seed=None, *, speedup: float = 1.0, tlog=None,
                    duration_s=None, autopilot: str = "sitl", ardupilot_dir=None,
-                   sitl_profile: str = "px4") -> RunResult:
+                   sitl_profile: str = "px4", monitor=None) -> RunResult:
     """Fly ``sc`` with the real processes over loopback and rebuild a :class:`RunResult`.
     ``autopilot``: ``"sitl"`` (sitl_harness) or ``"ardupilot-sitl"`` (ArduPilot's own
     binaries in ``ardupilot_dir``); ``sitl_profile``: the built-in simulator's autopilot
-    (``"px4"``, or ``"ardupilot"`` to compare with ArduPilot's SITL)."""
+    (``"px4"``, or ``"ardupilot"`` to compare with ArduPilot's SITL). ``monitor``: a
+    :class:`~fcfca_lab.scenario.fullstack_load.LoadMonitor` (built-in simulator only)
+    that measures the run's CPU per process; its ``report`` is set once the processes
+    have stopped, a refused run included."""
     if autopilot not in AUTOPILOTS:
         from fcfca_uav.core import ParameterError
 
@@ -361,11 +364,16 @@ def run_full_stack(sc: Scenario, algorithm=None, seed=None, *, speedup: float = 
     procs: list[ChildProcess] = []
     loss = max((f.probability for f in sc.faults if f.kind == "packet_loss"), default=0.0)
     try:
+        if monitor is not None:
+            monitor.start()
         rec = start_recorder(tlog_path, [tele_port, rec_port], root)
         procs.append(rec)
         time.sleep(0.5)
         fleet.start_background(speedup)
         wall0 = time.monotonic()
+        if monitor is not None:
+            monitor.add_process("fcfca-gcs record", rec.popen.pid)
+            monitor.add_thread("fleet (thread)", fleet._thread.native_id)
         comps = []
         for k, v in enumerate(sc.vehicles):
             extra = ("--algorithm", alg.value)
@@ -375,6 +383,8 @@ def run_full_stack(sc: Scenario, algorithm=None, seed=None, *, speedup: float = 
                                 work, speedup, root, extra)
             procs.append(p)
             comps.append(p)
+            if monitor is not None:
+                monitor.add_process(f"companion {v.id}", p.popen.pid)
         # n companions start together (each imports numpy, scipy, pymavlink): give them time
         wait_engaged(comps, ready_s=30.0 + 4.0 * len(comps), engaged_s=40.0 + 2.0 * len(comps))
         # the scenario's clock starts when every companion flies its formation, on the
@@ -395,12 +405,16 @@ def run_full_stack(sc: Scenario, algorithm=None, seed=None, *, speedup: float = 
                     raise FullStackUnavailable(f"{p.name} exited {p.popen.returncode}: {' | '.join(p.err[-5:])}")
             time.sleep(0.1)
     finally:
+        if monitor is not None:
+            monitor.stop()
         for p in procs[1:]:
             p.stop()
         fleet.stop()
         fleet.close()
         if procs:
             procs[0].stop()
+    if monitor is not None:
+        monitor.report = load_report(sc, work, monitor, speedup)
     _check_engaged(sc, work)
     messages = list(read_messages(tlog_path.read_bytes()))
     tracks = flight_tracks(messages, sc.n, t0, boot_offsets_s, origin)
@@ -464,6 +478,21 @@ def _run_on_ardupilot(sc, alg, seed, speedup, duration, work, tlog_path, origin,
             cmd_times[e_i] = (min(got) / speedup - unix_minus_mono - apf.mono0) * speedup - t0
     tracks = flight_tracks(read_messages(tlog_path.read_bytes()), sc.n, t0, apf.boot_offsets_s(), origin)
     return _rebuild(sc, alg, seed, tracks, work, duration, cmd_times, time.monotonic() - wall0)
+
+
+def load_report(sc: Scenario, work: Path, monitor, speedup: float):
+    """The :class:`~fcfca_lab.scenario.fullstack_load.LoadReport` of a run in ``work``:
+    ``monitor``'s CPU figures, every companion's packets and loop (its tlog and event log)."""
+    from .fullstack_load import LoadReport, companion_traffic, loop_figures
+
+    traffic, loops = [], []
+    for k, v in enumerate(sc.vehicles):
+        tl, ev = work / f"v{v.id}.tlog", work / f"v{v.id}.events"
+        if tl.exists():
+            traffic.append(companion_traffic(tl, v.id, k + 1))
+            if ev.exists():
+                loops.append(loop_figures(ev, tl, v.id, k + 1, speedup))
+    return LoadReport(speedup, monitor.figures(), traffic, loops, monitor.loadavg_start, monitor.loadavg_end)
 
 
 def _check_engaged(sc: Scenario, work: Path) -> None:
