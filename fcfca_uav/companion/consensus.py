@@ -238,12 +238,15 @@ def _plan(state, config, epoch, coordinator, ids, pos, tgt, stale, t_snap, t_sta
     return ann, _fly(config, ann, p, t_start), out.events
 
 
-def verify(state: GuidanceState, config: GuidanceConfig, ann: Announcement, ids
+def verify(state: GuidanceState, config: GuidanceConfig, ann: Announcement, ids, *, recompute: bool = True
            ) -> tuple[AckResult, GuidanceState | None, str]:
     """A receiver's check of an announcement: recompute, compare, or exact-check.
 
     Returns the ack result, the state to fly from ``ann.t_start_s`` (None if nothing
-    is flown) and a note for the event log.
+    is flown) and a note for the event log. ``recompute=False``: a plan whose every
+    leg passes the exact check is accepted without the recompute (the daemon
+    recomputes off its loop, :mod:`fcfca_uav.companion.planrx`); one that fails it is
+    verified in full.
     """
     n = len(ids)
     if tuple(ann.ids) != tuple(ids) or ann.positions_m.shape != (n, 2):
@@ -258,6 +261,8 @@ def verify(state: GuidanceState, config: GuidanceConfig, ann: Announcement, ids
         return AckResult.MISMATCH, None, "digest does not match the announced content"
     if not ann.flown:
         return AckResult.ACCEPTED, None, f"plan {ann.status.name.lower()}: {ann.reason or 'slots kept'}"
+    if not recompute and config.algorithm is Algorithm.FCFCA and _passes_exact_check(config, ann):
+        return AckResult.ACCEPTED, _fly(config, ann, None, ann.t_start_s), "announced plan passes the exact check"
     stale = [False] * n
     mine, st, _ = _plan(state, config, ann.epoch, ann.coordinator, ids, ann.positions_m, ann.targets_m,
                         stale, ann.t_snap_s, ann.t_start_s)
@@ -266,17 +271,19 @@ def verify(state: GuidanceState, config: GuidanceConfig, ann: Announcement, ids
         return AckResult.ACCEPTED, st, "recomputed: identical" + (f" ({legs} stages)" if legs > 1 else "")
     # Different numerics (another platform) or a coordinator that saw a stale peer:
     # fly the coordinator's plan only if the exact check passes on every leg of it.
-    if config.algorithm is Algorithm.FCFCA:
-        fin = ann.final_m
-        if len(ann.legs_m) > 1:
-            ok = bool(evaluate_stages(ann.positions_m, list(ann.stages_m), fin, config.params).all_ok)
-        else:
-            d = ann.legs_m[0] if ann.legs_m else np.zeros_like(fin)
-            ok = bool(evaluate(ann.positions_m, fin, d, config.params, config.mode).all_ok)
-        if not ok:
-            return AckResult.MISMATCH, None, "recomputed plan differs and the announced one fails the exact check"
+    if config.algorithm is Algorithm.FCFCA and not _passes_exact_check(config, ann):
+        return AckResult.MISMATCH, None, "recomputed plan differs and the announced one fails the exact check"
     return AckResult.ACCEPTED, _fly(config, ann, None, ann.t_start_s), \
         "recomputed plan differs; announced plan passes the exact check"
+
+
+def _passes_exact_check(config: GuidanceConfig, ann: Announcement) -> bool:
+    """Every announced leg (float32, from the announced snapshot) passes the exact check."""
+    fin = ann.final_m
+    if len(ann.legs_m) > 1:
+        return bool(evaluate_stages(ann.positions_m, list(ann.stages_m), fin, config.params).all_ok)
+    d = ann.legs_m[0] if ann.legs_m else np.zeros_like(fin)
+    return bool(evaluate(ann.positions_m, fin, d, config.params, config.mode).all_ok)
 
 
 def swap_targets(slots_m, ids, a: int, b: int) -> np.ndarray:

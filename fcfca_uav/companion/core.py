@@ -57,6 +57,7 @@ from . import consensus as cs
 from . import emission
 from . import readiness as rd
 from . import failsafe
+from . import planrx
 from . import provisioning as prov
 from .clock import SampleTimer
 from .config import CompanionConfig
@@ -177,7 +178,10 @@ class CompanionCore:
     link is a byte stream (TCP, serial), not datagrams. ``key_store(key | None)`` stores
     a key accepted by SETUP_SIGNING (None: remove it) and raises OSError when it cannot;
     ``cpu_clock`` measures the guidance loop's latency (the daemon passes
-    ``time.perf_counter``; without it latencies read 0).
+    ``time.perf_counter``; without it latencies read 0). ``background(fn, *args)``
+    runs a job off the loop (the daemon's :class:`~fcfca_uav.companion.planrx.LowPriorityWorker`):
+    a received plan is then accepted on its exact check and recomputed there
+    (:mod:`fcfca_uav.companion.planrx`); without it, verified in full at once.
     """
 
     def __init__(self, cfg: CompanionConfig, vehicle_id: int, *, gcfg: GuidanceConfig | None = None,
@@ -186,7 +190,8 @@ class CompanionCore:
                  autopilot_key: bytes | None = None, autopilot_stream: bool = False,
                  key_store: KeyStore | None = None, cpu_clock: Callable[[], float] | None = None,
                  setpoints: SetpointStrategy | None = None,
-                 unix_clock: Callable[[], float] | None = None) -> None:
+                 unix_clock: Callable[[], float] | None = None,
+                 background: Callable[..., planrx.Job] | None = None) -> None:
         self.cfg = cfg
         #: the signing clock (Unix s): the daemon passes the wall clock, since the formation
         #: clock follows the autopilot's time and lags real time under a starved simulator
@@ -268,6 +273,7 @@ class CompanionCore:
         self.pending: tuple[cs.Announcement, object] | None = None
         self.acks: dict[int, set[int]] = {}
         self.reassembly = fm.Reassembly()          # commands and plans of more than one message
+        self.recomputes = planrx.Recomputes(background) if background is not None else None
         self._last = {"hb": -math.inf, "state": -math.inf, "status": -math.inf, "plan": -math.inf}
         self.min_distance_m = math.inf
         self.loop_dt_ms = 0.0
@@ -688,7 +694,11 @@ class CompanionCore:
             self._ack(now, ann, cs.AckResult.OLD_EPOCH)
             return
         gc, rf = self.lost.config_for(self.gcfg, ann.t_start_s)          # lost peers: grown d_s
-        result, st, note = cs.verify(self.state, gc, ann, self.ids)
+        # with a worker, accepted on the exact check and recomputed off the loop (planrx.py)
+        result, st, note = cs.verify(self.state, gc, ann, self.ids, recompute=self.recomputes is None)
+        if self.recomputes is not None and result is cs.AckResult.ACCEPTED and st is not None \
+                and not note.startswith("recomputed"):
+            self.recomputes.start(self.state, gc, ann, self.ids, now)
         self._event(now, "plan_received", epoch=ann.epoch, coordinator=ann.coordinator,
                     status=ann.status.name.lower(), result=result.name.lower(), note=note,
                     digest=f"{ann.digest:016x}", t_start=round(ann.t_start_s, 3), deltas_m=ann.deltas_m,
@@ -699,6 +709,14 @@ class CompanionCore:
             self.pending = (ann, st) if st is not None else None
             self._pending_rf = rf
             self.acks.setdefault(ann.epoch, set()).add(self.id)
+
+    def _recomputed(self, now: float) -> None:
+        """What the recomputations off the loop found (planrx.py): an event each; a
+        plan recomputed otherwise is said (it is flown: it passed the exact check)."""
+        for name, det in self.recomputes.finished(now):
+            self._event(now, name, **det)
+            if det["result"] != "identical":
+                self._statustext(now, f"FCFCA v{self.id} epoch {det['epoch']}: recompute {det['result']}", 4)
 
     def _ack(self, now: float, ann: cs.Announcement, result: cs.AckResult) -> None:
         self._send_net(now, fm.to_message(fm.PlanAck(ann.digest, ann.epoch, self.id, result)))
@@ -970,6 +988,8 @@ class CompanionCore:
             self._engage_t = now
         t_in = self.cpu_clock()
         self._tick_no += 1
+        if self.recomputes is not None:
+            self._recomputed(now)
         link_ok = self._link_ok(now)
         if not link_ok and self.ap_last_rx_s is not None and self.engage is not Engage.LOST:
             self._before_loss = self.engage

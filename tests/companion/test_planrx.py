@@ -1,0 +1,167 @@
+"""A received plan accepted in the loop on its exact check, recomputed off the loop
+(fcfca_uav/companion/planrx.py): the same decision and the same numbers flown as the
+full verification, the recompute's finding an event, the worker a real process at
+the lowest CPU priority."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fcfca_uav.companion import consensus as cs
+from fcfca_uav.companion import planrx
+from fcfca_uav.companion.config import load_config, parse_config
+from fcfca_uav.companion.core import CompanionCore
+from fcfca_uav.core.guidance import Algorithm, Phase, initial_state
+from fcfca_lab.scenario import load_scenario
+from fcfca_lab.scenario.fullstack import companion_config
+
+from test_component import GCS, T0, Rig, engage, positions_at, send_plan
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _plan(name: str, noise_m: float = 0.0, seed: int = 0):
+    sc = load_scenario(ROOT / "scenarios" / name)
+    cfg = parse_config(companion_config(sc, Algorithm.FCFCA, 15600, sc.events[0].targets_m), name)
+    gc = cfg.guidance_config()
+    state = initial_state(cfg.initial_slots_m)
+    x = np.asarray(cfg.initial_slots_m, float) + np.random.default_rng(seed).normal(0.0, noise_m, (sc.n, 2))
+    ann, st, _ = cs.compute(state, gc, epoch=1, coordinator=cfg.ids[0], ids=cfg.ids, positions_m=x,
+                            targets_m=sc.events[0].targets_m, stale=[False] * sc.n, t_snap_s=10.0, t_start_s=11.0)
+    return cfg, gc, state, ann, st
+
+
+@pytest.mark.parametrize("name,noise", [("six_missile_swap.toml", 0.0), ("six_missile_swap.toml", 20.0),
+                                        ("grid16_shuffle.toml", 0.0), ("grid16_shuffle.toml", 0.3),
+                                        ("outfield_swap.toml", 2.0)])
+def test_the_exact_check_accepts_what_the_recompute_accepts_and_flies_the_same_numbers(name, noise):
+    cfg, gc, state, ann, st = _plan(name, noise)
+    assert ann.flown
+    full = cs.verify(state, gc, ann, cfg.ids)
+    quick = cs.verify(state, gc, ann, cfg.ids, recompute=False)
+    assert full[0] is quick[0] is cs.AckResult.ACCEPTED
+    assert full[2].startswith("recomputed: identical") and quick[2] == "announced plan passes the exact check"
+    a, b = full[1], quick[1]
+    assert a.phase is b.phase is Phase.TRANSITION and a.epoch == b.epoch == 1
+    for f in ("targets_m", "transition_m", "leg_origin_m"):
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+    assert a.restore_ratio == b.restore_ratio and a.stage == b.stage == 0
+    assert len(a.stages_m) == len(b.stages_m) and all(np.array_equal(p, q) for p, q in zip(a.stages_m, b.stages_m))
+
+
+def test_a_plan_that_fails_the_exact_check_is_verified_in_full_and_a_tampered_one_refused():
+    cfg, gc, state, ann, _ = _plan("six_missile_swap.toml")
+    # every vehicle's first leg onto one point: the exact check fails, and the recompute
+    # (run in the loop, as before) does not reproduce it -> refused either way
+    legs = np.zeros_like(ann.deltas_m)
+    legs[:] = ann.final_m[0] - ann.final_m
+    bad = replace(ann, deltas_m=legs)
+    bad = replace(bad, digest=cs.announcement_digest(bad))
+    res, st, note = cs.verify(state, gc, bad, cfg.ids, recompute=False)
+    assert res is cs.AckResult.MISMATCH and st is None and note.startswith("recomputed plan differs")
+    assert cs.verify(state, gc, replace(ann, digest=ann.digest ^ 1), cfg.ids, recompute=False)[0] \
+        is cs.AckResult.MISMATCH
+
+
+class BackgroundRig(Rig):
+    def __init__(self, submit) -> None:
+        super().__init__()
+        self.comp = CompanionCore(self.cfg, self.vid, extra_gcs=(GCS,), background=submit)
+
+
+def _three_plan(rig, t):
+    x = np.array([[0.0, 0.0], [-60.0, 0.0], [0.0, 80.0]])
+    ann, _, _ = cs.compute(rig.comp.state, rig.comp.gcfg, epoch=1, coordinator=0, ids=(0, 1, 2), positions_m=x,
+                           targets_m=[[0, 0], [100, 0], [0, 80]], stale=[False] * 3, t_snap_s=t, t_start_s=t + 0.5)
+    assert ann.status is cs.PlanStatus.TRANSITION
+    return ann
+
+
+def test_a_core_with_a_worker_acks_on_the_exact_check_and_says_what_the_recompute_found():
+    rig = BackgroundRig(planrx.InlineRunner().submit)
+    t = engage(rig, T0)
+    ann = _three_plan(rig, t)
+    send_plan(rig, ann)
+    send_plan(rig, ann)                      # a repeat: acked again, recomputed once
+    got = rig.events("plan_received")
+    assert [g["note"] for g in got] == ["announced plan passes the exact check"]
+    acks = [m for m in rig.peer_received() if m.get_type() == "FCFCA_PLAN_ACK"]
+    assert len(acks) == 2 and {m.result for m in acks} == {cs.AckResult.ACCEPTED}
+    for _ in range(20):
+        rig.step(t, positions_at(t))
+        t += 0.05
+    rec = rig.events("plan_recomputed")
+    assert len(rec) == 1 and rec[0]["result"] == "identical" and rec[0]["ack"] == "accepted"
+    assert rec[0]["digest"] == f"{ann.digest:016x}" and rec[0]["note"] == "recomputed: identical"
+    assert rig.comp.state.epoch == 1 and rig.comp.state.phase is Phase.TRANSITION
+    np.testing.assert_array_equal(rig.comp.state.transition_m, ann.deltas_m)
+
+
+def test_a_recompute_that_differs_or_fails_is_said_and_the_checked_plan_flies_on():
+    def differs(fn, *args):
+        return planrx.InlineRunner().submit(lambda *a: ("accepted", "recomputed plan differs; announced plan "
+                                                                    "passes the exact check"), *args)
+
+    def broken(fn, *args):
+        return planrx.InlineRunner().submit(lambda *a: 1 / 0, *args)
+
+    for submit, result in ((differs, "differs"), (broken, "error")):
+        rig = BackgroundRig(submit)
+        t = engage(rig, T0)
+        ann = _three_plan(rig, t)
+        send_plan(rig, ann)
+        for _ in range(20):
+            rig.step(t, positions_at(t))
+            t += 0.05
+        rec = rig.events("plan_recomputed")
+        assert len(rec) == 1 and rec[0]["result"] == result, rec
+        texts = [m.text for m in rig.peer_received() if m.get_type() == "STATUSTEXT"]
+        assert any(f"recompute {result}" in x for x in texts), texts
+        assert rig.comp.state.epoch == 1 and rig.comp.state.phase is Phase.TRANSITION
+
+
+def test_the_worker_is_a_process_at_the_lowest_priority_and_reports_each_job():
+    cfg, gc, state, ann, _ = _plan("grid16_shuffle.toml")
+    w = planrx.LowPriorityWorker()
+    try:
+        jobs = [w.submit(planrx._recompute, state, gc, ann, cfg.ids), w.submit(divmod, 1, 0)]
+        assert w.pid is not None and w.pid != os.getpid()
+        assert os.getpriority(os.PRIO_PROCESS, w.pid) == planrx.WORKER_NICE
+        import time
+        end = time.monotonic() + 120.0      # a bound for a loaded machine, not a measurement
+        while not all(j.done() for j in jobs) and time.monotonic() < end:
+            time.sleep(0.05)
+        assert jobs[0].result() == ("accepted", "recomputed: identical (4 stages)")
+        with pytest.raises(planrx.WorkerError, match="ZeroDivisionError"):
+            jobs[1].result()
+        pid = w.pid
+    finally:
+        w.close()
+    with pytest.raises(ProcessLookupError):
+        os.kill(pid, 0)
+
+
+def test_a_dead_worker_finishes_its_jobs_with_the_reason():
+    w = planrx.LowPriorityWorker()
+    try:
+        job = w.submit(os.getpid)
+        import time
+        end = time.monotonic() + 120.0
+        while not job.done() and time.monotonic() < end:
+            time.sleep(0.05)
+        assert job.result() == w.pid
+        w._proc.kill()
+        w._proc.wait(5)
+        late = w.submit(os.getpid)
+        end = time.monotonic() + 10.0
+        while not late.done() and time.monotonic() < end:
+            time.sleep(0.05)
+        with pytest.raises(planrx.WorkerError, match="worker"):
+            late.result()
+    finally:
+        w.close()
