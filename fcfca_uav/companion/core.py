@@ -59,6 +59,7 @@ from . import readiness as rd
 from . import failsafe
 from . import planrx
 from . import provisioning as prov
+from . import rates
 from .clock import SampleTimer
 from .config import CompanionConfig
 from .engage import STREAMING, Engage, EngageError, Trigger, link_back_trigger, transition
@@ -68,8 +69,8 @@ __all__ = ["CompanionCore", "Link", "Outgoing", "Event", "Track", "SetpointStrat
            "Engage", "EngageError", "Trigger", "COMPID", "companion_sysid"]
 
 COMPID = 191                   # MAV_COMP_ID_ONBOARD_COMPUTER
-PLAN_REPEAT_S = 0.1
-PLAN_REPEAT_AFTER_START_S = 2.0
+PLAN_REPEAT_S = rates.PLAN_REPEAT_S                        # the plan's repeats: rates.py
+PLAN_REPEAT_AFTER_START_S = rates.PLAN_REPEAT_AFTER_START_S
 MODE_RETRY_S = 1.0
 MAX_CLIMB_MPS = 3.0
 WAITING_REPORT_S = 5.0
@@ -274,7 +275,9 @@ class CompanionCore:
         self.acks: dict[int, set[int]] = {}
         self.reassembly = fm.Reassembly()          # commands and plans of more than one message
         self.recomputes = planrx.Recomputes(background) if background is not None else None
-        self._last = {"hb": -math.inf, "state": -math.inf, "status": -math.inf, "plan": -math.inf}
+        self._last = {"hb": -math.inf, "state": -math.inf, "status": -math.inf, "plan": -math.inf,
+                      "plan_gcs": -math.inf}
+        self._plan_msgs: list[Message] = []        # the plan announced, as its messages (parts)
         self.min_distance_m = math.inf
         self.loop_dt_ms = 0.0
         self.latencies_ms: deque[float] = deque(maxlen=200_000)
@@ -937,9 +940,30 @@ class CompanionCore:
         self._broadcast_plan(now)
 
     def _broadcast_plan(self, now: float) -> None:
-        for msg in fm.to_messages(self.ann.to_wire()):      # one message, or its parts
+        """The announcement: every part of the plan to every peer and ground station."""
+        self._plan_msgs = fm.to_messages(self.ann.to_wire())      # one message, or its parts
+        for msg in self._plan_msgs:
             self._send_net(now, msg)
+        self._last["plan"] = self._last["plan_gcs"] = now
+
+    def _repeat_plan(self, now: float) -> None:
+        """The coordinator's copies of its plan until ``PLAN_REPEAT_AFTER_START_S`` after
+        its start: every :func:`rates.plan_repeat_s` (by its parts) to the peers that have
+        not acknowledged it, once a second to the ground stations (rates.py)."""
+        ann = self.ann
+        if ann is None or ann.coordinator != self.id or not self._plan_msgs \
+                or now > ann.t_start_s + PLAN_REPEAT_AFTER_START_S \
+                or now - self._last["plan"] < rates.plan_repeat_s(len(self._plan_msgs)) - 1e-9:
+            return
         self._last["plan"] = now
+        acked = self.acks.get(ann.epoch, set())
+        to = [a for a in self.peer_addrs if self._peer_addr[a] not in acked]
+        if now - self._last["plan_gcs"] >= rates.PLAN_GCS_REPEAT_S - 1e-9:
+            self._last["plan_gcs"] = now
+            to += self.gcs
+        if to:
+            for msg in self._plan_msgs:
+                self._send_net(now, msg, to=to)
 
     def _adopt(self, now: float) -> None:
         if self.pending is None:
@@ -1013,10 +1037,7 @@ class CompanionCore:
         if q is not None:
             self._maybe_plan(q, now)
             self._adopt(now)
-            if self.ann is not None and self.ann.coordinator == self.id and \
-                    now - self._last["plan"] >= PLAN_REPEAT_S and \
-                    now <= self.ann.t_start_s + PLAN_REPEAT_AFTER_START_S:
-                self._broadcast_plan(now)
+            self._repeat_plan(now)
             self._guide(q, now, link_ok, t_in, still_fresh)
         else:
             self.decision = failsafe.decide(
