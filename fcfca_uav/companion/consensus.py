@@ -245,7 +245,7 @@ def verify(state: GuidanceState, config: GuidanceConfig, ann: Announcement, ids,
     Returns the ack result, the state to fly from ``ann.t_start_s`` (None if nothing
     is flown) and a note for the event log. ``recompute=False``: a plan whose every
     leg passes the exact check is accepted without the recompute (the daemon
-    recomputes off its loop, :mod:`fcfca_uav.companion.planrx`); one that fails it is
+    recomputes off its loop, :mod:`fcfca_uav.companion.offloop`); one that fails it is
     verified in full.
     """
     n = len(ids)

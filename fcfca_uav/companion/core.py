@@ -57,7 +57,7 @@ from . import consensus as cs
 from . import emission
 from . import readiness as rd
 from . import failsafe
-from . import planrx
+from . import offloop
 from . import provisioning as prov
 from . import rates
 from .clock import SampleTimer
@@ -180,9 +180,11 @@ class CompanionCore:
     a key accepted by SETUP_SIGNING (None: remove it) and raises OSError when it cannot;
     ``cpu_clock`` measures the guidance loop's latency (the daemon passes
     ``time.perf_counter``; without it latencies read 0). ``background(fn, *args)``
-    runs a job off the loop (the daemon's :class:`~fcfca_uav.companion.planrx.LowPriorityWorker`):
+    runs a job off the loop (the daemon's :class:`~fcfca_uav.companion.offloop.LowPriorityWorker`):
     a received plan is then accepted on its exact check and recomputed there
-    (:mod:`fcfca_uav.companion.planrx`); without it, verified in full at once.
+    (:mod:`fcfca_uav.companion.offloop`); without it, verified in full at once.
+    ``planner(fn, *args)`` likewise runs the coordinator's planning off the loop
+    (the daemon's normal-priority :class:`~fcfca_uav.companion.offloop.Worker`).
     """
 
     def __init__(self, cfg: CompanionConfig, vehicle_id: int, *, gcfg: GuidanceConfig | None = None,
@@ -192,7 +194,8 @@ class CompanionCore:
                  key_store: KeyStore | None = None, cpu_clock: Callable[[], float] | None = None,
                  setpoints: SetpointStrategy | None = None,
                  unix_clock: Callable[[], float] | None = None,
-                 background: Callable[..., planrx.Job] | None = None) -> None:
+                 background: Callable[..., offloop.Job] | None = None,
+                 planner: Callable[..., offloop.Job] | None = None) -> None:
         self.cfg = cfg
         #: the signing clock (Unix s): the daemon passes the wall clock, since the formation
         #: clock follows the autopilot's time and lags real time under a starved simulator
@@ -274,7 +277,9 @@ class CompanionCore:
         self.pending: tuple[cs.Announcement, object] | None = None
         self.acks: dict[int, set[int]] = {}
         self.reassembly = fm.Reassembly()          # commands and plans of more than one message
-        self.recomputes = planrx.Recomputes(background) if background is not None else None
+        self.recomputes = offloop.Recomputes(background) if background is not None else None
+        self.planning = offloop.Planning(planner) if planner is not None else None
+        self._planner_warmed = False
         self._last = {"hb": -math.inf, "state": -math.inf, "status": -math.inf, "plan": -math.inf,
                       "plan_gcs": -math.inf}
         self._plan_msgs: list[Message] = []        # the plan announced, as its messages (parts)
@@ -697,7 +702,7 @@ class CompanionCore:
             self._ack(now, ann, cs.AckResult.OLD_EPOCH)
             return
         gc, rf = self.lost.config_for(self.gcfg, ann.t_start_s)          # lost peers: grown d_s
-        # with a worker, accepted on the exact check and recomputed off the loop (planrx.py)
+        # with a worker, accepted on the exact check and recomputed off the loop (offloop.py)
         result, st, note = cs.verify(self.state, gc, ann, self.ids, recompute=self.recomputes is None)
         if self.recomputes is not None and result is cs.AckResult.ACCEPTED and st is not None \
                 and not note.startswith("recomputed"):
@@ -714,12 +719,37 @@ class CompanionCore:
             self.acks.setdefault(ann.epoch, set()).add(self.id)
 
     def _recomputed(self, now: float) -> None:
-        """What the recomputations off the loop found (planrx.py): an event each; a
+        """What the recomputations off the loop found (offloop.py): an event each; a
         plan recomputed otherwise is said (it is flown: it passed the exact check)."""
         for name, det in self.recomputes.finished(now):
             self._event(now, name, **det)
             if det["result"] != "identical":
                 self._statustext(now, f"FCFCA v{self.id} epoch {det['epoch']}: recompute {det['result']}", 4)
+
+    def _planned(self, now: float) -> None:
+        """The coordinator's plan computed off the loop (offloop.py): announced when it
+        comes back, unless a plan of its epoch (a lower coordinator's) came first. A
+        worker that failed is said, and planning goes on in the loop. The worker is
+        started once this companion is the engaged coordinator, before any command."""
+        if not self._planner_warmed and self.engage is Engage.ENGAGED and self.coordinator(now) == self.id:
+            self._planner_warmed = True
+            self.planning.submit(int, 0)        # its process and imports, ahead of the first plan
+        got = self.planning.finished()
+        if got is None:
+            return
+        e, ann, st, ev, ctx, cpu_s = got
+        if ann is None:
+            self._event(now, "planner_failed", epoch=e, reason=ev)
+            self.planning = None            # the next tick plans epoch e in the loop
+            return
+        if (self.ann is not None and self.ann.epoch >= e) or e <= self.state.epoch:
+            return
+        for name, det in ev:
+            self._event(now, name, **det)
+        self._pending_rf = ctx["rf"]
+        self._event(now, "planned_off_loop", epoch=e, cpu_ms=round(cpu_s * 1e3, 1),
+                    late_s=round(max(0.0, now - ctx["t_start"]), 3))
+        self._announce(now, e, ann, st, ctx["t_start"], ctx["t0"])
 
     def _ack(self, now: float, ann: cs.Announcement, result: cs.AckResult) -> None:
         self._send_net(now, fm.to_message(fm.PlanAck(ann.digest, ann.epoch, self.id, result)))
@@ -805,6 +835,8 @@ class CompanionCore:
             return
         if self.coordinator(now) != self.id:
             return
+        if self.planning is not None and self.planning.pending(e):
+            return                          # being planned off the loop (offloop.py)
         cmd = self.commands[e]
         if "reform_without" in cmd:
             if now >= self._reform_retry_t:
@@ -828,9 +860,12 @@ class CompanionCore:
         stale = [not self.controlled(vid, now) for vid in self.ids]
         t0 = self.cpu_clock()
         gc, self._pending_rf = self.lost.config_for(self.gcfg, t_start)   # lost peers: grown d_s
-        ann, st, ev = cs.compute(self.state, gc, epoch=e, coordinator=self.id, ids=self.ids,
-                                 positions_m=x_start, targets_m=targets, stale=stale,
-                                 t_snap_s=now, t_start_s=t_start)
+        kw = dict(epoch=e, coordinator=self.id, ids=self.ids, positions_m=x_start, targets_m=targets, stale=stale,
+                  t_snap_s=now, t_start_s=t_start)
+        if self.planning is not None:       # announced when it comes back (_planned)
+            self.planning.start(self.state, gc, {"t_start": t_start, "rf": self._pending_rf, "t0": t0}, **kw)
+            return
+        ann, st, ev = cs.compute(self.state, gc, **kw)
         for name, det in ev:
             self._event(now, name, **det)
         self._announce(now, e, ann, st, t_start, t0)
@@ -1014,6 +1049,8 @@ class CompanionCore:
         self._tick_no += 1
         if self.recomputes is not None:
             self._recomputed(now)
+        if self.planning is not None:
+            self._planned(now)
         link_ok = self._link_ok(now)
         if not link_ok and self.ap_last_rx_s is not None and self.engage is not Engage.LOST:
             self._before_loss = self.engage

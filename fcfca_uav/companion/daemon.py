@@ -43,7 +43,7 @@ from .core import CompanionCore, Event, Link
 from .engage import Engage
 from .eventlog import EventLog
 from .links import AutopilotLink, FormationNetwork
-from .planrx import LowPriorityWorker
+from .offloop import LowPriorityWorker, Worker
 
 log = logging.getLogger("fcfca_uav.companion")
 
@@ -86,12 +86,13 @@ class Companion:
         except Exception:
             self.ap.close()
             raise
-        self.worker = LowPriorityWorker()      # a received plan's recompute, off the loop (planrx.py)
+        self.worker = LowPriorityWorker()      # a received plan's recompute, off the loop (offloop.py)
+        self.planner = Worker()                # the coordinator's planning, off the loop
         self.core = CompanionCore(cfg, vehicle_id, gcfg=gcfg, extra_gcs=extra_gcs, key=key, key_file=key_file,
                                   accept_provisioning=accept_provisioning, autopilot_key=autopilot_key,
                                   autopilot_stream=self.ap.stream, key_store=self._store_key,
                                   cpu_clock=time.perf_counter, unix_clock=self.clock.wall_s,
-                                  background=self.worker.submit)
+                                  background=self.worker.submit, planner=self.planner.submit)
         self._stop = False
         self._clock_steps = 0
         self._clock_step_t = -math.inf
@@ -289,6 +290,7 @@ class Companion:
         self.ap.close()
         self.net.close()
         self.worker.close()
+        self.planner.close()
         if self.tlog is not None:
             self.tlog.close()
         self.events.close()

@@ -49,7 +49,7 @@ from dataclasses import dataclass
 
 from . import consensus as cs
 
-__all__ = ["LowPriorityWorker", "Job", "Recomputes", "WorkerError"]
+__all__ = ["Worker", "LowPriorityWorker", "Job", "Recomputes", "Planning", "WorkerError"]
 
 #: the worker's CPU priority (``nice``): the lowest
 WORKER_NICE = 19
@@ -75,7 +75,7 @@ def _read_exact(f, n: int) -> bytes | None:
 
 
 def serve(fin, fout) -> None:
-    """The worker process (``python -m fcfca_uav.companion.planrx``): run each
+    """The worker process (``python -m fcfca_uav.companion.offloop``): run each
     ``(job id, fn, args)`` read from ``fin``, write ``(job id, ok, result or reason,
     cpu s)`` to ``fout``; return when ``fin`` closes (the daemon stopped or died)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)      # the daemon stops it (a terminal's ^C)
@@ -128,14 +128,16 @@ class Job:
         return self._value
 
 
-class LowPriorityWorker:
-    """One worker process at ``nice 19`` (``python -m fcfca_uav.companion.planrx``,
-    started at the first job: it inherits none of the daemon's sockets) that runs jobs
-    in order. :meth:`submit` and :meth:`poll` never block (the pipes are non-blocking;
-    what the pipe cannot take yet waits in a buffer). If the worker cannot start or
-    dies, its jobs finish with the reason; nothing else changes."""
+class Worker:
+    """One worker process at CPU priority ``nice`` (``python -m
+    fcfca_uav.companion.offloop``, started at the first job: it inherits none of the
+    daemon's sockets) that runs jobs in order. :meth:`submit` and :meth:`poll` never
+    block (the pipes are non-blocking; what the pipe cannot take yet waits in a
+    buffer). If the worker cannot start or dies, its jobs finish with the reason;
+    nothing else changes."""
 
-    def __init__(self) -> None:
+    def __init__(self, nice: int = 0) -> None:
+        self.nice = int(nice)
         self._proc: subprocess.Popen | None = None
         self._jobs: dict[int, Job] = {}
         self._ids = itertools.count(1)
@@ -144,11 +146,12 @@ class LowPriorityWorker:
         self.failed: str | None = None
 
     def _start(self) -> None:
-        proc = subprocess.Popen([sys.executable, "-m", "fcfca_uav.companion.planrx"], stdin=subprocess.PIPE,
+        proc = subprocess.Popen([sys.executable, "-m", "fcfca_uav.companion.offloop"], stdin=subprocess.PIPE,
                                 stdout=subprocess.PIPE, close_fds=True)
         try:
             # at once, before its imports: they run at the worker's priority too
-            os.setpriority(os.PRIO_PROCESS, proc.pid, WORKER_NICE)
+            if self.nice:
+                os.setpriority(os.PRIO_PROCESS, proc.pid, self.nice)
         except (OSError, AttributeError):
             pass
         os.set_blocking(proc.stdin.fileno(), False)
@@ -233,6 +236,13 @@ class LowPriorityWorker:
         proc.stdout.close()
 
 
+class LowPriorityWorker(Worker):
+    """A :class:`Worker` at ``nice 19``: the recomputes of received plans."""
+
+    def __init__(self) -> None:
+        super().__init__(WORKER_NICE)
+
+
 class InlineRunner:
     """Runs each job at once in the caller (for tests of :class:`Recomputes`)."""
 
@@ -301,6 +311,47 @@ class Recomputes:
             out.append(("plan_recomputed", det))
         self._pending = keep
         return out
+
+
+
+class Planning:
+    """The coordinator's plan of an epoch computed off the loop (one at a time): the
+    snapshot and everything the plan is made from are taken in the loop, the
+    planner (:func:`fcfca_uav.companion.consensus.compute`) runs in the worker, and
+    the loop announces its answer when it comes back."""
+
+    def __init__(self, submit: Callable[..., Job]) -> None:
+        self.submit = submit
+        self.epoch: int | None = None
+        self._job: Job | None = None
+        self._ctx: dict = {}
+
+    def pending(self, epoch: int) -> bool:
+        """A plan of ``epoch`` is being computed."""
+        return self._job is not None and self.epoch == epoch
+
+    def start(self, state, config, ctx: dict, **kw) -> None:
+        """``consensus.compute(state, config, **kw)`` (its epoch is ``kw["epoch"]``);
+        ``ctx`` comes back with the answer."""
+        self.epoch, self._ctx = kw["epoch"], ctx
+        self._job = self.submit(_compute, state, config, kw)
+
+    def finished(self):
+        """``(epoch, ann, state, events, ctx, cpu_s)`` once the plan came back, else None;
+        ``ann`` None with the reason as ``events`` when the worker failed."""
+        if self._job is None or not self._job.done():
+            return None
+        job, self._job = self._job, None
+        try:
+            ann, st, ev = job.result()
+        except WorkerError as exc:
+            return self.epoch, None, None, str(exc), self._ctx, job.cpu_s
+        return self.epoch, ann, st, ev, self._ctx, job.cpu_s
+
+
+def _compute(state, config, kw: dict):
+    """The worker's job: the coordinator's plan (:func:`consensus.compute`)."""
+    return cs.compute(state, config, **kw)
 
 
 if __name__ == "__main__":

@@ -1,5 +1,5 @@
 """A received plan accepted in the loop on its exact check, recomputed off the loop
-(fcfca_uav/companion/planrx.py): the same decision and the same numbers flown as the
+(fcfca_uav/companion/offloop.py): the same decision and the same numbers flown as the
 full verification, the recompute's finding an event, the worker a real process at
 the lowest CPU priority."""
 
@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from fcfca_uav.companion import consensus as cs
-from fcfca_uav.companion import planrx
+from fcfca_uav.companion import offloop
 from fcfca_uav.companion.config import load_config, parse_config
 from fcfca_uav.companion.core import CompanionCore
 from fcfca_uav.core.guidance import Algorithm, Phase, initial_state
@@ -83,7 +83,7 @@ def _three_plan(rig, t):
 
 
 def test_a_core_with_a_worker_acks_on_the_exact_check_and_says_what_the_recompute_found():
-    rig = BackgroundRig(planrx.InlineRunner().submit)
+    rig = BackgroundRig(offloop.InlineRunner().submit)
     t = engage(rig, T0)
     ann = _three_plan(rig, t)
     send_plan(rig, ann)
@@ -104,11 +104,11 @@ def test_a_core_with_a_worker_acks_on_the_exact_check_and_says_what_the_recomput
 
 def test_a_recompute_that_differs_or_fails_is_said_and_the_checked_plan_flies_on():
     def differs(fn, *args):
-        return planrx.InlineRunner().submit(lambda *a: ("accepted", "recomputed plan differs; announced plan "
+        return offloop.InlineRunner().submit(lambda *a: ("accepted", "recomputed plan differs; announced plan "
                                                                     "passes the exact check"), *args)
 
     def broken(fn, *args):
-        return planrx.InlineRunner().submit(lambda *a: 1 / 0, *args)
+        return offloop.InlineRunner().submit(lambda *a: 1 / 0, *args)
 
     for submit, result in ((differs, "differs"), (broken, "error")):
         rig = BackgroundRig(submit)
@@ -127,17 +127,17 @@ def test_a_recompute_that_differs_or_fails_is_said_and_the_checked_plan_flies_on
 
 def test_the_worker_is_a_process_at_the_lowest_priority_and_reports_each_job():
     cfg, gc, state, ann, _ = _plan("grid16_shuffle.toml")
-    w = planrx.LowPriorityWorker()
+    w = offloop.LowPriorityWorker()
     try:
-        jobs = [w.submit(planrx._recompute, state, gc, ann, cfg.ids), w.submit(divmod, 1, 0)]
+        jobs = [w.submit(offloop._recompute, state, gc, ann, cfg.ids), w.submit(divmod, 1, 0)]
         assert w.pid is not None and w.pid != os.getpid()
-        assert os.getpriority(os.PRIO_PROCESS, w.pid) == planrx.WORKER_NICE
+        assert os.getpriority(os.PRIO_PROCESS, w.pid) == offloop.WORKER_NICE
         import time
         end = time.monotonic() + 120.0      # a bound for a loaded machine, not a measurement
         while not all(j.done() for j in jobs) and time.monotonic() < end:
             time.sleep(0.05)
         assert jobs[0].result() == ("accepted", "recomputed: identical (4 stages)")
-        with pytest.raises(planrx.WorkerError, match="ZeroDivisionError"):
+        with pytest.raises(offloop.WorkerError, match="ZeroDivisionError"):
             jobs[1].result()
         pid = w.pid
     finally:
@@ -147,7 +147,7 @@ def test_the_worker_is_a_process_at_the_lowest_priority_and_reports_each_job():
 
 
 def test_a_dead_worker_finishes_its_jobs_with_the_reason():
-    w = planrx.LowPriorityWorker()
+    w = offloop.LowPriorityWorker()
     try:
         job = w.submit(os.getpid)
         import time
@@ -161,7 +161,58 @@ def test_a_dead_worker_finishes_its_jobs_with_the_reason():
         end = time.monotonic() + 10.0
         while not late.done() and time.monotonic() < end:
             time.sleep(0.05)
-        with pytest.raises(planrx.WorkerError, match="worker"):
+        with pytest.raises(offloop.WorkerError, match="worker"):
             late.result()
     finally:
         w.close()
+
+
+def _command(rig, t):
+    rig.receive_net(rig.peer_enc[1].message(
+        "FCFCA_FORMATION_COMMAND", epoch=1, target_n=[0.0, 100.0, 0.0] + [0.0] * 5,
+        target_e=[0.0, 0.0, 80.0] + [0.0] * 5, command=1, count=3, vehicle_ids=[0, 1, 2] + [0] * 5,
+        swap_a=0, swap_b=0), t)
+
+
+class PlannerRig(Rig):
+    def __init__(self, submit) -> None:
+        super().__init__(vid=0)
+        self.comp = CompanionCore(self.cfg, self.vid, extra_gcs=(GCS,), planner=submit)
+
+
+def test_the_coordinator_plans_off_the_loop_and_announces_what_the_loop_would_have():
+    plain, off = Rig(vid=0), PlannerRig(offloop.InlineRunner().submit)
+    t = engage(plain, T0)
+    assert engage(off, T0) == t
+    for rig in (plain, off):
+        _command(rig, t)
+        rig.step(t, positions_at(t))
+    assert plain.comp.ann is not None and plain.comp.ann.epoch == 1
+    assert off.comp.ann is None and off.comp.planning.pending(1)     # computing
+    off.step(t + 0.05, positions_at(t + 0.05))
+    a, b = plain.comp.ann, off.comp.ann
+    assert b is not None and b.digest == a.digest and b.t_start_s == a.t_start_s
+    got = off.events("planned_off_loop")
+    assert len(got) == 1 and got[0]["epoch"] == 1 and got[0]["late_s"] == 0.0
+    assert [e["digest"] for e in off.events("plan_announced")] == [f"{a.digest:016x}"]
+    assert [e["epoch"] for e in off.events("plan")] == [e["epoch"] for e in plain.events("plan")]
+    for _ in range(30):
+        t += 0.05
+        off.step(t, positions_at(t))
+    assert off.comp.state.epoch == 1 and len(off.events("plan_announced")) == 1
+
+
+def test_a_failed_planner_is_said_and_the_loop_plans_instead():
+    def broken(fn, *args):
+        return offloop.InlineRunner().submit(lambda *a: 1 / 0, *args)
+
+    rig = PlannerRig(broken)
+    t = engage(rig, T0)
+    _command(rig, t)
+    rig.step(t, positions_at(t))
+    t += 0.05
+    rig.step(t, positions_at(t))
+    assert rig.events("planner_failed") and "ZeroDivisionError" in rig.events("planner_failed")[0]["reason"]
+    t += 0.05
+    rig.step(t, positions_at(t))
+    assert rig.comp.ann is not None and rig.comp.ann.epoch == 1 and rig.comp.planning is None
