@@ -1061,7 +1061,7 @@ class CompanionCore:
             self._fire(trig, now, reason={Trigger.LINK_BACK_NOT_OFFBOARD: "autopilot link back, not offboard"}
                        .get(trig, "autopilot link back"))
             self._statustext(now, f"FCFCA v{self.id}: autopilot link back", 5)
-        if now - self._last["hb"] >= 1.0:
+        if rates.due(now, self._last["hb"], 1.0, self.period_s):
             self._last["hb"] = now
             hb = dict(type=mav.MAV_TYPE_ONBOARD_CONTROLLER, autopilot=mav.MAV_AUTOPILOT_INVALID,
                       base_mode=0, custom_mode=0, system_status=mav.MAV_STATE_ACTIVE, mavlink_version=3)
@@ -1082,13 +1082,14 @@ class CompanionCore:
                 own_position_fresh=self.own is not None and not self._own_stale,
                 formation_known=False, altitude_known=self.local_z_m is not None,
                 stale_peers=bool(self.stale_ids), phase=self.state.phase, command_finite=False, inputs_fresh=False)
-        if now - self._last["state"] >= 1.0 / self.s.state_rate_hz - 1e-9 and self.own is not None and link_ok:
+        if rates.due(now, self._last["state"], 1.0 / self.s.state_rate_hz, self.period_s) \
+                and self.own is not None and link_ok:
             self._last["state"] = now
             o = self.own
             self._send_net(now, fm.to_message(fm.PeerState(
                 o.t_s, o.lat_e7, o.lon_e7, o.alt_mm, tuple(float(v) for v in o.vel_ned_mps), self.state.epoch,
                 self.id, self._phase_code(), self._flags(link_ok))))
-        if now - self._last["status"] >= 1.0 / self.s.status_rate_hz - 1e-9:
+        if rates.due(now, self._last["status"], 1.0 / self.s.status_rate_hz, self.period_s):
             self._last["status"] = now
             self._send_status(now, link_ok)
 

@@ -30,6 +30,12 @@ Decision (and why):
   7 s (12 copies: incomplete with probability 1e-7, as 10 copies of a one-part plan).
   At 10 copies a second of all 28 parts to 99 peers the coordinator alone would
   send 28,000 datagrams a second.
+
+Periodic messages (HEARTBEAT, FCFCA_PEER_STATE, FCFCA_STATUS) go out on the tick at
+which their interval is due to within half a guidance period (:func:`due`). Against
+the exact interval, a tick that ran a little less late than the one before read
+"not yet" and the message waited a whole period: at ``state_rate_hz`` = ``rate_hz`` =
+10 Hz the nine companions of the full stack sent their peer states at 6 Hz.
 """
 
 from __future__ import annotations
@@ -55,3 +61,10 @@ def incomplete_probability(parts: int, copies: int, loss: float) -> float:
     """The chance that ``copies`` copies of a plan of ``parts`` messages, each message
     lost with probability ``loss`` independently, leave a receiver without every part."""
     return 1.0 - (1.0 - loss ** copies) ** parts
+
+
+def due(now_s: float, last_s: float, interval_s: float, period_s: float) -> bool:
+    """A message sent every ``interval_s`` (last at ``last_s``) is due on the tick at
+    ``now_s`` of a loop ticking every ``period_s``: to within half a period, so tick
+    jitter neither skips a period nor sends twice in one."""
+    return now_s - last_s >= interval_s - 0.5 * period_s

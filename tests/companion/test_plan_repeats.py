@@ -85,3 +85,43 @@ def test_a_late_ack_stops_the_copies_to_that_peer():
         rig.step(t, positions_at(t))
     assert not _plans_to(rig, rig.addr[1]) and not _plans_to(rig, rig.addr[2])
     assert len(_plans_to(rig, GCS)) == 1               # the ground station's once a second
+
+
+def test_periodic_messages_keep_their_rate_under_tick_jitter():
+    """Ticks 0.1 s apart, each late by a random 0-40 ms: a 10 Hz message goes out on
+    every tick (against the exact interval it skipped a third of them)."""
+    rng = np.random.default_rng(3)
+    ticks = 1000.0 + 0.1 * np.arange(200) + rng.uniform(0.0, 0.04, 200)
+    last, sent = -np.inf, 0
+    for t in ticks:
+        if rates.due(t, last, 0.1, 0.1):
+            last, sent = t, sent + 1
+    assert sent == 200
+    exact = 0
+    last = -np.inf
+    for t in ticks:
+        if t - last >= 0.1 - 1e-9:
+            last, exact = t, exact + 1
+    assert exact < 170                       # what it was
+    # at 20 Hz ticks a 10 Hz message goes every other tick, never twice in a row
+    ticks = 1000.0 + 0.05 * np.arange(400) + rng.uniform(0.0, 0.02, 400)
+    last, when = -np.inf, []
+    for k, t in enumerate(ticks):
+        if rates.due(t, last, 0.1, 0.05):
+            last = t
+            when.append(k)
+    assert len(when) == 200 and set(np.diff(when)) == {2}
+
+
+def test_the_core_sends_its_peer_state_every_tick_when_the_rates_are_equal_despite_jitter():
+    rig = Rig(vid=1)
+    t = engage(rig, T0)
+    rig._net_out = []
+    rng = np.random.default_rng(5)
+    period = rig.comp.period_s
+    n = 100
+    for k in range(n):
+        now = t + period * k + rng.uniform(0.0, 0.4 * period)
+        rig.step(now, positions_at(now))
+    states = [m for m, to in rig._net_out if m.get_type() == "FCFCA_PEER_STATE" and rig.addr[0] in to]
+    assert len(states) == pytest.approx(n * rig.cfg.companion.state_rate_hz * period, abs=1)

@@ -7,16 +7,21 @@ transition. Judged from the ground station's tlog of the autopilots' own
 GLOBAL_POSITION_INT (formed, no breach of d_s) and the companions' event logs (one
 plan, one digest on every companion, every stage switched by every companion).
 
-Nine or sixteen companion processes and the fleet need CPU the machine may not have
-while other work runs: when the runner itself refuses the run because the processes
-did not start in time or a setpoint stream was starved (an autopilot's offboard
-failsafe fired), the test is skipped with the reason and the load average, never
-judged on such a run. Every other failure fails.
+The pace is chosen from the machine: a busy loop in this process measures the share
+of a core a process gets right now (:func:`_core_share`); the fleet thread is the
+process that needs the most (measured by benchmarks/bench_fullstack_load.py: about 1 %
+of a core per vehicle per unit of speedup, the companions under 10 % each at half real
+time), so the run goes at ``min(0.5, share / (2 % x n))`` (twice the measured need),
+and is skipped, with the figures, only when that is below 0.15: a machine that gives
+a process less than 5 % of a core for 16 vehicles. Every run prints the load report
+(CPU per process, packets per second, loop stalls, longest silence per companion);
+a starved setpoint stream is a failure, with that report.
 """
 
 from __future__ import annotations
 
 import os
+import time
 from pathlib import Path
 
 import pytest
@@ -24,10 +29,25 @@ import pytest
 from fcfca_uav.companion.eventlog import read_events
 from fcfca_lab.scenario import compute, load_scenario
 from fcfca_lab.scenario.fullstack import FullStackUnavailable, run_full_stack
+from fcfca_lab.scenario.fullstack_load import LoadMonitor
 
 from scenario_paths import SCENARIOS
 
 pytestmark = pytest.mark.e2e
+
+
+#: the fleet thread's need, share of a core per vehicle per unit of speedup, with 2x headroom
+FLEET_SHARE_PER_VEHICLE = 0.02
+MAX_SPEEDUP, MIN_SPEEDUP = 0.5, 0.15
+
+
+def _core_share(wall_s: float = 1.0) -> float:
+    """The share of one core this thread gets now: CPU over wall time of a busy loop."""
+    w0, c0 = time.monotonic(), time.thread_time()
+    x = 0
+    while time.monotonic() - w0 < wall_s:
+        x += 1
+    return (time.thread_time() - c0) / (time.monotonic() - w0)
 
 
 def _events(work: Path, vid: int, name: str) -> list[dict]:
@@ -53,15 +73,19 @@ def _one_digest(work: Path, ids) -> dict:
 def test_a_formation_of_more_than_eight_over_the_full_stack(tmp_path, name, stages, duration_s):
     sc = load_scenario(SCENARIOS / name)
     tlog = tmp_path / "run.tlog"
-    # half real time: n companions and the fleet on a small machine (a starved setpoint
-    # stream is refused by the runner, not judged)
+    share = _core_share()
+    speedup = min(MAX_SPEEDUP, share / (FLEET_SHARE_PER_VEHICLE * sc.n))
+    if speedup < MIN_SPEEDUP:
+        pytest.skip(f"a process gets {100 * share:.0f} % of a core now (load average {os.getloadavg()[0]:.1f} on "
+                    f"{os.cpu_count()} cores): {sc.n} vehicles would need speedup {speedup:.2f} < {MIN_SPEEDUP}")
+    mon = LoadMonitor()
     try:
-        m = compute(run_full_stack(sc, speedup=0.5, tlog=tlog, duration_s=duration_s))
-    except FullStackUnavailable as exc:
-        if "starved" in str(exc) or "line within" in str(exc):
-            pytest.skip(f"the machine could not hold {sc.n} companions (load average "
-                        f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores): {exc}")
-        raise
+        m = compute(run_full_stack(sc, speedup=speedup, tlog=tlog, duration_s=duration_s, monitor=mon))
+    finally:
+        print(f"\n{name}: {100 * share:.0f} % of a core per process -> speedup {speedup:.2f}")
+        if mon.report is not None:
+            print(mon.report.table())
+    assert mon.report is not None and all(lf.silence_s < 1.0 for lf in mon.report.loops), mon.report.table()
     ids = list(sc.ids)
     ann = _one_digest(tmp_path, ids)
     assert len(ann.get("stages_m", [])) == stages
