@@ -7,8 +7,8 @@ transition. Judged from the ground station's tlog of the autopilots' own
 GLOBAL_POSITION_INT (formed, no breach of d_s) and the companions' event logs (one
 plan, one digest on every companion, every stage switched by every companion).
 
-The pace is chosen from the machine: a busy loop in this process measures the share
-of a core a process gets right now (:func:`_core_share`); the fleet thread is the
+The pace is chosen from the machine: the share of a core a process gets
+(:func:`_core_share`: a busy loop in this process, and the load average); the fleet thread is the
 process that needs the most (measured by benchmarks/bench_fullstack_load.py: about 1 %
 of a core per vehicle per unit of speedup, the companions under 10 % each at half real
 time), so the run goes at ``min(0.5, share / (2 % x n))`` (twice the measured need),
@@ -42,12 +42,15 @@ MAX_SPEEDUP, MIN_SPEEDUP = 0.5, 0.15
 
 
 def _core_share(wall_s: float = 1.0) -> float:
-    """The share of one core this thread gets now: CPU over wall time of a busy loop."""
+    """The share of one core a process gets now: the smaller of a busy loop's CPU over
+    wall time (this moment) and cores / (1-minute load average + 1) (the last minute:
+    other work comes and goes)."""
     w0, c0 = time.monotonic(), time.thread_time()
     x = 0
     while time.monotonic() - w0 < wall_s:
         x += 1
-    return (time.thread_time() - c0) / (time.monotonic() - w0)
+    busy = (time.thread_time() - c0) / (time.monotonic() - w0)
+    return min(busy, 1.0, (os.cpu_count() or 1) / (os.getloadavg()[0] + 1.0))
 
 
 def _events(work: Path, vid: int, name: str) -> list[dict]:
