@@ -66,11 +66,13 @@ class FullStackUnavailable(RuntimeError):
 
 def send_command(py: str, what: list[str], cmd_port: int, epoch: int, speedup: float, cwd) -> None:
     """``fcfca-gcs command WHAT`` of ``epoch`` on the station's command port, as a user
-    runs it (its answers listened for 1.5 s); FullStackUnavailable when it cannot run."""
+    runs it (its answers listened for 1.5 s); FullStackUnavailable when it cannot run.
+    The process gets four times its own timeouts, 2 minutes at least: on a loaded
+    machine its start alone took more than the minute it used to get."""
     c = subprocess.run([py, "-m", "ground_station.cli", "command", *what,
                         "--link", f"udpin:127.0.0.1:{cmd_port}", "--epoch", str(epoch),
                         "--listen", "1.5", "--timeout", str(max(2.0, 10.0 / speedup)), "--json"],
-                       capture_output=True, text=True, cwd=cwd, timeout=60)
+                       capture_output=True, text=True, cwd=cwd, timeout=max(120.0, 4 * (1.5 + max(2.0, 10.0 / speedup))))
     if c.returncode not in (0, 1):
         raise FullStackUnavailable(f"fcfca-gcs command exited {c.returncode}: {c.stderr.strip()[-400:]}")
 
@@ -413,8 +415,12 @@ def run_full_stack(sc: Scenario, algorithm=None, seed=None, *, speedup: float = 
         fleet.close()
         if procs:
             procs[0].stop()
-    if monitor is not None:
-        monitor.report = load_report(sc, work, monitor, speedup)
+        if monitor is not None:
+            try:
+                monitor.report = load_report(sc, work, monitor, speedup)
+            except Exception as exc:  # noqa: BLE001 - the run's own error, if any, is the one raised
+                monitor.report = None
+                monitor.report_error = f"{type(exc).__name__}: {exc}"
     _check_engaged(sc, work)
     messages = list(read_messages(tlog_path.read_bytes()))
     tracks = flight_tracks(messages, sc.n, t0, boot_offsets_s, origin)

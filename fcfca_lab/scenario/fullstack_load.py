@@ -73,6 +73,7 @@ class LoadMonitor:
         self.loadavg_end: float | None = None
         #: set by :func:`fcfca_lab.scenario.fullstack.run_full_stack` once the processes stopped
         self.report: LoadReport | None = None
+        self.report_error: str | None = None      # why no report could be made
 
     def add_process(self, name: str, pid: int) -> None:
         with self._lock:
