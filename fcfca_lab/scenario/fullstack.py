@@ -298,14 +298,17 @@ class _ArduPilotFleet:
 
 def run_full_stack(sc: Scenario, algorithm=None, seed=None, *, speedup: float = 1.0, tlog=None,
                    duration_s=None, autopilot: str = "sitl", ardupilot_dir=None,
-                   sitl_profile: str = "px4", monitor=None) -> RunResult:
+                   sitl_profile: str = "px4", monitor=None, start_s: float | None = None) -> RunResult:
     """Fly ``sc`` with the real processes over loopback and rebuild a :class:`RunResult`.
     ``autopilot``: ``"sitl"`` (sitl_harness) or ``"ardupilot-sitl"`` (ArduPilot's own
     binaries in ``ardupilot_dir``); ``sitl_profile``: the built-in simulator's autopilot
     (``"px4"``, or ``"ardupilot"`` to compare with ArduPilot's SITL). ``monitor``: a
     :class:`~fcfca_lab.scenario.fullstack_load.LoadMonitor` (built-in simulator only)
     that measures the run's CPU per process; its ``report`` is set once the processes
-    have stopped, a refused run included."""
+    have stopped, a refused run included. ``start_s``: wall seconds the companions get
+    to start (import, hear their autopilot) before the run is refused; default
+    30 + 4 s per vehicle (their start is CPU, not simulated time: a loaded machine
+    needs more)."""
     if autopilot not in AUTOPILOTS:
         from fcfca_uav.core import ParameterError
 
@@ -388,7 +391,8 @@ def run_full_stack(sc: Scenario, algorithm=None, seed=None, *, speedup: float = 
             if monitor is not None:
                 monitor.add_process(f"companion {v.id}", p.popen.pid)
         # n companions start together (each imports numpy, scipy, pymavlink): give them time
-        wait_engaged(comps, ready_s=30.0 + 4.0 * len(comps), engaged_s=40.0 + 2.0 * len(comps))
+        wait_engaged(comps, ready_s=start_s if start_s is not None else 30.0 + 4.0 * len(comps),
+                     engaged_s=40.0 + 2.0 * len(comps))
         # the scenario's clock starts when every companion flies its formation, on the
         # fleet's simulated clock (the vehicles' time_boot_ms runs on it)
         sim = lambda: fleet.t_s  # noqa: E731

@@ -13,7 +13,9 @@ process that needs the most (measured by benchmarks/bench_fullstack_load.py: abo
 of a core per vehicle per unit of speedup, the companions under 10 % each at half real
 time), so the run goes at ``min(0.5, share / (2 % x n))`` (twice the measured need),
 and is skipped, with the figures, only when that is below 0.15: a machine that gives
-a process less than 5 % of a core for 16 vehicles. Every run prints the load report
+a process less than 5 % of a core for 16 vehicles. The companions' start (imports: CPU,
+not simulated time) gets the runner's 30 s + 4 s per vehicle, stretched by
+0.25 / share on a machine that gives less. Every run prints the load report
 (CPU per process, packets per second, loop stalls, longest silence per companion);
 a starved setpoint stream is a failure, with that report.
 """
@@ -39,6 +41,8 @@ pytestmark = pytest.mark.e2e
 #: the fleet thread's need, share of a core per vehicle per unit of speedup, with 2x headroom
 FLEET_SHARE_PER_VEHICLE = 0.02
 MAX_SPEEDUP, MIN_SPEEDUP = 0.5, 0.15
+#: the share of a core the runner's default start time (30 s + 4 s per vehicle) was set for
+START_SHARE = 0.25
 
 
 def _core_share(wall_s: float = 1.0) -> float:
@@ -83,7 +87,8 @@ def test_a_formation_of_more_than_eight_over_the_full_stack(tmp_path, name, stag
                     f"{os.cpu_count()} cores): {sc.n} vehicles would need speedup {speedup:.2f} < {MIN_SPEEDUP}")
     mon = LoadMonitor()
     try:
-        m = compute(run_full_stack(sc, speedup=speedup, tlog=tlog, duration_s=duration_s, monitor=mon))
+        m = compute(run_full_stack(sc, speedup=speedup, tlog=tlog, duration_s=duration_s, monitor=mon,
+                                   start_s=(30.0 + 4.0 * sc.n) * max(1.0, START_SHARE / share)))
     finally:
         print(f"\n{name}: {100 * share:.0f} % of a core per process -> speedup {speedup:.2f}")
         if mon.report is not None:
