@@ -259,15 +259,17 @@ def _plan(state, config, epoch, coordinator, ids, pos, tgt, stale, t_snap, t_sta
     return ann, _fly(config, ann, p, t_start), out.events
 
 
-def verify(state: GuidanceState, config: GuidanceConfig, ann: Announcement, ids, stale=()
-           ) -> tuple[AckResult, GuidanceState | None, str]:
+def verify(state: GuidanceState, config: GuidanceConfig, ann: Announcement, ids, stale=(), *,
+           recompute: bool = True) -> tuple[AckResult, GuidanceState | None, str]:
     """A receiver's check of an announcement: recompute, compare, or exact-check.
 
     ``stale``: the indices this receiver sees stale or uncontrolled (lost); those the
     announcement keeps where they are (target = snapshot position) are immovable in
     the recomputation, as on the coordinator (module docstring). Returns the ack
     result, the state to fly from ``ann.t_start_s`` (None if nothing is flown) and a
-    note for the event log.
+    note for the event log. ``recompute=False``: a plan whose every leg passes the
+    exact check is accepted without the recompute (the daemon recomputes off its
+    loop, :mod:`fcfca_uav.companion.offloop`); one that fails it is verified in full.
     """
     n = len(ids)
     if tuple(ann.ids) != tuple(ids) or ann.positions_m.shape != (n, 2):
@@ -282,6 +284,8 @@ def verify(state: GuidanceState, config: GuidanceConfig, ann: Announcement, ids,
         return AckResult.MISMATCH, None, "digest does not match the announced content"
     if not ann.flown:
         return AckResult.ACCEPTED, None, f"plan {ann.status.name.lower()}: {ann.reason or 'slots kept'}"
+    if not recompute and config.algorithm is Algorithm.FCFCA and _passes_exact_check(config, ann):
+        return AckResult.ACCEPTED, _fly(config, ann, None, ann.t_start_s), "announced plan passes the exact check"
     kept = [k in set(stale) and bool(np.array_equal(ann.targets_m[k], ann.positions_m[k])) for k in range(n)]
     mine, st, _ = _plan(state, config, ann.epoch, ann.coordinator, ids, ann.positions_m, ann.targets_m,
                         kept, ann.t_snap_s, ann.t_start_s)
@@ -290,17 +294,19 @@ def verify(state: GuidanceState, config: GuidanceConfig, ann: Announcement, ids,
         return AckResult.ACCEPTED, st, "recomputed: identical" + (f" ({legs} stages)" if legs > 1 else "")
     # Different numerics (another platform) or a coordinator that saw a stale peer:
     # fly the coordinator's plan only if the exact check passes on every leg of it.
-    if config.algorithm is Algorithm.FCFCA:
-        fin = ann.final_m
-        if len(ann.legs_m) > 1:
-            ok = bool(evaluate_stages(ann.positions_m, list(ann.stages_m), fin, config.params).all_ok)
-        else:
-            d = ann.legs_m[0] if ann.legs_m else np.zeros_like(fin)
-            ok = bool(evaluate(ann.positions_m, fin, d, config.params, config.mode).all_ok)
-        if not ok:
-            return AckResult.MISMATCH, None, "recomputed plan differs and the announced one fails the exact check"
+    if config.algorithm is Algorithm.FCFCA and not _passes_exact_check(config, ann):
+        return AckResult.MISMATCH, None, "recomputed plan differs and the announced one fails the exact check"
     return AckResult.ACCEPTED, _fly(config, ann, None, ann.t_start_s), \
         "recomputed plan differs; announced plan passes the exact check"
+
+
+def _passes_exact_check(config: GuidanceConfig, ann: Announcement) -> bool:
+    """Every announced leg (float32, from the announced snapshot) passes the exact check."""
+    fin = ann.final_m
+    if len(ann.legs_m) > 1:
+        return bool(evaluate_stages(ann.positions_m, list(ann.stages_m), fin, config.params).all_ok)
+    d = ann.legs_m[0] if ann.legs_m else np.zeros_like(fin)
+    return bool(evaluate(ann.positions_m, fin, d, config.params, config.mode).all_ok)
 
 
 def swap_targets(slots_m, ids, a: int, b: int) -> np.ndarray:

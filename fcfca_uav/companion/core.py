@@ -57,7 +57,9 @@ from . import consensus as cs
 from . import emission
 from . import readiness as rd
 from . import failsafe
+from . import offloop
 from . import provisioning as prov
+from . import rates
 from .clock import SampleTimer
 from .config import CompanionConfig
 from .engage import STREAMING, Engage, EngageError, Trigger, link_back_trigger, transition
@@ -67,9 +69,12 @@ __all__ = ["CompanionCore", "Link", "Outgoing", "Event", "Track", "SetpointStrat
            "Engage", "EngageError", "Trigger", "COMPID", "companion_sysid"]
 
 COMPID = 191                   # MAV_COMP_ID_ONBOARD_COMPUTER
-PLAN_REPEAT_S = 0.1
-PLAN_REPEAT_AFTER_START_S = 2.0
+PLAN_REPEAT_S = rates.PLAN_REPEAT_S                        # the plan's repeats: rates.py
+PLAN_REPEAT_AFTER_START_S = rates.PLAN_REPEAT_AFTER_START_S
 MODE_RETRY_S = 1.0
+#: Off-loop plans of one epoch that may come back too late (after their start plus
+#: plan_lead_s) before the coordinator plans that epoch in its loop
+PLAN_LATE_TRIES = 2
 #: After a link loss, telemetry without a HEARTBEAT for this long (s) leaves the mode unknown
 LINK_BACK_MODE_WAIT_S = 3.0
 MAX_CLIMB_MPS = 3.0
@@ -179,7 +184,12 @@ class CompanionCore:
     link is a byte stream (TCP, serial), not datagrams. ``key_store(key | None)`` stores
     a key accepted by SETUP_SIGNING (None: remove it) and raises OSError when it cannot;
     ``cpu_clock`` measures the guidance loop's latency (the daemon passes
-    ``time.perf_counter``; without it latencies read 0).
+    ``time.perf_counter``; without it latencies read 0). ``background(fn, *args)``
+    runs a job off the loop (the daemon's :class:`~fcfca_uav.companion.offloop.LowPriorityWorker`):
+    a received plan is then accepted on its exact check and recomputed there
+    (:mod:`fcfca_uav.companion.offloop`); without it, verified in full at once.
+    ``planner(fn, *args)`` likewise runs the coordinator's planning off the loop
+    (the daemon's normal-priority :class:`~fcfca_uav.companion.offloop.Worker`).
     """
 
     def __init__(self, cfg: CompanionConfig, vehicle_id: int, *, gcfg: GuidanceConfig | None = None,
@@ -188,7 +198,9 @@ class CompanionCore:
                  autopilot_key: bytes | None = None, autopilot_stream: bool = False,
                  key_store: KeyStore | None = None, cpu_clock: Callable[[], float] | None = None,
                  setpoints: SetpointStrategy | None = None,
-                 unix_clock: Callable[[], float] | None = None) -> None:
+                 unix_clock: Callable[[], float] | None = None,
+                 background: Callable[..., offloop.Job] | None = None,
+                 planner: Callable[..., offloop.Job] | None = None) -> None:
         self.cfg = cfg
         #: the signing clock (Unix s): the daemon passes the wall clock, since the formation
         #: clock follows the autopilot's time and lags real time under a starved simulator
@@ -262,6 +274,7 @@ class CompanionCore:
         self._waiting_logged = False
         self._before_loss = Engage.WAITING
         self._lost_t = -math.inf             # when the autopilot link was declared lost
+        self._late_plans: dict[int, int] = {}    # epoch -> off-loop plans that came back too late
         self._link_back_t: float | None = None   # when its telemetry came back
         self.ap_mode_t = -math.inf           # when the autopilot's mode was last heard (HEARTBEAT)
         self._mode_sent_t = -math.inf
@@ -275,7 +288,12 @@ class CompanionCore:
         self.pending: tuple[cs.Announcement, object] | None = None
         self.acks: dict[int, set[int]] = {}
         self.reassembly = fm.Reassembly()          # commands and plans of more than one message
-        self._last = {"hb": -math.inf, "state": -math.inf, "status": -math.inf, "plan": -math.inf}
+        self.recomputes = offloop.Recomputes(background) if background is not None else None
+        self.planning = offloop.Planning(planner) if planner is not None else None
+        self._planner_warmed = False
+        self._last = {"hb": -math.inf, "state": -math.inf, "status": -math.inf, "plan": -math.inf,
+                      "plan_gcs": -math.inf}
+        self._plan_msgs: list[Message] = []        # the plan announced, as its messages (parts)
         self.min_distance_m = math.inf
         self.loop_dt_ms = 0.0
         self.latencies_ms: deque[float] = deque(maxlen=200_000)
@@ -699,7 +717,12 @@ class CompanionCore:
             return
         gc, rf = self.lost.config_for(self.gcfg, ann.t_start_s)          # lost peers: grown d_s
         seen_stale = [k for k, vid in enumerate(self.ids) if not self.controlled(vid, now)]   # immovable, as planned
-        result, st, note = cs.verify(self.state, gc, ann, self.ids, stale=seen_stale)
+        # with a worker, accepted on the exact check and recomputed off the loop (offloop.py)
+        result, st, note = cs.verify(self.state, gc, ann, self.ids, stale=seen_stale,
+                                     recompute=self.recomputes is None)
+        if self.recomputes is not None and result is cs.AckResult.ACCEPTED and st is not None \
+                and not note.startswith("recomputed"):
+            self.recomputes.start(self.state, gc, ann, self.ids, now, stale=seen_stale)
         self._event(now, "plan_received", epoch=ann.epoch, coordinator=ann.coordinator,
                     status=ann.status.name.lower(), result=result.name.lower(), note=note,
                     digest=f"{ann.digest:016x}", t_start=round(ann.t_start_s, 3), deltas_m=ann.deltas_m,
@@ -710,6 +733,48 @@ class CompanionCore:
             self.pending = (ann, st) if st is not None else None
             self._pending_rf = rf
             self.acks.setdefault(ann.epoch, set()).add(self.id)
+
+    def _recomputed(self, now: float) -> None:
+        """What the recomputations off the loop found (offloop.py): an event each; a
+        plan recomputed otherwise is said (it is flown: it passed the exact check)."""
+        for name, det in self.recomputes.finished(now):
+            self._event(now, name, **det)
+            if det["result"] != "identical":
+                self._statustext(now, f"FCFCA v{self.id} epoch {det['epoch']}: recompute {det['result']}", 4)
+
+    def _planned(self, now: float) -> None:
+        """The coordinator's plan computed off the loop (offloop.py): announced when it
+        comes back, unless a plan of its epoch (a lower coordinator's) came first. A
+        worker that failed is said, and planning goes on in the loop. The worker is
+        started once this companion is the engaged coordinator, before any command."""
+        if not self._planner_warmed and self.engage is Engage.ENGAGED and self.coordinator(now) == self.id:
+            self._planner_warmed = True
+            self.planning.submit(int, 0)        # its process and imports, ahead of the first plan
+        got = self.planning.finished()
+        if got is None:
+            return
+        e, ann, st, ev, ctx, cpu_s = got
+        if ann is None:
+            self._event(now, "planner_failed", epoch=e, reason=ev)
+            self.planning = None            # the next tick plans epoch e in the loop
+            return
+        if (self.ann is not None and self.ann.epoch >= e) or e <= self.state.epoch:
+            return
+        late = now - ctx["t_start"]
+        if late > self.s.plan_lead_s:
+            # its snapshot was predicted to a start that is long past: the vehicles have
+            # moved on from where the plan begins. Planned again from a fresh snapshot;
+            # after PLAN_LATE_TRIES such plans, in the loop (slower ticks, a fresh plan)
+            self._late_plans[e] = self._late_plans.get(e, 0) + 1
+            self._event(now, "plan_discarded", epoch=e, late_s=round(late, 3), tries=self._late_plans[e],
+                        cpu_ms=round(cpu_s * 1e3, 1))
+            return
+        for name, det in ev:
+            self._event(now, name, **det)
+        self._pending_rf = ctx["rf"]
+        self._event(now, "planned_off_loop", epoch=e, cpu_ms=round(cpu_s * 1e3, 1),
+                    late_s=round(max(0.0, now - ctx["t_start"]), 3))
+        self._announce(now, e, ann, st, ctx["t_start"], ctx["t0"])
 
     def _ack(self, now: float, ann: cs.Announcement, result: cs.AckResult) -> None:
         self._send_net(now, fm.to_message(fm.PlanAck(ann.digest, ann.epoch, self.id, result)))
@@ -795,6 +860,8 @@ class CompanionCore:
             return
         if self.coordinator(now) != self.id:
             return
+        if self.planning is not None and self.planning.pending(e):
+            return                          # being planned off the loop (offloop.py)
         cmd = self.commands[e]
         if "reform_without" in cmd:
             if now >= self._reform_retry_t:
@@ -818,9 +885,12 @@ class CompanionCore:
         stale = [not self.controlled(vid, now) for vid in self.ids]
         t0 = self.cpu_clock()
         gc, self._pending_rf = self.lost.config_for(self.gcfg, t_start)   # lost peers: grown d_s
-        ann, st, ev = cs.compute(self.state, gc, epoch=e, coordinator=self.id, ids=self.ids,
-                                 positions_m=x_start, targets_m=targets, stale=stale,
-                                 t_snap_s=now, t_start_s=t_start)
+        kw = dict(epoch=e, coordinator=self.id, ids=self.ids, positions_m=x_start, targets_m=targets, stale=stale,
+                  t_snap_s=now, t_start_s=t_start)
+        if self.planning is not None and self._late_plans.get(e, 0) < PLAN_LATE_TRIES:   # announced when it comes back (_planned)
+            self.planning.start(self.state, gc, {"t_start": t_start, "rf": self._pending_rf, "t0": t0}, **kw)
+            return
+        ann, st, ev = cs.compute(self.state, gc, **kw)
         for name, det in ev:
             self._event(now, name, **det)
         self._announce(now, e, ann, st, t_start, t0)
@@ -927,9 +997,30 @@ class CompanionCore:
         self._broadcast_plan(now)
 
     def _broadcast_plan(self, now: float) -> None:
-        for msg in fm.to_messages(self.ann.to_wire()):      # one message, or its parts
+        """The announcement: every part of the plan to every peer and ground station."""
+        self._plan_msgs = fm.to_messages(self.ann.to_wire())      # one message, or its parts
+        for msg in self._plan_msgs:
             self._send_net(now, msg)
+        self._last["plan"] = self._last["plan_gcs"] = now
+
+    def _repeat_plan(self, now: float) -> None:
+        """The coordinator's copies of its plan until ``PLAN_REPEAT_AFTER_START_S`` after
+        its start: every :func:`rates.plan_repeat_s` (by its parts) to the peers that have
+        not acknowledged it, once a second to the ground stations (rates.py)."""
+        ann = self.ann
+        if ann is None or ann.coordinator != self.id or not self._plan_msgs \
+                or now > ann.t_start_s + PLAN_REPEAT_AFTER_START_S \
+                or now - self._last["plan"] < rates.plan_repeat_s(len(self._plan_msgs)) - 1e-9:
+            return
         self._last["plan"] = now
+        acked = self.acks.get(ann.epoch, set())
+        to = [a for a in self.peer_addrs if self._peer_addr[a] not in acked]
+        if now - self._last["plan_gcs"] >= rates.PLAN_GCS_REPEAT_S - 1e-9:
+            self._last["plan_gcs"] = now
+            to += self.gcs
+        if to:
+            for msg in self._plan_msgs:
+                self._send_net(now, msg, to=to)
 
     def _adopt(self, now: float) -> None:
         if self.pending is None:
@@ -978,6 +1069,10 @@ class CompanionCore:
             self._engage_t = now
         t_in = self.cpu_clock()
         self._tick_no += 1
+        if self.recomputes is not None:
+            self._recomputed(now)
+        if self.planning is not None:
+            self._planned(now)
         link_ok = self._link_ok(now)
         if not link_ok and self.ap_last_rx_s is not None and self.engage is not Engage.LOST:
             self._before_loss = self.engage
@@ -992,7 +1087,7 @@ class CompanionCore:
             self._fire(trig, now, reason={Trigger.LINK_BACK_NOT_OFFBOARD: "autopilot link back, not offboard"}
                        .get(trig, "autopilot link back"))
             self._statustext(now, f"FCFCA v{self.id}: autopilot link back", 5)
-        if now - self._last["hb"] >= 1.0:
+        if rates.due(now, self._last["hb"], 1.0, self.period_s):
             self._last["hb"] = now
             hb = dict(type=mav.MAV_TYPE_ONBOARD_CONTROLLER, autopilot=mav.MAV_AUTOPILOT_INVALID,
                       base_mode=0, custom_mode=0, system_status=mav.MAV_STATE_ACTIVE, mavlink_version=3)
@@ -1005,10 +1100,7 @@ class CompanionCore:
         if q is not None:
             self._maybe_plan(q, now)
             self._adopt(now)
-            if self.ann is not None and self.ann.coordinator == self.id and \
-                    now - self._last["plan"] >= PLAN_REPEAT_S and \
-                    now <= self.ann.t_start_s + PLAN_REPEAT_AFTER_START_S:
-                self._broadcast_plan(now)
+            self._repeat_plan(now)
             self._guide(q, now, link_ok, t_in, still_fresh)
         else:
             self.decision = failsafe.decide(
@@ -1016,13 +1108,14 @@ class CompanionCore:
                 own_position_fresh=self.own is not None and not self._own_stale,
                 formation_known=False, altitude_known=self.local_z_m is not None,
                 stale_peers=bool(self.stale_ids), phase=self.state.phase, command_finite=False, inputs_fresh=False)
-        if now - self._last["state"] >= 1.0 / self.s.state_rate_hz - 1e-9 and self.own is not None and link_ok:
+        if rates.due(now, self._last["state"], 1.0 / self.s.state_rate_hz, self.period_s) \
+                and self.own is not None and link_ok:
             self._last["state"] = now
             o = self.own
             self._send_net(now, fm.to_message(fm.PeerState(
                 o.t_s, o.lat_e7, o.lon_e7, o.alt_mm, tuple(float(v) for v in o.vel_ned_mps), self.state.epoch,
                 self.id, self._phase_code(), self._flags(link_ok))))
-        if now - self._last["status"] >= 1.0 / self.s.status_rate_hz - 1e-9:
+        if rates.due(now, self._last["status"], 1.0 / self.s.status_rate_hz, self.period_s):
             self._last["status"] = now
             self._send_status(now, link_ok)
 
