@@ -218,7 +218,8 @@ class CommandMixin(AutopilotBase):
         """The message id in a command's ``param1`` and the name of that message if
         this autopilot produces it (else None); a param1 that is no whole number is
         rejected."""
-        if not (math.isfinite(param1) and param1 == int(param1)):
+        if not (math.isfinite(param1) and param1 == int(param1) and 0 <= param1 <= 0xFFFFFF):
+            # MAVLink 2 message ids are 24-bit (MESSAGE_INTERVAL carries 16 of them)
             raise _Rejected(f"param1={param1!r} is not a message id")
         name = codec.message_name(int(param1))
         return int(param1), (name if name in self._producers else None)
@@ -262,7 +263,11 @@ class CommandMixin(AutopilotBase):
             interval_us = 0
         else:
             s = self._link(cmd.link).streams.get(name)
-            interval_us = -1 if s is None else int(round(s.interval_s * 1e6))
+            # an interval set beyond MESSAGE_INTERVAL's int32 microseconds is said as its largest
+            interval_us = -1 if s is None else min(int(round(s.interval_s * 1e6)), 2**31 - 1)
+        if msg_id > 0xFFFF:                 # not produced (every produced id fits); uint16 on the wire
+            self._reject("interval_unsupported", f"GET_MESSAGE_INTERVAL for {msg_id}: beyond MESSAGE_INTERVAL's uint16")
+            return mav.MAV_RESULT_UNSUPPORTED
         return mav.MAV_RESULT_ACCEPTED, [
             codec.build("MESSAGE_INTERVAL", message_id=int(msg_id), interval_us=interval_us)
         ]

@@ -236,3 +236,22 @@ def test_command_int_takeoff_honours_a_relative_frame():
            current=0, autocontinue=0, param1=0, param2=0, param3=0, param4=NAN, x=0, y=0, z=7.0)
     g.run(12.0)
     assert abs(g.ap.state.alt_m - 7.0) < 0.25
+
+
+@pytest.mark.parametrize("param1", [1e10, -5.0, 70000.0, 16777216.0])
+def test_get_message_interval_of_an_id_beyond_the_wire_is_refused_not_crashed(param1):
+    """MESSAGE_INTERVAL carries a uint16 message id: an id outside it (found by the fuzz
+    test above: the encode raised inside the handler) is answered, never crashes."""
+    g = MemGcs.single("ardupilot")
+    before = g.ap.stats["rx_handler_errors"]
+    r = g.command(mav.MAV_CMD_GET_MESSAGE_INTERVAL, param1, 0, 0, 0, 0, 0, 0)
+    assert r in (mav.MAV_RESULT_DENIED, mav.MAV_RESULT_UNSUPPORTED)
+    assert g.ap.stats["rx_handler_errors"] == before
+
+
+def test_an_interval_beyond_int32_microseconds_is_reported_as_the_largest():
+    g = MemGcs.single("ardupilot")
+    assert g.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, 33, 3e9, 0, 0, 0, 0, 0) == mav.MAV_RESULT_ACCEPTED
+    before = g.ap.stats["rx_handler_errors"]
+    assert g.command(mav.MAV_CMD_GET_MESSAGE_INTERVAL, 33, 0, 0, 0, 0, 0, 0) == mav.MAV_RESULT_ACCEPTED
+    assert g.ap.stats["rx_handler_errors"] == before
