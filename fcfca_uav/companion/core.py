@@ -57,6 +57,7 @@ from . import consensus as cs
 from . import emission
 from . import readiness as rd
 from . import failsafe
+from . import steady
 from . import provisioning as prov
 from .clock import SampleTimer
 from .config import CompanionConfig
@@ -279,6 +280,8 @@ class CompanionCore:
         self._reform_retry_t = -math.inf          # a cruising re-formation waits for the circle to be behind
         self._reform_waiting_logged = False
         self.decision: failsafe.Decision | None = None   # this period's setpoint decision
+        self._cmd_mps: np.ndarray | None = None   # the last guidance step's commands (n, 2)
+        self._plan_wait: tuple[int, float] | None = None   # (epoch, since) a command waits (steady.py)
         self._tick_no = 0
         self._holding = False                     # a peer is stale during a transition: hold
         self._hold_why: tuple[int, frozenset] | None = None     # (health, stale) of the hold said
@@ -991,7 +994,8 @@ class CompanionCore:
 
         q = self.positions(now)
         if q is not None:
-            self._maybe_plan(q, now)
+            if self._plan_may_start(now):
+                self._maybe_plan(q, now)
             self._adopt(now)
             if self.ann is not None and self.ann.coordinator == self.id and \
                     now - self._last["plan"] >= PLAN_REPEAT_S and \
@@ -1013,6 +1017,37 @@ class CompanionCore:
         if now - self._last["status"] >= 1.0 / self.s.status_rate_hz - 1e-9:
             self._last["status"] = now
             self._send_status(now, link_ok)
+
+    def _plan_may_start(self, now: float) -> bool:
+        """False while a commanded transition of the formed formation waits for every
+        controlled vehicle to fly its guidance command (:mod:`fcfca_uav.companion.steady`):
+        said once per epoch (``plan_waiting``, STATUSTEXT) and when it goes on (``plan_steady``)."""
+        e = self.max_cmd_epoch
+        due = (e > self.state.epoch and not (self.ann is not None and self.ann.epoch >= e)
+               and self.state.phase is Phase.FORMED and "reform_without" not in self.commands.get(e, {})
+               and self._cmd_mps is not None and self.own is not None and self.coordinator(now) == self.id)
+        if not due:
+            return True
+        vel, cmd, tol = {}, {}, {}
+        for k, vid in enumerate(self.ids):
+            tr = self.own if vid == self.id else self.peers.get(vid)
+            if tr is None or vid in self.lost.lost or not self.controlled(vid, now):
+                continue
+            vel[vid], cmd[vid] = tr.vel_ned_mps[:2], self._cmd_mps[k]
+            tol[vid] = steady.tolerance_mps(self.cfg.vehicles[k].max_accel_mps2, self.s.plan_margin_m)
+        off = steady.off_command(vel, cmd, tol)
+        if off:
+            if self._plan_wait is None or self._plan_wait[0] != e:
+                self._plan_wait = (e, now)
+                worst = max(off, key=off.get)
+                self._event(now, "plan_waiting", epoch=e, off_command_mps={v: round(x, 1) for v, x in off.items()},
+                            tolerance_mps={v: round(tol[v], 2) for v in off})
+                self._statustext(now, f"FCFCA epoch {e} waits: v{worst} {off[worst]:.0f} m/s off command"[:50], 5)
+            return False
+        if self._plan_wait is not None and self._plan_wait[0] == e:
+            self._event(now, "plan_steady", epoch=e, waited_s=round(now - self._plan_wait[1], 3))
+            self._plan_wait = None
+        return True
 
     def _timing(self, now: float) -> dict:
         """The lateness and input-age inputs of :func:`failsafe.decide` at ``now``."""
@@ -1170,6 +1205,7 @@ class CompanionCore:
         d = np.linalg.norm(q[:, None, :] - q[None, :, :], axis=-1)
         d[np.eye(self.n, dtype=bool)] = np.inf
         self.min_distance_m = min(self.min_distance_m, float(d.min()))
+        self._cmd_mps = np.array(out.velocity_cmd_mps, float)
         v = out.velocity_cmd_mps[self.index]
         streaming = self.engage in STREAMING
         dec = failsafe.decide(

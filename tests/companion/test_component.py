@@ -110,7 +110,7 @@ class Rig:
                                     base_mode=enc.base_mode, custom_mode=enc.custom_mode,
                                     system_status=mav.MAV_STATE_ACTIVE, mavlink_version=3),
                 self.ap_enc.message("LOCAL_POSITION_NED", time_boot_ms=int(now * 1000) % 2**32, x=0.0, y=0.0,
-                                    z=-alt, vx=0.0, vy=0.0, vz=0.0),
+                                    z=-alt, vx=float(vel_ne[0]), vy=float(vel_ne[1]), vz=0.0),
                 self.ap_enc.message("GLOBAL_POSITION_INT", time_boot_ms=int(now * 1000) % 2**32, lat=lat, lon=lon,
                                     alt=alt_mm, relative_alt=alt_mm, vx=int(vel_ne[0] * 100), vy=int(vel_ne[1] * 100),
                                     vz=0, hdg=0)]
