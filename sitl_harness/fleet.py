@@ -328,6 +328,7 @@ class Fleet:
         self.ticks = 0
         self.behind_resets = 0
         self.behind_s = 0.0                 # simulated seconds the run fell behind, in total
+        self.behind_log: list[tuple[float, float]] = []   # (simulated t_s, s behind) of each fall-back
         self._run_wall0: float | None = None
         self._run_sim0 = 0.0
         #: called after every tick, under the fleet's lock, with (t_s, vehicles):
@@ -544,6 +545,7 @@ class Fleet:
             if target - self.t_s > max(1.0, 20 * self.tick_s) * speedup:
                 self.behind_resets += 1
                 self.behind_s += target - self.t_s
+                self.behind_log.append((self.t_s, target - self.t_s))
                 log.warning("fleet falling behind real time x%g by %.2f s of sim time; running on from here "
                             "(simulated and Unix time stay continuous)",
                             speedup, target - self.t_s)

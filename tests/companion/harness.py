@@ -483,6 +483,9 @@ def six_missile_swap(tmp: Path, k: float = 2.0, d_s_m: float = 650.0) -> dict:
             sc.procs[vid].wait_line("FCFCA_COMPANION_ENGAGED", 90)
         sc.sleep_sim(8.0)
         t_cmd = sc.sim_now()
+        n_t = len(sc.truth.t)
+        v_cmd = (sc.truth.pos[n_t - 1] - sc.truth.pos[n_t - 2]) / (sc.truth.t[n_t - 1] - sc.truth.t[n_t - 2])
+        heading_off_deg = float(np.degrees(np.abs(np.arctan2(v_cmd[:, 1], v_cmd[:, 0]))).max())
         wall_cmd = time.monotonic()
         procs = [sc.procs[v] for v in cfg.ids]
         # as an operator would: a plan refused (a vehicle looked stale or uncontrolled when
@@ -520,12 +523,17 @@ def six_missile_swap(tmp: Path, k: float = 2.0, d_s_m: float = 650.0) -> dict:
                     or e[1] == "plan_announced"]
             return held[-1][2]["digest"] if held else None
         digests = {flown(p) for p in procs}
+        n_t = len(sc.truth.t)
+        np.savez(tmp / "truth.npz", t_s=np.array(sc.truth.t[:n_t]), pos_m=np.array(sc.truth.pos[:n_t]),
+                 behind=np.array(sc.fleet.behind_log, float).reshape(-1, 2), t_cmd_s=t_cmd, ids=np.array(cfg.ids))
         holds = sum(len(p.events("hold")) for p in procs)
+        waited_s = sum(e[2]["waited_s"] for p in procs for e in p.events("plan_steady"))
         health = [ev for p in procs for ev in p.events("health")]
         return dict(cfg=cfg, min_distance_m=dmin, t_min_s=t_min - t_cmd, d_s_m=d_s_m,
                     breaches=sc.truth.breaches(d_s_m, t_cmd - 1.0), forming_s=forming_s,
                     wall_forming_s=time.monotonic() - wall_cmd, pair_error_m=float(np.linalg.norm(e, axis=-1).max()),
-                    announced=ann, digests=digests, refused=refused, holds=holds, health_events=len(health),
+                    announced=ann, digests=digests, heading_off_deg=heading_off_deg, plan_waited_s=waited_s,
+                    refused=refused, holds=holds, health_events=len(health),
                     late_events=sum(1 for ev in health if ev[2]["flags"] & 1),
                     stale_events=sum(1 for ev in health if ev[2]["flags"] & 2),
                     pace=sc.pace(), behind_resets=sc.fleet.behind_resets, behind_s=sc.fleet.behind_s,
