@@ -501,7 +501,13 @@ def six_missile_swap(tmp: Path, k: float = 2.0, d_s_m: float = 650.0) -> dict:
             return "again" if bad else False
 
         while True:
-            got = sc.wait_sim(done, 240.0, "six missiles formed")
+            try:
+                # holds are allowed: on a starved machine the transition holds most of the time
+                got = sc.wait_sim(done, 480.0, "six missiles formed")
+            except AssertionError as exc:
+                dmin, t_min = sc.truth.min_distance(t_cmd - 1.0)
+                raise AssertionError(f"{exc}; so far: min true distance {dmin:.1f} m at +{t_min - t_cmd:.1f} s, "
+                                     f"{sc.truth.breaches(d_s_m, t_cmd - 1.0)} ticks below d_s {d_s_m:g} m") from None
             if got is True:
                 break
             refused += 1
@@ -523,9 +529,6 @@ def six_missile_swap(tmp: Path, k: float = 2.0, d_s_m: float = 650.0) -> dict:
                     or e[1] == "plan_announced"]
             return held[-1][2]["digest"] if held else None
         digests = {flown(p) for p in procs}
-        n_t = len(sc.truth.t)
-        np.savez(tmp / "truth.npz", t_s=np.array(sc.truth.t[:n_t]), pos_m=np.array(sc.truth.pos[:n_t]),
-                 behind=np.array(sc.fleet.behind_log, float).reshape(-1, 2), t_cmd_s=t_cmd, ids=np.array(cfg.ids))
         holds = sum(len(p.events("hold")) for p in procs)
         waited_s = sum(e[2]["waited_s"] for p in procs for e in p.events("plan_steady"))
         health = [ev for p in procs for ev in p.events("health")]
@@ -539,4 +542,8 @@ def six_missile_swap(tmp: Path, k: float = 2.0, d_s_m: float = 650.0) -> dict:
                     pace=sc.pace(), behind_resets=sc.fleet.behind_resets, behind_s=sc.fleet.behind_s,
                     telemetry_min_distance_m=sc.min_distance(wall_cmd - 1.0))
     finally:
+        # the truth kept for benchmarks/starve_swap.py --analyze, also when the run failed
+        n_t = len(sc.truth.t)
+        np.savez(tmp / "truth.npz", t_s=np.array(sc.truth.t[:n_t]), pos_m=np.array(sc.truth.pos[:n_t]).reshape(n_t, -1, 2),
+                 behind=np.array(sc.fleet.behind_log, float).reshape(-1, 2), ids=np.array(cfg.ids))
         sc.close()

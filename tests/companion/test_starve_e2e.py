@@ -25,7 +25,8 @@ def test_six_missile_swap_under_a_cpu_hog_never_breaches_d_s(tmp_path):
         r = six_missile_swap(tmp_path, k=2.0)
     print(f"\nMEASURED six-missile swap under a CPU hog ({hog.n} busy processes): breaches {r['breaches']} ticks, "
           f"min true distance {r['min_distance_m']:.1f} m at +{r['t_min_s']:.1f} s (d_s {r['d_s_m']:g} m), formed "
-          f"{r['forming_s']:.1f} simulated s after the command ({r['wall_forming_s']:.1f} wall s), holds "
+          f"{r['forming_s']:.1f} simulated s after the command ({r['wall_forming_s']:.1f} wall s; heading "
+          f"{r['heading_off_deg']:.0f} deg off cruise at the command, plan waited {r['plan_waited_s']:.1f} s), holds "
           f"{r['holds']}, health changes {r['health_events']} (late {r['late_events']}, input stale "
           f"{r['stale_events']}), commands refused and repeated {r['refused']}, fleet at {r['pace']:.2f}x of 2x (fell behind {r['behind_resets']} times, "
           f"{r['behind_s']:.1f} simulated s), largest pair error {r['pair_error_m']:.0f} m 6 s after forming")
