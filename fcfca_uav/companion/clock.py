@@ -66,6 +66,10 @@ class Clock:
 #: Formation seconds the clock may have run ahead of the autopilot's time and still wait
 #: for it (monotonic); further ahead, it steps back to the autopilot's time.
 MAX_AHEAD_S = 0.25
+#: The autopilot's pace (:meth:`FormationClock.rate`) is measured over this many wall seconds
+PACE_WINDOW_S = 5.0
+#: and is taken as at least this fraction of ``time_scale``.
+PACE_MIN = 0.25
 
 
 class ClockSource(str, Enum):
@@ -150,9 +154,23 @@ class FormationClock:
         self._base: tuple[float, float] | None = None   # (formation s, wall s) of the last sample
         self._offset_s = 0.0                            # wall source: formation = scale x wall + this
         self._last = -math.inf
+        self._pace: deque[tuple[float, float]] = deque()   # (wall s, formation s) of the autopilot's samples
 
     def wall_s(self) -> float:
         return self._wall()
+
+    def rate(self) -> float:
+        """Formation seconds per wall second the autopilot's time advances, over the last
+        :data:`PACE_WINDOW_S` wall seconds of its samples: ``scale`` on the wall clock, until
+        the window spans a second, and never above it; at least :data:`PACE_MIN` x ``scale``.
+        A starved simulator flies slower than ``scale`` x the wall clock: a wall-clock gap
+        between two ticks is this many seconds of the vehicles' time (the daemon's lateness)."""
+        if self.source is not ClockSource.AUTOPILOT or len(self._pace) < 2:
+            return self.scale
+        (w0, f0), (w1, f1) = self._pace[0], self._pace[-1]
+        if w1 - w0 < 1.0:
+            return self.scale
+        return min(self.scale, max(PACE_MIN * self.scale, (f1 - f0) / (w1 - w0)))
 
     def to_wall_s(self, formation_dt_s: float) -> float:
         return formation_dt_s / self.scale
@@ -201,6 +219,11 @@ class FormationClock:
             ev = ev or ("autopilot_clock", {"reason": "autopilot time behind after a silence",
                                             "step_s": round(step, 3)})
         self._base = (f, rx_wall_s)
+        if self._pace and (rx_wall_s < self._pace[-1][0] or f < self._pace[-1][1] - MAX_AHEAD_S):
+            self._pace.clear()                      # a step back (re-learnt time, reboot): measure again
+        self._pace.append((rx_wall_s, f))
+        while len(self._pace) > 2 and self._pace[0][0] < rx_wall_s - PACE_WINDOW_S:
+            self._pace.popleft()
         return ev
 
 

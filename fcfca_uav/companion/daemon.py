@@ -245,6 +245,7 @@ class Companion:
         period_s = self.core.period_s
         next_tick = self.clock.now_s()
         last_tick_mono = None
+        pace = self.clock.scale
         more = False
         while not self._stop:
             timeout = 0.0 if more else max(0.0, self.clock.to_wall_s(next_tick - self.clock.now_s()))
@@ -264,8 +265,12 @@ class Companion:
                 # from datagrams that waited in the socket, which hides the stall's length
                 late = now - next_tick
                 mono = time.monotonic()
+                # wall seconds count at the pace the autopilot's time ran up to the last tick
+                # (a starved simulator flies slower than time_scale: its vehicles' time is
+                # what passed; measured before this turn, so a stall's burst does not lower it)
+                rate = pace
                 if last_tick_mono is not None:
-                    late = max(late, (mono - last_tick_mono) * self.clock.scale - period_s)
+                    late = max(late, (mono - last_tick_mono) * rate - period_s)
                 last_tick_mono = mono
                 if late > 2 * period_s:
                     self.events.write(now, "loop_stall", late_ms=round(late * 1e3, 1))
@@ -275,10 +280,10 @@ class Companion:
                     self._receive(self.clock.now_s())
                     now = self.clock.now_s()
                     next_tick = now
-                scale = self.clock.scale
                 self.tick(now, still_fresh=lambda: self.clock.now_s() - now <= period_s, late_s=late,
-                          latency_s=lambda: (time.monotonic() - read_wall) * scale)
+                          latency_s=lambda: (time.monotonic() - read_wall) * rate)
                 next_tick += period_s
+                pace = getattr(self.clock, "rate", lambda: self.clock.scale)()
 
     def close(self, now: float | None = None) -> None:
         self.flush()

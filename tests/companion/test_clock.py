@@ -134,3 +134,35 @@ def test_an_autopilot_whose_unix_time_runs_at_another_scale_is_not_followed():
     assert rv.formation_s(11_500) == pytest.approx(1_800_000_001.5)
     assert rv.system_time(1_800_000_002_000_000, 500)[1]["reason"] == "reboot"
     assert rv.formation_s(600) is None
+
+
+def test_the_clock_measures_the_pace_of_a_starved_simulator():
+    """FormationClock.rate: time_scale on the wall clock and until a second of samples,
+    then the autopilot's formation seconds per wall second (the daemon's lateness counts
+    wall gaps at it), never above time_scale and at least PACE_MIN of it."""
+    from fcfca_uav.companion.clock import PACE_MIN
+    k, unix0 = 2.0, 1.8e9
+    wall = FakeWall(unix0)
+    c = FormationClock(k, wall)
+    assert c.rate() == k                              # the wall clock: the nominal scale
+    t_sim = 0.0
+    for _ in range(3):                                # trusted after two SYSTEM_TIME a second apart
+        _sim(c, wall, unix0, k, t_sim, system_time=True)
+        wall.t += 0.5
+        t_sim += 1.0
+    assert c.source is ClockSource.AUTOPILOT
+    for _ in range(100):                              # the simulator at 0.6x of its speedup
+        wall.t += 0.05
+        t_sim += 0.05 * k * 0.6
+        _sim(c, wall, unix0, k, t_sim, system_time=False)
+    assert c.rate() == pytest.approx(0.6 * k, rel=0.02)
+    for _ in range(100):                              # stalled almost to a stop: the floor
+        wall.t += 0.05
+        t_sim += 0.0005
+        _sim(c, wall, unix0, k, t_sim, system_time=False)
+    assert c.rate() == pytest.approx(PACE_MIN * k)
+    for _ in range(120):                              # back at full speed: never above the scale
+        wall.t += 0.05
+        t_sim += 0.05 * k
+        _sim(c, wall, unix0, k, t_sim, system_time=False)
+    assert c.rate() == pytest.approx(k, rel=0.02)
