@@ -17,9 +17,12 @@ from harness import CpuHog, six_missile_swap
 pytestmark = pytest.mark.e2e
 
 
-@pytest.mark.xfail(strict=False, reason="open (issue 13, item 1): with the hog on a machine already loaded (load 20-36) "
-                   "the swap came to 389.9 m and 643.6 m against d_s 650 m in two of three runs; the test runs "
-                   "and prints its MEASURED line every time, and reports XPASS when it keeps d_s")
+@pytest.mark.xfail(strict=False, reason="open (issue 13, item 1): the breaches at load 10-30 (389.9, 424.7, 551.0 m "
+                   "against d_s 650 m) came from a swap commanded while the formation still turned back from its "
+                   "loiter (fixed: the plan waits for a steady formation, docs/faults.md); at load 28-45 the "
+                   "transition then held most of its time, and in one run every companion lost its autopilot's "
+                   "telemetry at once and the missiles' offboard-loss loiter closed a pair to 164.4 m; the test "
+                   "prints its MEASURED line and reports XPASS when it keeps d_s")
 def test_six_missile_swap_under_a_cpu_hog_never_breaches_d_s(tmp_path):
     with CpuHog() as hog:
         r = six_missile_swap(tmp_path, k=2.0)
