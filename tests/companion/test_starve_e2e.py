@@ -21,7 +21,8 @@ pytestmark = pytest.mark.e2e
                    "against d_s 650 m) came from a swap commanded while the formation still turned back from its "
                    "loiter (fixed: the plan waits for a steady formation, docs/faults.md); at load 28-45 the "
                    "transition then held most of its time, and in one run every companion lost its autopilot's "
-                   "telemetry at once and the missiles' offboard-loss loiter closed a pair to 164.4 m; the test "
+                   "telemetry at once and the missiles' offboard-loss loiter closed a pair to 164.4 m, and in another "
+                   "holds begun up to 1.28 s apart bent the swapping pair's paths to 351.0 m; the test "
                    "prints its MEASURED line and reports XPASS when it keeps d_s")
 def test_six_missile_swap_under_a_cpu_hog_never_breaches_d_s(tmp_path):
     with CpuHog() as hog:
