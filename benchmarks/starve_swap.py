@@ -68,15 +68,13 @@ def analyze(run_dir: Path, d_s_m: float = 650.0) -> dict:
     restore = {vid: [r for r in ev[vid] if r["event"] == "restore"] for vid in ids}
     t_start_f = ann["t_start"]
     t_restore_f = min(r[-1]["t_s"] for r in restore.values() if r) if all(restore.values()) else np.inf
-    # the simulated time of formation time: the simulator's Unix time is unix0 + t_sim / 2,
-    # formation = 2 x Unix, so formation = c + t_sim; c from the plan start seen on the sim
-    # clock is not logged: take it from the truth of the formation-wide clock offset, which
-    # the autopilot_clock events give (unix_s at boot_s; boot_s is simulated time since start)
+    # simulated time of a formation time: the simulator's Unix time is unix0 + t_sim / 2 and
+    # formation = 2 x Unix, so formation = c + t_sim, with c from the first autopilot_clock
+    # event (unix_s at boot_s; the vehicles boot with the fleet, so boot s = simulated s)
     clk = [r for r in ev[ids[0]] if r["event"] == "autopilot_clock" and "unix_s" in r["details"]]
     d = clk[0]["details"]
-    c = 2.0 * d["unix_s"] - d["boot_s"]                  # formation s = c + boot s
-    boot0 = t_sim[0] - (t_sim[0])                        # vehicles boot with the fleet: boot s = t_sim
-    to_sim = lambda f: f - c + boot0                     # noqa: E731
+    c = 2.0 * d["unix_s"] - d["boot_s"]
+    to_sim = lambda f: f - c                             # noqa: E731
     x0 = np.asarray(ann["snapshot_m"], float)
     delta = np.asarray(ann["deltas_m"], float)
     from fcfca_uav.companion.config import load_config
