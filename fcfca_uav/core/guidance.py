@@ -53,7 +53,7 @@ from .forecast import pairwise
 from .params import FormationParams
 from .solver import Assignment, Plan, PlanStatus, SolverKind, plan as make_plan
 from .coordination import CheckMode, SAME_TARGET_TOL_M, evaluate_stages, restoration_ratio
-from .reforecast import corrected_plan, remaining_legs
+from .reforecast import CLOSING_TOL_M, DeviationEstimate, corrected_plan, leg_deviation, remaining_legs
 
 
 class Phase(str, Enum):
@@ -129,6 +129,8 @@ class GuidanceConfig:
     reforecast_trigger_m: float | None = None
     reforecast_max_extra_m: float | None = None
     reforecast_retry_s: float = 1.0
+    reforecast_tail_sigmas: float = 4.0
+    reforecast_window_s: float = 60.0
 
     def __post_init__(self) -> None:
         n = self.params.n
@@ -170,8 +172,10 @@ class GuidanceConfig:
             v = getattr(self, key)
             if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ParameterError(key, f"must be finite and >= 0, got {v!r}")
-        if not (math.isfinite(self.reforecast_retry_s) and self.reforecast_retry_s > 0):
-            raise ParameterError("reforecast_retry_s", f"must be finite and > 0, got {self.reforecast_retry_s!r}")
+        for key in ("reforecast_retry_s", "reforecast_tail_sigmas", "reforecast_window_s"):
+            v = getattr(self, key)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ParameterError(key, f"must be finite and > 0, got {v!r}")
 
     @property
     def track_gain(self) -> float:
@@ -198,7 +202,7 @@ class GuidanceConfig:
         214 m below d_s). Hence the re-forecast is off by default."""
         if self.reforecast_trigger_m is not None:
             return float(self.reforecast_trigger_m)
-        return 0.5 * float(margin_m)
+        return float(margin_m)
 
     @property
     def max_extra_margin_m(self) -> float:
@@ -231,6 +235,9 @@ class GuidanceState:
     corrections: int = 0                 # corrected plans flown since the event
     replan_after_s: float = -math.inf    # no further corrected plan before then (one per retry_s)
     brake_until_s: float = -math.inf     # re-forecast: relative motion stopping until then
+    holds: int = 0                       # re-forecast: holds ordered since the event (no plan covered the tail)
+    hold_m: np.ndarray | None = field(default=None, compare=False)   # re-forecast: (n, 2) where the hold keeps x
+    deviation: DeviationEstimate | None = field(default=None, compare=False)  # re-forecast: measured deviation
 
     @property
     def active_targets_m(self) -> np.ndarray:
@@ -304,6 +311,7 @@ def new_configuration(state: GuidanceState, config: GuidanceConfig, positions_m,
     nxt = Phase.TRANSITION if p.needs_transition else Phase.RESTORATION
     st = flying_state(config, _advance(phase, nxt), x, tgt, p.transition_m, epoch, p,
                       stages_m=p.stages_m if p.multi_stage else ())
+    st = replace(st, deviation=state.deviation)       # the re-forecast's measured deviation goes on
     return StepOutput(st, None, tuple(events))
 
 
@@ -413,6 +421,8 @@ def step(state: GuidanceState, config: GuidanceConfig, positions_m, t_s: float,
         # companion following a peer's restoration) begins where the formation is now
         state = replace(state, leg_origin_m=x.copy())
     rho = transition_progress(state, config, x) if state.phase is Phase.TRANSITION else 0.0
+    if state.hold_m is not None and t_s < state.brake_until_s:
+        rho = math.inf             # a re-forecast hold: no switch until it ends
     if (state.phase is Phase.TRANSITION and rho <= state.restore_ratio
             and state.stage + 1 < len(state.stages_m)):
         # A stage switch, formation-wide, only when the rest of the plan passes the
@@ -424,7 +434,9 @@ def step(state: GuidanceState, config: GuidanceConfig, positions_m, t_s: float,
             _advance(state.phase, Phase.TRANSITION)
             state = replace(flying_state(config, Phase.TRANSITION, x, state.targets_m,
                                          state.stages_m[nxt] - state.targets_m, state.epoch, state.plan,
-                                         state.stages_m, nxt), scale=0.0)
+                                         state.stages_m, nxt), scale=0.0, deviation=state.deviation,
+                            extra_margin_m=state.extra_margin_m, corrections=state.corrections,
+                            holds=state.holds)
             events.append(("stage", {"epoch": state.epoch, "stage": nxt, "t_s": t_s}))
             rho = transition_progress(state, config, x)
     elif state.phase is Phase.TRANSITION and rho <= state.restore_ratio:
@@ -434,13 +446,20 @@ def step(state: GuidanceState, config: GuidanceConfig, positions_m, t_s: float,
     if state.phase is Phase.RESTORATION and formed(state, config, x):
         state = replace(state, phase=_advance(state.phase, Phase.FORMED))
         events.append(("formed", {"epoch": state.epoch, "t_s": t_s}))
+    if config.reforecast:
+        state = measure_deviation(state, config, x, dt_s)
     if (config.reforecast and config.mode is CheckMode.SAFE
             and state.phase in (Phase.TRANSITION, Phase.RESTORATION)):
         state, more = reforecast_step(state, config, x, t_s, dt_s)
         events.extend(more)
     braking = state.phase is not Phase.FORMED and t_s < state.brake_until_s
+    holding = braking and state.hold_m is not None
+    if state.hold_m is not None and not holding:
+        state = replace(state, hold_m=None)                   # the hold is over
 
-    w = k * (state.active_targets_m - x)                      # unscaled corrections
+    # unscaled corrections; a re-forecast hold keeps the formation at its points on the legs
+    # with the formed law (stiffer than the path tracking: √(a / 2‖e‖) against √(a / 4 k_c σ))
+    w = k * ((state.hold_m if holding else state.active_targets_m) - x)
     wn = np.linalg.norm(w, axis=1)
     alpha = _envelope_scale(vref, w, vmin, vmax)
     if config.scaling is Scaling.INDEPENDENT:
@@ -457,7 +476,7 @@ def step(state: GuidanceState, config: GuidanceConfig, positions_m, t_s: float,
         rate = float(np.min(half / np.maximum(wn, 1e-12)))
     else:
         rate = math.inf
-    if state.phase is Phase.TRANSITION:
+    if state.phase is Phase.TRANSITION and not holding:
         log_to_go = math.log(rho / state.restore_ratio) if rho > state.restore_ratio else 0.0
         brake = math.sqrt(2.0 * rate * log_to_go / k) if math.isfinite(rate) else math.inf
         # Creep floor: near the restoration point the fastest vehicle still moves at
@@ -465,36 +484,74 @@ def step(state: GuidanceState, config: GuidanceConfig, positions_m, t_s: float,
         # is a velocity step the vehicles follow within two periods.
         creep = config.creep_periods * float(amax.min()) * dt_s / wmax if wmax > 0 else 0.0
         beta_target = min(beta_target, max(brake, creep))
-    if braking:
+    if braking and not holding:
         beta_target = 0.0          # re-forecast: the relative motion stops before a corrected plan
     beta = min(beta_target, state.scale + rate * dt_s, 1.0)
     cmd = vref[None] + beta * w
-    if state.phase is not Phase.FORMED and state.leg_origin_m is not None:
+    if state.phase is not Phase.FORMED and state.leg_origin_m is not None and not holding:
         cmd = cmd + path_tracking(state.active_targets_m, state.leg_origin_m, x, config.track_gain,
                                   cmd, vmin, vmax)
     return StepOutput(replace(state, scale=beta), cmd, tuple(events))
+
+
+def measure_deviation(state: GuidanceState, config: GuidanceConfig, x: np.ndarray,
+                      dt_s: float) -> GuidanceState:
+    """One period of the re-forecast's deviation measurement
+    (:class:`reforecast.DeviationEstimate`): every vehicle's deviation from where the
+    guidance wants it (its slot when FORMED, its point on the checked leg otherwise),
+    averaged over ``reforecast_window_s``. Pure; runs in every phase, so that the
+    estimate exists when a plan starts."""
+    dev = state.deviation if state.deviation is not None else DeviationEstimate.empty(len(x))
+    if state.hold_m is not None:           # held: the deviation from the hold point
+        d = leg_deviation(state.hold_m, None, x)
+    else:
+        origin = None if state.phase is Phase.FORMED else state.leg_origin_m
+        d = leg_deviation(state.active_targets_m, origin, x)
+    return replace(state, deviation=dev.update(d, dt_s, config.reforecast_window_s))
+
+
+def deviation_tail_m(state: GuidanceState, config: GuidanceConfig) -> np.ndarray:
+    """(n, n) the measured tail of every pair's relative deviation:
+    ``reforecast_tail_sigmas`` (4) times its measured per-axis standard deviation."""
+    n = config.params.n
+    if state.deviation is None:
+        return np.zeros((n, n))
+    return config.reforecast_tail_sigmas * state.deviation.pair_sigma_m()
 
 
 def reforecast_step(state: GuidanceState, config: GuidanceConfig, x: np.ndarray,
                     t_s: float, dt_s: float) -> tuple[GuidanceState, list[tuple[str, dict]]]:
     """The re-forecast of one guidance period (docs/core.md "Re-forecast in flight").
 
-    From the measured relative positions ``x`` the rest of the flight is forecast
-    (:func:`reforecast.remaining_legs`: the present leg to the formation-wide switch
-    the guidance will make, then every later stage and the slots). When a pair's
-    closing legs come within d_s + M − trigger of each other (M the margin of the
-    plan flown, trigger half of it by default), the noise has eaten that much of the
-    plan's buffer: a corrected plan is made from here to the same slots with the
-    margin raised by twice the shortfall (at most ``max_extra_margin_m`` in all), or,
-    failing that, with the plan's own margin; it is flown from now on (event
-    ``replan``). When the planner finds none, the agreed plan goes on (event
-    ``reforecast``): holding still was measured worse (a held pair is left to the
-    deviation exactly where it is). At most one re-forecast reaction per
-    ``reforecast_retry_s``: a new plan every period would reset the leg and β each
-    time. Pure and deterministic; returns the (possibly new) state and its events."""
+    Two verdicts on the rest of the agreed plan (:func:`reforecast.remaining_legs`: the
+    present leg to the formation-wide switch the guidance will make, every later
+    stage, the slots):
+
+    * **tail**: forecast from the points of the checked legs (the measured positions
+      minus the measured deviation, where the path tracking brings the vehicles
+      back), a pair that still closes must keep d_s plus the measured tail of its
+      relative deviation (``reforecast_tail_sigmas`` σ_ij measured, see
+      :func:`measure_deviation`). A plan whose margin is smaller than the tail of
+      what the vehicles really do is not safe for them, however well it was checked.
+    * **present**: forecast from the measured positions themselves (the present
+      deviation persisting), a pair must keep d_s + M − trigger (M the margin of the
+      plan flown; trigger the whole margin by default: the present deviation alone
+      would take the pair below d_s).
+
+    Reaction, at most one per ``reforecast_retry_s``: first brake the relative motion
+    (event ``brake``), then, from rest, a corrected plan to the same slots (event
+    ``replan``) with the margin raised to cover the tail (and twice what the present
+    deviation took), at most ``max_extra_margin_m`` above the configured margin. When
+    the tail is not covered by any plan, the formation **holds** (event ``hold``: β
+    stays 0, each vehicle keeps its point on the checked leg) if every pair's points
+    on the legs are farther apart than d_s + its tail, and tries again after ``reforecast_retry_s``;
+    the hold ends when the verdict clears (event ``resume``) or a corrected plan is
+    found. Only when holding is not safe either does the agreed plan go on (event
+    ``reforecast``). Pure and deterministic; returns the (possibly new) state and its
+    events."""
     if t_s < state.replan_after_s or t_s < state.brake_until_s:
         return state, []
-    stopped = math.isfinite(state.brake_until_s)    # the braking ordered earlier is over
+    stopped = math.isfinite(state.brake_until_s)    # the braking (or hold) ordered earlier is over
     if stopped:
         state = replace(state, brake_until_s=-math.inf)
     p = config.params
@@ -505,12 +562,19 @@ def reforecast_step(state: GuidanceState, config: GuidanceConfig, x: np.ndarray,
     later = state.stages_m[state.stage + 1:] if transition else ()
     rem = remaining_legs(x, state.active_targets_m, later, state.targets_m, flown, state.restore_ratio,
                          transition, trig)
-    if not rem.triggered:
+    tail = deviation_tail_m(state, config)
+    origin = state.leg_origin_m if state.leg_origin_m is not None else x
+    on_leg = x - leg_deviation(state.active_targets_m, origin, x)
+    nom = remaining_legs(on_leg, state.active_targets_m, later, state.targets_m, flown, state.restore_ratio,
+                         transition, trig, required_m=p.d_s_ij_m + tail)
+    if not (rem.triggered or nom.triggered):
         return state, ([("resume", {"epoch": state.epoch, "t_s": t_s})] if stopped else [])
-    lost = rem.shortfall_m + trig                   # how much of d_s + M the worst pair lost
-    cap = config.max_extra_margin_m
-    info = {"epoch": state.epoch, "t_s": t_s, "pairs": [list(pr) for pr in rem.pairs],
-            "clearance_m": rem.worst_m, "required_m": float(flown.clearance_required_m.max())}
+    pairs = sorted(set(rem.pairs) | set(nom.pairs))
+    off = ~np.eye(p.n, dtype=bool)
+    tail_max = float(tail[off].max()) if off.any() else 0.0
+    info = {"epoch": state.epoch, "t_s": t_s, "pairs": [list(pr) for pr in pairs],
+            "clearance_m": rem.worst_m, "clearance_on_leg_m": nom.worst_m,
+            "required_m": float(flown.clearance_required_m.max()), "tail_m": tail_max}
     if not stopped:
         # First stop the relative motion (β → 0: each vehicle brakes along the leg it
         # flies, which the forecast just checked), so that the corrected plan starts from
@@ -523,19 +587,39 @@ def reforecast_step(state: GuidanceState, config: GuidanceConfig, x: np.ndarray,
         t_b = float(np.max(speed / np.asarray(config.max_accel_mps2))) + 2.0 * dt_s
         info["brake_s"] = t_b
         return replace(state, brake_until_s=t_s + t_b, scale=0.0), [("brake", info)]
-    tries = [min(cap, state.extra_margin_m + 2.0 * lost)]
-    if tries[0] > state.extra_margin_m:
-        tries.append(state.extra_margin_m)
-    for extra in tries:
-        pl = corrected_plan(x, state.targets_m, p, extra, mode=config.mode, solver=config.solver,
-                            speed_mps=_relative_speed(config))
-        if pl.ok:
-            break
-    if not pl.ok:
-        # no corrected plan: the agreed plan goes on (holding still would leave the pair
-        # to the deviation where it is); the re-forecast runs again after retry_s
-        info["reason"] = pl.reason
-        return replace(state, replan_after_s=t_s + config.reforecast_retry_s), [("reforecast", info)]
+    cap = config.max_extra_margin_m
+    lost = rem.shortfall_m + trig if rem.triggered else 0.0     # what the present deviation took
+    # the tail plus 1 m, so that the corrected plan's own legs do not trigger it again
+    need = max(state.extra_margin_m + 2.0 * lost,
+               tail_max + CLOSING_TOL_M - p.margin_m if nom.triggered else 0.0)
+    tries = [min(cap, need)]
+    if not nom.triggered and tries[0] > state.extra_margin_m:
+        tries.append(state.extra_margin_m)     # the present deviation only: the plan's own margin will do
+    covered = not nom.triggered or need <= cap
+    pl = None
+    if covered:
+        for extra in tries:
+            pl = corrected_plan(x, state.targets_m, p, extra, mode=config.mode, solver=config.solver,
+                                speed_mps=_relative_speed(config))
+            if pl.ok:
+                break
+    if pl is None or not pl.ok:
+        info["reason"] = (pl.reason if pl is not None else
+                          f"the measured tail {tail_max:.0f} m needs {need:.0f} m more margin, "
+                          f"more than reforecast_max_extra_m {cap:.0f} m")
+        retry = t_s + config.reforecast_retry_s
+        if nom.triggered:
+            # No plan covers what the vehicles do: hold at the points on the legs (a held
+            # pair keeps its present distance, which is more than the rest of the legs
+            # would leave it: the pair closes). ``safe``: every pair keeps d_s + its tail there.
+            d = np.linalg.norm(pairwise(on_leg), axis=-1)
+            info["safe"] = bool(np.all((d >= p.d_s_ij_m + tail)[off]))
+            hold = state.hold_m if state.hold_m is not None else on_leg
+            return (replace(state, brake_until_s=retry, replan_after_s=retry, scale=0.0 if state.hold_m is None
+                            else state.scale, holds=state.holds + 1, hold_m=hold), [("hold", info)])
+        # the present deviation only, and no corrected plan: the agreed plan goes on
+        # (holding was measured worse there: the trigger comes near the closest approach)
+        return replace(state, replan_after_s=retry), [("reforecast", info)]
     raised = replace(config, params=replace(p, margin_m=p.margin_m + extra))
     nxt = Phase.TRANSITION if pl.needs_transition else Phase.RESTORATION
     phase = state.phase if (state.phase is Phase.RESTORATION and nxt is Phase.RESTORATION) \
@@ -543,7 +627,8 @@ def reforecast_step(state: GuidanceState, config: GuidanceConfig, x: np.ndarray,
     st = flying_state(raised, phase, x, state.targets_m, pl.transition_m, state.epoch, pl,
                       stages_m=pl.stages_m if pl.multi_stage else ())
     st = replace(st, extra_margin_m=float(extra), corrections=state.corrections + 1,
-                 replan_after_s=t_s + config.reforecast_retry_s)
+                 replan_after_s=t_s + config.reforecast_retry_s, deviation=state.deviation,
+                 holds=state.holds)
     info.update({"extra_margin_m": float(extra), "strategy": pl.strategy.value,
                  "transition_m": pl.transition_m.tolist()})
     return st, [("replan", info)]

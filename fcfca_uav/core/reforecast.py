@@ -94,7 +94,7 @@ def _closing_clearance(start: np.ndarray, end: np.ndarray) -> np.ndarray:
 
 def remaining_legs(x: np.ndarray, active_m: np.ndarray, later_stages_m, targets_m: np.ndarray,
                    params: FormationParams, restore_ratio: float, switch_pending: bool,
-                   trigger_m: float) -> Remaining:
+                   trigger_m: float, required_m: np.ndarray | None = None) -> Remaining:
     """Forecast the rest of the flight from relative positions ``x`` ((n, 2), m).
 
     ``active_m`` (n, 2) is the configuration the formation flies to now (a stage or the
@@ -105,12 +105,15 @@ def remaining_legs(x: np.ndarray, active_m: np.ndarray, later_stages_m, targets_
     ``restore_ratio`` (ρ_e), that is at the fraction λ = min(1, ρ_e / ρ) of the
     present errors. Without a pending switch (RESTORATION) the one leg x → slots
     remains.
+    ``required_m`` ((n, n), m), when given, replaces d_s + margin − trigger as the
+    clearance a pair must keep (the tail test of :func:`fcfca_uav.core.guidance.reforecast_step`).
     """
     x = np.asarray(x, float)
     a = np.asarray(active_m, float)
     tgt = np.asarray(targets_m, float)
     q = pairwise(x)
-    req = params.clearance_required_m - float(trigger_m)
+    req = (params.clearance_required_m - float(trigger_m) if required_m is None
+           else np.asarray(required_m, float))
     if not switch_pending:
         return Remaining(_closing_clearance(q, pairwise(tgt)), req, np.linalg.norm(q, axis=-1))
     later = [np.asarray(s, float) for s in later_stages_m]
@@ -134,6 +137,58 @@ def remaining_legs(x: np.ndarray, active_m: np.ndarray, later_stages_m, targets_
     for s, (st, en) in enumerate(zip(starts, ends)):
         clear = np.minimum(clear, np.where(opening(st, en), np.inf, rest.leg_clearance_m[s]))
     return Remaining(clear, req, np.linalg.norm(q, axis=-1))
+
+
+def leg_deviation(active_m: np.ndarray, leg_origin_m: np.ndarray | None, x: np.ndarray) -> np.ndarray:
+    """Every vehicle's deviation (n, 2) from where the guidance wants it, formation-centred.
+
+    On a leg (``leg_origin_m`` given): x_i minus its point on the straight leg
+    x0_i → a_i at the formation's common progress, the same projection the path
+    tracking pulls back to (:func:`fcfca_uav.core.guidance.path_tracking`). Without a
+    leg (FORMED): x_i − a_i. The formation-wide mean is removed in both cases (a
+    common translation changes no relative position)."""
+    a = np.asarray(active_m, float)
+    x = np.asarray(x, float)
+    err = a - x
+    err = err - err.mean(axis=0, keepdims=True)
+    if leg_origin_m is None:
+        return -err
+    span = a - np.asarray(leg_origin_m, float)
+    span = span - span.mean(axis=0, keepdims=True)
+    den = float(np.einsum("ij,ij->", span, span))
+    f = min(max(float(np.einsum("ij,ij->", err, span)) / den, 0.0), 1.0) if den > 0 else 0.0
+    return f * span - err
+
+
+@dataclass(frozen=True)
+class DeviationEstimate:
+    """The measured position-holding deviation: per vehicle, an exponentially weighted
+    mean of ‖δ_i‖² (m², both axes) over a window of ``window_s``, with its weight
+    (1 − e^(−t/window): the estimate is unbiased from the first period on).
+
+    Why measured, not taken from σ_i: the planning margin is a number in a file, the
+    deviation is what the vehicles do (wind, autopilot, navigation); the re-forecast
+    compares the plan's margin with the tail of what it measures."""
+
+    mean_sq_m2: np.ndarray
+    weight: float = 0.0
+
+    @staticmethod
+    def empty(n: int) -> "DeviationEstimate":
+        return DeviationEstimate(np.zeros(n), 0.0)
+
+    def update(self, dev_m: np.ndarray, dt_s: float, window_s: float) -> "DeviationEstimate":
+        a = 1.0 - math.exp(-float(dt_s) / float(window_s))
+        sq = np.einsum("ij,ij->i", dev_m, dev_m)
+        return DeviationEstimate(self.mean_sq_m2 + a * (sq - self.mean_sq_m2), self.weight + a * (1.0 - self.weight))
+
+    def pair_sigma_m(self) -> np.ndarray:
+        """(n, n) the per-axis standard deviation of every pair's relative deviation,
+        √((m_i + m_j) / 2) with m the bias-corrected mean squares (0 before any sample)."""
+        if self.weight <= 0:
+            return np.zeros((len(self.mean_sq_m2),) * 2)
+        m = self.mean_sq_m2 / self.weight
+        return np.sqrt(0.5 * (m[:, None] + m[None, :]))
 
 
 def corrected_plan(x: np.ndarray, targets_m: np.ndarray, params: FormationParams, extra_margin_m: float,
