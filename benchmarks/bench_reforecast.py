@@ -58,7 +58,9 @@ def one(job: tuple) -> dict:
             "flown": not m.infeasible, "formed": m.formed, "forming_time_s": m.forming_time_s,
             "min_distance_m": m.min_distance_m, "breaches": m.breach_count,
             "depth_m": m.worst_breach_depth_m, "brakes": kinds.count("brake"),
-            "replans": kinds.count("replan"), "holds": kinds.count("hold"),
+            "replans": kinds.count("replan"),
+            "holds": sum(1 for a, b in zip([""] + kinds, kinds) if b == "hold" and a != "hold"),
+            "hold_events": kinds.count("hold"),
             "held": bool(kinds.count("hold")) and not m.formed,
             "first_breach_t_s": first_breach_t_s, "breach_pair": breach_pair, "reactions": reactions}
 

@@ -130,6 +130,7 @@ class GuidanceConfig:
     reforecast_max_extra_m: float | None = None
     reforecast_retry_s: float = 1.0
     reforecast_tail_sigmas: float = 4.0
+    reforecast_hold_replan_s: float = 5.0
     reforecast_window_s: float = 60.0
 
     def __post_init__(self) -> None:
@@ -172,7 +173,8 @@ class GuidanceConfig:
             v = getattr(self, key)
             if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ParameterError(key, f"must be finite and >= 0, got {v!r}")
-        for key in ("reforecast_retry_s", "reforecast_tail_sigmas", "reforecast_window_s"):
+        for key in ("reforecast_retry_s", "reforecast_tail_sigmas", "reforecast_window_s",
+                    "reforecast_hold_replan_s"):
             v = getattr(self, key)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ParameterError(key, f"must be finite and > 0, got {v!r}")
@@ -237,6 +239,7 @@ class GuidanceState:
     brake_until_s: float = -math.inf     # re-forecast: relative motion stopping until then
     holds: int = 0                       # re-forecast: holds ordered since the event (no plan covered the tail)
     hold_m: np.ndarray | None = field(default=None, compare=False)   # re-forecast: (n, 2) where the hold keeps x
+    hold_replan_s: float = -math.inf     # re-forecast: while held, no planner call before then
     deviation: DeviationEstimate | None = field(default=None, compare=False)  # re-forecast: measured deviation
 
     @property
@@ -597,6 +600,8 @@ def reforecast_step(state: GuidanceState, config: GuidanceConfig, x: np.ndarray,
         tries.append(state.extra_margin_m)     # the present deviation only: the plan's own margin will do
     covered = not nom.triggered or need <= cap
     pl = None
+    if state.hold_m is not None and t_s < state.hold_replan_s:
+        covered = False            # held: the verdict every retry_s, the planner every hold_replan_s
     if covered:
         for extra in tries:
             pl = corrected_plan(x, state.targets_m, p, extra, mode=config.mode, solver=config.solver,
@@ -606,7 +611,8 @@ def reforecast_step(state: GuidanceState, config: GuidanceConfig, x: np.ndarray,
     if pl is None or not pl.ok:
         info["reason"] = (pl.reason if pl is not None else
                           f"the measured tail {tail_max:.0f} m needs {need:.0f} m more margin, "
-                          f"more than reforecast_max_extra_m {cap:.0f} m")
+                          f"more than reforecast_max_extra_m {cap:.0f} m" if need > cap else
+                          "held; the planner is asked again after reforecast_hold_replan_s")
         retry = t_s + config.reforecast_retry_s
         if nom.triggered:
             # No plan covers what the vehicles do: hold at the points on the legs (a held
@@ -614,9 +620,12 @@ def reforecast_step(state: GuidanceState, config: GuidanceConfig, x: np.ndarray,
             # would leave it: the pair closes). ``safe``: every pair keeps d_s + its tail there.
             d = np.linalg.norm(pairwise(on_leg), axis=-1)
             info["safe"] = bool(np.all((d >= p.d_s_ij_m + tail)[off]))
-            hold = state.hold_m if state.hold_m is not None else on_leg
-            return (replace(state, brake_until_s=retry, replan_after_s=retry, scale=0.0 if state.hold_m is None
-                            else state.scale, holds=state.holds + 1, hold_m=hold), [("hold", info)])
+            held = state.hold_m is not None
+            again = (state.hold_replan_s if held and t_s < state.hold_replan_s
+                     else t_s + config.reforecast_hold_replan_s)
+            return (replace(state, brake_until_s=retry, replan_after_s=retry, scale=state.scale if held else 0.0,
+                            holds=state.holds + (0 if held else 1), hold_m=state.hold_m if held else on_leg,
+                            hold_replan_s=again), [("hold", info)])
         # the present deviation only, and no corrected plan: the agreed plan goes on
         # (holding was measured worse there: the trigger comes near the closest approach)
         return replace(state, replan_after_s=retry), [("reforecast", info)]
