@@ -193,15 +193,14 @@ class GuidanceConfig:
         return min(self.params.k_qp, math.sqrt(a / (4.0 * r))) if r > 0 else self.params.k_qp
 
     def trigger_m(self, margin_m: float) -> float:
-        """How much of a plan's margin the re-forecast lets the noise eat before it
-        reacts (m): ``reforecast_trigger_m``, by default half the plan's margin.
+        """How much of a plan's margin the re-forecast lets the *present* deviation eat
+        before it reacts (m): ``reforecast_trigger_m``, by default the whole margin (the
+        present deviation persisting would take a pair below d_s).
 
-        Measured (docs/core.md "Re-forecast in flight"): at half, the six-missile
-        runs at 3x the scenario's deviation breached less (2 of 10 flown runs instead
-        of 6 of 10), but the paper's own run braked for nothing (forecast 686 m) and
-        formed in 68.5 s instead of 56.1 s; at 80 % the paper's run is untouched but
-        the reaction comes too late and made breaches deeper (8 of 15, down to
-        214 m below d_s). Hence the re-forecast is off by default."""
+        Measured (docs/core.md "Re-forecast in flight"): reacting at half the margin
+        braked the paper's own run for nothing (forecast 686 m) and formed it in 68.5 s
+        instead of 56.1 s; the deviation is judged instead by its measured tail
+        (:func:`deviation_tail_m`), which leaves the paper's run untouched."""
         if self.reforecast_trigger_m is not None:
             return float(self.reforecast_trigger_m)
         return float(margin_m)

@@ -7,24 +7,25 @@ pulls them back, but only as fast as the acceleration limits allow, and a deviat
 that persists through a pair's closest approach eats the margin (with 2x and 3x the
 six-missile scenario's deviation, 5 of 28 and 13 of 26 runs breached d_s).
 
-:func:`remaining_legs` forecasts, from the measured relative positions, the legs the
-guidance will really fly from here: the present leg from x to the point where the
+:func:`remaining_legs` forecasts, from relative positions, the legs the guidance
+will really fly from here: the present leg from x to the point where the
 formation-wide switch will happen (the same rule as the guidance: the common
 fraction λ = min(1, ρ_e / ρ) of the present errors), then every later stage and the
-final slots, switching by the rule of :func:`coordination.evaluate_stages`. A pair
-whose closing legs come within d_s + margin − ``trigger`` (``trigger`` = half the
-margin by default) is *forecast to lose its clearance*.
+final slots, switching by the rule of :func:`coordination.evaluate_stages`, and names
+the pairs whose closing legs come within a required clearance.
 
-The reaction (:func:`corrected_plan`): a corrected plan from the present positions to
-the same final slots, with the margin raised by twice the shortfall the forecast
-measured (bounded by ``max_extra_margin_m``), so that a deviation of the size that was
-just seen fits inside the new plan's buffer; it goes through the same planner and the
-same exact check as any plan. When no corrected plan exists, the agreed plan goes on
-and the re-forecast runs again after ``retry_s``. Everything here is pure and deterministic: the same
-measured positions give the same verdict and the same plan.
+:class:`DeviationEstimate` measures what the vehicles really do: each one's offset
+from where the guidance wants it (:func:`leg_deviation`), averaged over a window. The
+guidance (:func:`fcfca_uav.core.guidance.reforecast_step`) asks the rest of the plan,
+from the points on the checked legs, to keep d_s plus the measured tail (4σ) of
+every pair's relative deviation, and, from the measured positions, to keep d_s + the
+margin − a trigger. The reaction is a corrected plan (:func:`corrected_plan`: the
+same planner and exact check as any plan, the margin raised to cover the tail) or a
+formation-wide hold. Everything here is pure and deterministic: the same measured
+positions give the same verdict and the same plan.
 
-Docs: docs/core.md "Re-forecast in flight" (including why a companion whose view of
-its peers differs by the noise can apply it from its own view).
+Docs: docs/core.md "Re-forecast in flight" (including why a companion may not apply
+a reaction from its own view alone).
 """
 
 from __future__ import annotations
