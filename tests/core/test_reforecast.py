@@ -239,3 +239,18 @@ def test_a_tail_no_plan_can_cover_holds_the_formation_where_it_is_and_resumes_wh
     calm = replace(measured(s, 10.0), brake_until_s=t + 0.05, replan_after_s=t + 0.05)
     out = g.step(calm, cfg, pos + cfg.reference_m(t + 0.1)[None], t + 0.1, 0.1)
     assert "resume" in [e for e, _ in out.events] and out.state.hold_m is None
+
+
+def test_while_held_the_verdict_is_rechecked_every_second_but_the_planner_every_five():
+    """Held with a tail that a plan could cover (31 m per axis: tail 175.4 m, 101.4 m more
+    margin, inside the 250 m cap): before ``reforecast_hold_replan_s`` the hold is
+    renewed without a planner call (no plan in the state, the reason says when)."""
+    cfg, pos, tgt = cfg_with_margin()
+    st = measured(started(cfg, pos, tgt), 31.0)
+    held = replace(st, hold_m=pos.copy(), hold_replan_s=4.0, brake_until_s=1.0, replan_after_s=1.0, holds=1)
+    again, events = g.reforecast_step(held, cfg, pos, 1.0, 0.1)
+    (kind, info), = events
+    assert kind == "hold" and "reforecast_hold_replan_s" in info["reason"]
+    assert again.plan is st.plan and again.holds == 1 and again.hold_replan_s == 4.0
+    assert again.brake_until_s == pytest.approx(2.0)
+    assert info["tail_m"] == pytest.approx(4.0 * np.sqrt(2.0) * 31.0)
