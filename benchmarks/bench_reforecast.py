@@ -3,12 +3,13 @@
 Flies ``scenarios/six_missile_swap.toml`` in process (the runner, the scenario's own
 missile dynamics) with every vehicle's ``position_sigma_m`` multiplied by each
 ``--noise`` factor, one random swap per seed (``sweep.random_swap``), with the
-re-forecast on (the default) and off (the plan flown as made at the event), and
-prints per factor and mode: runs, runs flown (a plan was found at the event), runs
-that breached d_s, the deepest breach, the closest approach, and the re-forecast's
-brakes and corrected plans. The same seeds are flown in both modes.
+re-forecast on and/or off (the plan flown as made at the event), and prints per factor
+and mode: runs, runs flown (a plan was found at the event), runs that breached d_s, the
+deepest breach, the closest approach, the re-forecast's brakes, corrected plans, hold
+episodes and runs that ended held. ``--jsonl`` keeps every run with its first breach
+(time, pair) and the re-forecast's reactions. The same seeds are flown in both modes.
 
-    python benchmarks/bench_reforecast.py --noise 3 --runs 200 --workers 2
+    python benchmarks/bench_reforecast.py --noise 3 --runs 200 --modes on --workers 1
 
 Runs are CPU-bound (the dynamics dominate: about 8 s each on an idle core).
 """
