@@ -67,6 +67,25 @@ from .shipped import shipped_file
 __all__ = ["run_fault_in_process", "run_matrix_in_process", "run_fixed_wing_reform", "FIXED_WING_THREE"]
 
 
+def _opening(st: dict, f: Flight, ids, command: fm.FormationCommand):
+    """The opening every row's control shares: wait until every companion engaged and
+    ``SETTLE_S`` more, send ``command`` once, stop ``RUN_AFTER_COMMAND_S`` after it.
+    What ``control`` returns now, or None while the row's own steps go on."""
+    t = f.sim_s
+    if st["engaged"] is None:
+        if all(any(e.details.get("to") == "engaged" for e in f.of(v, "engage")) for v in ids):
+            st["engaged"] = t
+        return ()
+    if st["cmd"] is None:
+        if t >= st["engaged"] + SETTLE_S:
+            st["cmd"] = t
+            return [Command(t, command)]
+        return ()
+    if t > st["cmd"] + RUN_AFTER_COMMAND_S:
+        return [Stop]
+    return None
+
+
 def run_fault_in_process(fault: Fault, *, seed: int = 1) -> FaultResult:
     """Fly one row of the fault matrix in process (see the module docstring)."""
     if fault.kind == "kill_reform_fixed_wing":
@@ -96,17 +115,9 @@ def run_fault_in_process(fault: Fault, *, seed: int = 1) -> FaultResult:
 
     def control(f: Flight):
         t = f.sim_s
-        if st["engaged"] is None:
-            if all(any(e.details.get("to") == "engaged" for e in f.of(v, "engage")) for v in ids):
-                st["engaged"] = t
-            return ()
-        if st["cmd"] is None:
-            if t >= st["engaged"] + SETTLE_S:
-                st["cmd"] = t
-                return [Command(t, fm.FormationCommand(1, fm.Command.SWAP, swap=SWAP))]
-            return ()
-        if t > st["cmd"] + RUN_AFTER_COMMAND_S:
-            return [Stop]
+        opening = _opening(st, f, ids, fm.FormationCommand(1, fm.Command.SWAP, swap=SWAP))
+        if opening is not None:
+            return opening
         out = []
         if st["started"] is None and any(f.of(v, "plan_started") for v in ids):
             st["started"] = t
@@ -249,17 +260,9 @@ def run_fixed_wing_reform(fault: Fault = Fault("kill_reform_fixed_wing", 0), *, 
 
     def control(f: Flight):
         t = f.sim_s
-        if st["engaged"] is None:
-            if all(any(e.details.get("to") == "engaged" for e in f.of(v, "engage")) for v in ids):
-                st["engaged"] = t
-            return ()
-        if st["cmd"] is None:
-            if t >= st["engaged"] + SETTLE_S:
-                st["cmd"] = t
-                return [Command(t, fm.FormationCommand(1, fm.Command.NEW_CONFIGURATION, tuple(ids), new))]
-            return ()
-        if t > st["cmd"] + RUN_AFTER_COMMAND_S:
-            return [Stop]
+        opening = _opening(st, f, ids, fm.FormationCommand(1, fm.Command.NEW_CONFIGURATION, tuple(ids), new))
+        if opening is not None:
+            return opening
         out = []
         if st["started"] is None and any(f.of(v, "plan_started") for v in ids):
             st["started"] = t
