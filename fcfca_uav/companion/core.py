@@ -1126,9 +1126,13 @@ class CompanionCore:
     def _plan_may_start(self, now: float) -> bool:
         """False while a commanded transition of the formed formation waits for every
         controlled vehicle to fly its guidance command (:mod:`fcfca_uav.companion.steady`):
-        said once per epoch (``plan_waiting``, STATUSTEXT) and when it goes on (``plan_steady``)."""
+        said once per epoch (``plan_waiting``, STATUSTEXT) and when it goes on (``plan_steady``).
+        FCFCA only: the wait keeps the assumption the plan's exact check makes (every
+        vehicle flies its command from the snapshot); the flocking-rule baseline has no
+        check to keep, and its formed commands are never flown that closely (through the
+        companion cores its swap waited for good and never flew)."""
         e = self.max_cmd_epoch
-        due = (e > self.state.epoch and not (self.ann is not None and self.ann.epoch >= e)
+        due = (self.gcfg.algorithm is Algorithm.FCFCA and e > self.state.epoch and not (self.ann is not None and self.ann.epoch >= e)
                and self.state.phase is Phase.FORMED and "reform_without" not in self.commands.get(e, {})
                and self._cmd_mps is not None and self.own is not None and self.coordinator(now) == self.id)
         if not due:

@@ -251,7 +251,8 @@ def test_autopilot_link_cut_is_logged_and_reported(tmp_path):
         sc.fleet.set_link_faults(0, "api", LinkFaults(cut_windows=((t_cut, t_cut + 6.0),)))
         sc.wait_sim(lambda: [e for e in p0.events("engage") if e[2]["to"] == "lost"], 15.0, "link lost")
         lost = [e for e in p0.events("engage") if e[2]["to"] == "lost"][0][2]
-        assert lost["reason"] == "no autopilot telemetry" and lost["age_s"] > 1.5
+        # lost once its age passed autopilot_timeout_s (1.5 s; the event rounds to the ms)
+        assert lost["reason"] == "no autopilot telemetry" and lost["age_s"] >= 1.5
         texts = [m.text for _, m in sc.gcs.of("STATUSTEXT")]
         assert any("v0: autopilot link lost" in t for t in texts), texts
         st = [m for _, m in sc.gcs.of("FCFCA_STATUS") if m.vehicle_id == 0]
@@ -320,8 +321,15 @@ def test_autopilot_over_udpin_and_tcp(tmp_path):
         sc.sleep_sim(8.0)
         assert relay.packets_up > 50
         assert all(m is modes.FlightMode.OFFBOARD for _, m in sc.modes(1, t0)[-2:] + sc.modes(2, t0)[-2:])
-        rel = _relative(sc, 1, 2)
-        assert abs(rel[0] + 60.0) < 7.0 and abs(rel[1]) < 7.0, rel
+        # formed: within k_c sigma_ij = 7.07 m of the slot, judged on the median of nine
+        # looks over 2 simulated s (one look is two telemetry samples up to a period apart
+        # and carries the position-holding deviation: 7.13 m east once, a 3-sigma sample)
+        looks = []
+        for _ in range(9):
+            looks.append(_relative(sc, 1, 2))
+            sc.sleep_sim(0.25)
+        rel = np.median(np.array(looks), axis=0)
+        assert abs(rel[0] + 60.0) < 7.0 and abs(rel[1]) < 7.0, looks
     finally:
         sc.close()
         relay.close()
