@@ -153,6 +153,15 @@ def positions_at(t: float, slots=((0.0, 0.0), (-60.0, 0.0), (0.0, 80.0))) -> dic
     return {v: (s[0] + 27.5 * (t - T0), s[1]) for v, s in zip((0, 1, 2), slots)}
 
 
+def command_new_configuration(rig: Rig, t: float) -> None:
+    """The three-vehicle formation's epoch-1 command (vehicle 1 from -60 m to 100 m
+    ahead), as the ground station sends it through peer 1's address."""
+    rig.receive_net(rig.peer_enc[1].message(
+        "FCFCA_FORMATION_COMMAND", epoch=1, target_n=[0.0, 100.0, 0.0] + [0.0] * 5,
+        target_e=[0.0, 0.0, 80.0] + [0.0] * 5, command=1, count=3, vehicle_ids=[0, 1, 2] + [0] * 5,
+        swap_a=0, swap_b=0), t)
+
+
 @pytest.fixture
 def rig():
     return Rig()

@@ -20,7 +20,7 @@ from fcfca_uav.core.guidance import Algorithm, Phase, initial_state
 from fcfca_lab.scenario import load_scenario
 from fcfca_lab.scenario.fullstack import companion_config
 
-from test_component import GCS, T0, Rig, engage, positions_at, send_plan
+from test_component import GCS, T0, Rig, command_new_configuration, engage, positions_at, send_plan
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -167,13 +167,6 @@ def test_a_dead_worker_finishes_its_jobs_with_the_reason():
         w.close()
 
 
-def _command(rig, t):
-    rig.receive_net(rig.peer_enc[1].message(
-        "FCFCA_FORMATION_COMMAND", epoch=1, target_n=[0.0, 100.0, 0.0] + [0.0] * 5,
-        target_e=[0.0, 0.0, 80.0] + [0.0] * 5, command=1, count=3, vehicle_ids=[0, 1, 2] + [0] * 5,
-        swap_a=0, swap_b=0), t)
-
-
 class PlannerRig(Rig):
     def __init__(self, submit) -> None:
         super().__init__(vid=0)
@@ -185,7 +178,7 @@ def test_the_coordinator_plans_off_the_loop_and_announces_what_the_loop_would_ha
     t = engage(plain, T0)
     assert engage(off, T0) == t
     for rig in (plain, off):
-        _command(rig, t)
+        command_new_configuration(rig, t)
         rig.step(t, positions_at(t))
     assert plain.comp.ann is not None and plain.comp.ann.epoch == 1
     assert off.comp.ann is None and off.comp.planning.pending(1)     # computing
@@ -208,7 +201,7 @@ def test_a_failed_planner_is_said_and_the_loop_plans_instead():
 
     rig = PlannerRig(broken)
     t = engage(rig, T0)
-    _command(rig, t)
+    command_new_configuration(rig, t)
     rig.step(t, positions_at(t))
     t += 0.05
     rig.step(t, positions_at(t))
@@ -248,7 +241,7 @@ def test_a_plan_that_comes_back_after_its_start_is_discarded_and_planned_again()
     rig = PlannerRig(runner.submit)
     t = engage(rig, T0)
     runner.release()                                   # the warm-up job
-    _command(rig, t)
+    command_new_configuration(rig, t)
     rig.step(t, positions_at(t))
     lead = rig.comp.s.plan_lead_s
     for k in range(PLAN_LATE_TRIES):
@@ -270,7 +263,7 @@ def test_a_plan_that_comes_back_after_its_start_is_discarded_and_planned_again()
     rig2 = PlannerRig(runner2.submit)
     t = engage(rig2, T0)
     runner2.release()
-    _command(rig2, t)
+    command_new_configuration(rig2, t)
     rig2.step(t, positions_at(t))
     t += 0.5 * lead
     runner2.release()

@@ -12,7 +12,7 @@ from fcfca_uav.companion import consensus as cs
 from fcfca_uav.companion import rates
 from fcfca_uav.mavlink import formation as fm
 
-from test_component import GCS, T0, Rig, engage, positions_at
+from test_component import GCS, T0, Rig, engage, positions_at, command_new_configuration
 
 
 def _plans_to(rig, dest) -> list:
@@ -23,10 +23,7 @@ def test_repeats_go_to_the_peers_that_have_not_acknowledged_and_to_ground_statio
     rig = Rig(vid=0)
     t = engage(rig, T0)
     rig._net_out = []
-    rig.receive_net(rig.peer_enc[1].message(
-        "FCFCA_FORMATION_COMMAND", epoch=1, target_n=[0.0, 100.0, 0.0] + [0.0] * 5,
-        target_e=[0.0, 0.0, 80.0] + [0.0] * 5, command=1, count=3, vehicle_ids=[0, 1, 2] + [0] * 5,
-        swap_a=0, swap_b=0), t)
+    command_new_configuration(rig, t)
     rig.step(t, positions_at(t))
     ann = rig.comp.ann
     assert ann is not None and ann.coordinator == 0 and ann.status is cs.PlanStatus.TRANSITION
@@ -67,10 +64,7 @@ def test_the_interval_grows_with_the_parts_and_keeps_the_paper_and_sixteen_vehic
 def test_a_late_ack_stops_the_copies_to_that_peer():
     rig = Rig(vid=0)
     t = engage(rig, T0)
-    rig.receive_net(rig.peer_enc[1].message(
-        "FCFCA_FORMATION_COMMAND", epoch=1, target_n=[0.0, 100.0, 0.0] + [0.0] * 5,
-        target_e=[0.0, 0.0, 80.0] + [0.0] * 5, command=1, count=3, vehicle_ids=[0, 1, 2] + [0] * 5,
-        swap_a=0, swap_b=0), t)
+    command_new_configuration(rig, t)
     rig.step(t, positions_at(t))
     ann = rig.comp.ann
     for _ in range(5):
