@@ -1080,6 +1080,7 @@ class CompanionCore:
         if not link_ok and self.ap_last_rx_s is not None and self.engage is not Engage.LOST:
             self._before_loss = self.engage
             self._lost_t = now
+            self._link_back_t = None        # a return seen before this loss does not count
             self._fire(Trigger.LINK_LOST, now, reason="no autopilot telemetry", age_s=round(now - self.ap_last_rx_s, 3))
             self._statustext(now, f"FCFCA v{self.id}: autopilot link lost", 3)
         if link_ok and self.engage is Engage.LOST and self._mode_heard_since_loss(now):
