@@ -243,7 +243,10 @@ def test_companions_plan_acknowledge_and_fly_the_command(tmp_path):
     qb = tb.pos_ned_m[np.searchsorted(tb.t_s, t_abs, side="right") - 1, :2]
     assert err[k] == pytest.approx(float(np.linalg.norm(c12 - (qb - qa))), abs=1e-6)
     ts, d = pair_distance_series(log, 1, 2)
-    assert float(np.min(d)) == pytest.approx(min(min_d, float(np.min(d))), abs=1e-9) and float(np.min(d)) > 26.0
+    # the recording pairs fixes on the vehicles' own clocks, the live view pairs the latest of
+    # each as they arrive (one may be a sample older): near the closest approach the distance
+    # changes slowly, so the two minima agree to well under a metre, not to the bit
+    assert float(np.min(d)) == pytest.approx(min_d, abs=0.5) and float(np.min(d)) > 26.0
 
     # a companion's own log: its autopilot plus every vehicle's FCFCA_PEER_STATE
     clog = load_log((tmp_path / "v1.tlog").read_bytes())
