@@ -245,7 +245,7 @@ def cmd_sweep(args) -> int:
     try:
         _check_duration(sc, args.duration)
         rep = sweep(text, args.file, args.runs, seed0=args.seed0, algorithms=tuple(args.algorithms.split(",")),
-                    random_swaps=not args.file_events, engine=args.engine, workers=args.workers,
+                    random_swaps=not args.file_events, engine=args.executor, workers=args.workers,
                     scheduler=args.scheduler, duration_s=args.duration, progress=not args.no_progress)
     except ParameterError as exc:
         print(f"{prog}: {exc}", file=sys.stderr)
@@ -367,8 +367,12 @@ def add_parser(sub) -> None:
     w.add_argument("--seed0", type=int_range(0), default=0, help="first seed (runs use seed0 .. seed0+runs-1)")
     w.add_argument("--algorithms", default="fcfca,baseline")
     w.add_argument("--file-events", action="store_true", help="fly the file's events instead of random swaps")
-    w.add_argument("--engine", choices=["local", "dask", "serial"], default="local",
-                   help="local: one process per core (default); dask: a dask.distributed cluster")
+    # --executor says where the runs go; `run` and `compare` use --engine for what flies a run
+    # (companion cores or the guidance step: a sweep always flies the guidance step). The old
+    # spelling --engine stays accepted here so scripts written against it keep working.
+    w.add_argument("--executor", "--engine", dest="executor", choices=["local", "dask", "serial"], default="local",
+                   help="where the runs go: local, one process per core (default); dask, a dask.distributed "
+                        "cluster; serial, this process (--engine is the old name of this option)")
     w.add_argument("--workers", type=int_range(1, 1024), default=None, help="processes (local) or local-cluster workers (dask)")
     w.add_argument("--scheduler", default=None, help="dask scheduler address (tcp://host:8786); default a local cluster")
     w.add_argument("--duration", type=positive_float(), default=None)

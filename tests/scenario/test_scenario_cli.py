@@ -52,8 +52,25 @@ def test_compare_prints_the_table_and_writes_the_figure(tmp_path, capsys):
 
 def test_sweep_reports_breach_rate_and_worst_case(tmp_path, capsys):
     png = tmp_path / "h.png"
-    assert main(["scenario", "sweep", QUAD, "--runs", "3", "--engine", "serial", "--no-progress",
+    assert main(["scenario", "sweep", QUAD, "--runs", "3", "--executor", "serial", "--no-progress",
                  "--duration", "18", "--plot", str(png)]) == 0
     out = capsys.readouterr().out
     assert "breach rate" in out and "rerun: fcfca scenario run" in out
     assert png.exists()
+
+
+def test_sweep_executor_keeps_its_old_name_and_is_not_the_flight_engine(capsys):
+    from fcfca_lab.cli import build_parser
+
+    ap = build_parser()
+    for opt in ("--executor", "--engine"):
+        args = ap.parse_args(["scenario", "sweep", QUAD, "--runs", "2", opt, "dask"])
+        assert args.executor == "dask"
+    # a flight engine's name is not a place for the runs to go
+    try:
+        ap.parse_args(["scenario", "sweep", QUAD, "--runs", "2", "--executor", "guidance"])
+    except SystemExit as exc:
+        assert exc.code == 2
+    else:
+        raise AssertionError("--executor guidance was accepted")
+    assert "invalid choice: 'guidance'" in capsys.readouterr().err
