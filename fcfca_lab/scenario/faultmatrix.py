@@ -27,6 +27,13 @@ after the first ``plan_started``) unless it is a property of the network:
 ``freeze_telemetry``   one vehicle's navigation telemetry frozen
                        (:meth:`sitl_harness.autopilot.Autopilot.freeze_telemetry`); the
                        vehicle keeps flying
+``kill_reform_fixed_wing``  not the six multirotors: three simulated PX4 fixed-wings
+                       cruising north at 27.5 m/s (:data:`FIXED_WING_THREE`: the paper's
+                       outfield swap, UAV1 from 60 m behind UAV0 to 100 m ahead, plus one
+                       250 m west), commanded with that file's targets
+                       (``fcfca-gcs command FILE``); UAV0's companion SIGKILLed mid-swap,
+                       PX4 Hold makes UAV0 loiter (its circle is the obstacle), then
+                       ``reform-without 0``: the two others re-form clear of the circle
 =====================  ==================================================================
 
 What is measured, for every run (:class:`FaultResult`):
@@ -98,6 +105,12 @@ HOLD_SPEED_MPS = 0.5
 HOLD_WINDOW_S = 3.0
 SETTLE_S = 6.0
 SWAP = (2, 5)
+#: the fixed-wing re-formation row's formation (a shipped file)
+FIXED_WING_THREE = "formations/companion_fixed_wing_three.toml"
+#: the fault kinds whose lost vehicle the others re-form without (ground station's reform-without)
+REFORM_KINDS = frozenset({"kill_reform", "kill_reform_fixed_wing"})
+#: the fault kinds that take one vehicle's control away for good
+DEAD_KINDS = frozenset({"kill_companion", "freeze_telemetry"}) | REFORM_KINDS
 
 
 @dataclass(frozen=True)
@@ -129,18 +142,50 @@ class Fault:
 def full_matrix(ids=(1, 2, 3, 4, 5, 6)) -> list[Fault]:
     return ([Fault("none")] + [Fault("kill_companion", v) for v in ids] + [Fault("kill_gcs")]
             + [Fault("net_loss_latency", loss=0.3, latency_s=0.3), Fault("freeze_telemetry", 3)]
-            + [Fault("kill_reform", v) for v in (2, 3)])
-
-
-#: Fault kinds only the in-process runs fly (:mod:`fcfca_lab.scenario.faults_in_process`).
-IN_PROCESS_ONLY = frozenset({"kill_reform_fixed_wing"})
+            + [Fault("kill_reform", v) for v in (2, 3)] + [Fault("kill_reform_fixed_wing", 0)])
 
 
 def in_process_matrix(ids=(1, 2, 3, 4, 5, 6)) -> list[Fault]:
-    """:func:`full_matrix` with a re-formation row for every vehicle of the six, and the
-    fixed-wing re-formation row (three simulated fixed-wings, v0 killed)."""
-    rows = [f for f in full_matrix(ids) if f.kind != "kill_reform"]
+    """:func:`full_matrix` with a re-formation row for every vehicle of the six (the
+    process runs fly two of them: each costs a minute of wall time there)."""
+    rows = [f for f in full_matrix(ids) if f.kind not in REFORM_KINDS]
     return rows + [Fault("kill_reform", v) for v in ids] + [Fault("kill_reform_fixed_wing", 0)]
+
+
+def row_formation(fault: Fault) -> str:
+    """The shipped formation file a row flies: three fixed-wings for the fixed-wing row,
+    the six scaled multirotors for every other."""
+    return FIXED_WING_THREE if fault.kind == "kill_reform_fixed_wing" else SIX_SCALED
+
+
+def row_vehicles(cfg, fault: Fault) -> list:
+    """The simulated vehicles of a row, at the formation file's slots, airborne: ArduPilot
+    multirotors hovering at 50 m, or PX4 fixed-wings cruising at the companion's
+    ``cruise_velocity_mps`` at 450 m (the process runs and the in-process ones alike)."""
+    from sitl_harness import dynamics as dyn
+    from sitl_harness.autopilot import VehicleSpec
+
+    from fcfca_uav.mavlink.frames import ned_to_geodetic
+
+    homes = [ned_to_geodetic((float(q[0]), float(q[1]), 0.0), cfg.origin) for q in cfg.formation.positions_m]
+    if fault.kind == "kill_reform_fixed_wing":
+        v = [float(x) for x in cfg.companion.cruise_velocity_mps]
+        return [VehicleSpec(profile="px4", limits=dyn.VehicleLimits.fixed_wing(), home=h, pos_ned_m=(0.0, 0.0, -450.0),
+                            vel_ned_mps=(v[0], v[1], 0.0), airborne=True) for h in homes]
+    return [VehicleSpec(profile="ardupilot", limits=dyn.VehicleLimits.multirotor(), home=h, pos_ned_m=(0.0, 0.0, -50.0),
+                        vel_ned_mps=(0.0, 0.0, 0.0), airborne=True) for h in homes]
+
+
+def row_goal(cfg, fault: Fault) -> np.ndarray:
+    """The configuration a row commands first (epoch 1): the file's targets for the
+    fixed-wing row, the six's slots with v2 and v5 swapped for every other."""
+    if fault.kind == "kill_reform_fixed_wing":
+        return np.asarray(cfg.formation.targets_m, float).copy()
+    ids = list(cfg.ids)
+    goal = cfg.initial_slots_m.copy()
+    a, b = ids.index(SWAP[0]), ids.index(SWAP[1])
+    goal[[a, b]] = goal[[b, a]]
+    return goal
 
 
 def quick_matrix() -> list[Fault]:
@@ -461,30 +506,28 @@ def _pair_error(q_all: np.ndarray, slots_m: np.ndarray, idx: list[int]) -> float
 
 def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Path | None = None,
               progress=None) -> FaultResult:
-    """Fly the six-vehicle swap with ``fault`` and measure it (see the module docstring)."""
-    from sitl_harness import dynamics as dyn
-    from sitl_harness.autopilot import VehicleSpec
+    """Fly the six-vehicle swap (the three fixed-wings' outfield swap for the fixed-wing
+    row) with ``fault`` and measure it (see the module docstring)."""
     from sitl_harness.fleet import Fleet, FleetConfig, PortConfig, free_udp_port_range
 
     from fcfca_uav.companion.config import load_config
-    from fcfca_uav.mavlink.frames import ned_to_geodetic
 
     wall0 = time.monotonic()
     work = Path(workdir) if workdir else Path(tempfile.mkdtemp(prefix="fcfca-faults-"))
     work.mkdir(parents=True, exist_ok=True)
-    formation = shipped_file(SIX_SCALED)
+    formation = shipped_file(row_formation(fault))
     cfg = load_config(formation)
     ids = list(cfg.ids)
+    if fault.vehicle is not None and fault.vehicle not in ids:
+        raise ValueError(f"{fault.label}: vehicle {fault.vehicle} is not in {row_formation(fault)} {ids}")
     n = len(ids)
     d_s = float(cfg.formation.params.d_s_ij_m[0, 1])
     origin = cfg.origin
-    specs = [VehicleSpec(profile="ardupilot", limits=dyn.VehicleLimits.multirotor(),
-                         home=ned_to_geodetic((float(p[0]), float(p[1]), 0.0), origin),
-                         pos_ned_m=(0.0, 0.0, -50.0), vel_ned_mps=(0.0, 0.0, 0.0), airborne=True)
-             for p in cfg.formation.positions_m]
-    swapped = cfg.initial_slots_m.copy()
-    a, b = ids.index(SWAP[0]), ids.index(SWAP[1])
-    swapped[[a, b]] = swapped[[b, a]]
+    specs = row_vehicles(cfg, fault)
+    swapped = row_goal(cfg, fault)
+    command = (["swap", str(SWAP[0]), str(SWAP[1])] if fault.kind != "kill_reform_fixed_wing"
+               else ["formation.toml"])                      # the file's targets, from the run's directory
+    reform = fault.kind in REFORM_KINDS
     tol = float(cfg.formation.params.k_c) * math.sqrt(2.0) * max(cfg.formation.params.sigma_m)   # k_c sigma_ij
     ports = free_udp_port_range(3)
     tele_port, rec_port, cmd_port = ports, ports + 1, ports + 2
@@ -522,7 +565,7 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
         say(f"{fault.label}: engaged")
         time.sleep(SETTLE_S / speedup)
         t_cmd = time.monotonic()
-        c = subprocess.run([py, "-m", "ground_station.cli", "command", "swap", str(SWAP[0]), str(SWAP[1]),
+        c = subprocess.run([py, "-m", "ground_station.cli", "command", *command,
                             "--link", f"udpin:127.0.0.1:{cmd_port}", "--epoch", "1", "--listen", "1.0",
                             "--timeout", str(max(2.0, 10.0 / speedup)), "--json"],
                            capture_output=True, text=True, cwd=work, timeout=60)
@@ -538,7 +581,7 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
             notes.append("no transition plan flown" + (f" ({why[0]})" if why else "")
                          + ": the run does not test the fault")
         time.sleep(FAULT_AFTER_S / speedup)
-        if fault.kind in ("kill_companion", "kill_reform"):
+        if fault.kind == "kill_companion" or reform:
             if any(ev(v, "restore") for v in ids):
                 notes.append("the transition had ended before the fault")
             t_fault = time.monotonic()
@@ -552,12 +595,12 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
             t_fault = time.monotonic()
             fleet.vehicle(ids.index(fault.vehicle)).freeze_telemetry()
         say(f"{fault.label}: fault injected" if t_fault else f"{fault.label}: flying")
-        dead = {fault.vehicle} if fault.kind in ("kill_companion", "freeze_telemetry", "kill_reform") else set()
+        dead = {fault.vehicle} if fault.kind in DEAD_KINDS else set()
         alive = [v for v in ids if v not in dead]
         alive_idx = [ids.index(v) for v in alive]
         t_done = None
         goal, goal_epoch = swapped, 1
-        if fault.kind == "kill_reform":
+        if reform:
             # the others see it lost after lost_after_s of silence; then the station commands
             time.sleep((cfg.companion.lost_after_s + 1.0) / speedup)
             t_reform = time.monotonic()
@@ -568,25 +611,27 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
             if c.returncode not in (0, 1):
                 raise RuntimeError(f"fcfca-gcs command exited {c.returncode}: {c.stderr.strip()[-400:]}")
         while time.monotonic() < end:
-            if fault.kind == "kill_reform" and goal_epoch == 1:
+            if reform and goal_epoch == 1:
                 rp = [e[2] for v in alive for e in ev(v, "reform_planned") if e[2].get("epoch") == 2]
                 if rp and rp[0].get("status") in ("transition", "direct"):
                     goal, goal_epoch = np.array(rp[0]["targets_m"], float), 2
                 elif rp:
                     notes.append(f"no re-formation flown ({rp[0].get('reason')})")
                     break
-            if t_done is None and any(e[2].get("epoch", goal_epoch) == goal_epoch
-                                      for v in alive for e in ev(v, "restore")) \
+            # the swap counts from its restoration; a re-formation from its start, as the
+            # in-process rows (a "direct" re-formation has no transition to restore from)
+            if t_done is None and any(e[2].get("epoch", goal_epoch) == goal_epoch for v in alive
+                                      for e in ev(v, "restore" if goal_epoch == 1 else "plan_started")) \
                     and truth.pair_error(goal, alive_idx) <= tol:
                 t_done = time.monotonic()
                 end = min(end, t_done + HOLD_AFTER_S / speedup)
-            if t_done is None and t_fault is not None and fault.kind != "kill_reform" \
+            if t_done is None and t_fault is not None and not reform \
                     and time.monotonic() - t_fault > (HOLD_WINDOW_S + 3.0) / speedup \
                     and truth.max_speed(alive_idx, time.monotonic() - HOLD_WINDOW_S / speedup) < HOLD_SPEED_MPS:
                 break                                        # held: still for HOLD_WINDOW_S
             for name, p in procs.items():
                 if p.popen.poll() is not None and not (
-                        (fault.kind in ("kill_companion", "kill_reform") and name == f"c{fault.vehicle}")
+                        ((fault.kind == "kill_companion" or reform) and name == f"c{fault.vehicle}")
                         or (fault.kind == "kill_gcs" and name == "gcs")):
                     raise RuntimeError(f"{p.name} exited {p.popen.returncode}: {' | '.join(p.err[-5:])}")
             time.sleep(0.1)
@@ -614,17 +659,21 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
         notes.append(f"breach: min {dmin:.2f} m v{min_pair[0]}-v{min_pair[1]} at "
                      f"{(mono[k_t] - t_cmd) * speedup:.1f} s after the command")
     formed = [v for v in ids if ev(v, "formed")]
-    pair_err = _pair_error(pos[-1], goal, alive_idx)
-    recent = mono >= t_end - HOLD_WINDOW_S / speedup
+    # the verdict is taken at the end of the run, not after the companions were stopped (the
+    # truth goes on sampling while they shut down: a fixed-wing whose setpoints stopped
+    # turns into its loiter and leaves its slot)
+    k_end = max(0, int(np.searchsorted(mono, t_end, side="right")) - 1)
+    pair_err = _pair_error(pos[k_end], goal, alive_idx)
+    recent = (mono >= t_end - HOLD_WINDOW_S / speedup) & (mono <= t_end)
     moving = float(spd[recent][:, alive_idx].max()) if recent.any() else math.inf
     outcome = outcome_of(any(x.startswith("no transition plan flown") for x in notes), t_done, pair_err, tol,
                          moving, reformed=goal_epoch == 2)
-    if fault.kind == "kill_reform" and goal_epoch == 1 and not any(x.startswith("no re-formation") for x in notes):
+    if reform and goal_epoch == 1 and not any(x.startswith("no re-formation") for x in notes):
         notes.append("no re-formation flown (none planned)")
     if fault.vehicle is not None and t_fault is not None:
         kf = int(np.searchsorted(mono, t_fault))
         j = ids.index(fault.vehicle)
-        drift = float(np.linalg.norm(pos[-1, j] - pos[min(kf, len(pos) - 1), j]))
+        drift = float(np.linalg.norm(pos[k_end, j] - pos[min(kf, k_end), j]))
         notes.append(f"v{fault.vehicle} moved {drift:.1f} m after the fault")
     notes.append(f"largest speed of the controlled vehicles over the last {HOLD_WINDOW_S:g} s: {moving:.2f} m/s")
 
@@ -681,8 +730,8 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
         counters["held_by"] = [v for v in alive if any(fault.vehicle in e[2].get("stale", ())
                                                           for e in ev(v, "hold"))]
         j = ids.index(fault.vehicle)
-        counters["faulted_speed_end_mps"] = round(float(spd[-1, j]), 3)
-        if fault.kind == "kill_reform" and t_fault is not None:
+        counters["faulted_speed_end_mps"] = round(float(spd[k_end, j]), 3)
+        if reform and t_fault is not None:
             counters["reform_command_after_fault_s"] = round((t_reform - t_fault) * speedup, 2)
             counters["reformed_after_command_s"] = (None if t_done is None
                                                     else round((t_done - t_reform) * speedup, 2))
@@ -694,7 +743,7 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
             counters["reform_digests"] = len({e[2]["digest"] for v in ids
                                               for e in ev(v, "plan_received") + ev(v, "plan_announced")
                                               if e[2].get("epoch") == 2})
-        if fault.kind in ("kill_companion", "kill_reform") and t_fault is not None:
+        if (fault.kind == "kill_companion" or reform) and t_fault is not None:
             recs = _records(work / f"v{fault.vehicle}.tlog")
             sp = [int.from_bytes(r[:8], "big") * 1e-6 for r in recs if _msgid(r[8:]) == 84]
             counters["setpoints_logged_after_kill"] = sum(1 for t in sp if t > t_fault_unix + 0.05)
@@ -714,7 +763,7 @@ def run_fault(fault: Fault, *, speedup: float = 2.0, seed: int = 1, workdir: Pat
         inputs = f"{vstats[ids.index(fault.vehicle)].get('telemetry_frozen', 0)} frozen telemetry messages"
     elif fault.kind in ("kill_companion", "kill_gcs"):
         inputs = "1 SIGKILL"
-    elif fault.kind == "kill_reform":
+    elif reform:
         inputs = "1 SIGKILL, reform-without"
     else:
         inputs = "-"
@@ -769,7 +818,8 @@ def render(results: list[FaultResult], out=None) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    t = Table(title="fault matrix: six-vehicle swap v2<->v5 (scaled 0.04), full stack on loopback")
+    t = Table(title="fault matrix: six-vehicle swap v2<->v5 (scaled 0.04; the fixed-wing row: three fixed-wings, "
+                    "the outfield swap), full stack on loopback")
     for col in ("fault", "inputs injected", "breaches", "min distance (d_s)", "outcome (expected)",
                 "log records", "lost from logs", "telemetry dropped", "ok"):
         t.add_column(col)

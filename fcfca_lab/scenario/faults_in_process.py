@@ -23,7 +23,7 @@ The faults, in process:
   it lost), the ground station's ``reform-without K`` (epoch 2), as the process run;
   judged against the slots of the re-formation (the coordinator's ``reform_planned``).
 
-And one row the process runs do not fly (:data:`~fcfca_lab.scenario.faultmatrix.IN_PROCESS_ONLY`):
+And the fixed-wing row, as the process runs fly it:
 
 * ``kill_reform_fixed_wing`` (:func:`run_fixed_wing_reform`): three simulated PX4
   fixed-wings cruising north at 27.5 m/s (``formations/companion_fixed_wing_three.toml``:
@@ -47,21 +47,17 @@ import time
 
 import numpy as np
 
-from sitl_harness import dynamics as dyn
-from sitl_harness.autopilot import VehicleSpec
 from sitl_harness.link import NO_FAULTS, LinkFaults
 
 from fcfca_uav.companion.config import load_config
 from fcfca_uav.mavlink import formation as fm
-from fcfca_uav.mavlink.frames import ned_to_geodetic
 
 from .companions import Command, Flight, Kill, Stop, fly
 from .faultmatrix import (EXPECTED, FAULT_AFTER_S, HOLD_AFTER_S, HOLD_SPEED_MPS, HOLD_WINDOW_S,
-                          RUN_AFTER_COMMAND_S, SETTLE_S, SIX_SCALED, SWAP, Fault, FaultResult, LogAudit,
-                          _pair_error, closest_and_breaches, outcome_of)
+                          DEAD_KINDS, FIXED_WING_THREE, RUN_AFTER_COMMAND_S, SETTLE_S, SIX_SCALED, SWAP, Fault,
+                          FaultResult, LogAudit, _pair_error, closest_and_breaches, outcome_of, row_goal,
+                          row_vehicles)
 
-#: the fixed-wing re-formation row's formation (a shipped file)
-FIXED_WING_THREE = "formations/companion_fixed_wing_three.toml"
 from .shipped import shipped_file
 
 __all__ = ["run_fault_in_process", "run_matrix_in_process", "run_fixed_wing_reform", "FIXED_WING_THREE"]
@@ -96,15 +92,10 @@ def run_fault_in_process(fault: Fault, *, seed: int = 1) -> FaultResult:
     n = len(ids)
     p = cfg.formation.params
     d_s = float(p.d_s_ij_m[0, 1])
-    specs = [VehicleSpec(profile="ardupilot", limits=dyn.VehicleLimits.multirotor(),
-                         home=ned_to_geodetic((float(q[0]), float(q[1]), 0.0), cfg.origin),
-                         pos_ned_m=(0.0, 0.0, -50.0), vel_ned_mps=(0.0, 0.0, 0.0), airborne=True)
-             for q in cfg.formation.positions_m]
-    swapped = cfg.initial_slots_m.copy()
-    a, b = ids.index(SWAP[0]), ids.index(SWAP[1])
-    swapped[[a, b]] = swapped[[b, a]]
+    specs = row_vehicles(cfg, fault)
+    swapped = row_goal(cfg, fault)
     tol = float(p.k_c) * math.sqrt(2.0) * max(p.sigma_m)          # k_c sigma_ij, as the process run
-    dead = {fault.vehicle} if fault.kind in ("kill_companion", "freeze_telemetry", "kill_reform") else set()
+    dead = {fault.vehicle} if fault.kind in DEAD_KINDS else set()
     alive_idx = [k for k, v in enumerate(ids) if v not in dead]
     net = (LinkFaults(loss=fault.loss, latency_s=fault.latency_s) if fault.kind == "net_loss_latency"
            else NO_FAULTS)
@@ -245,12 +236,8 @@ def run_fixed_wing_reform(fault: Fault = Fault("kill_reform_fixed_wing", 0), *, 
         raise ValueError(f"{fault.label}: vehicle {fault.vehicle} is not in {FIXED_WING_THREE} {ids}")
     p = cfg.formation.params
     d_s = float(p.d_s_ij_m[0, 1])
-    v_ref = tuple(float(x) for x in cfg.companion.cruise_velocity_mps)
-    specs = [VehicleSpec(profile="px4", limits=dyn.VehicleLimits.fixed_wing(),
-                         home=ned_to_geodetic((float(q[0]), float(q[1]), 0.0), cfg.origin),
-                         pos_ned_m=(0.0, 0.0, -450.0), vel_ned_mps=(v_ref[0], v_ref[1], 0.0), airborne=True)
-             for q in cfg.formation.positions_m]
-    new = np.asarray(cfg.formation.targets_m, float)
+    specs = row_vehicles(cfg, fault)
+    new = row_goal(cfg, fault)
     tol = float(p.k_c) * math.sqrt(2.0) * max(p.sigma_m)          # k_c sigma_ij
     dead = ids.index(fault.vehicle)
     alive_idx = [k for k in range(len(ids)) if k != dead]

@@ -136,7 +136,8 @@ def test_matrix_lists_every_fault_of_the_issue():
     assert {f.vehicle for f in full if f.kind == "kill_reform"} == {2, 3}
     nl = [f for f in full if f.kind == "net_loss_latency"][0]
     assert (nl.loss, nl.latency_s) == (0.3, 0.3)
-    assert set(fm.EXPECTED) == set(kinds) | fm.IN_PROCESS_ONLY
+    assert set(fm.EXPECTED) == set(kinds)                 # the process runs fly every kind
+    assert [f.vehicle for f in full if f.kind == "kill_reform_fixed_wing"] == [0]
     inproc = fm.in_process_matrix()
     assert {f.vehicle for f in inproc if f.kind == "kill_reform"} == set(range(1, 7))
     assert [f.vehicle for f in inproc if f.kind == "kill_reform_fixed_wing"] == [0]

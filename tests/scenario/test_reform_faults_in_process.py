@@ -50,11 +50,8 @@ def test_a_fixed_wing_companion_killed_it_loiters_and_the_rest_re_form_once_its_
     assert 0 < c["reformed_after_command_s"] < 60.0
 
 
-def test_the_command_line_flies_the_fixed_wing_row_in_process_only(capsys):
+def test_the_command_line_flies_the_fixed_wing_row_in_process(capsys):
     assert main(["scenario", "faults", "--in-process", "--json", "--only", "kill_reform_fixed_wing"]) == 0
     out = json.loads(capsys.readouterr().out)
     rows = out if isinstance(out, list) else out["results"]
     assert [(x["kind"], x["outcome"], x["breaches"]) for x in rows] == [("kill_reform_fixed_wing", "re-formed", 0)]
-    # the process runs do not fly it: the kind is unknown to them
-    assert main(["scenario", "faults", "--only", "kill_reform_fixed_wing"]) == 2
-    assert "unknown fault kind kill_reform_fixed_wing" in capsys.readouterr().err
