@@ -43,6 +43,7 @@ import signal
 import struct
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -53,6 +54,8 @@ __all__ = ["Worker", "LowPriorityWorker", "Job", "Recomputes", "Planning", "Work
 
 #: the worker's CPU priority (``nice``): the lowest
 WORKER_NICE = 19
+#: how often a worker looks whether the daemon that started it still lives
+PARENT_POLL_S = 0.5
 
 
 class WorkerError(RuntimeError):
@@ -74,10 +77,29 @@ def _read_exact(f, n: int) -> bytes | None:
     return out
 
 
+def exit_with_parent(parent_pid: int, period_s: float = PARENT_POLL_S) -> threading.Thread:
+    """Watch, in a daemon thread, that the process ``parent_pid`` is still this one's
+    parent, and end this process at once when it is not (the daemon was SIGKILLed or
+    crashed: the orphan is re-parented). :func:`serve` sees a closed pipe only between
+    jobs; a job takes up to a planner's time (seconds at nice 19 on a loaded machine), and
+    an orphan should not spend them on a formation that no longer listens."""
+    def watch() -> None:
+        while True:
+            time.sleep(period_s)
+            if os.getppid() != parent_pid:
+                os._exit(0)
+
+    t = threading.Thread(target=watch, name="parent-watch", daemon=True)
+    t.start()
+    return t
+
+
 def serve(fin, fout) -> None:
-    """The worker process (``python -m fcfca_uav.companion.offloop``): run each
-    ``(job id, fn, args)`` read from ``fin``, write ``(job id, ok, result or reason,
-    cpu s)`` to ``fout``; return when ``fin`` closes (the daemon stopped or died)."""
+    """The worker process (``python -m fcfca_uav.companion.offloop [PARENT_PID]``): run
+    each ``(job id, fn, args)`` read from ``fin``, write ``(job id, ok, result or reason,
+    cpu s)`` to ``fout``; return when ``fin`` closes (the daemon stopped or died).
+    ``__main__`` also ends the worker mid-job if its daemon is gone
+    (:func:`exit_with_parent`)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)      # the daemon stops it (a terminal's ^C)
     while True:
         head = _read_exact(fin, 4)
@@ -146,8 +168,8 @@ class Worker:
         self.failed: str | None = None
 
     def _start(self) -> None:
-        proc = subprocess.Popen([sys.executable, "-m", "fcfca_uav.companion.offloop"], stdin=subprocess.PIPE,
-                                stdout=subprocess.PIPE, close_fds=True)
+        proc = subprocess.Popen([sys.executable, "-m", "fcfca_uav.companion.offloop", str(os.getpid())],
+                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, close_fds=True)
         try:
             # at once, before its imports: they run at the worker's priority too
             if self.nice:
@@ -356,4 +378,6 @@ def _compute(state, config, kw: dict):
 
 
 if __name__ == "__main__":
+    if len(sys.argv) > 1:
+        exit_with_parent(int(sys.argv[1]))
     serve(sys.stdin.buffer, sys.stdout.buffer)

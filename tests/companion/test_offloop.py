@@ -270,3 +270,58 @@ def test_a_plan_that_comes_back_after_its_start_is_discarded_and_planned_again()
     rig2.step(t, positions_at(t))
     assert rig2.comp.ann is not None and not rig2.events("plan_discarded")
     assert rig2.events("planned_off_loop")[0]["late_s"] == 0.0
+
+
+def test_a_worker_whose_daemon_is_killed_mid_job_ends_without_finishing_it(tmp_path):
+    """SIGKILL of the daemon while its worker runs a long job: the orphan ends within a
+    few of its parent checks, not when the job would have finished (600 s here)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import psutil
+
+    script = tmp_path / "daemon.py"
+    script.write_text(
+        "import sys, time\n"
+        "from fcfca_uav.companion import offloop\n"
+        "w = offloop.LowPriorityWorker()\n"
+        "w.submit(time.sleep, 600.0)\n"
+        "print(w.pid, flush=True)\n"
+        "time.sleep(600.0)\n")
+    daemon = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    try:
+        worker_pid = int(daemon.stdout.readline())
+        worker = psutil.Process(worker_pid)
+        end = time.monotonic() + 30.0                      # the child's exec can lag its pid by a moment
+        while not worker.cmdline() and time.monotonic() < end:
+            time.sleep(0.01)
+        assert worker.ppid() == daemon.pid and "fcfca_uav.companion.offloop" in worker.cmdline()
+        time.sleep(2 * offloop.PARENT_POLL_S)              # the job is running: the worker is in time.sleep
+        assert worker.is_running() and worker.status() != psutil.STATUS_ZOMBIE
+        daemon.send_signal(signal.SIGKILL)
+        daemon.wait(10)
+        end = time.monotonic() + 60.0                      # a bound for a loaded machine, not a measurement
+        while time.monotonic() < end:
+            try:
+                if worker.status() == psutil.STATUS_ZOMBIE:
+                    break
+            except psutil.NoSuchProcess:
+                break
+            time.sleep(0.05)
+        else:
+            worker.kill()
+            raise AssertionError("the orphaned worker still ran its job 60 s after its daemon was killed")
+    finally:
+        if daemon.poll() is None:
+            daemon.kill()
+            daemon.wait(5)
+
+
+def test_the_parent_watch_goes_on_while_the_parent_lives():
+    t = offloop.exit_with_parent(os.getppid(), period_s=0.01)    # this process's own parent: alive
+    import time
+
+    time.sleep(0.05)
+    assert t.is_alive()                                   # still watching, nothing ended
