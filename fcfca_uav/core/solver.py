@@ -196,6 +196,7 @@ class _Problem:
     q: np.ndarray = field(init=False)
     c: np.ndarray = field(init=False)
     _checkers: dict = field(init=False, default_factory=dict)
+    _evaluations: dict = field(init=False, default_factory=dict)
     searches: int = field(init=False, default=0)
 
     def __post_init__(self) -> None:
@@ -215,7 +216,22 @@ class _Problem:
         return ch
 
     def evaluate(self, deltas: np.ndarray) -> Evaluation:
-        return evaluate(self.positions, self.targets, deltas, self.params, self.mode)
+        """The exact check of one plan ((n, 2)) or a batch ((B, n, 2)).
+
+        One plan's evaluation is kept (keyed by its bytes with every zero made +0.0:
+        the sign of a zero changes no clearance, check or fraction, only the sign of
+        a zero in ``reached_m``): a cascade step evaluates the plan its previous
+        step's search checked already (:func:`_origin_safe`)."""
+        d = np.asarray(deltas, dtype=float)
+        if d.ndim != 2:
+            return evaluate(self.positions, self.targets, d, self.params, self.mode)
+        key = (d + 0.0).tobytes()
+        ev = self._evaluations.get(key)
+        if ev is None:
+            if len(self._evaluations) > 256:
+                self._evaluations.clear()
+            ev = self._evaluations[key] = evaluate(self.positions, self.targets, d, self.params, self.mode)
+        return ev
 
     def in_corridor_of(self, vehicle: int, deltas: np.ndarray) -> np.ndarray:
         """(B,) True where ``vehicle``'s transition target (for Δc in ``deltas``, (B, 2)) is inside."""
@@ -286,6 +302,10 @@ def _first_safe_on_rays(prob: _Problem, base, k, l, mover, units: np.ndarray) ->
     o = prob.options
     r_max = prob.max_radius(k, l)
     nu = units.shape[0]
+    if math.isfinite(r_max) and _origin_safe(prob, base, k, l, mover):
+        # radius 0 is every ray's first sample (lo + (hi - lo) * 0 = 0): safe there,
+        # it is every ray's first safe radius, and the loop below would stop at it
+        return np.zeros(nu)
     lo = np.zeros(nu)
     hi = np.full(nu, r_max)
     out = np.full(nu, np.inf)
@@ -313,6 +333,27 @@ def _first_safe_on_rays(prob: _Problem, base, k, l, mover, units: np.ndarray) ->
             lo[u], hi[u] = radii[a, f - 1], radii[a, f]
         samples = o.zoom_samples
     return out
+
+
+def _origin_safe(prob: _Problem, base, k, l, mover) -> bool:
+    """The pair (k, l) passes the check (and the mover's target is in the corridor)
+    with δ = 0: the mover takes the other vehicle's Δc.
+
+    The same verdict as the ray search's first sample (radius 0 on any ray: the
+    point differs from this one only in the sign of its zeros, which changes no
+    check). In ``"safe"`` mode it is taken from the exact check of the whole plan
+    (``evaluate(...).ok[k, l]`` is what :class:`PairChecker` computes, to the bit,
+    for a pair that contains the mover): when the search settles on δ = 0, that
+    plan is the next cascade step's, whose evaluation is then already made."""
+    other = l if mover == k else k
+    new = base[other] + 0.0
+    if not bool(prob.in_corridor_of(mover, new[None])[0]):
+        return False
+    if prob.mode is CheckMode.SAFE:
+        d = base.copy()
+        d[mover] = new
+        return bool(prob.evaluate(d).ok[k, l])
+    return bool(prob.checker(base, mover)(new[None], (k, l))[0])
 
 
 def _candidates_default(prob: _Problem, base, k, l, mover) -> list[np.ndarray]:
