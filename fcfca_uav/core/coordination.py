@@ -36,6 +36,7 @@ were coordinated (the forecast collision and every cascaded one).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from enum import Enum
 
@@ -89,58 +90,201 @@ def evaluate(positions_m: np.ndarray, targets_m: np.ndarray, deltas_m: np.ndarra
     """Check transition plans for every pair.
 
     ``positions_m`` and ``targets_m`` are (n, 2) [north, east] metres in the shared
-    frame; ``deltas_m`` is (n, 2) for one plan or (B, n, 2) for a batch.
+    frame; ``deltas_m`` is (n, 2) for one plan or (B, n, 2) for a batch. A search
+    that checks many plans of one problem builds :class:`CheckTables` once instead.
     """
-    mode = CheckMode(mode)
-    deltas = np.asarray(deltas_m, dtype=float)
-    single = deltas.ndim == 2
-    if single:
-        deltas = deltas[None]
-    targets = np.asarray(targets_m, dtype=float)
-    pos = np.asarray(positions_m, dtype=float)
-    n = targets.shape[0]
-    r = params.formed_radius_m
-    # components: q_ij, c_ij (n, n) and c'_ij (B, n, n)
-    qx = pos[None, :, 0] - pos[:, None, 0]
-    qy = pos[None, :, 1] - pos[:, None, 1]
-    cx = targets[None, :, 0] - targets[:, None, 0]
-    cy = targets[None, :, 1] - targets[:, None, 1]
-    ax = targets[None, :, 0] + deltas[:, :, 0]
-    ay = targets[None, :, 1] + deltas[:, :, 1]
-    cpx = ax[:, None, :] - ax[:, :, None]
-    cpy = ay[:, None, :] - ay[:, :, None]
-    mx = cpx - cx
-    my = cpy - cy
-    moved = mx * mx + my * my > SAME_TARGET_TOL_M * SAME_TARGET_TOL_M
-    ex = cpx - qx
-    ey = cpy - qy
-    e = np.sqrt(ex * ex + ey * ey)
-    big = moved & (e > r)
-    lam = np.ones_like(e)
-    np.divide(np.broadcast_to(r, e.shape), e, out=lam, where=big)
-    lam_r = lam.min(axis=(-1, -2))                                    # (B,)
-    lb = lam_r[:, None, None]
-    rx = cpx - lb * ex
-    ry = cpy - lb * ey
-    trans = segment_min_distance_xy(qx, qy, rx, ry)
-    rest = segment_min_distance_xy(rx, ry, cx, cy)
-    reached = np.stack([rx, ry], axis=-1)
-    clear = params.clearance_required_m
-    if mode is CheckMode.SAFE:
-        open_t = qx * (rx - qx) + qy * (ry - qy) >= 0.0
-        open_r = rx * (cx - rx) + ry * (cy - ry) >= 0.0
-        ok = ((trans > clear) | open_t) & ((rest > clear) | open_r)
-    else:
-        q = np.stack([qx, qy], axis=-1)[None]
-        c = np.stack([cx, cy], axis=-1)[None]
-        cp = np.stack([cpx, cpy], axis=-1)
-        ok, _, _, _ = check_legs(q, c, cp, lam_r[:, None, None], r, clear, mode)
-    ok.reshape(ok.shape[0], -1)[:, ::n + 1] = True          # a vehicle and itself
-    trans.reshape(trans.shape[0], -1)[:, ::n + 1] = np.inf
-    rest.reshape(rest.shape[0], -1)[:, ::n + 1] = np.inf
-    if single:
-        return Evaluation(ok[0], trans[0], rest[0], lam_r[0], reached[0])
-    return Evaluation(ok, trans, rest, lam_r, reached)
+    return CheckTables(positions_m, targets_m, params).evaluate(deltas_m, mode)
+
+
+#: Formations up to this size check one plan with plain floats: on arrays this
+#: small numpy's cost per call is most of the time. The arithmetic is the numpy
+#: path's, operation for operation and in the same order (IEEE double, correctly
+#: rounded +, −, ×, ÷ and √ in both), so both give the same bits (tested).
+SCALAR_MAX_N = 10
+
+_TOL2 = SAME_TARGET_TOL_M * SAME_TARGET_TOL_M
+
+
+class CheckTables:
+    """What the exact check of one problem's plans needs and no plan changes: the
+    relative starts q_ij and targets c_ij by component, k_c σ_ij, d_s + margin.
+
+    :meth:`evaluate` is :func:`evaluate`; :meth:`evaluate_fractions` also returns
+    the per-pair fractions λ_ij that :class:`PairChecker` starts from
+    (:meth:`fixed_fraction`)."""
+
+    def __init__(self, positions_m, targets_m, params: FormationParams) -> None:
+        pos = np.asarray(positions_m, dtype=float)
+        tgt = np.asarray(targets_m, dtype=float)
+        self.positions = pos
+        self.targets = tgt
+        self.params = params
+        self.n = n = tgt.shape[0]
+        self.qx = pos[None, :, 0] - pos[:, None, 0]
+        self.qy = pos[None, :, 1] - pos[:, None, 1]
+        self.cx = tgt[None, :, 0] - tgt[:, None, 0]
+        self.cy = tgt[None, :, 1] - tgt[:, None, 1]
+        self.r = params.formed_radius_m
+        self.clear = params.clearance_required_m
+        self._rows = None
+        # the plain-float path takes each pair once: it needs k_c σ_ij symmetric to the bit
+        self.scalar = n <= SCALAR_MAX_N and bool(np.array_equal(self.r, self.r.T))
+
+    # -- one plan, plain floats ---------------------------------------------------------
+    def _scalar_rows(self):
+        if self._rows is None:
+            n = self.n
+            qx, qy, cx, cy = self.qx.tolist(), self.qy.tolist(), self.cx.tolist(), self.cy.tolist()
+            r, cl = self.r.tolist(), self.clear.tolist()
+            self._rows = [(i, j, i * n + j, j * n + i, qx[i][j], qy[i][j], cx[i][j], cy[i][j], r[i][j],
+                           cl[i][j], cl[j][i]) for i in range(n) for j in range(i + 1, n)]
+            self._tx = self.targets[:, 0].tolist()
+            self._ty = self.targets[:, 1].tolist()
+            self._inf = [math.inf] * (n * n)
+            self._true = [True] * (n * n)
+            self._zero = [0.0] * (2 * n * n)
+        return self._rows
+
+    def _evaluate_scalar(self, d: np.ndarray) -> tuple[Evaluation, list[float]]:
+        """:meth:`_evaluate_numpy` of one plan in ``"safe"`` mode, pair by pair (i < j;
+        (j, i) is the mirror: every relative vector negated exactly, the same
+        distances)."""
+        rows = self._scalar_rows()
+        n = self.n
+        ax = list(map(float.__add__, self._tx, d[:, 0].tolist()))
+        ay = list(map(float.__add__, self._ty, d[:, 1].tolist()))
+        sqrt = math.sqrt
+        lam_r = 1.0
+        lams = []
+        legs = []
+        for (i, j, _, _, qx, qy, cx, cy, r, _, _) in rows:
+            cpx = ax[j] - ax[i]
+            cpy = ay[j] - ay[i]
+            mx = cpx - cx
+            my = cpy - cy
+            ex = cpx - qx
+            ey = cpy - qy
+            e = sqrt(ex * ex + ey * ey)
+            lam = 1.0
+            if mx * mx + my * my > _TOL2 and e > r:
+                lam = r / e
+                if lam < lam_r:
+                    lam_r = lam
+            lams.append(lam)
+            legs.append((cpx, cpy, ex, ey))
+        trans = self._inf[:]
+        rest = self._inf[:]
+        ok = self._true[:]
+        reached = self._zero[:]
+        for (_, _, ij, ji, qx, qy, cx, cy, _, c1, c2), (cpx, cpy, ex, ey) in zip(rows, legs):
+            rx = cpx - lam_r * ex
+            ry = cpy - lam_r * ey
+            dx = rx - qx                      # transition leg [q, R]
+            dy = ry - qy
+            s1 = qx * dx + qy * dy
+            den = dx * dx + dy * dy
+            t = -s1 / (den if den > 0.0 else 1.0)
+            t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
+            px = qx + t * dx
+            py = qy + t * dy
+            tr = sqrt(px * px + py * py)
+            dx = cx - rx                      # restoration leg [R, c]
+            dy = cy - ry
+            s2 = rx * dx + ry * dy
+            den = dx * dx + dy * dy
+            t = -s2 / (den if den > 0.0 else 1.0)
+            t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
+            px = rx + t * dx
+            py = ry + t * dy
+            rs = sqrt(px * px + py * py)
+            trans[ij] = trans[ji] = tr
+            rest[ij] = rest[ji] = rs
+            ot = s1 >= 0.0
+            orr = s2 >= 0.0
+            ok[ij] = (tr > c1 or ot) and (rs > c1 or orr)
+            ok[ji] = (tr > c2 or ot) and (rs > c2 or orr)
+            reached[2 * ij] = rx
+            reached[2 * ij + 1] = ry
+            reached[2 * ji] = -rx
+            reached[2 * ji + 1] = -ry
+        ev = Evaluation(np.array(ok).reshape(n, n), np.array(trans).reshape(n, n),
+                        np.array(rest).reshape(n, n), np.float64(lam_r), np.array(reached).reshape(n, n, 2))
+        return ev, lams
+
+    # -- any batch, numpy -----------------------------------------------------------------
+    def _evaluate_numpy(self, deltas: np.ndarray, mode: CheckMode) -> tuple[Evaluation, np.ndarray]:
+        """The check of a batch (B, n, 2); returns the batched evaluation and λ_ij (B, n, n)."""
+        targets = self.targets
+        n = self.n
+        r = self.r
+        qx, qy, cx, cy = self.qx, self.qy, self.cx, self.cy
+        # c'_ij (B, n, n) by component
+        ax = targets[None, :, 0] + deltas[:, :, 0]
+        ay = targets[None, :, 1] + deltas[:, :, 1]
+        cpx = ax[:, None, :] - ax[:, :, None]
+        cpy = ay[:, None, :] - ay[:, :, None]
+        mx = cpx - cx
+        my = cpy - cy
+        moved = mx * mx + my * my > _TOL2
+        ex = cpx - qx
+        ey = cpy - qy
+        e = np.sqrt(ex * ex + ey * ey)
+        big = moved & (e > r)
+        lam = np.ones_like(e)
+        np.divide(np.broadcast_to(r, e.shape), e, out=lam, where=big)
+        lam_r = lam.min(axis=(-1, -2))                                    # (B,)
+        lb = lam_r[:, None, None]
+        rx = cpx - lb * ex
+        ry = cpy - lb * ey
+        trans = segment_min_distance_xy(qx, qy, rx, ry)
+        rest = segment_min_distance_xy(rx, ry, cx, cy)
+        reached = np.stack([rx, ry], axis=-1)
+        clear = self.clear
+        if mode is CheckMode.SAFE:
+            open_t = qx * (rx - qx) + qy * (ry - qy) >= 0.0
+            open_r = rx * (cx - rx) + ry * (cy - ry) >= 0.0
+            ok = ((trans > clear) | open_t) & ((rest > clear) | open_r)
+        else:
+            q = np.stack([qx, qy], axis=-1)[None]
+            c = np.stack([cx, cy], axis=-1)[None]
+            cp = np.stack([cpx, cpy], axis=-1)
+            ok, _, _, _ = check_legs(q, c, cp, lam_r[:, None, None], r, clear, mode)
+        ok.reshape(ok.shape[0], -1)[:, ::n + 1] = True          # a vehicle and itself
+        trans.reshape(trans.shape[0], -1)[:, ::n + 1] = np.inf
+        rest.reshape(rest.shape[0], -1)[:, ::n + 1] = np.inf
+        return Evaluation(ok, trans, rest, lam_r, reached), lam
+
+    def evaluate_fractions(self, deltas_m, mode: CheckMode | str = CheckMode.SAFE):
+        """(:meth:`evaluate`, the fractions λ_ij as :meth:`fixed_fraction` takes them)."""
+        mode = CheckMode(mode)
+        deltas = np.asarray(deltas_m, dtype=float)
+        if deltas.ndim == 2:
+            if self.scalar and mode is CheckMode.SAFE:
+                return self._evaluate_scalar(deltas)
+            ev, lam = self._evaluate_numpy(deltas[None], mode)
+            return Evaluation(ev.ok[0], ev.transition_clearance_m[0], ev.restoration_clearance_m[0],
+                              ev.restoration_fraction[0], ev.reached_m[0]), lam[0]
+        return self._evaluate_numpy(deltas, mode)
+
+    def evaluate(self, deltas_m, mode: CheckMode | str = CheckMode.SAFE) -> Evaluation:
+        """:func:`evaluate` of this problem's plans."""
+        return self.evaluate_fractions(deltas_m, mode)[0]
+
+    def fixed_fraction(self, fractions, mover: int) -> float:
+        """min(1, λ_ij over the pairs without ``mover``) of one plan's fractions (from
+        :meth:`evaluate_fractions`): the part of λ_r that a new Δc of ``mover`` cannot
+        change, as :class:`PairChecker` computes it."""
+        if isinstance(fractions, list):
+            out = 1.0
+            for (i, j, *_), lam in zip(self._rows, fractions):
+                if lam < out and i != mover and j != mover:
+                    out = lam
+            return out
+        lam = np.asarray(fractions)
+        keep = np.ones(self.n, dtype=bool)
+        keep[mover] = False
+        sub = lam[np.ix_(keep, keep)]
+        return float(sub.min()) if sub.size else 1.0
 
 
 def pair_restoration_fraction(q, c, cp, formed_r) -> np.ndarray:
@@ -204,10 +348,15 @@ class PairChecker:
     """:func:`check_pair` with everything that does not depend on the mover's new
     Δc computed once: the base plan's restoration fraction over the pairs without
     the mover, and the mover's relative starts and targets. Each call is then O(n)
-    per plan: only the pairs that involve the mover change λ_r."""
+    per plan: only the pairs that involve the mover change λ_r.
+
+    ``q_m``, ``c_m``: pairwise(positions), pairwise(targets) when the caller has
+    them; ``lam_fixed``: that fraction when the caller has it
+    (:meth:`CheckTables.fixed_fraction` of the base plan's evaluation)."""
 
     def __init__(self, positions_m, targets_m, base_deltas_m, mover: int, params: FormationParams,
-                 mode: CheckMode, q_m: np.ndarray | None = None, c_m: np.ndarray | None = None) -> None:
+                 mode: CheckMode, q_m: np.ndarray | None = None, c_m: np.ndarray | None = None,
+                 lam_fixed: float | None = None) -> None:
         pos = np.asarray(positions_m, float)
         tgt = np.asarray(targets_m, float)
         base = np.asarray(base_deltas_m, float)
@@ -217,19 +366,22 @@ class PairChecker:
         self.mover = mover
         self.params = params
         others = np.delete(np.arange(n), mover)
-        # q_m, c_m: pairwise(positions), pairwise(targets) when the caller has them already
         q = pairwise(pos) if q_m is None else q_m
         c = pairwise(tgt) if c_m is None else c_m
-        sub = np.ix_(others, others)
-        lam0 = pair_restoration_fraction(q[sub], c[sub], pairwise(tgt[others] + base[others]), r[sub])
-        self.lam_fixed = float(lam0.min()) if lam0.size else 1.0
+        if lam_fixed is None:
+            sub = np.ix_(others, others)
+            lam0 = pair_restoration_fraction(q[sub], c[sub], pairwise(tgt[others] + base[others]), r[sub])
+            lam_fixed = float(lam0.min()) if lam0.size else 1.0
+        self.lam_fixed = lam_fixed
         self.q = q
         self.c = c
         self.others = others
-        self.q_m = q[mover, others]                       # (n-1, 2)
-        self.c_m = c[mover, others]
+        q_m, c_m = q[mover, others], c[mover, others]     # (n-1, 2)
+        self.q_mx, self.q_my = q_m[:, 0].copy(), q_m[:, 1].copy()
+        self.c_mx, self.c_my = c_m[:, 0].copy(), c_m[:, 1].copy()
         self.r_m = r[mover, others]
-        self.abs_o = tgt[others] + base[others]           # (n-1, 2) others' transition targets
+        abs_o = tgt[others] + base[others]                # (n-1, 2) others' transition targets
+        self.abs_ox, self.abs_oy = abs_o[:, 0].copy(), abs_o[:, 1].copy()
         self.tgt = tgt
         self.base = base
 
@@ -242,18 +394,26 @@ class PairChecker:
         p = self.params
         if len(self.others):
             # c'_mx = (c_x + Δc_x) − (c_m + Δc_m), per other x: (B, n-1)
-            cpx = self.abs_o[None, :, 0] - tmx[:, None]
-            cpy = self.abs_o[None, :, 1] - tmy[:, None]
-            mx = cpx - self.c_m[None, :, 0]
-            my = cpy - self.c_m[None, :, 1]
-            moved = mx * mx + my * my > SAME_TARGET_TOL_M * SAME_TARGET_TOL_M
-            ex = cpx - self.q_m[None, :, 0]
-            ey = cpy - self.q_m[None, :, 1]
-            e = np.sqrt(ex * ex + ey * ey)
-            big = moved & (e > self.r_m[None])
-            with np.errstate(divide="ignore", invalid="ignore"):
-                lam = np.where(big, self.r_m[None] / e, 1.0)
-            lam_r = np.minimum(lam.min(axis=1), self.lam_fixed)
+            cpx = self.abs_ox - tmx[:, None]
+            cpy = self.abs_oy - tmy[:, None]
+            mx = cpx - self.c_mx
+            my = cpy - self.c_my
+            mx *= mx
+            my *= my
+            mx += my
+            moved = mx > _TOL2
+            ex = cpx - self.q_mx
+            ey = cpy - self.q_my
+            ex *= ex
+            ey *= ey
+            ex += ey
+            e = np.sqrt(ex, out=ex)
+            big = e > self.r_m
+            big &= moved
+            lam = np.ones_like(e)
+            np.divide(np.broadcast_to(self.r_m, e.shape), e, out=lam, where=big)
+            lam_r = lam.min(axis=1)
+            np.minimum(lam_r, self.lam_fixed, out=lam_r)
         else:
             lam_r = np.full(len(new), self.lam_fixed)
         if k == m:
@@ -271,6 +431,75 @@ class PairChecker:
             return ok
         return _safe_legs_ok(self.q[k, l, 0], self.q[k, l, 1], self.c[k, l, 0], self.c[k, l, 1], cx, cy, lam_r,
                              p.clearance_required_m[k, l])
+
+    def point_ok(self, new_m, pair: tuple[int, int]) -> bool:
+        """``self(new_m[None], pair)[0]`` in ``"safe"`` mode for one Δc (plain floats, the
+        same operations in the same order)."""
+        return _point_ok(self.tgt, self.base, self.q, self.c, self.params, self.mover, self.lam_fixed,
+                         new_m, pair)
+
+
+def _point_ok(tgt, base, q, c, params: FormationParams, m: int, lam_fixed: float, new_m, pair) -> bool:
+    """:meth:`PairChecker.point_ok` from the arrays it needs (no checker built)."""
+    sqrt = math.sqrt
+    t = tgt.tolist()
+    b = base.tolist()
+    nx, ny = (float(v) for v in new_m)
+    tmx = t[m][0] + nx
+    tmy = t[m][1] + ny
+    qm = q[m].tolist()
+    cm = c[m].tolist()
+    rm = params.formed_radius_m[m].tolist()
+    lam_r = lam_fixed
+    for x in range(len(t)):
+        if x == m:
+            continue
+        cpx = (t[x][0] + b[x][0]) - tmx
+        cpy = (t[x][1] + b[x][1]) - tmy
+        mx = cpx - cm[x][0]
+        my = cpy - cm[x][1]
+        ex = cpx - qm[x][0]
+        ey = cpy - qm[x][1]
+        e = sqrt(ex * ex + ey * ey)
+        r = rm[x]
+        if mx * mx + my * my > _TOL2 and e > r:
+            lam = r / e
+            if lam < lam_r:
+                lam_r = lam
+    k, l = pair
+    if k == m:
+        cx = (t[l][0] + b[l][0]) - tmx
+        cy = (t[l][1] + b[l][1]) - tmy
+    elif l == m:
+        cx = (tmx - t[k][0]) - b[k][0]
+        cy = (tmy - t[k][1]) - b[k][1]
+    else:
+        cx = ((t[l][0] + b[l][0]) - t[k][0]) - b[k][0]
+        cy = ((t[l][1] + b[l][1]) - t[k][1]) - b[k][1]
+    qx, qy = float(q[k, l, 0]), float(q[k, l, 1])
+    fx, fy = float(c[k, l, 0]), float(c[k, l, 1])
+    d_s = float(params.clearance_required_m[k, l])
+    rx = cx - lam_r * (cx - qx)
+    ry = cy - lam_r * (cy - qy)
+    dx = rx - qx
+    dy = ry - qy
+    s1 = qx * dx + qy * dy
+    den = dx * dx + dy * dy
+    u = -s1 / (den if den > 0.0 else 1.0)
+    u = 0.0 if u < 0.0 else (1.0 if u > 1.0 else u)
+    px = qx + u * dx
+    py = qy + u * dy
+    if not (sqrt(px * px + py * py) > d_s or s1 >= 0.0):
+        return False
+    dx = fx - rx
+    dy = fy - ry
+    s2 = rx * dx + ry * dy
+    den = dx * dx + dy * dy
+    u = -s2 / (den if den > 0.0 else 1.0)
+    u = 0.0 if u < 0.0 else (1.0 if u > 1.0 else u)
+    px = rx + u * dx
+    py = ry + u * dy
+    return sqrt(px * px + py * py) > d_s or s2 >= 0.0
 
 
 def _safe_legs_ok(qx, qy, fx, fy, cx, cy, lam, d_s) -> np.ndarray:

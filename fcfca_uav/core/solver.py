@@ -47,8 +47,8 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from . import staging
-from .coordination import (CheckMode, Evaluation, PairChecker, StagedEvaluation, evaluate, evaluate_stages,
-                           pair_cost)
+from .coordination import (CheckMode, CheckTables, Evaluation, PairChecker, StagedEvaluation, _point_ok,
+                           evaluate_stages, pair_cost)
 from .errors import ParameterError
 from .forecast import Forecast, ForecastMode, forecast, pairwise
 from .params import FormationParams
@@ -202,6 +202,22 @@ class _Problem:
     def __post_init__(self) -> None:
         self.q = pairwise(self.positions)
         self.c = pairwise(self.targets)
+        self.tables = CheckTables(self.positions, self.targets, self.params)
+        self.err = np.linalg.norm(self.targets - self.positions, axis=1)
+        self.lateral_unit = self.params.lateral_unit
+        self.corridor_center = np.asarray(self.params.corridor_center_m)
+
+    def _evaluated(self, d: np.ndarray):
+        """(evaluation, fractions) of one plan, made once: keyed by the plan's bytes
+        with every zero made +0.0 (the sign of a zero changes no clearance, check or
+        fraction, only the sign of a zero in ``reached_m``)."""
+        key = (d + 0.0).tobytes()
+        hit = self._evaluations.get(key)
+        if hit is None:
+            if len(self._evaluations) > 256:
+                self._evaluations.clear()
+            hit = self._evaluations[key] = self.tables.evaluate_fractions(d, self.mode)
+        return hit
 
     def checker(self, base: np.ndarray, mover: int) -> PairChecker:
         """The pair checker of one base plan and mover, built once (the searches of a
@@ -211,34 +227,29 @@ class _Problem:
         if ch is None:
             if len(self._checkers) > 64:
                 self._checkers.clear()
-            ch = PairChecker(self.positions, self.targets, base, mover, self.params, self.mode, self.q, self.c)
+            ch = PairChecker(self.positions, self.targets, base, mover, self.params, self.mode, self.q, self.c,
+                             lam_fixed=self.fixed_fraction(base, mover))
             self._checkers[key] = ch
         return ch
 
-    def evaluate(self, deltas: np.ndarray) -> Evaluation:
-        """The exact check of one plan ((n, 2)) or a batch ((B, n, 2)).
+    def fixed_fraction(self, base: np.ndarray, mover: int) -> float:
+        """λ_r of ``base`` over the pairs without ``mover`` (:meth:`CheckTables.fixed_fraction`)."""
+        return self.tables.fixed_fraction(self._evaluated(np.asarray(base, float))[1], mover)
 
-        One plan's evaluation is kept (keyed by its bytes with every zero made +0.0:
-        the sign of a zero changes no clearance, check or fraction, only the sign of
-        a zero in ``reached_m``): a cascade step evaluates the plan its previous
-        step's search checked already (:func:`_origin_safe`)."""
+    def evaluate(self, deltas: np.ndarray) -> Evaluation:
+        """The exact check of one plan ((n, 2), made once per plan: :meth:`_evaluated`)
+        or of a batch ((B, n, 2))."""
         d = np.asarray(deltas, dtype=float)
         if d.ndim != 2:
-            return evaluate(self.positions, self.targets, d, self.params, self.mode)
-        key = (d + 0.0).tobytes()
-        ev = self._evaluations.get(key)
-        if ev is None:
-            if len(self._evaluations) > 256:
-                self._evaluations.clear()
-            ev = self._evaluations[key] = evaluate(self.positions, self.targets, d, self.params, self.mode)
-        return ev
+            return self.tables.evaluate(d, self.mode)
+        return self._evaluated(d)[0]
 
     def in_corridor_of(self, vehicle: int, deltas: np.ndarray) -> np.ndarray:
         """(B,) True where ``vehicle``'s transition target (for Δc in ``deltas``, (B, 2)) is inside."""
         p = self.params
         if p.corridor_m is None:
             return np.ones(deltas.shape[0], dtype=bool)
-        lat = (self.targets[vehicle][None] + deltas - np.asarray(p.corridor_center_m)) @ p.lateral_unit
+        lat = (self.targets[vehicle][None] + deltas - self.corridor_center) @ self.lateral_unit
         return np.abs(lat) <= p.corridor_m + 1e-9
 
     def max_radius(self, k: int, l: int) -> float:
@@ -339,20 +350,17 @@ def _origin_safe(prob: _Problem, base, k, l, mover) -> bool:
     """The pair (k, l) passes the check (and the mover's target is in the corridor)
     with δ = 0: the mover takes the other vehicle's Δc.
 
-    The same verdict as the ray search's first sample (radius 0 on any ray: the
-    point differs from this one only in the sign of its zeros, which changes no
-    check). In ``"safe"`` mode it is taken from the exact check of the whole plan
-    (``evaluate(...).ok[k, l]`` is what :class:`PairChecker` computes, to the bit,
-    for a pair that contains the mover): when the search settles on δ = 0, that
-    plan is the next cascade step's, whose evaluation is then already made."""
+    The ray search's first sample on every ray (radius 0; the point differs from
+    this one only in the sign of its zeros, which changes no check), computed as
+    the search's :class:`PairChecker` computes it (:meth:`PairChecker.point_ok`,
+    plain floats, in ``"safe"`` mode), without building the checker."""
     other = l if mover == k else k
     new = base[other] + 0.0
     if not bool(prob.in_corridor_of(mover, new[None])[0]):
         return False
     if prob.mode is CheckMode.SAFE:
-        d = base.copy()
-        d[mover] = new
-        return bool(prob.evaluate(d).ok[k, l])
+        return _point_ok(prob.targets, base, prob.q, prob.c, prob.params, mover, prob.fixed_fraction(base, mover),
+                         new, (k, l))
     return bool(prob.checker(base, mover)(new[None], (k, l))[0])
 
 
@@ -522,7 +530,7 @@ def _mover_order(prob: _Problem, pair: tuple[int, int]) -> list[int]:
     farther from its new slot (the vehicle that is reconfiguring, as UAV1 in the
     paper's outfield swap), then the lower index. Only breaks ties between equally
     cheap plans. An immovable vehicle (:func:`plan`'s ``immovable``) is never listed."""
-    err = np.linalg.norm(prob.targets - prob.positions, axis=1)
+    err = prob.err
     return sorted((v for v in pair if v not in prob.immovable), key=lambda v: (-round(float(err[v]), 9), v))
 
 
