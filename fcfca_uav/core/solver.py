@@ -205,6 +205,8 @@ class _Problem:
         self.tables = CheckTables(self.positions, self.targets, self.params)
         self.err = np.linalg.norm(self.targets - self.positions, axis=1)
         self.lateral_unit = self.params.lateral_unit
+        self.lateral_rays = np.stack([self.lateral_unit, -self.lateral_unit])
+        self._radii = {}
         self.corridor_center = np.asarray(self.params.corridor_center_m)
 
     def _evaluated(self, d: np.ndarray):
@@ -245,14 +247,25 @@ class _Problem:
         return self._evaluated(d)[0]
 
     def in_corridor_of(self, vehicle: int, deltas: np.ndarray) -> np.ndarray:
-        """(B,) True where ``vehicle``'s transition target (for Δc in ``deltas``, (B, 2)) is inside."""
+        """(B,) True where ``vehicle``'s transition target (for Δc in ``deltas``, (B, 2)) is inside.
+
+        One Δc is checked as a batch of two: numpy's matrix product rounds one row
+        differently from a batch's rows (BLAS fuses the multiply-add), and the
+        searches check batches; one verdict for one point, whoever asks."""
         p = self.params
         if p.corridor_m is None:
             return np.ones(deltas.shape[0], dtype=bool)
-        lat = (self.targets[vehicle][None] + deltas - self.corridor_center) @ self.lateral_unit
-        return np.abs(lat) <= p.corridor_m + 1e-9
+        d = deltas if deltas.shape[0] != 1 else np.concatenate([deltas, deltas])
+        lat = (self.targets[vehicle][None] + d - self.corridor_center) @ self.lateral_unit
+        return (np.abs(lat) <= p.corridor_m + 1e-9)[:deltas.shape[0]]
 
     def max_radius(self, k: int, l: int) -> float:
+        r = self._radii.get((k, l))
+        if r is None:
+            r = self._radii[(k, l)] = self._max_radius(k, l)
+        return r
+
+    def _max_radius(self, k: int, l: int) -> float:
         e = float(np.linalg.norm(self.c[k, l] - self.q[k, l]))
         ds = float(self.params.d_s_ij_m[k, l])
         span = e + ds + float(np.linalg.norm(self.c[k, l]))
@@ -289,6 +302,24 @@ def _pair_costs(prob: _Problem, base: np.ndarray, k: int, l: int, mover: int,
     e1 = cp - prob.q[k, l]
     e2 = prob.c[k, l] - cp
     return np.sqrt(e1[:, 0] * e1[:, 0] + e1[:, 1] * e1[:, 1]) + np.sqrt(e2[:, 0] * e2[:, 0] + e2[:, 1] * e2[:, 1])
+
+
+def _pair_cost1(prob: _Problem, base: np.ndarray, k: int, l: int, mover: int, delta_rel) -> float:
+    """``_pair_costs(...)`` of one δ in plain floats (the same operations in the same order)."""
+    other = l if mover == k else k
+    dx, dy = (float(v) for v in delta_rel)
+    mx = float(base[other, 0]) + dx
+    my = float(base[other, 1]) + dy
+    kx, ky = (mx, my) if mover == k else (float(base[k, 0]), float(base[k, 1]))
+    lx, ly = (mx, my) if mover == l else (float(base[l, 0]), float(base[l, 1]))
+    ckx, cky = float(prob.c[k, l, 0]), float(prob.c[k, l, 1])
+    cpx = (lx - kx) + ckx
+    cpy = (ly - ky) + cky
+    e1x = cpx - float(prob.q[k, l, 0])
+    e1y = cpy - float(prob.q[k, l, 1])
+    e2x = ckx - cpx
+    e2y = cky - cpy
+    return math.sqrt(e1x * e1x + e1y * e1y) + math.sqrt(e2x * e2x + e2y * e2y)
 
 
 _GRIDS: dict[int, np.ndarray] = {}
@@ -368,7 +399,7 @@ def _candidates_default(prob: _Problem, base, k, l, mover) -> list[np.ndarray]:
     """Best δ on each side (right/left of the pair's approach), cheapest first."""
     p = prob.params
     if p.lateral_only:
-        units = np.stack([p.lateral_unit, -p.lateral_unit])
+        units = prob.lateral_rays
         r = _first_safe_on_rays(prob, base, k, l, mover, units)
         cands = [units[i] * r[i] for i in range(2) if np.isfinite(r[i])]
     else:
@@ -393,7 +424,7 @@ def _candidates_default(prob: _Problem, base, k, l, mover) -> list[np.ndarray]:
         cands = [cd for cd in cands if cd is not None]
     if not cands:
         return []
-    costs = [float(_pair_costs(prob, base, k, l, mover, cd[None])[0]) for cd in cands]
+    costs = [_pair_cost1(prob, base, k, l, mover, cd) for cd in cands]
     order = sorted(range(len(cands)), key=lambda i: (costs[i], i))
     return [cands[i] for i in order]
 
@@ -407,7 +438,7 @@ def _refine_angle(prob, base, k, l, mover, ang0: float, width: float):
         if not np.isfinite(r):
             return math.inf, None
         d = u[0] * r
-        return float(_pair_costs(prob, base, k, l, mover, d[None])[0]), d
+        return _pair_cost1(prob, base, k, l, mover, d), d
 
     g = (math.sqrt(5.0) - 1.0) / 2.0
     lo, hi = ang0 - width, ang0 + width
@@ -514,15 +545,20 @@ def _triu(n: int):
 
 
 def _worst_failing(ev: Evaluation) -> tuple[int, int] | None:
+    """The failing pair (i < j) of smallest exact clearance; ties: the lowest (i, j)
+    (``argmin`` keeps the first of equal values, and the upper triangle is listed in
+    that order)."""
+    if ev.ok.all():
+        return None
     n = ev.ok.shape[0]
     iu = _triu(n)
-    bad = ~ev.ok[iu]
-    if not bad.any():
+    bad = np.flatnonzero(~ev.ok[iu])
+    if not bad.size:
         return None
-    clear = ev.clearance_m[iu]
-    order = np.lexsort((iu[1][bad], iu[0][bad], clear[bad]))
-    sel = order[0]
-    return int(iu[0][bad][sel]), int(iu[1][bad][sel])
+    t = ev.transition_clearance_m[iu][bad]
+    r = ev.restoration_clearance_m[iu][bad]
+    sel = bad[int(np.argmin(np.minimum(t, r)))]
+    return int(iu[0][sel]), int(iu[1][sel])
 
 
 def _mover_order(prob: _Problem, pair: tuple[int, int]) -> list[int]:
@@ -566,7 +602,7 @@ def _cascade(prob, deltas, fixed, coordinated, solver, rng, bound: float = math.
         best = None
         for mover in movers:
             for cand in _candidates(prob, deltas, k, l, mover, solver, rng):
-                cost = float(_pair_costs(prob, deltas, k, l, mover, cand[None])[0])
+                cost = _pair_cost1(prob, deltas, k, l, mover, cand)
                 if best is None or cost < best[0]:
                     best = (cost, mover, cand)
                 break  # candidates are cheapest first: one per mover
@@ -643,16 +679,17 @@ def plan(positions_m, targets_m, params: FormationParams, *,
             cols[mov] = mov[c]
         slots = tuple(int(c) for c in cols)
         tgt = tgt[cols]
-    base = _plan_single(pos, tgt, params, mode, solver, seed, options, imm)
+    # one problem for every search below: its tables and evaluations are made once
+    prob = _Problem(pos, tgt, params, mode, options or SolverOptions(), imm)
+    base = _plan_single(pos, tgt, params, mode, solver, seed, options, imm, prob)
     if base.ok and base.needs_transition:
-        base = _snapped(base, pos, tgt, params, mode)
+        base = _snapped(base, pos, tgt, params, mode, prob)
     if base.ok:
         stages = (tgt + base.transition_m,) if base.needs_transition else ()
         return _finish(base, tgt, slots, stages, base.strategy, speed_mps, pos, params, imm)
     if mode is not CheckMode.SAFE:
         return replace(base, targets_m=tgt, slots=slots, strategy=Strategy.NONE)
     # 3a. the cascade with backtracking
-    prob = _Problem(pos, tgt, params, mode, options or SolverOptions(), imm)
     if len(base.forecast.collisions) <= (options or SolverOptions()).backtrack_max_collisions:
         found = _backtrack(prob, solver, np.random.default_rng(seed), (options or SolverOptions()).backtrack_nodes)
         if found is not None:
@@ -661,7 +698,7 @@ def plan(positions_m, targets_m, params: FormationParams, *,
             if bool(ev.all_ok):
                 total, records = _total_cost(prob, out, coord)
                 p = Plan(PlanStatus.OK, out, base.forecast, tuple(records), total, ev, mode=mode, solver=solver)
-                p = _snapped(p, pos, tgt, params, mode)
+                p = _snapped(p, pos, tgt, params, mode, prob)
                 return _finish(p, tgt, slots, (tgt + out,), Strategy.BACKTRACKING, speed_mps, pos, params, imm)
     # 4. (checked first) a reason that no plan can exist
     c = pairwise(tgt)
@@ -707,7 +744,11 @@ def plan(positions_m, targets_m, params: FormationParams, *,
     return _finish(p, tgt, slots, tuple(stages), kind, speed_mps, pos, params, imm)
 
 
-def _snapped(p: Plan, pos, tgt, params: FormationParams, mode: CheckMode) -> Plan:
+#: Roundings :func:`_snapped` checks one by one before it checks the rest as a batch.
+_SNAP_ONE_BY_ONE = 4
+
+
+def _snapped(p: Plan, pos, tgt, params: FormationParams, mode: CheckMode, prob: "_Problem | None" = None) -> Plan:
     """The plan with its transition vectors on the millimetre grid, when that still
     passes the exact check (and the corridor).
 
@@ -737,16 +778,32 @@ def _snapped(p: Plan, pos, tgt, params: FormationParams, mode: CheckMode) -> Pla
     cands = np.repeat(flat[None], len(vals), axis=0)
     cands[:, comp] = vals
     cands = cands[order].reshape(len(vals), *d.shape) + 0.0         # no negative zeros
-    prob = _Problem(pos, tgt, params, mode, SolverOptions())
-    ok = np.asarray(prob.evaluate(cands).all_ok)
-    for v in range(d.shape[0]):
-        if np.any(d[v]):
+    if prob is None:
+        prob = _Problem(pos, tgt, params, mode, SolverOptions())
+    moving = [v for v in range(d.shape[0]) if np.any(d[v])]
+    ev = None
+    if prob.tables.scalar and mode is CheckMode.SAFE:
+        # one by one in order: the first that passes is the batch's first (usually the
+        # nearest rounding, the first tried); the rest as one batch
+        head = min(len(cands), _SNAP_ONE_BY_ONE)
+        for i in range(head):
+            e = prob.evaluate(cands[i])
+            if bool(e.all_ok) and all(bool(prob.in_corridor_of(v, cands[i:i + 1, v])[0]) for v in moving):
+                cand, ev = cands[i], e
+                break
+        else:
+            cands = cands[head:]
+    if ev is None:
+        if not len(cands):
+            return p
+        ok = np.asarray(prob.evaluate(cands).all_ok)
+        for v in moving:
             ok &= prob.in_corridor_of(v, cands[:, v])
-    idx = np.flatnonzero(ok)
-    if idx.size == 0:
-        return p
-    cand = cands[idx[0]]
-    ev = prob.evaluate(cand)
+        idx = np.flatnonzero(ok)
+        if idx.size == 0:
+            return p
+        cand = cands[idx[0]]
+        ev = prob.evaluate(cand)
     total, records = _total_cost(prob, cand, [(c.pair, c.mover) for c in p.coordinated])
     return replace(p, transition_m=cand, evaluation=ev, coordinated=tuple(records),
                    group_cost_m=total if p.coordinated else p.group_cost_m)
@@ -826,7 +883,7 @@ def _backtrack(prob: _Problem, solver, rng, budget: int):
         kids = []
         for mover in movers:
             for cand in _candidates(prob, deltas, k, l, mover, solver, rng):
-                cost = float(_pair_costs(prob, deltas, k, l, mover, cand[None])[0])
+                cost = _pair_cost1(prob, deltas, k, l, mover, cand)
                 kids.append((cost, len(kids), mover, cand))
         kids.sort(key=lambda t: (t[0], t[1]))
         for _, _, mover, cand in kids:
@@ -846,7 +903,8 @@ def _backtrack(prob: _Problem, solver, rng, budget: int):
 
 
 def _plan_single(pos, tgt, params: FormationParams, mode: CheckMode, solver: SolverKind,
-                 seed: int, options: SolverOptions | None, immovable: frozenset = frozenset()) -> Plan:
+                 seed: int, options: SolverOptions | None, immovable: frozenset = frozenset(),
+                 prob: _Problem | None = None) -> Plan:
     """Forecast, coordinate and cascade: the paper's single-transition FCFCA plan.
 
     ``positions_m`` (current q_i) and ``targets_m`` (new c_i) are (n, 2) arrays,
@@ -856,7 +914,8 @@ def _plan_single(pos, tgt, params: FormationParams, mode: CheckMode, solver: Sol
     ``immovable``: indices never chosen as a mover (their Δc stays zero).
     """
     n = params.n
-    prob = _Problem(pos, tgt, params, mode, options or SolverOptions(), immovable)
+    if prob is None:
+        prob = _Problem(pos, tgt, params, mode, options or SolverOptions(), immovable)
     fc = forecast(pos, tgt, params, ForecastMode(mode.value))
     zero = np.zeros((n, 2))
     ev0 = prob.evaluate(zero)
@@ -915,11 +974,21 @@ def _branch_and_cascade(prob: _Problem, first, solver, rng, reasons: list[str]):
 
 
 def _total_cost(prob: _Problem, deltas: np.ndarray, coordinated) -> tuple[float, list[Coordination]]:
-    cp = pairwise(prob.targets + deltas)
+    """The plan's group cost: the sum over the coordinated pairs of ``pair_cost`` with
+    c'_kl = (c_l + Δc_l) − (c_k + Δc_k) (plain floats: the operations of
+    ``pairwise`` and ``np.linalg.norm``, in their order)."""
     records = []
     total = 0.0
+    sqrt = math.sqrt
     for (k, l), mover in coordinated:
-        g = float(pair_cost(prob.q[k, l], prob.c[k, l], cp[k, l]))
+        ax = float(prob.targets[k, 0]) + float(deltas[k, 0])
+        ay = float(prob.targets[k, 1]) + float(deltas[k, 1])
+        bx = float(prob.targets[l, 0]) + float(deltas[l, 0])
+        by = float(prob.targets[l, 1]) + float(deltas[l, 1])
+        cpx, cpy = bx - ax, by - ay
+        e1x, e1y = cpx - float(prob.q[k, l, 0]), cpy - float(prob.q[k, l, 1])
+        e2x, e2y = float(prob.c[k, l, 0]) - cpx, float(prob.c[k, l, 1]) - cpy
+        g = sqrt(e1x * e1x + e1y * e1y) + sqrt(e2x * e2x + e2y * e2y)
         records.append(Coordination((k, l), mover, g))
         total += g
     return total, records
