@@ -376,46 +376,50 @@ class PairChecker:
         self.q = q
         self.c = c
         self.others = others
+        # the mover's pairs as columns (n-1, 1): every array of a call is (n-1, B), B long
         q_m, c_m = q[mover, others], c[mover, others]     # (n-1, 2)
-        self.q_mx, self.q_my = q_m[:, 0].copy(), q_m[:, 1].copy()
-        self.c_mx, self.c_my = c_m[:, 0].copy(), c_m[:, 1].copy()
-        self.r_m = r[mover, others]
+        self.q_mx, self.q_my = q_m[:, :1].copy(), q_m[:, 1:].copy()
+        self.c_mx, self.c_my = c_m[:, :1].copy(), c_m[:, 1:].copy()
+        self.r_m = r[mover, others][:, None].copy()
         abs_o = tgt[others] + base[others]                # (n-1, 2) others' transition targets
-        self.abs_ox, self.abs_oy = abs_o[:, 0].copy(), abs_o[:, 1].copy()
+        self.abs_ox, self.abs_oy = abs_o[:, :1].copy(), abs_o[:, 1:].copy()
         self.tgt = tgt
         self.base = base
+        self._ql = q.tolist() if n <= 64 else None
 
     def __call__(self, new_deltas_m: np.ndarray, pair: tuple[int, int]) -> np.ndarray:
         new = np.asarray(new_deltas_m, float)                          # (B, 2)
         m = self.mover
-        tmx = self.tgt[m, 0] + new[:, 0]                              # mover's transition target
-        tmy = self.tgt[m, 1] + new[:, 1]
+        nt = new.T
+        tmx = self.tgt[m, 0] + nt[0]                                  # mover's transition target
+        tmy = self.tgt[m, 1] + nt[1]
         k, l = pair
         p = self.params
+        b = new.shape[0]
         if len(self.others):
-            # c'_mx = (c_x + Δc_x) − (c_m + Δc_m), per other x: (B, n-1)
-            cpx = self.abs_ox - tmx[:, None]
-            cpy = self.abs_oy - tmy[:, None]
+            # c'_mx = (c_x + Δc_x) − (c_m + Δc_m), per other x: (n-1, B)
+            cpx = self.abs_ox - tmx
+            cpy = self.abs_oy - tmy
             mx = cpx - self.c_mx
             my = cpy - self.c_my
             mx *= mx
             my *= my
             mx += my
             moved = mx > _TOL2
-            ex = cpx - self.q_mx
-            ey = cpy - self.q_my
-            ex *= ex
-            ey *= ey
-            ex += ey
-            e = np.sqrt(ex, out=ex)
+            cpx -= self.q_mx                                          # e = c'_mx − q_mx
+            cpy -= self.q_my
+            cpx *= cpx
+            cpy *= cpy
+            cpx += cpy
+            e = np.sqrt(cpx, out=cpx)
             big = e > self.r_m
             big &= moved
-            lam = np.ones_like(e)
-            np.divide(np.broadcast_to(self.r_m, e.shape), e, out=lam, where=big)
-            lam_r = lam.min(axis=1)
+            lam = np.ones(e.shape)
+            np.divide(self.r_m, e, out=lam, where=big)
+            lam_r = np.minimum.reduce(lam, axis=0)
             np.minimum(lam_r, self.lam_fixed, out=lam_r)
         else:
-            lam_r = np.full(len(new), self.lam_fixed)
+            lam_r = np.full(b, self.lam_fixed)
         if k == m:
             cx = self.tgt[l, 0] + self.base[l, 0] - tmx
             cy = self.tgt[l, 1] + self.base[l, 1] - tmy
@@ -423,14 +427,33 @@ class PairChecker:
             cx = tmx - self.tgt[k, 0] - self.base[k, 0]
             cy = tmy - self.tgt[k, 1] - self.base[k, 1]
         else:
-            cx = np.full(len(new), self.tgt[l, 0] + self.base[l, 0] - self.tgt[k, 0] - self.base[k, 0])
-            cy = np.full(len(new), self.tgt[l, 1] + self.base[l, 1] - self.tgt[k, 1] - self.base[k, 1])
+            cx = np.full(b, self.tgt[l, 0] + self.base[l, 0] - self.tgt[k, 0] - self.base[k, 0])
+            cy = np.full(b, self.tgt[l, 1] + self.base[l, 1] - self.tgt[k, 1] - self.base[k, 1])
         if self.mode is not CheckMode.SAFE:
             ok, _, _, _ = check_legs(self.q[k, l][None], self.c[k, l][None], np.stack([cx, cy], axis=-1), lam_r,
                                      p.formed_radius_m[k, l], p.clearance_required_m[k, l], self.mode)
             return ok
-        return _safe_legs_ok(self.q[k, l, 0], self.q[k, l, 1], self.c[k, l, 0], self.c[k, l, 1], cx, cy, lam_r,
-                             p.clearance_required_m[k, l])
+        if self._ql is None:
+            return _safe_legs_ok(self.q[k, l, 0], self.q[k, l, 1], self.c[k, l, 0], self.c[k, l, 1], cx, cy,
+                                 lam_r, p.clearance_required_m[k, l])
+        qx, qy = self._ql[k][l]
+        fx, fy = float(self.c[k, l, 0]), float(self.c[k, l, 1])
+        # both legs as the two rows of one array: row 0 [q, R], row 1 [R, c]
+        ax, ay, bx, by = np.empty((2, b)), np.empty((2, b)), np.empty((2, b)), np.empty((2, b))
+        rx, ry = bx[0], by[0]
+        np.subtract(cx, qx, out=rx)                                   # R = c' − λ_r (c' − q)
+        rx *= lam_r
+        np.subtract(cx, rx, out=rx)
+        np.subtract(cy, qy, out=ry)
+        ry *= lam_r
+        np.subtract(cy, ry, out=ry)
+        ax[0] = qx
+        ax[1] = rx
+        ay[0] = qy
+        ay[1] = ry
+        bx[1] = fx
+        by[1] = fy
+        return _legs_ok_rows(ax, ay, bx, by, p.clearance_required_m[k, l])
 
     def point_ok(self, new_m, pair: tuple[int, int]) -> bool:
         """``self(new_m[None], pair)[0]`` in ``"safe"`` mode for one Δc (plain floats, the
@@ -500,6 +523,34 @@ def _point_ok(tgt, base, q, c, params: FormationParams, m: int, lam_fixed: float
     px = rx + u * dx
     py = ry + u * dy
     return sqrt(px * px + py * py) > d_s or s2 >= 0.0
+
+
+def _legs_ok_rows(ax, ay, bx, by, d_s) -> np.ndarray:
+    """The ``"safe"`` check of two legs per column, [a, b] in row 0 and row 1 (each
+    more than ``d_s`` from the origin, or opening): the arithmetic of
+    :func:`segment_min_distance_xy` and ``check_legs``, in place. Overwrites its
+    inputs' copies only."""
+    dx = bx - ax
+    dy = by - ay
+    s = ax * dx                      # a·(b − a): ≥ 0 where the leg opens
+    s += ay * dy
+    den = dx * dx
+    den += dy * dy
+    t = np.negative(s)
+    t /= den + (den == 0.0)          # den ≥ 0: where(den > 0, den, 1)
+    np.maximum(t, 0.0, out=t)
+    np.minimum(t, 1.0, out=t)
+    dx *= t
+    dx += ax
+    dy *= t
+    dy += ay
+    dx *= dx
+    dy *= dy
+    dx += dy
+    np.sqrt(dx, out=dx)
+    ok = dx > d_s
+    ok |= s >= 0.0
+    return ok[0] & ok[1]
 
 
 def _safe_legs_ok(qx, qy, fx, fy, cx, cy, lam, d_s) -> np.ndarray:
