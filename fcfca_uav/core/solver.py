@@ -259,6 +259,12 @@ class _Problem:
         lat = (self.targets[vehicle][None] + d - self.corridor_center) @ self.lateral_unit
         return (np.abs(lat) <= p.corridor_m + 1e-9)[:deltas.shape[0]]
 
+    def pair_floor(self, k: int, l: int) -> float:
+        """‖c_kl − q_kl‖: no coordination of (k, l) costs less (:func:`_cascade`)."""
+        ex = float(self.c[k, l, 0]) - float(self.q[k, l, 0])
+        ey = float(self.c[k, l, 1]) - float(self.q[k, l, 1])
+        return math.sqrt(ex * ex + ey * ey)
+
     def max_radius(self, k: int, l: int) -> float:
         r = self._radii.get((k, l))
         if r is None:
@@ -523,10 +529,18 @@ class _BudgetSpent(Exception):
     """The cascade used up ``SolverOptions.max_pair_searches``."""
 
 
-def _candidates(prob, base, k, l, mover, solver: SolverKind, rng) -> list[np.ndarray]:
+_EPS = float(np.finfo(float).eps)
+
+
+def _charge_search(prob) -> None:
+    """Count one pair search against ``SolverOptions.max_pair_searches``."""
     prob.searches += 1
     if prob.searches > prob.options.max_pair_searches:
         raise _BudgetSpent()
+
+
+def _candidates(prob, base, k, l, mover, solver: SolverKind, rng) -> list[np.ndarray]:
+    _charge_search(prob)
     if solver is SolverKind.GA:
         return _candidates_ga(prob, base, k, l, mover, rng)
     if solver is SolverKind.GRID:
@@ -582,7 +596,16 @@ def _cascade(prob, deltas, fixed, coordinated, solver, rng, bound: float = math.
     ``bound``: the cost of the cheapest complete plan found so far. A vehicle once
     coordinated never moves again here, so the pair costs of the coordinations made
     are final and their sum only grows: a branch whose sum reaches the bound
-    cannot win and stops (the plan returned is the same as without the bound)."""
+    cannot win and stops (the plan returned is the same as without the bound).
+
+    The pair about to be coordinated adds at least ‖c_kl − q_kl‖ (the triangle
+    inequality: g = ‖c'_kl − q_kl‖ + ‖c_kl − c'_kl‖ ≥ ‖c_kl − q_kl‖ whatever δ is),
+    so when the sum with that floor reaches the bound (with room for the rounding
+    of the sums, 32 ulp of it, far below the bound's 1e-9 m) the branch would be
+    pruned at the next step whatever the search finds: it stops before searching.
+    The searches it skips are charged to ``max_pair_searches`` all the same (one per
+    mover, as the step would have made them), so the budget runs out where it did.
+    Not for the GA, whose searches draw from the shared random generator."""
     n = prob.params.n
     partial = _total_cost(prob, deltas, coordinated)[0] if coordinated else 0.0
     for _ in range(n + 1):
@@ -599,6 +622,12 @@ def _cascade(prob, deltas, fixed, coordinated, solver, rng, bound: float = math.
         if not movers:
             return None, (f"pair ({k}, {l}) is forecast to collide and both vehicles are "
                           f"already coordinated (clearance {ev.clearance_m[k, l]:.1f} m)")
+        if bound < math.inf and solver is not SolverKind.GA:
+            floor = partial + prob.pair_floor(k, l)
+            if floor >= bound - 1e-9 + 32.0 * _EPS * floor:
+                for _ in movers:
+                    _charge_search(prob)
+                return None, "pruned: a cheaper plan is known"
         best = None
         for mover in movers:
             for cand in _candidates(prob, deltas, k, l, mover, solver, rng):
