@@ -145,10 +145,10 @@ class CheckTables:
             self._zero = [0.0] * (2 * n * n)
         return self._rows
 
-    def _evaluate_scalar(self, d: np.ndarray) -> tuple[Evaluation, list[float]]:
+    def _evaluate_scalar(self, d: np.ndarray):
         """:meth:`_evaluate_numpy` of one plan in ``"safe"`` mode, pair by pair (i < j;
         (j, i) is the mirror: every relative vector negated exactly, the same
-        distances)."""
+        distances), with :func:`worst_failing_pair` found on the way."""
         rows = self._scalar_rows()
         n = self.n
         ax = list(map(float.__add__, self._tx, d[:, 0].tolist()))
@@ -176,7 +176,9 @@ class CheckTables:
         rest = self._inf[:]
         ok = self._true[:]
         reached = self._zero[:]
-        for (_, _, ij, ji, qx, qy, cx, cy, _, c1, c2), (cpx, cpy, ex, ey) in zip(rows, legs):
+        worst = None
+        worst_m = math.inf
+        for (i, j, ij, ji, qx, qy, cx, cy, _, c1, c2), (cpx, cpy, ex, ey) in zip(rows, legs):
             rx = cpx - lam_r * ex
             ry = cpy - lam_r * ey
             dx = rx - qx                      # transition leg [q, R]
@@ -201,15 +203,19 @@ class CheckTables:
             rest[ij] = rest[ji] = rs
             ot = s1 >= 0.0
             orr = s2 >= 0.0
-            ok[ij] = (tr > c1 or ot) and (rs > c1 or orr)
+            good = ok[ij] = (tr > c1 or ot) and (rs > c1 or orr)
             ok[ji] = (tr > c2 or ot) and (rs > c2 or orr)
+            if not good:
+                m = tr if tr < rs else rs
+                if m < worst_m or worst is None:
+                    worst, worst_m = (i, j), m
             reached[2 * ij] = rx
             reached[2 * ij + 1] = ry
             reached[2 * ji] = -rx
             reached[2 * ji + 1] = -ry
         ev = Evaluation(np.array(ok).reshape(n, n), np.array(trans).reshape(n, n),
                         np.array(rest).reshape(n, n), np.float64(lam_r), np.array(reached).reshape(n, n, 2))
-        return ev, lams
+        return ev, lams, worst
 
     # -- any batch, numpy -----------------------------------------------------------------
     def _evaluate_numpy(self, deltas: np.ndarray, mode: CheckMode) -> tuple[Evaluation, np.ndarray]:
@@ -255,20 +261,23 @@ class CheckTables:
         return Evaluation(ok, trans, rest, lam_r, reached), lam
 
     def evaluate_fractions(self, deltas_m, mode: CheckMode | str = CheckMode.SAFE):
-        """(:meth:`evaluate`, the fractions λ_ij as :meth:`fixed_fraction` takes them)."""
+        """One plan's (:meth:`evaluate`, the fractions λ_ij as :meth:`fixed_fraction`
+        takes them, :func:`worst_failing_pair`)."""
         mode = CheckMode(mode)
         deltas = np.asarray(deltas_m, dtype=float)
-        if deltas.ndim == 2:
-            if self.scalar and mode is CheckMode.SAFE:
-                return self._evaluate_scalar(deltas)
-            ev, lam = self._evaluate_numpy(deltas[None], mode)
-            return Evaluation(ev.ok[0], ev.transition_clearance_m[0], ev.restoration_clearance_m[0],
-                              ev.restoration_fraction[0], ev.reached_m[0]), lam[0]
-        return self._evaluate_numpy(deltas, mode)
+        if self.scalar and mode is CheckMode.SAFE:
+            return self._evaluate_scalar(deltas)
+        ev, lam = self._evaluate_numpy(deltas[None], mode)
+        ev = Evaluation(ev.ok[0], ev.transition_clearance_m[0], ev.restoration_clearance_m[0],
+                        ev.restoration_fraction[0], ev.reached_m[0])
+        return ev, lam[0], worst_failing_pair(ev)
 
     def evaluate(self, deltas_m, mode: CheckMode | str = CheckMode.SAFE) -> Evaluation:
         """:func:`evaluate` of this problem's plans."""
-        return self.evaluate_fractions(deltas_m, mode)[0]
+        deltas = np.asarray(deltas_m, dtype=float)
+        if deltas.ndim == 2:
+            return self.evaluate_fractions(deltas, mode)[0]
+        return self._evaluate_numpy(deltas, CheckMode(mode))[0]
 
     def fixed_fraction(self, fractions, mover: int) -> float:
         """min(1, λ_ij over the pairs without ``mover``) of one plan's fractions (from
@@ -285,6 +294,32 @@ class CheckTables:
         keep[mover] = False
         sub = lam[np.ix_(keep, keep)]
         return float(sub.min()) if sub.size else 1.0
+
+
+_TRIU: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _triu(n: int):
+    iu = _TRIU.get(n)
+    if iu is None:
+        iu = _TRIU[n] = np.triu_indices(n, k=1)
+    return iu
+
+
+def worst_failing_pair(ev: Evaluation) -> tuple[int, int] | None:
+    """The failing pair (i < j) of one plan's evaluation with the smallest exact
+    clearance; ties: the lowest (i, j) (``argmin`` keeps the first of equal values,
+    and the upper triangle is listed in that order). None when every pair passes."""
+    if ev.ok.all():
+        return None
+    iu = _triu(ev.ok.shape[0])
+    bad = np.flatnonzero(~ev.ok[iu])
+    if not bad.size:
+        return None
+    t = ev.transition_clearance_m[iu][bad]
+    r = ev.restoration_clearance_m[iu][bad]
+    sel = bad[int(np.argmin(np.minimum(t, r)))]
+    return int(iu[0][sel]), int(iu[1][sel])
 
 
 def pair_restoration_fraction(q, c, cp, formed_r) -> np.ndarray:

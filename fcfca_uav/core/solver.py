@@ -238,6 +238,11 @@ class _Problem:
         """λ_r of ``base`` over the pairs without ``mover`` (:meth:`CheckTables.fixed_fraction`)."""
         return self.tables.fixed_fraction(self._evaluated(np.asarray(base, float))[1], mover)
 
+    def evaluate_worst(self, deltas: np.ndarray) -> tuple[Evaluation, tuple[int, int] | None]:
+        """One plan's evaluation and its worst failing pair (:func:`worst_failing_pair`)."""
+        hit = self._evaluated(np.asarray(deltas, dtype=float))
+        return hit[0], hit[2]
+
     def evaluate(self, deltas: np.ndarray) -> Evaluation:
         """The exact check of one plan ((n, 2), made once per plan: :meth:`_evaluated`)
         or of a batch ((B, n, 2))."""
@@ -548,33 +553,6 @@ def _candidates(prob, base, k, l, mover, solver: SolverKind, rng) -> list[np.nda
     return _candidates_default(prob, base, k, l, mover)
 
 
-_TRIU: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-
-
-def _triu(n: int):
-    iu = _TRIU.get(n)
-    if iu is None:
-        iu = _TRIU[n] = np.triu_indices(n, k=1)
-    return iu
-
-
-def _worst_failing(ev: Evaluation) -> tuple[int, int] | None:
-    """The failing pair (i < j) of smallest exact clearance; ties: the lowest (i, j)
-    (``argmin`` keeps the first of equal values, and the upper triangle is listed in
-    that order)."""
-    if ev.ok.all():
-        return None
-    n = ev.ok.shape[0]
-    iu = _triu(n)
-    bad = np.flatnonzero(~ev.ok[iu])
-    if not bad.size:
-        return None
-    t = ev.transition_clearance_m[iu][bad]
-    r = ev.restoration_clearance_m[iu][bad]
-    sel = bad[int(np.argmin(np.minimum(t, r)))]
-    return int(iu[0][sel]), int(iu[1][sel])
-
-
 def _mover_order(prob: _Problem, pair: tuple[int, int]) -> list[int]:
     """The vehicles of a pair that may move, the one to try first first: the one
     farther from its new slot (the vehicle that is reconfiguring, as UAV1 in the
@@ -611,8 +589,7 @@ def _cascade(prob, deltas, fixed, coordinated, solver, rng, bound: float = math.
     for _ in range(n + 1):
         if partial >= bound - 1e-9:
             return None, "pruned: a cheaper plan is known"
-        ev = prob.evaluate(deltas)
-        pair = _worst_failing(ev)
+        ev, pair = prob.evaluate_worst(deltas)
         if pair is None:
             return deltas, coordinated
         k, l = pair
@@ -898,8 +875,7 @@ def _backtrack(prob: _Problem, solver, rng, budget: int):
         if count[0] >= budget or depth > n + 1:
             return
         count[0] += 1
-        ev = prob.evaluate(deltas)
-        pair = _worst_failing(ev)
+        ev, pair = prob.evaluate_worst(deltas)
         if pair is None:
             total, _ = _total_cost(prob, deltas, coord)
             if not best or total < best[0] - 1e-9:
@@ -947,13 +923,12 @@ def _plan_single(pos, tgt, params: FormationParams, mode: CheckMode, solver: Sol
         prob = _Problem(pos, tgt, params, mode, options or SolverOptions(), immovable)
     fc = forecast(pos, tgt, params, ForecastMode(mode.value))
     zero = np.zeros((n, 2))
-    ev0 = prob.evaluate(zero)
+    ev0, first = prob.evaluate_worst(zero)
     if bool(ev0.all_ok):
         return Plan(PlanStatus.OK, zero, fc, (), 0.0, ev0, mode=mode, solver=solver,
                     strategy=Strategy.DIRECT)
 
     rng = np.random.default_rng(seed)
-    first = _worst_failing(ev0)
     reasons: list[str] = []
     try:
         best = _branch_and_cascade(prob, first, solver, rng, reasons)
