@@ -270,6 +270,24 @@ class _Problem:
         ey = float(self.c[k, l, 1]) - float(self.q[k, l, 1])
         return math.sqrt(ex * ex + ey * ey)
 
+    def point_in_corridor(self, vehicle: int, delta) -> bool:
+        """:meth:`in_corridor_of` for one Δc, in plain floats away from the edge.
+
+        The matrix product's rounding differs from the plain dot product's by at most
+        4 ulp of Σ|a_i u_i|; farther than 1e-12 (Σ + 1) from the edge both give the
+        same verdict, nearer it the matrix product decides."""
+        p = self.params
+        if p.corridor_m is None:
+            return True
+        ax = (float(self.targets[vehicle, 0]) + float(delta[0])) - float(self.corridor_center[0])
+        ay = (float(self.targets[vehicle, 1]) + float(delta[1])) - float(self.corridor_center[1])
+        ux, uy = float(self.lateral_unit[0]), float(self.lateral_unit[1])
+        lat = abs(ax * ux + ay * uy)
+        edge = p.corridor_m + 1e-9
+        if abs(lat - edge) > 1e-12 * (abs(ax * ux) + abs(ay * uy) + 1.0):
+            return lat <= edge
+        return bool(self.in_corridor_of(vehicle, np.asarray(delta, float)[None])[0])
+
     def max_radius(self, k: int, l: int) -> float:
         r = self._radii.get((k, l))
         if r is None:
@@ -398,7 +416,7 @@ def _origin_safe(prob: _Problem, base, k, l, mover) -> bool:
     plain floats, in ``"safe"`` mode), without building the checker."""
     other = l if mover == k else k
     new = base[other] + 0.0
-    if not bool(prob.in_corridor_of(mover, new[None])[0]):
+    if not prob.point_in_corridor(mover, new):
         return False
     if prob.mode is CheckMode.SAFE:
         return _point_ok(prob.targets, base, prob.q, prob.c, prob.params, mover, prob.fixed_fraction(base, mover),
@@ -794,7 +812,7 @@ def _snapped(p: Plan, pos, tgt, params: FormationParams, mode: CheckMode, prob: 
         head = min(len(cands), _SNAP_ONE_BY_ONE)
         for i in range(head):
             e = prob.evaluate(cands[i])
-            if bool(e.all_ok) and all(bool(prob.in_corridor_of(v, cands[i:i + 1, v])[0]) for v in moving):
+            if bool(e.all_ok) and all(prob.point_in_corridor(v, cands[i, v]) for v in moving):
                 cand, ev = cands[i], e
                 break
         else:
