@@ -497,6 +497,120 @@ class PairChecker:
                          new_m, pair)
 
 
+class PairCheckers:
+    """Several :class:`PairChecker` of one base plan (one per mover, ``"safe"`` mode)
+    called as one: the rows of one batch belong to the movers in consecutive blocks.
+    Each row gets its own mover's constants (the arrays of one call are (n-1, B) with
+    the columns of each block taken from its checker), so every row goes through
+    the operations its own checker would apply to it: the same verdicts, in one
+    pass of numpy calls instead of one per mover."""
+
+    def __init__(self, checkers: list[PairChecker]) -> None:
+        if not checkers or any(ch.mode is not CheckMode.SAFE for ch in checkers):
+            raise ValueError("PairCheckers needs safe-mode checkers")
+        self.checkers = checkers
+        self._cols: dict = {}
+
+    def _columns(self, sizes: tuple[int, ...]):
+        c = self._cols.get(sizes)
+        if c is None:
+            chs = self.checkers
+            n1 = len(chs[0].others)
+
+            def cols(name):
+                return np.concatenate([np.broadcast_to(getattr(ch, name), (n1, b)) for ch, b in zip(chs, sizes)],
+                                      axis=1)
+
+            def flat(values):
+                return np.concatenate([np.full(b, v) for v, b in zip(values, sizes)])
+
+            c = {name: cols(name) for name in ("abs_ox", "abs_oy", "c_mx", "c_my", "q_mx", "q_my", "r_m")}
+            c["tgx"] = flat([ch.tgt[ch.mover, 0] for ch in chs])
+            c["tgy"] = flat([ch.tgt[ch.mover, 1] for ch in chs])
+            c["lamf"] = flat([ch.lam_fixed for ch in chs])
+            c["targets"] = np.concatenate([np.broadcast_to(ch.tgt[ch.mover], (b, 2)) for ch, b in zip(chs, sizes)])
+            c["slices"] = []
+            start = 0
+            for b in sizes:
+                c["slices"].append(slice(start, start + b))
+                start += b
+            self._cols[sizes] = c
+        return c
+
+    def targets_rows(self, sizes: tuple[int, ...]) -> np.ndarray:
+        """(B, 2): each row's mover's target c_m."""
+        return self._columns(sizes)["targets"]
+
+    def __call__(self, new_deltas_m: np.ndarray, sizes: tuple[int, ...], pair: tuple[int, int]) -> np.ndarray:
+        """(B,) verdicts; ``sizes[i]`` consecutive rows of ``new_deltas_m`` (B, 2) are
+        new Δc of ``checkers[i]``'s mover."""
+        cl = self._columns(sizes)
+        new = np.asarray(new_deltas_m, float)
+        nt = new.T
+        tmx = cl["tgx"] + nt[0]
+        tmy = cl["tgy"] + nt[1]
+        b = new.shape[0]
+        k, l = pair
+        ch0 = self.checkers[0]
+        if len(ch0.others):
+            cpx = cl["abs_ox"] - tmx
+            cpy = cl["abs_oy"] - tmy
+            mx = cpx - cl["c_mx"]
+            my = cpy - cl["c_my"]
+            mx *= mx
+            my *= my
+            mx += my
+            moved = mx > _TOL2
+            cpx -= cl["q_mx"]
+            cpy -= cl["q_my"]
+            cpx *= cpx
+            cpy *= cpy
+            cpx += cpy
+            e = np.sqrt(cpx, out=cpx)
+            r_m = cl["r_m"]
+            big = e > r_m
+            big &= moved
+            lam = np.ones(e.shape)
+            np.divide(r_m, e, out=lam, where=big)
+            lam_r = np.minimum.reduce(lam, axis=0)
+            np.minimum(lam_r, cl["lamf"], out=lam_r)
+        else:
+            lam_r = cl["lamf"].copy()
+        cx = np.empty(b)
+        cy = np.empty(b)
+        for ch, sl in zip(self.checkers, cl["slices"]):
+            m, tgt, base = ch.mover, ch.tgt, ch.base
+            if k == m:
+                np.subtract(tgt[l, 0] + base[l, 0], tmx[sl], out=cx[sl])
+                np.subtract(tgt[l, 1] + base[l, 1], tmy[sl], out=cy[sl])
+            elif l == m:
+                np.subtract(tmx[sl], tgt[k, 0], out=cx[sl])
+                cx[sl] -= base[k, 0]
+                np.subtract(tmy[sl], tgt[k, 1], out=cy[sl])
+                cy[sl] -= base[k, 1]
+            else:
+                cx[sl] = tgt[l, 0] + base[l, 0] - tgt[k, 0] - base[k, 0]
+                cy[sl] = tgt[l, 1] + base[l, 1] - tgt[k, 1] - base[k, 1]
+        q, c = ch0.q, ch0.c
+        qx, qy = float(q[k, l, 0]), float(q[k, l, 1])
+        fx, fy = float(c[k, l, 0]), float(c[k, l, 1])
+        ax, ay, bx, by = np.empty((2, b)), np.empty((2, b)), np.empty((2, b)), np.empty((2, b))
+        rx, ry = bx[0], by[0]
+        np.subtract(cx, qx, out=rx)                                   # R = c' − λ_r (c' − q)
+        rx *= lam_r
+        np.subtract(cx, rx, out=rx)
+        np.subtract(cy, qy, out=ry)
+        ry *= lam_r
+        np.subtract(cy, ry, out=ry)
+        ax[0] = qx
+        ax[1] = rx
+        ay[0] = qy
+        ay[1] = ry
+        bx[1] = fx
+        by[1] = fy
+        return _legs_ok_rows(ax, ay, bx, by, ch0.params.clearance_required_m[k, l])
+
+
 def _point_ok(tgt, base, q, c, params: FormationParams, m: int, lam_fixed: float, new_m, pair) -> bool:
     """:meth:`PairChecker.point_ok` from the arrays it needs (no checker built)."""
     sqrt = math.sqrt

@@ -47,7 +47,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from . import staging
-from .coordination import (CheckMode, CheckTables, Evaluation, PairChecker, StagedEvaluation, _point_ok,
+from .coordination import (CheckMode, CheckTables, Evaluation, PairChecker, PairCheckers, StagedEvaluation, _point_ok,
                            evaluate_stages, pair_cost)
 from .errors import ParameterError
 from .forecast import Forecast, ForecastMode, forecast, pairwise
@@ -234,6 +234,21 @@ class _Problem:
             self._checkers[key] = ch
         return ch
 
+    def joint_checker(self, base: np.ndarray, movers: tuple[int, ...]) -> PairCheckers:
+        """The pair checkers of several movers of one base plan, as one (:class:`PairCheckers`)."""
+        key = (base.tobytes(), movers)
+        ch = self._checkers.get(key)
+        if ch is None:
+            ch = PairCheckers([self.checker(base, m) for m in movers])
+            self._checkers[key] = ch
+        return ch
+
+    def in_corridor_rows(self, targets_rows: np.ndarray, deltas: np.ndarray) -> np.ndarray:
+        """:meth:`in_corridor_of` with each row's own vehicle target (``targets_rows``, (B, 2))."""
+        p = self.params
+        lat = (targets_rows + deltas - self.corridor_center) @ self.lateral_unit
+        return np.abs(lat) <= p.corridor_m + 1e-9
+
     def fixed_fraction(self, base: np.ndarray, mover: int) -> float:
         """λ_r of ``base`` over the pairs without ``mover`` (:meth:`CheckTables.fixed_fraction`)."""
         return self.tables.fixed_fraction(self._evaluated(np.asarray(base, float))[1], mover)
@@ -252,17 +267,12 @@ class _Problem:
         return self._evaluated(d)[0]
 
     def in_corridor_of(self, vehicle: int, deltas: np.ndarray) -> np.ndarray:
-        """(B,) True where ``vehicle``'s transition target (for Δc in ``deltas``, (B, 2)) is inside.
-
-        One Δc is checked as a batch of two: numpy's matrix product rounds one row
-        differently from a batch's rows (BLAS fuses the multiply-add), and the
-        searches check batches; one verdict for one point, whoever asks."""
+        """(B,) True where ``vehicle``'s transition target (for Δc in ``deltas``, (B, 2)) is inside."""
         p = self.params
         if p.corridor_m is None:
             return np.ones(deltas.shape[0], dtype=bool)
-        d = deltas if deltas.shape[0] != 1 else np.concatenate([deltas, deltas])
-        lat = (self.targets[vehicle][None] + d - self.corridor_center) @ self.lateral_unit
-        return (np.abs(lat) <= p.corridor_m + 1e-9)[:deltas.shape[0]]
+        lat = (self.targets[vehicle][None] + deltas - self.corridor_center) @ self.lateral_unit
+        return np.abs(lat) <= p.corridor_m + 1e-9
 
     def pair_floor(self, k: int, l: int) -> float:
         """‖c_kl − q_kl‖: no coordination of (k, l) costs less (:func:`_cascade`)."""
@@ -271,11 +281,13 @@ class _Problem:
         return math.sqrt(ex * ex + ey * ey)
 
     def point_in_corridor(self, vehicle: int, delta) -> bool:
-        """:meth:`in_corridor_of` for one Δc, in plain floats away from the edge.
+        """:meth:`in_corridor_of` of a batch that holds this Δc (a search's, or the
+        snapped roundings'), for one Δc: in plain floats away from the edge.
 
-        The matrix product's rounding differs from the plain dot product's by at most
-        4 ulp of Σ|a_i u_i|; farther than 1e-12 (Σ + 1) from the edge both give the
-        same verdict, nearer it the matrix product decides."""
+        numpy's matrix product rounds a batch's rows (BLAS, fused multiply-adds) and
+        a single row (a plain dot product) differently, by at most 4 ulp of
+        Σ|a_i u_i|; farther than 1e-12 (Σ + 1) from the edge every rounding gives
+        the same verdict, nearer it a batch of two decides."""
         p = self.params
         if p.corridor_m is None:
             return True
@@ -286,7 +298,8 @@ class _Problem:
         edge = p.corridor_m + 1e-9
         if abs(lat - edge) > 1e-12 * (abs(ax * ux) + abs(ay * uy) + 1.0):
             return lat <= edge
-        return bool(self.in_corridor_of(vehicle, np.asarray(delta, float)[None])[0])
+        d = np.asarray(delta, float)
+        return bool(self.in_corridor_of(vehicle, np.stack([d, d]))[0])
 
     def max_radius(self, k: int, l: int) -> float:
         r = self._radii.get((k, l))
@@ -370,40 +383,86 @@ def _first_safe_on_rays(prob: _Problem, base, k, l, mover, units: np.ndarray) ->
     down (all rays in one batch per round). The returned radius is always a
     sample that passed the check, never an interpolation.
     """
+    return _first_safe_on_rays_movers(prob, base, k, l, [mover], units)[0]
+
+
+def _first_safe_on_rays_movers(prob: _Problem, base, k, l, movers, units: np.ndarray) -> list[np.ndarray]:
+    """:func:`_first_safe_on_rays` of several movers of one pair at once: every
+    (mover, ray) keeps its own bracket, each round checks all of them in one batch
+    (:func:`_feasible_blocks`). The same samples, the same verdicts, the same radii
+    as one mover at a time."""
     o = prob.options
     r_max = prob.max_radius(k, l)
     nu = units.shape[0]
-    if math.isfinite(r_max) and _origin_safe(prob, base, k, l, mover):
-        # radius 0 is every ray's first sample (lo + (hi - lo) * 0 = 0): safe there,
-        # it is every ray's first safe radius, and the loop below would stop at it
-        return np.zeros(nu)
-    lo = np.zeros(nu)
-    hi = np.full(nu, r_max)
-    out = np.full(nu, np.inf)
-    active = np.ones(nu, dtype=bool)
-    samples = o.ray_samples
-    for rnd in range(1 + o.zoom_rounds):
-        idx = np.nonzero(active)[0]
-        if idx.size == 0:
-            break
-        frac = _unit_grid(samples)
-        radii = lo[idx, None] + (hi[idx] - lo[idx])[:, None] * frac[None, :]
-        pts = (units[idx, None, :] * radii[:, :, None]).reshape(-1, 2)
-        feas = _pair_feasible(prob, base, k, l, mover, pts).reshape(idx.size, samples)
-        has = feas.any(axis=1)
-        first = np.argmax(feas, axis=1)
-        for a, u in enumerate(idx):
-            if not has[a]:
-                active[u] = False  # first round: none safe; later: keep the known safe hi
-                continue
-            f = int(first[a])
-            out[u] = radii[a, f]
-            if f == 0:
-                active[u] = False
-                continue
-            lo[u], hi[u] = radii[a, f - 1], radii[a, f]
-        samples = o.zoom_samples
-    return out
+    out_of: dict[int, np.ndarray] = {}
+    live = []
+    for m in movers:
+        if math.isfinite(r_max) and _origin_safe(prob, base, k, l, m):
+            # radius 0 is every ray's first sample (lo + (hi - lo) * 0 = 0): safe there,
+            # it is every ray's first safe radius, and the loop below would stop at it
+            out_of[m] = np.zeros(nu)
+        else:
+            live.append(m)
+    if live:
+        nc = len(live) * nu                      # combinations (mover, ray), mover-major
+        rays = np.tile(units, (len(live), 1))
+        origins = np.repeat(np.array([base[l if m == k else k] for m in live]), nu, axis=0)
+        lo = np.zeros(nc)
+        hi = np.full(nc, r_max)
+        out = np.full(nc, np.inf)
+        active = np.ones(nc, dtype=bool)
+        samples = o.ray_samples
+        for rnd in range(1 + o.zoom_rounds):
+            idx = np.nonzero(active)[0]
+            if idx.size == 0:
+                break
+            frac = _unit_grid(samples)
+            radii = lo[idx, None] + (hi[idx] - lo[idx])[:, None] * frac[None, :]
+            pts = rays[idx, None, :] * radii[:, :, None]
+            new = (origins[idx, None, :] + pts).reshape(-1, 2)   # base[other] + δ, as _pair_feasible
+            owner = idx // nu
+            blocks = []
+            for w in np.unique(owner):
+                cnt = int(np.count_nonzero(owner == w)) * samples
+                blocks.append((live[int(w)], cnt))
+            feas = _feasible_blocks(prob, base, k, l, blocks, new).reshape(idx.size, samples)
+            has = feas.any(axis=1)
+            first = np.argmax(feas, axis=1)
+            for a, u in enumerate(idx.tolist()):
+                if not has[a]:
+                    active[u] = False  # first round: none safe; later: keep the known safe hi
+                    continue
+                f = int(first[a])
+                out[u] = radii[a, f]
+                if f == 0:
+                    active[u] = False
+                    continue
+                lo[u], hi[u] = radii[a, f - 1], radii[a, f]
+            samples = o.zoom_samples
+        for w, m in enumerate(live):
+            out_of[m] = out[w * nu:(w + 1) * nu]
+    return [out_of[m] for m in movers]
+
+
+def _feasible_blocks(prob: _Problem, base, k, l, blocks, new: np.ndarray) -> np.ndarray:
+    """:func:`_pair_feasible` of consecutive blocks of ``new`` (Δc of the mover, not δ),
+    block b belonging to mover ``blocks[b][0]`` and ``blocks[b][1]`` rows long: one
+    batch for all (:class:`PairCheckers`) when every block has two rows or more (a
+    single row's corridor check rounds differently: :meth:`_Problem.point_in_corridor`)."""
+    if len(blocks) == 1 or prob.mode is not CheckMode.SAFE or min(b for _, b in blocks) < 2:
+        parts, start = [], 0
+        for m, cnt in blocks:
+            nb = new[start:start + cnt]
+            parts.append(prob.checker(base, m)(nb, (k, l)) & prob.in_corridor_of(m, nb))
+            start += cnt
+        return np.concatenate(parts) if len(parts) > 1 else parts[0]
+    movers = tuple(m for m, _ in blocks)
+    sizes = tuple(b for _, b in blocks)
+    joint = prob.joint_checker(base, movers)
+    ok = joint(new, sizes, (k, l))
+    if prob.params.corridor_m is not None:
+        ok &= prob.in_corridor_rows(joint.targets_rows(sizes), new)
+    return ok
 
 
 def _origin_safe(prob: _Problem, base, k, l, mover) -> bool:
@@ -428,29 +487,38 @@ def _candidates_default(prob: _Problem, base, k, l, mover) -> list[np.ndarray]:
     """Best δ on each side (right/left of the pair's approach), cheapest first."""
     p = prob.params
     if p.lateral_only:
-        units = prob.lateral_rays
-        r = _first_safe_on_rays(prob, base, k, l, mover, units)
-        cands = [units[i] * r[i] for i in range(2) if np.isfinite(r[i])]
-    else:
-        n_r = prob.options.free_rays
-        ang = np.arange(n_r) * (2.0 * math.pi / n_r)
-        units = np.stack([np.cos(ang), np.sin(ang)], axis=1)
-        r = _first_safe_on_rays(prob, base, k, l, mover, units)
-        costs = np.full(n_r, np.inf)
-        fin = np.isfinite(r)
-        if fin.any():
-            costs[fin] = _pair_costs(prob, base, k, l, mover, units[fin] * r[fin, None])
-        # The approach direction splits the plane into two sides; keep each side's best ray.
-        e = prob.c[k, l] - prob.q[k, l]
-        side = np.sign(units @ np.array([-e[1], e[0]]))
-        cands = []
-        for s in (1.0, -1.0):
-            m = (side == s) & np.isfinite(costs)
-            if not m.any():
-                continue
-            best = int(np.argmin(np.where(m, costs, np.inf)))
-            cands.append(_refine_angle(prob, base, k, l, mover, ang[best], 2 * math.pi / n_r))
-        cands = [cd for cd in cands if cd is not None]
+        return _lateral_candidates(prob, base, k, l, mover,
+                                   _first_safe_on_rays(prob, base, k, l, mover, prob.lateral_rays))
+    n_r = prob.options.free_rays
+    ang = np.arange(n_r) * (2.0 * math.pi / n_r)
+    units = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    r = _first_safe_on_rays(prob, base, k, l, mover, units)
+    costs = np.full(n_r, np.inf)
+    fin = np.isfinite(r)
+    if fin.any():
+        costs[fin] = _pair_costs(prob, base, k, l, mover, units[fin] * r[fin, None])
+    # The approach direction splits the plane into two sides; keep each side's best ray.
+    e = prob.c[k, l] - prob.q[k, l]
+    side = np.sign(units @ np.array([-e[1], e[0]]))
+    cands = []
+    for s in (1.0, -1.0):
+        m = (side == s) & np.isfinite(costs)
+        if not m.any():
+            continue
+        best = int(np.argmin(np.where(m, costs, np.inf)))
+        cands.append(_refine_angle(prob, base, k, l, mover, ang[best], 2 * math.pi / n_r))
+    cands = [cd for cd in cands if cd is not None]
+    if not cands:
+        return []
+    costs = [_pair_cost1(prob, base, k, l, mover, cd) for cd in cands]
+    order = sorted(range(len(cands)), key=lambda i: (costs[i], i))
+    return [cands[i] for i in order]
+
+
+def _lateral_candidates(prob: _Problem, base, k, l, mover, r: np.ndarray) -> list[np.ndarray]:
+    """The lateral rays' candidates from their first safe radii ``r``, cheapest first."""
+    units = prob.lateral_rays
+    cands = [units[i] * r[i] for i in range(2) if np.isfinite(r[i])]
     if not cands:
         return []
     costs = [_pair_cost1(prob, base, k, l, mover, cd) for cd in cands]
@@ -562,6 +630,19 @@ def _charge_search(prob) -> None:
         raise _BudgetSpent()
 
 
+def _candidates_movers(prob, base, k, l, movers, solver: SolverKind, rng) -> list[list[np.ndarray]]:
+    """``[_candidates(... mover ...) for mover in movers]``; the default lateral search
+    of several movers as one (:func:`_first_safe_on_rays_movers`: the same radii).
+    Every search is charged before any is made, as the loop would have charged them
+    before it returned (a search has no effect the next one sees)."""
+    if solver is SolverKind.DEFAULT and prob.params.lateral_only and len(movers) > 1:
+        for _ in movers:
+            _charge_search(prob)
+        rs = _first_safe_on_rays_movers(prob, base, k, l, list(movers), prob.lateral_rays)
+        return [_lateral_candidates(prob, base, k, l, m, r) for m, r in zip(movers, rs)]
+    return [_candidates(prob, base, k, l, m, solver, rng) for m in movers]
+
+
 def _candidates(prob, base, k, l, mover, solver: SolverKind, rng) -> list[np.ndarray]:
     _charge_search(prob)
     if solver is SolverKind.GA:
@@ -624,8 +705,8 @@ def _cascade(prob, deltas, fixed, coordinated, solver, rng, bound: float = math.
                     _charge_search(prob)
                 return None, "pruned: a cheaper plan is known"
         best = None
-        for mover in movers:
-            for cand in _candidates(prob, deltas, k, l, mover, solver, rng):
+        for mover, cands in zip(movers, _candidates_movers(prob, deltas, k, l, movers, solver, rng)):
+            for cand in cands:
                 cost = _pair_cost1(prob, deltas, k, l, mover, cand)
                 if best is None or cost < best[0]:
                     best = (cost, mover, cand)
@@ -904,8 +985,8 @@ def _backtrack(prob: _Problem, solver, rng, budget: int):
         if not movers:
             return                      # both immovable: a dead branch
         kids = []
-        for mover in movers:
-            for cand in _candidates(prob, deltas, k, l, mover, solver, rng):
+        for mover, cands in zip(movers, _candidates_movers(prob, deltas, k, l, movers, solver, rng)):
+            for cand in cands:
                 cost = _pair_cost1(prob, deltas, k, l, mover, cand)
                 kids.append((cost, len(kids), mover, cand))
         kids.sort(key=lambda t: (t[0], t[1]))
@@ -976,8 +1057,9 @@ def _branch_and_cascade(prob: _Problem, first, solver, rng, reasons: list[str]):
         reasons.append(_both_immovable(prob, first, float(prob.evaluate(zero).clearance_m[k, l])))
         return None
     branches = []
-    for mover in _mover_order(prob, (k, l)):
-        for cand in _candidates(prob, zero, k, l, mover, solver, rng):
+    movers = _mover_order(prob, (k, l))
+    for mover, cands in zip(movers, _candidates_movers(prob, zero, k, l, movers, solver, rng)):
+        for cand in cands:
             other = l if mover == k else k
             d = zero.copy()
             d[mover] = d[other] + cand
