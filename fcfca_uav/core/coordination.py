@@ -127,6 +127,7 @@ class CheckTables:
         self.r = params.formed_radius_m
         self.clear = params.clearance_required_m
         self._rows = None
+        self._mover_cols: dict = {}
         # the plain-float path takes each pair once: it needs k_c σ_ij symmetric to the bit
         self.scalar = n <= SCALAR_MAX_N and bool(np.array_equal(self.r, self.r.T))
 
@@ -279,6 +280,18 @@ class CheckTables:
             return self.evaluate_fractions(deltas, mode)[0]
         return self._evaluate_numpy(deltas, CheckMode(mode))[0]
 
+    def mover_columns(self, mover: int):
+        """(others, q_mx, q_my, c_mx, c_my, k_cσ_mx): the indices of the other vehicles
+        and the mover's relative starts, targets and formed radii to them as (n-1, 1)
+        columns (:class:`PairChecker`); made once per mover."""
+        cols = self._mover_cols.get(mover)
+        if cols is None:
+            others = np.delete(np.arange(self.n), mover)
+            cols = self._mover_cols[mover] = (
+                others, self.qx[mover, others][:, None], self.qy[mover, others][:, None],
+                self.cx[mover, others][:, None], self.cy[mover, others][:, None], self.r[mover, others][:, None])
+        return cols
+
     def fixed_fraction(self, fractions, mover: int) -> float:
         """min(1, λ_ij over the pairs without ``mover``) of one plan's fractions (from
         :meth:`evaluate_fractions`): the part of λ_r that a new Δc of ``mover`` cannot
@@ -391,18 +404,22 @@ class PairChecker:
 
     def __init__(self, positions_m, targets_m, base_deltas_m, mover: int, params: FormationParams,
                  mode: CheckMode, q_m: np.ndarray | None = None, c_m: np.ndarray | None = None,
-                 lam_fixed: float | None = None) -> None:
-        pos = np.asarray(positions_m, float)
+                 lam_fixed: float | None = None, tables: CheckTables | None = None) -> None:
         tgt = np.asarray(targets_m, float)
         base = np.asarray(base_deltas_m, float)
-        n = tgt.shape[0]
         r = params.formed_radius_m
         self.mode = CheckMode(mode)
         self.mover = mover
         self.params = params
-        others = np.delete(np.arange(n), mover)
-        q = pairwise(pos) if q_m is None else q_m
-        c = pairwise(tgt) if c_m is None else c_m
+        if q_m is None:
+            q_m = pairwise(positions_m)
+        if c_m is None:
+            c_m = pairwise(tgt)
+        q, c = q_m, c_m
+        if tables is None:
+            tables = CheckTables(positions_m, tgt, params)
+        # the mover's pairs as columns (n-1, 1): every array of a call is (n-1, B), B long
+        others, self.q_mx, self.q_my, self.c_mx, self.c_my, self.r_m = tables.mover_columns(mover)
         if lam_fixed is None:
             sub = np.ix_(others, others)
             lam0 = pair_restoration_fraction(q[sub], c[sub], pairwise(tgt[others] + base[others]), r[sub])
@@ -411,16 +428,10 @@ class PairChecker:
         self.q = q
         self.c = c
         self.others = others
-        # the mover's pairs as columns (n-1, 1): every array of a call is (n-1, B), B long
-        q_m, c_m = q[mover, others], c[mover, others]     # (n-1, 2)
-        self.q_mx, self.q_my = q_m[:, :1].copy(), q_m[:, 1:].copy()
-        self.c_mx, self.c_my = c_m[:, :1].copy(), c_m[:, 1:].copy()
-        self.r_m = r[mover, others][:, None].copy()
         abs_o = tgt[others] + base[others]                # (n-1, 2) others' transition targets
         self.abs_ox, self.abs_oy = abs_o[:, :1].copy(), abs_o[:, 1:].copy()
         self.tgt = tgt
         self.base = base
-        self._ql = q.tolist() if n <= 64 else None
 
     def __call__(self, new_deltas_m: np.ndarray, pair: tuple[int, int]) -> np.ndarray:
         new = np.asarray(new_deltas_m, float)                          # (B, 2)
@@ -468,10 +479,7 @@ class PairChecker:
             ok, _, _, _ = check_legs(self.q[k, l][None], self.c[k, l][None], np.stack([cx, cy], axis=-1), lam_r,
                                      p.formed_radius_m[k, l], p.clearance_required_m[k, l], self.mode)
             return ok
-        if self._ql is None:
-            return _safe_legs_ok(self.q[k, l, 0], self.q[k, l, 1], self.c[k, l, 0], self.c[k, l, 1], cx, cy,
-                                 lam_r, p.clearance_required_m[k, l])
-        qx, qy = self._ql[k][l]
+        qx, qy = float(self.q[k, l, 0]), float(self.q[k, l, 1])
         fx, fy = float(self.c[k, l, 0]), float(self.c[k, l, 1])
         # both legs as the two rows of one array: row 0 [q, R], row 1 [R, c]
         ax, ay, bx, by = np.empty((2, b)), np.empty((2, b)), np.empty((2, b)), np.empty((2, b))
@@ -510,30 +518,34 @@ class PairCheckers:
             raise ValueError("PairCheckers needs safe-mode checkers")
         self.checkers = checkers
         self._cols: dict = {}
+        self._stacked = None
+
+    _NAMES = ("abs_ox", "abs_oy", "c_mx", "c_my", "q_mx", "q_my", "r_m")
 
     def _columns(self, sizes: tuple[int, ...]):
         c = self._cols.get(sizes)
         if c is None:
-            chs = self.checkers
-            n1 = len(chs[0].others)
-
-            def cols(name):
-                return np.concatenate([np.broadcast_to(getattr(ch, name), (n1, b)) for ch, b in zip(chs, sizes)],
-                                      axis=1)
-
-            def flat(values):
-                return np.concatenate([np.full(b, v) for v, b in zip(values, sizes)])
-
-            c = {name: cols(name) for name in ("abs_ox", "abs_oy", "c_mx", "c_my", "q_mx", "q_my", "r_m")}
-            c["tgx"] = flat([ch.tgt[ch.mover, 0] for ch in chs])
-            c["tgy"] = flat([ch.tgt[ch.mover, 1] for ch in chs])
-            c["lamf"] = flat([ch.lam_fixed for ch in chs])
-            c["targets"] = np.concatenate([np.broadcast_to(ch.tgt[ch.mover], (b, 2)) for ch, b in zip(chs, sizes)])
+            if self._stacked is None:
+                chs = self.checkers
+                self._stacked = (
+                    np.stack([np.concatenate([getattr(ch, name) for ch in chs], axis=1) for name in self._NAMES]),
+                    np.array([[ch.tgt[ch.mover, 0] for ch in chs], [ch.tgt[ch.mover, 1] for ch in chs],
+                              [ch.lam_fixed for ch in chs]]),
+                    np.array([ch.tgt[ch.mover] for ch in chs]))
+            cols, flat, tg = self._stacked
+            rep = np.asarray(sizes)
+            cc = np.repeat(cols, rep, axis=2)            # (7, n-1, B): each block its checker's columns
+            ff = np.repeat(flat, rep, axis=1)            # (3, B)
+            c = dict(zip(self._NAMES, cc))
+            c["tgx"], c["tgy"], c["lamf"] = ff
+            c["targets"] = np.repeat(tg, rep, axis=0)    # (B, 2)
             c["slices"] = []
             start = 0
             for b in sizes:
                 c["slices"].append(slice(start, start + b))
                 start += b
+            if len(self._cols) > 16:
+                self._cols.clear()
             self._cols[sizes] = c
         return c
 

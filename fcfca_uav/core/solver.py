@@ -204,6 +204,9 @@ class _Problem:
         self.c = pairwise(self.targets)
         self.tables = CheckTables(self.positions, self.targets, self.params)
         self.err = np.linalg.norm(self.targets - self.positions, axis=1)
+        self.err_key = [-round(float(e), 9) for e in self.err]
+        self.ql = self.q.tolist() if self.params.n <= 64 else None
+        self.cl = self.c.tolist() if self.params.n <= 64 else None
         self.lateral_unit = self.params.lateral_unit
         self.lateral_rays = np.stack([self.lateral_unit, -self.lateral_unit])
         self._radii = {}
@@ -230,7 +233,7 @@ class _Problem:
             if len(self._checkers) > 64:
                 self._checkers.clear()
             ch = PairChecker(self.positions, self.targets, base, mover, self.params, self.mode, self.q, self.c,
-                             lam_fixed=self.fixed_fraction(base, mover))
+                             lam_fixed=self.fixed_fraction(base, mover), tables=self.tables)
             self._checkers[key] = ch
         return ch
 
@@ -349,16 +352,22 @@ def _pair_costs(prob: _Problem, base: np.ndarray, k: int, l: int, mover: int,
 def _pair_cost1(prob: _Problem, base: np.ndarray, k: int, l: int, mover: int, delta_rel) -> float:
     """``_pair_costs(...)`` of one δ in plain floats (the same operations in the same order)."""
     other = l if mover == k else k
-    dx, dy = (float(v) for v in delta_rel)
-    mx = float(base[other, 0]) + dx
-    my = float(base[other, 1]) + dy
-    kx, ky = (mx, my) if mover == k else (float(base[k, 0]), float(base[k, 1]))
-    lx, ly = (mx, my) if mover == l else (float(base[l, 0]), float(base[l, 1]))
-    ckx, cky = float(prob.c[k, l, 0]), float(prob.c[k, l, 1])
+    dx, dy = delta_rel.tolist() if isinstance(delta_rel, np.ndarray) else (float(v) for v in delta_rel)
+    ox, oy = base[other].tolist()
+    mx = ox + dx
+    my = oy + dy
+    kx, ky = (mx, my) if mover == k else base[k].tolist()
+    lx, ly = (mx, my) if mover == l else base[l].tolist()
+    if prob.ql is not None:
+        ckx, cky = prob.cl[k][l]
+        qkx, qky = prob.ql[k][l]
+    else:
+        ckx, cky = float(prob.c[k, l, 0]), float(prob.c[k, l, 1])
+        qkx, qky = float(prob.q[k, l, 0]), float(prob.q[k, l, 1])
     cpx = (lx - kx) + ckx
     cpy = (ly - ky) + cky
-    e1x = cpx - float(prob.q[k, l, 0])
-    e1y = cpy - float(prob.q[k, l, 1])
+    e1x = cpx - qkx
+    e1y = cpy - qky
     e2x = ckx - cpx
     e2y = cky - cpy
     return math.sqrt(e1x * e1x + e1y * e1y) + math.sqrt(e2x * e2x + e2y * e2y)
@@ -407,40 +416,49 @@ def _first_safe_on_rays_movers(prob: _Problem, base, k, l, movers, units: np.nda
         nc = len(live) * nu                      # combinations (mover, ray), mover-major
         rays = np.tile(units, (len(live), 1))
         origins = np.repeat(np.array([base[l if m == k else k] for m in live]), nu, axis=0)
-        lo = np.zeros(nc)
-        hi = np.full(nc, r_max)
-        out = np.full(nc, np.inf)
-        active = np.ones(nc, dtype=bool)
+        r_max = float(r_max)
+        lo = [0.0] * nc
+        hi = [r_max] * nc
+        out = [math.inf] * nc
+        active = [True] * nc
         samples = o.ray_samples
         for rnd in range(1 + o.zoom_rounds):
-            idx = np.nonzero(active)[0]
-            if idx.size == 0:
+            idx_l = [u for u in range(nc) if active[u]]
+            if not idx_l:
                 break
             frac = _unit_grid(samples)
-            radii = lo[idx, None] + (hi[idx] - lo[idx])[:, None] * frac[None, :]
-            pts = rays[idx, None, :] * radii[:, :, None]
-            new = (origins[idx, None, :] + pts).reshape(-1, 2)   # base[other] + δ, as _pair_feasible
-            owner = idx // nu
-            blocks = []
-            for w in np.unique(owner):
-                cnt = int(np.count_nonzero(owner == w)) * samples
-                blocks.append((live[int(w)], cnt))
-            feas = _feasible_blocks(prob, base, k, l, blocks, new).reshape(idx.size, samples)
-            has = feas.any(axis=1)
-            first = np.argmax(feas, axis=1)
-            for a, u in enumerate(idx.tolist()):
+            lo_a = np.array([lo[u] for u in idx_l])
+            hi_a = np.array([hi[u] for u in idx_l])
+            radii = lo_a[:, None] + (hi_a - lo_a)[:, None] * frac[None, :]
+            if len(idx_l) == nc:
+                pts = rays[:, None, :] * radii[:, :, None]
+                new = (origins[:, None, :] + pts).reshape(-1, 2)   # base[other] + δ, as _pair_feasible
+            else:
+                pts = rays[idx_l, None, :] * radii[:, :, None]
+                new = (origins[idx_l, None, :] + pts).reshape(-1, 2)
+            blocks: list = []
+            for u in idx_l:                          # consecutive rows of one mover: one block
+                m = live[u // nu]
+                if blocks and blocks[-1][0] == m:
+                    blocks[-1][1] += samples
+                else:
+                    blocks.append([m, samples])
+            feas = _feasible_blocks(prob, base, k, l, blocks, new).reshape(len(idx_l), samples)
+            has = feas.any(axis=1).tolist()
+            first = np.argmax(feas, axis=1).tolist()
+            for a, u in enumerate(idx_l):
                 if not has[a]:
                     active[u] = False  # first round: none safe; later: keep the known safe hi
                     continue
-                f = int(first[a])
-                out[u] = radii[a, f]
+                f = first[a]
+                out[u] = float(radii[a, f])
                 if f == 0:
                     active[u] = False
                     continue
-                lo[u], hi[u] = radii[a, f - 1], radii[a, f]
+                lo[u], hi[u] = float(radii[a, f - 1]), out[u]
             samples = o.zoom_samples
         for w, m in enumerate(live):
-            out_of[m] = out[w * nu:(w + 1) * nu]
+            out_of[m] = np.array(out[w * nu:(w + 1) * nu])
     return [out_of[m] for m in movers]
 
 
@@ -657,8 +675,8 @@ def _mover_order(prob: _Problem, pair: tuple[int, int]) -> list[int]:
     farther from its new slot (the vehicle that is reconfiguring, as UAV1 in the
     paper's outfield swap), then the lower index. Only breaks ties between equally
     cheap plans. An immovable vehicle (:func:`plan`'s ``immovable``) is never listed."""
-    err = prob.err
-    return sorted((v for v in pair if v not in prob.immovable), key=lambda v: (-round(float(err[v]), 9), v))
+    key = prob.err_key
+    return sorted((v for v in pair if v not in prob.immovable), key=lambda v: (key[v], v))
 
 
 def _both_immovable(prob: _Problem, pair: tuple[int, int], clearance_m: float) -> str:
