@@ -96,6 +96,34 @@ def evaluate(positions_m: np.ndarray, targets_m: np.ndarray, deltas_m: np.ndarra
     return CheckTables(positions_m, targets_m, params).evaluate(deltas_m, mode)
 
 
+class CheckedPlan:
+    """One plan's exact check as a search reads it: ``all_ok``, the worst failing
+    pair (:func:`worst_failing_pair`), the per-pair fractions λ_ij
+    (:meth:`CheckTables.fixed_fraction`), and the full :class:`Evaluation`, made
+    when first asked for (a search step needs the first three only)."""
+
+    __slots__ = ("all_ok", "fractions", "worst", "_ev", "_raw")
+
+    def __init__(self, all_ok: bool, fractions, worst, ev: Evaluation | None, raw) -> None:
+        self.all_ok = all_ok
+        self.fractions = fractions
+        self.worst = worst
+        self._ev = ev
+        self._raw = raw
+
+    @property
+    def evaluation(self) -> Evaluation:
+        if self._ev is None:
+            tables, res, lam_r = self._raw
+            self._ev = tables._scalar_evaluation(res, lam_r)
+            self._raw = None
+        return self._ev
+
+    def clearance(self, i: int, j: int) -> float:
+        """The exact clearance of the pair (i, j) (both legs)."""
+        return float(self.evaluation.clearance_m[i, j])
+
+
 #: Formations up to this size check one plan with plain floats: on arrays this
 #: small numpy's cost per call is most of the time. The arithmetic is the numpy
 #: path's, operation for operation and in the same order (IEEE double, correctly
@@ -173,13 +201,11 @@ class CheckTables:
                     lam_r = lam
             lams.append(lam)
             legs.append((cpx, cpy, ex, ey))
-        trans = self._inf[:]
-        rest = self._inf[:]
-        ok = self._true[:]
-        reached = self._zero[:]
         worst = None
         worst_m = math.inf
-        for (i, j, ij, ji, qx, qy, cx, cy, _, c1, c2), (cpx, cpy, ex, ey) in zip(rows, legs):
+        all_ok = True
+        res = []
+        for (i, j, _, _, qx, qy, cx, cy, _, c1, c2), (cpx, cpy, ex, ey) in zip(rows, legs):
             rx = cpx - lam_r * ex
             ry = cpy - lam_r * ey
             dx = rx - qx                      # transition leg [q, R]
@@ -200,23 +226,36 @@ class CheckTables:
             px = rx + t * dx
             py = ry + t * dy
             rs = sqrt(px * px + py * py)
-            trans[ij] = trans[ji] = tr
-            rest[ij] = rest[ji] = rs
             ot = s1 >= 0.0
             orr = s2 >= 0.0
-            good = ok[ij] = (tr > c1 or ot) and (rs > c1 or orr)
-            ok[ji] = (tr > c2 or ot) and (rs > c2 or orr)
+            good = (tr > c1 or ot) and (rs > c1 or orr)
+            back = (tr > c2 or ot) and (rs > c2 or orr)
             if not good:
                 m = tr if tr < rs else rs
                 if m < worst_m or worst is None:
                     worst, worst_m = (i, j), m
+            all_ok = all_ok and good and back
+            res.append((tr, rs, good, back, rx, ry))
+        return CheckedPlan(all_ok, lams, worst, None, (self, res, lam_r))
+
+    def _scalar_evaluation(self, res, lam_r) -> Evaluation:
+        """The :class:`Evaluation` of :meth:`_evaluate_scalar`'s pair results."""
+        n = self.n
+        trans = self._inf[:]
+        rest = self._inf[:]
+        ok = self._true[:]
+        reached = self._zero[:]
+        for (_, _, ij, ji, *_), (tr, rs, good, back, rx, ry) in zip(self._rows, res):
+            trans[ij] = trans[ji] = tr
+            rest[ij] = rest[ji] = rs
+            ok[ij] = good
+            ok[ji] = back
             reached[2 * ij] = rx
             reached[2 * ij + 1] = ry
             reached[2 * ji] = -rx
             reached[2 * ji + 1] = -ry
-        ev = Evaluation(np.array(ok).reshape(n, n), np.array(trans).reshape(n, n),
-                        np.array(rest).reshape(n, n), np.float64(lam_r), np.array(reached).reshape(n, n, 2))
-        return ev, lams, worst
+        return Evaluation(np.array(ok).reshape(n, n), np.array(trans).reshape(n, n),
+                          np.array(rest).reshape(n, n), np.float64(lam_r), np.array(reached).reshape(n, n, 2))
 
     # -- any batch, numpy -----------------------------------------------------------------
     def _evaluate_numpy(self, deltas: np.ndarray, mode: CheckMode) -> tuple[Evaluation, np.ndarray]:
@@ -261,9 +300,8 @@ class CheckTables:
         rest.reshape(rest.shape[0], -1)[:, ::n + 1] = np.inf
         return Evaluation(ok, trans, rest, lam_r, reached), lam
 
-    def evaluate_fractions(self, deltas_m, mode: CheckMode | str = CheckMode.SAFE):
-        """One plan's (:meth:`evaluate`, the fractions λ_ij as :meth:`fixed_fraction`
-        takes them, :func:`worst_failing_pair`)."""
+    def check(self, deltas_m, mode: CheckMode | str = CheckMode.SAFE) -> CheckedPlan:
+        """The exact check of one plan ((n, 2)) as a :class:`CheckedPlan`."""
         mode = CheckMode(mode)
         deltas = np.asarray(deltas_m, dtype=float)
         if self.scalar and mode is CheckMode.SAFE:
@@ -271,13 +309,13 @@ class CheckTables:
         ev, lam = self._evaluate_numpy(deltas[None], mode)
         ev = Evaluation(ev.ok[0], ev.transition_clearance_m[0], ev.restoration_clearance_m[0],
                         ev.restoration_fraction[0], ev.reached_m[0])
-        return ev, lam[0], worst_failing_pair(ev)
+        return CheckedPlan(bool(ev.all_ok), lam[0], worst_failing_pair(ev), ev, None)
 
     def evaluate(self, deltas_m, mode: CheckMode | str = CheckMode.SAFE) -> Evaluation:
         """:func:`evaluate` of this problem's plans."""
         deltas = np.asarray(deltas_m, dtype=float)
         if deltas.ndim == 2:
-            return self.evaluate_fractions(deltas, mode)[0]
+            return self.check(deltas, mode).evaluation
         return self._evaluate_numpy(deltas, CheckMode(mode))[0]
 
     def mover_columns(self, mover: int):

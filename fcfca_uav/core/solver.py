@@ -47,8 +47,8 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from . import staging
-from .coordination import (CheckMode, CheckTables, Evaluation, PairChecker, PairCheckers, StagedEvaluation, _point_ok,
-                           evaluate_stages, pair_cost)
+from .coordination import (CheckedPlan, CheckMode, CheckTables, Evaluation, PairChecker, PairCheckers,
+                           StagedEvaluation, _point_ok, evaluate_stages, pair_cost)
 from .errors import ParameterError
 from .forecast import Forecast, ForecastMode, forecast, pairwise
 from .params import FormationParams
@@ -212,16 +212,17 @@ class _Problem:
         self._radii = {}
         self.corridor_center = np.asarray(self.params.corridor_center_m)
 
-    def _evaluated(self, d: np.ndarray):
-        """(evaluation, fractions) of one plan, made once: keyed by the plan's bytes
-        with every zero made +0.0 (the sign of a zero changes no clearance, check or
-        fraction, only the sign of a zero in ``reached_m``)."""
+    def checked(self, deltas: np.ndarray) -> CheckedPlan:
+        """One plan's exact check, made once: keyed by the plan's bytes with every zero
+        made +0.0 (the sign of a zero changes no clearance, check or fraction, only
+        the sign of a zero in ``reached_m``)."""
+        d = np.asarray(deltas, dtype=float)
         key = (d + 0.0).tobytes()
         hit = self._evaluations.get(key)
         if hit is None:
             if len(self._evaluations) > 256:
                 self._evaluations.clear()
-            hit = self._evaluations[key] = self.tables.evaluate_fractions(d, self.mode)
+            hit = self._evaluations[key] = self.tables.check(d, self.mode)
         return hit
 
     def checker(self, base: np.ndarray, mover: int) -> PairChecker:
@@ -254,20 +255,15 @@ class _Problem:
 
     def fixed_fraction(self, base: np.ndarray, mover: int) -> float:
         """λ_r of ``base`` over the pairs without ``mover`` (:meth:`CheckTables.fixed_fraction`)."""
-        return self.tables.fixed_fraction(self._evaluated(np.asarray(base, float))[1], mover)
-
-    def evaluate_worst(self, deltas: np.ndarray) -> tuple[Evaluation, tuple[int, int] | None]:
-        """One plan's evaluation and its worst failing pair (:func:`worst_failing_pair`)."""
-        hit = self._evaluated(np.asarray(deltas, dtype=float))
-        return hit[0], hit[2]
+        return self.tables.fixed_fraction(self.checked(base).fractions, mover)
 
     def evaluate(self, deltas: np.ndarray) -> Evaluation:
-        """The exact check of one plan ((n, 2), made once per plan: :meth:`_evaluated`)
+        """The exact check of one plan ((n, 2), made once per plan: :meth:`checked`)
         or of a batch ((B, n, 2))."""
         d = np.asarray(deltas, dtype=float)
         if d.ndim != 2:
             return self.tables.evaluate(d, self.mode)
-        return self._evaluated(d)[0]
+        return self.checked(d).evaluation
 
     def in_corridor_of(self, vehicle: int, deltas: np.ndarray) -> np.ndarray:
         """(B,) True where ``vehicle``'s transition target (for Δc in ``deltas``, (B, 2)) is inside."""
@@ -706,16 +702,17 @@ def _cascade(prob, deltas, fixed, coordinated, solver, rng, bound: float = math.
     for _ in range(n + 1):
         if partial >= bound - 1e-9:
             return None, "pruned: a cheaper plan is known"
-        ev, pair = prob.evaluate_worst(deltas)
+        ev = prob.checked(deltas)
+        pair = ev.worst
         if pair is None:
             return deltas, coordinated
         k, l = pair
         if all(v in prob.immovable for v in pair):
-            return None, _both_immovable(prob, pair, float(ev.clearance_m[k, l]))
+            return None, _both_immovable(prob, pair, ev.clearance(k, l))
         movers = [v for v in _mover_order(prob, (k, l)) if v not in fixed]
         if not movers:
             return None, (f"pair ({k}, {l}) is forecast to collide and both vehicles are "
-                          f"already coordinated (clearance {ev.clearance_m[k, l]:.1f} m)")
+                          f"already coordinated (clearance {ev.clearance(k, l):.1f} m)")
         if bound < math.inf and solver is not SolverKind.GA:
             floor = partial + prob.pair_floor(k, l)
             if floor >= bound - 1e-9 + 32.0 * _EPS * floor:
@@ -992,7 +989,7 @@ def _backtrack(prob: _Problem, solver, rng, budget: int):
         if count[0] >= budget or depth > n + 1:
             return
         count[0] += 1
-        ev, pair = prob.evaluate_worst(deltas)
+        pair = prob.checked(deltas).worst
         if pair is None:
             total, _ = _total_cost(prob, deltas, coord)
             if not best or total < best[0] - 1e-9:
@@ -1040,9 +1037,10 @@ def _plan_single(pos, tgt, params: FormationParams, mode: CheckMode, solver: Sol
         prob = _Problem(pos, tgt, params, mode, options or SolverOptions(), immovable)
     fc = forecast(pos, tgt, params, ForecastMode(mode.value))
     zero = np.zeros((n, 2))
-    ev0, first = prob.evaluate_worst(zero)
-    if bool(ev0.all_ok):
-        return Plan(PlanStatus.OK, zero, fc, (), 0.0, ev0, mode=mode, solver=solver,
+    chk0 = prob.checked(zero)
+    first = chk0.worst
+    if chk0.all_ok:
+        return Plan(PlanStatus.OK, zero, fc, (), 0.0, chk0.evaluation, mode=mode, solver=solver,
                     strategy=Strategy.DIRECT)
 
     rng = np.random.default_rng(seed)
@@ -1055,12 +1053,12 @@ def _plan_single(pos, tgt, params: FormationParams, mode: CheckMode, solver: Sol
                           f"({len(fc.collisions)} collisions forecast)")
     if best is None:
         why = reasons[0] if reasons else f"no safe transition vector for pair {first} within the bounds"
-        return Plan(PlanStatus.INFEASIBLE, zero, fc, (), math.inf, ev0, reason=why,
+        return Plan(PlanStatus.INFEASIBLE, zero, fc, (), math.inf, chk0.evaluation, reason=why,
                     mode=mode, solver=solver)
     total, out, records = best
     ev = prob.evaluate(out)
     if not bool(ev.all_ok):  # the exact check is the last word; this cannot be skipped
-        return Plan(PlanStatus.INFEASIBLE, zero, fc, (), math.inf, ev0,
+        return Plan(PlanStatus.INFEASIBLE, zero, fc, (), math.inf, chk0.evaluation,
                     reason="final exact check failed", mode=mode, solver=solver)
     return Plan(PlanStatus.OK, out, fc, tuple(records), total, ev, mode=mode, solver=solver)
 
