@@ -24,6 +24,7 @@ Two modes:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from enum import Enum
 
@@ -106,6 +107,8 @@ def forecast(positions_m: np.ndarray, targets_m: np.ndarray, params: FormationPa
     p = np.asarray(positions_m, dtype=float)
     t = np.asarray(targets_m, dtype=float)
     n = p.shape[0]
+    if mode is ForecastMode.SAFE and n <= SCALAR_MAX_N:
+        return _forecast_scalar(p, t, params)
     px, py, tx, ty = p[:, 0], p[:, 1], t[:, 0], t[:, 1]
     qx = px[None, :] - px[:, None]
     qy = py[None, :] - py[:, None]
@@ -139,6 +142,45 @@ def forecast(positions_m: np.ndarray, targets_m: np.ndarray, params: FormationPa
     pairs = tuple(zip(iu.tolist(), ju.tolist()))
     dmin.setflags(write=False)
     return Forecast(collisions=pairs, min_distance_m=dmin, mode=mode)
+
+
+#: Formations up to this size are forecast pair by pair in plain floats (numpy's cost
+#: per call is most of the time on arrays this small); the same operations in the
+#: same order as :func:`forecast`'s arrays, so the same bits (tested).
+SCALAR_MAX_N = 10
+
+
+def _forecast_scalar(p: np.ndarray, t: np.ndarray, params: FormationParams) -> Forecast:
+    """:func:`forecast` in ``"safe"`` mode, one pair (i < j) at a time; (j, i) is the
+    mirror (every vector negated exactly: the same distance)."""
+    n = p.shape[0]
+    px, py = p[:, 0].tolist(), p[:, 1].tolist()
+    tx, ty = t[:, 0].tolist(), t[:, 1].tolist()
+    r = params.formed_radius_m.tolist()
+    ds = params.d_s_ij_m.tolist()
+    dmin = [math.inf] * (n * n)
+    pairs = []
+    sqrt = math.sqrt
+    for i in range(n):
+        for j in range(i + 1, n):
+            qx = px[j] - px[i]
+            qy = py[j] - py[i]
+            ex = (tx[j] - tx[i]) - qx
+            ey = (ty[j] - ty[i]) - qy
+            ee = ex * ex + ey * ey
+            s = -(qx * ex + qy * ey)
+            s = s / ee if ee > 0 else 0.0
+            s = 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)
+            dx = ex * s + qx
+            dy = ey * s + qy
+            d = sqrt(dx * dx + dy * dy)
+            dmin[i * n + j] = dmin[j * n + i] = d
+            rr = r[i][j]
+            if ee > rr * rr and d <= ds[i][j]:
+                pairs.append((i, j))
+    out = np.array(dmin).reshape(n, n)
+    out.setflags(write=False)
+    return Forecast(collisions=tuple(pairs), min_distance_m=out, mode=ForecastMode.SAFE)
 
 
 def forecast_reference(positions_m, targets_m, params: FormationParams,

@@ -535,6 +535,8 @@ def _lateral_candidates(prob: _Problem, base, k, l, mover, r: np.ndarray) -> lis
     cands = [units[i] * r[i] for i in range(2) if np.isfinite(r[i])]
     if not cands:
         return []
+    if len(cands) == 2 and r[0] == 0.0 and r[1] == 0.0:
+        return cands        # δ = ±0 on both sides: the same cost to the bit, the enumeration order
     costs = [_pair_cost1(prob, base, k, l, mover, cd) for cd in cands]
     order = sorted(range(len(cands)), key=lambda i: (costs[i], i))
     return [cands[i] for i in order]
