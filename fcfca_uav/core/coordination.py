@@ -587,6 +587,27 @@ class PairCheckers:
             self._cols[sizes] = c
         return c
 
+    def _pair_columns(self, pair, sizes, cl):
+        """Per-column constants of c'_kl (:meth:`__call__`), or None when a checker's
+        mover is not in the pair."""
+        key = ("pair", pair)
+        pc = cl.get(key)
+        if pc is None and key not in cl:
+            k, l = pair
+            rows = []
+            for ch in self.checkers:
+                m, tgt, base = ch.mover, ch.tgt, ch.base
+                if k == m:
+                    rows.append((tgt[l, 0] + base[l, 0], 0.0, tgt[l, 1] + base[l, 1], 0.0, -1.0))
+                elif l == m:
+                    rows.append((tgt[k, 0], base[k, 0], tgt[k, 1], base[k, 1], 1.0))
+                else:
+                    rows = None
+                    break
+            pc = None if rows is None else tuple(np.repeat(np.array(col, float), sizes) for col in zip(*rows))
+            cl[key] = pc
+        return pc
+
     def targets_rows(self, sizes: tuple[int, ...]) -> np.ndarray:
         """(B, 2): each row's mover's target c_m."""
         return self._columns(sizes)["targets"]
@@ -626,21 +647,26 @@ class PairCheckers:
             np.minimum(lam_r, cl["lamf"], out=lam_r)
         else:
             lam_r = cl["lamf"].copy()
-        cx = np.empty(b)
-        cy = np.empty(b)
-        for ch, sl in zip(self.checkers, cl["slices"]):
-            m, tgt, base = ch.mover, ch.tgt, ch.base
-            if k == m:
-                np.subtract(tgt[l, 0] + base[l, 0], tmx[sl], out=cx[sl])
-                np.subtract(tgt[l, 1] + base[l, 1], tmy[sl], out=cy[sl])
-            elif l == m:
-                np.subtract(tmx[sl], tgt[k, 0], out=cx[sl])
-                cx[sl] -= base[k, 0]
-                np.subtract(tmy[sl], tgt[k, 1], out=cy[sl])
-                cy[sl] -= base[k, 1]
-            else:
+        pc = self._pair_columns(pair, sizes, cl)
+        if pc is None:
+            cx = np.empty(b)
+            cy = np.empty(b)
+            for ch, sl in zip(self.checkers, cl["slices"]):
+                m, tgt, base = ch.mover, ch.tgt, ch.base
                 cx[sl] = tgt[l, 0] + base[l, 0] - tgt[k, 0] - base[k, 0]
                 cy[sl] = tgt[l, 1] + base[l, 1] - tgt[k, 1] - base[k, 1]
+        else:
+            # c'_kl of each column's own checker: (c_l + Δc_l) − t_m where k = m, and
+            # (t_m − c_k) − Δc_k where l = m; one formula, ((t_m − a) − b)·s, with
+            # s = −1, a = c_l + Δc_l, b = 0 or s = 1, a = c_k, b = Δc_k (x − 0 = x,
+            # x − y = −(y − x) and ·(±1) are exact)
+            ax_, bx_, ay_, by_, sg = pc
+            cx = tmx - ax_
+            cx -= bx_
+            cx *= sg
+            cy = tmy - ay_
+            cy -= by_
+            cy *= sg
         q, c = ch0.q, ch0.c
         qx, qy = float(q[k, l, 0]), float(q[k, l, 1])
         fx, fy = float(c[k, l, 0]), float(c[k, l, 1])
