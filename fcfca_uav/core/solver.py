@@ -909,9 +909,9 @@ def _snapped(p: Plan, pos, tgt, params: FormationParams, mode: CheckMode, prob: 
         # nearest rounding, the first tried); the rest as one batch
         head = min(len(cands), _SNAP_ONE_BY_ONE)
         for i in range(head):
-            e = prob.evaluate(cands[i])
-            if bool(e.all_ok) and all(prob.point_in_corridor(v, cands[i, v]) for v in moving):
-                cand, ev = cands[i], e
+            chk = prob.checked(cands[i])
+            if chk.all_ok and all(prob.point_in_corridor(v, cands[i, v]) for v in moving):
+                cand, ev = cands[i], chk.evaluation
                 break
         else:
             cands = cands[head:]
