@@ -57,6 +57,15 @@ from .params import FormationParams
 #: How far (metres) an immovable vehicle's target may be from its position (:func:`plan`).
 IMMOVABLE_TOL_M = 1e-3
 
+#: Pair entries (n² per plan) the evaluations kept by one problem may hold (about
+#: 40 bytes each): a few hundred plans of a small formation, eight of a large one.
+_MEMO_ELEMENTS = 1_000_000
+
+#: Formations up to this size check several movers' ray samples as one batch
+#: (:class:`PairCheckers`); beyond it one call per mover costs little more, and the
+#: batch's per-column constants would be (n − 1) × samples each.
+_JOINT_MAX_N = 32
+
 
 class PlanStatus(str, Enum):
     """Outcome of planning."""
@@ -220,7 +229,7 @@ class _Problem:
         key = (d + 0.0).tobytes()
         hit = self._evaluations.get(key)
         if hit is None:
-            if len(self._evaluations) > 256:
+            if len(self._evaluations) >= max(8, _MEMO_ELEMENTS // (self.params.n ** 2)):
                 self._evaluations.clear()
             hit = self._evaluations[key] = self.tables.check(d, self.mode)
         return hit
@@ -463,7 +472,8 @@ def _feasible_blocks(prob: _Problem, base, k, l, blocks, new: np.ndarray) -> np.
     block b belonging to mover ``blocks[b][0]`` and ``blocks[b][1]`` rows long: one
     batch for all (:class:`PairCheckers`) when every block has two rows or more (a
     single row's corridor check rounds differently: :meth:`_Problem.point_in_corridor`)."""
-    if len(blocks) == 1 or prob.mode is not CheckMode.SAFE or min(b for _, b in blocks) < 2:
+    if (len(blocks) == 1 or prob.mode is not CheckMode.SAFE or min(b for _, b in blocks) < 2
+            or prob.params.n > _JOINT_MAX_N):
         parts, start = [], 0
         for m, cnt in blocks:
             nb = new[start:start + cnt]
