@@ -302,7 +302,8 @@ class CheckTables:
 
     def check(self, deltas_m, mode: CheckMode | str = CheckMode.SAFE) -> CheckedPlan:
         """The exact check of one plan ((n, 2)) as a :class:`CheckedPlan`."""
-        mode = CheckMode(mode)
+        if mode is not CheckMode.SAFE:
+            mode = CheckMode(mode)
         deltas = np.asarray(deltas_m, dtype=float)
         if self.scalar and mode is CheckMode.SAFE:
             return self._evaluate_scalar(deltas)

@@ -212,6 +212,7 @@ class _Problem:
         self.q = pairwise(self.positions)
         self.c = pairwise(self.targets)
         self.tables = CheckTables(self.positions, self.targets, self.params)
+        self._memo_size = max(8, _MEMO_ELEMENTS // (self.params.n ** 2))
         self.err = np.linalg.norm(self.targets - self.positions, axis=1)
         self.err_key = [-round(float(e), 9) for e in self.err]
         self.ql = self.q.tolist() if self.params.n <= 64 else None
@@ -225,11 +226,11 @@ class _Problem:
         """One plan's exact check, made once: keyed by the plan's bytes with every zero
         made +0.0 (the sign of a zero changes no clearance, check or fraction, only
         the sign of a zero in ``reached_m``)."""
-        d = np.asarray(deltas, dtype=float)
+        d = deltas if type(deltas) is np.ndarray and deltas.dtype == np.float64 else np.asarray(deltas, float)
         key = (d + 0.0).tobytes()
         hit = self._evaluations.get(key)
         if hit is None:
-            if len(self._evaluations) >= max(8, _MEMO_ELEMENTS // (self.params.n ** 2)):
+            if len(self._evaluations) >= self._memo_size:
                 self._evaluations.clear()
             hit = self._evaluations[key] = self.tables.check(d, self.mode)
         return hit
