@@ -754,8 +754,7 @@ def _point_ok(tgt, base, q, c, params: FormationParams, m: int, lam_fixed: float
 def _legs_ok_rows(ax, ay, bx, by, d_s) -> np.ndarray:
     """The ``"safe"`` check of two legs per column, [a, b] in row 0 and row 1 (each
     more than ``d_s`` from the origin, or opening): the arithmetic of
-    :func:`segment_min_distance_xy` and ``check_legs``, in place. Overwrites its
-    inputs' copies only."""
+    :func:`segment_min_distance_xy` and ``check_legs``, in place (new arrays only)."""
     dx = bx - ax
     dy = by - ay
     s = ax * dx                      # a·(b − a): ≥ 0 where the leg opens
@@ -777,17 +776,6 @@ def _legs_ok_rows(ax, ay, bx, by, d_s) -> np.ndarray:
     ok = dx > d_s
     ok |= s >= 0.0
     return ok[0] & ok[1]
-
-
-def _safe_legs_ok(qx, qy, fx, fy, cx, cy, lam, d_s) -> np.ndarray:
-    """``check_legs(...)[0]`` in ``"safe"`` mode on components (q, final c, transition c')."""
-    rx = cx - lam * (cx - qx)
-    ry = cy - lam * (cy - qy)
-    trans = segment_min_distance_xy(qx, qy, rx, ry)
-    rest = segment_min_distance_xy(rx, ry, fx, fy)
-    open_t = qx * (rx - qx) + qy * (ry - qy) >= 0.0
-    open_r = rx * (fx - rx) + ry * (fy - ry) >= 0.0
-    return ((trans > d_s) | open_t) & ((rest > d_s) | open_r)
 
 
 def pairwise_batch(x: np.ndarray) -> np.ndarray:
