@@ -47,8 +47,8 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from . import staging
-from .coordination import (CheckMode, Evaluation, PairChecker, StagedEvaluation, evaluate, evaluate_stages,
-                           pair_cost)
+from .coordination import (CheckedPlan, CheckMode, CheckTables, Evaluation, PairChecker, PairCheckers,
+                           StagedEvaluation, _point_ok, evaluate_stages, pair_cost)
 from .errors import ParameterError
 from .forecast import Forecast, ForecastMode, forecast, pairwise
 from .params import FormationParams
@@ -56,6 +56,15 @@ from .params import FormationParams
 
 #: How far (metres) an immovable vehicle's target may be from its position (:func:`plan`).
 IMMOVABLE_TOL_M = 1e-3
+
+#: Pair entries (n² per plan) the evaluations kept by one problem may hold (about
+#: 40 bytes each): a few hundred plans of a small formation, eight of a large one.
+_MEMO_ELEMENTS = 1_000_000
+
+#: Formations up to this size check several movers' ray samples as one batch
+#: (:class:`PairCheckers`); beyond it one call per mover costs little more, and the
+#: batch's per-column constants would be (n − 1) × samples each.
+_JOINT_MAX_N = 32
 
 
 class PlanStatus(str, Enum):
@@ -196,11 +205,35 @@ class _Problem:
     q: np.ndarray = field(init=False)
     c: np.ndarray = field(init=False)
     _checkers: dict = field(init=False, default_factory=dict)
+    _evaluations: dict = field(init=False, default_factory=dict)
     searches: int = field(init=False, default=0)
 
     def __post_init__(self) -> None:
         self.q = pairwise(self.positions)
         self.c = pairwise(self.targets)
+        self.tables = CheckTables(self.positions, self.targets, self.params)
+        self._memo_size = max(8, _MEMO_ELEMENTS // (self.params.n ** 2))
+        self.err = np.linalg.norm(self.targets - self.positions, axis=1)
+        self.err_key = [-round(float(e), 9) for e in self.err]
+        self.ql = self.q.tolist() if self.params.n <= 64 else None
+        self.cl = self.c.tolist() if self.params.n <= 64 else None
+        self.lateral_unit = self.params.lateral_unit
+        self.lateral_rays = np.stack([self.lateral_unit, -self.lateral_unit])
+        self._radii = {}
+        self.corridor_center = np.asarray(self.params.corridor_center_m)
+
+    def checked(self, deltas: np.ndarray) -> CheckedPlan:
+        """One plan's exact check, made once: keyed by the plan's bytes with every zero
+        made +0.0 (the sign of a zero changes no clearance, check or fraction, only
+        the sign of a zero in ``reached_m``)."""
+        d = deltas if type(deltas) is np.ndarray and deltas.dtype == np.float64 else np.asarray(deltas, float)
+        key = (d + 0.0).tobytes()
+        hit = self._evaluations.get(key)
+        if hit is None:
+            if len(self._evaluations) >= self._memo_size:
+                self._evaluations.clear()
+            hit = self._evaluations[key] = self.tables.check(d, self.mode)
+        return hit
 
     def checker(self, base: np.ndarray, mover: int) -> PairChecker:
         """The pair checker of one base plan and mover, built once (the searches of a
@@ -210,22 +243,80 @@ class _Problem:
         if ch is None:
             if len(self._checkers) > 64:
                 self._checkers.clear()
-            ch = PairChecker(self.positions, self.targets, base, mover, self.params, self.mode, self.q, self.c)
+            ch = PairChecker(self.positions, self.targets, base, mover, self.params, self.mode, self.q, self.c,
+                             lam_fixed=self.fixed_fraction(base, mover), tables=self.tables)
             self._checkers[key] = ch
         return ch
 
+    def joint_checker(self, base: np.ndarray, movers: tuple[int, ...]) -> PairCheckers:
+        """The pair checkers of several movers of one base plan, as one (:class:`PairCheckers`)."""
+        key = (base.tobytes(), movers)
+        ch = self._checkers.get(key)
+        if ch is None:
+            ch = PairCheckers([self.checker(base, m) for m in movers])
+            self._checkers[key] = ch
+        return ch
+
+    def in_corridor_rows(self, targets_rows: np.ndarray, deltas: np.ndarray) -> np.ndarray:
+        """:meth:`in_corridor_of` with each row's own vehicle target (``targets_rows``, (B, 2))."""
+        p = self.params
+        lat = (targets_rows + deltas - self.corridor_center) @ self.lateral_unit
+        return np.abs(lat) <= p.corridor_m + 1e-9
+
+    def fixed_fraction(self, base: np.ndarray, mover: int) -> float:
+        """λ_r of ``base`` over the pairs without ``mover`` (:meth:`CheckTables.fixed_fraction`)."""
+        return self.tables.fixed_fraction(self.checked(base).fractions, mover)
+
     def evaluate(self, deltas: np.ndarray) -> Evaluation:
-        return evaluate(self.positions, self.targets, deltas, self.params, self.mode)
+        """The exact check of one plan ((n, 2), made once per plan: :meth:`checked`)
+        or of a batch ((B, n, 2))."""
+        d = np.asarray(deltas, dtype=float)
+        if d.ndim != 2:
+            return self.tables.evaluate(d, self.mode)
+        return self.checked(d).evaluation
 
     def in_corridor_of(self, vehicle: int, deltas: np.ndarray) -> np.ndarray:
         """(B,) True where ``vehicle``'s transition target (for Δc in ``deltas``, (B, 2)) is inside."""
         p = self.params
         if p.corridor_m is None:
             return np.ones(deltas.shape[0], dtype=bool)
-        lat = (self.targets[vehicle][None] + deltas - np.asarray(p.corridor_center_m)) @ p.lateral_unit
+        lat = (self.targets[vehicle][None] + deltas - self.corridor_center) @ self.lateral_unit
         return np.abs(lat) <= p.corridor_m + 1e-9
 
+    def pair_floor(self, k: int, l: int) -> float:
+        """‖c_kl − q_kl‖: no coordination of (k, l) costs less (:func:`_cascade`)."""
+        ex = float(self.c[k, l, 0]) - float(self.q[k, l, 0])
+        ey = float(self.c[k, l, 1]) - float(self.q[k, l, 1])
+        return math.sqrt(ex * ex + ey * ey)
+
+    def point_in_corridor(self, vehicle: int, delta) -> bool:
+        """:meth:`in_corridor_of` of a batch that holds this Δc (a search's, or the
+        snapped roundings'), for one Δc: in plain floats away from the edge.
+
+        numpy's matrix product rounds a batch's rows (BLAS, fused multiply-adds) and
+        a single row (a plain dot product) differently, by at most 4 ulp of
+        Σ|a_i u_i|; farther than 1e-12 (Σ + 1) from the edge every rounding gives
+        the same verdict, nearer it a batch of two decides."""
+        p = self.params
+        if p.corridor_m is None:
+            return True
+        ax = (float(self.targets[vehicle, 0]) + float(delta[0])) - float(self.corridor_center[0])
+        ay = (float(self.targets[vehicle, 1]) + float(delta[1])) - float(self.corridor_center[1])
+        ux, uy = float(self.lateral_unit[0]), float(self.lateral_unit[1])
+        lat = abs(ax * ux + ay * uy)
+        edge = p.corridor_m + 1e-9
+        if abs(lat - edge) > 1e-12 * (abs(ax * ux) + abs(ay * uy) + 1.0):
+            return lat <= edge
+        d = np.asarray(delta, float)
+        return bool(self.in_corridor_of(vehicle, np.stack([d, d]))[0])
+
     def max_radius(self, k: int, l: int) -> float:
+        r = self._radii.get((k, l))
+        if r is None:
+            r = self._radii[(k, l)] = self._max_radius(k, l)
+        return r
+
+    def _max_radius(self, k: int, l: int) -> float:
         e = float(np.linalg.norm(self.c[k, l] - self.q[k, l]))
         ds = float(self.params.d_s_ij_m[k, l])
         span = e + ds + float(np.linalg.norm(self.c[k, l]))
@@ -264,6 +355,30 @@ def _pair_costs(prob: _Problem, base: np.ndarray, k: int, l: int, mover: int,
     return np.sqrt(e1[:, 0] * e1[:, 0] + e1[:, 1] * e1[:, 1]) + np.sqrt(e2[:, 0] * e2[:, 0] + e2[:, 1] * e2[:, 1])
 
 
+def _pair_cost1(prob: _Problem, base: np.ndarray, k: int, l: int, mover: int, delta_rel) -> float:
+    """``_pair_costs(...)`` of one δ in plain floats (the same operations in the same order)."""
+    other = l if mover == k else k
+    dx, dy = delta_rel.tolist() if isinstance(delta_rel, np.ndarray) else (float(v) for v in delta_rel)
+    ox, oy = base[other].tolist()
+    mx = ox + dx
+    my = oy + dy
+    kx, ky = (mx, my) if mover == k else base[k].tolist()
+    lx, ly = (mx, my) if mover == l else base[l].tolist()
+    if prob.ql is not None:
+        ckx, cky = prob.cl[k][l]
+        qkx, qky = prob.ql[k][l]
+    else:
+        ckx, cky = float(prob.c[k, l, 0]), float(prob.c[k, l, 1])
+        qkx, qky = float(prob.q[k, l, 0]), float(prob.q[k, l, 1])
+    cpx = (lx - kx) + ckx
+    cpy = (ly - ky) + cky
+    e1x = cpx - qkx
+    e1y = cpy - qky
+    e2x = ckx - cpx
+    e2y = cky - cpy
+    return math.sqrt(e1x * e1x + e1y * e1y) + math.sqrt(e2x * e2x + e2y * e2y)
+
+
 _GRIDS: dict[int, np.ndarray] = {}
 
 
@@ -283,68 +398,157 @@ def _first_safe_on_rays(prob: _Problem, base, k, l, mover, units: np.ndarray) ->
     down (all rays in one batch per round). The returned radius is always a
     sample that passed the check, never an interpolation.
     """
+    return _first_safe_on_rays_movers(prob, base, k, l, [mover], units)[0]
+
+
+def _first_safe_on_rays_movers(prob: _Problem, base, k, l, movers, units: np.ndarray) -> list[np.ndarray]:
+    """:func:`_first_safe_on_rays` of several movers of one pair at once: every
+    (mover, ray) keeps its own bracket, each round checks all of them in one batch
+    (:func:`_feasible_blocks`). The same samples, the same verdicts, the same radii
+    as one mover at a time."""
     o = prob.options
     r_max = prob.max_radius(k, l)
     nu = units.shape[0]
-    lo = np.zeros(nu)
-    hi = np.full(nu, r_max)
-    out = np.full(nu, np.inf)
-    active = np.ones(nu, dtype=bool)
-    samples = o.ray_samples
-    for rnd in range(1 + o.zoom_rounds):
-        idx = np.nonzero(active)[0]
-        if idx.size == 0:
-            break
-        frac = _unit_grid(samples)
-        radii = lo[idx, None] + (hi[idx] - lo[idx])[:, None] * frac[None, :]
-        pts = (units[idx, None, :] * radii[:, :, None]).reshape(-1, 2)
-        feas = _pair_feasible(prob, base, k, l, mover, pts).reshape(idx.size, samples)
-        has = feas.any(axis=1)
-        first = np.argmax(feas, axis=1)
-        for a, u in enumerate(idx):
-            if not has[a]:
-                active[u] = False  # first round: none safe; later: keep the known safe hi
-                continue
-            f = int(first[a])
-            out[u] = radii[a, f]
-            if f == 0:
-                active[u] = False
-                continue
-            lo[u], hi[u] = radii[a, f - 1], radii[a, f]
-        samples = o.zoom_samples
-    return out
+    out_of: dict[int, np.ndarray] = {}
+    live = []
+    for m in movers:
+        if math.isfinite(r_max) and _origin_safe(prob, base, k, l, m):
+            # radius 0 is every ray's first sample (lo + (hi - lo) * 0 = 0): safe there,
+            # it is every ray's first safe radius, and the loop below would stop at it
+            out_of[m] = np.zeros(nu)
+        else:
+            live.append(m)
+    if live:
+        nc = len(live) * nu                      # combinations (mover, ray), mover-major
+        rays = np.tile(units, (len(live), 1))
+        origins = np.repeat(np.array([base[l if m == k else k] for m in live]), nu, axis=0)
+        r_max = float(r_max)
+        lo = [0.0] * nc
+        hi = [r_max] * nc
+        out = [math.inf] * nc
+        active = [True] * nc
+        samples = o.ray_samples
+        for rnd in range(1 + o.zoom_rounds):
+            idx_l = [u for u in range(nc) if active[u]]
+            if not idx_l:
+                break
+            frac = _unit_grid(samples)
+            lo_a = np.array([lo[u] for u in idx_l])
+            hi_a = np.array([hi[u] for u in idx_l])
+            radii = lo_a[:, None] + (hi_a - lo_a)[:, None] * frac[None, :]
+            if len(idx_l) == nc:
+                pts = rays[:, None, :] * radii[:, :, None]
+                new = (origins[:, None, :] + pts).reshape(-1, 2)   # base[other] + δ, as _pair_feasible
+            else:
+                pts = rays[idx_l, None, :] * radii[:, :, None]
+                new = (origins[idx_l, None, :] + pts).reshape(-1, 2)
+            blocks: list = []
+            for u in idx_l:                          # consecutive rows of one mover: one block
+                m = live[u // nu]
+                if blocks and blocks[-1][0] == m:
+                    blocks[-1][1] += samples
+                else:
+                    blocks.append([m, samples])
+            feas = _feasible_blocks(prob, base, k, l, blocks, new).reshape(len(idx_l), samples)
+            has = feas.any(axis=1).tolist()
+            first = np.argmax(feas, axis=1).tolist()
+            for a, u in enumerate(idx_l):
+                if not has[a]:
+                    active[u] = False  # first round: none safe; later: keep the known safe hi
+                    continue
+                f = first[a]
+                out[u] = float(radii[a, f])
+                if f == 0:
+                    active[u] = False
+                    continue
+                lo[u], hi[u] = float(radii[a, f - 1]), out[u]
+            samples = o.zoom_samples
+        for w, m in enumerate(live):
+            out_of[m] = np.array(out[w * nu:(w + 1) * nu])
+    return [out_of[m] for m in movers]
+
+
+def _feasible_blocks(prob: _Problem, base, k, l, blocks, new: np.ndarray) -> np.ndarray:
+    """:func:`_pair_feasible` of consecutive blocks of ``new`` (Δc of the mover, not δ),
+    block b belonging to mover ``blocks[b][0]`` and ``blocks[b][1]`` rows long: one
+    batch for all (:class:`PairCheckers`) when every block has two rows or more (a
+    single row's corridor check rounds differently: :meth:`_Problem.point_in_corridor`)."""
+    if (len(blocks) == 1 or prob.mode is not CheckMode.SAFE or min(b for _, b in blocks) < 2
+            or prob.params.n > _JOINT_MAX_N):
+        parts, start = [], 0
+        for m, cnt in blocks:
+            nb = new[start:start + cnt]
+            parts.append(prob.checker(base, m)(nb, (k, l)) & prob.in_corridor_of(m, nb))
+            start += cnt
+        return np.concatenate(parts) if len(parts) > 1 else parts[0]
+    movers = tuple(m for m, _ in blocks)
+    sizes = tuple(b for _, b in blocks)
+    joint = prob.joint_checker(base, movers)
+    ok = joint(new, sizes, (k, l))
+    if prob.params.corridor_m is not None:
+        ok &= prob.in_corridor_rows(joint.targets_rows(sizes), new)
+    return ok
+
+
+def _origin_safe(prob: _Problem, base, k, l, mover) -> bool:
+    """The pair (k, l) passes the check (and the mover's target is in the corridor)
+    with δ = 0: the mover takes the other vehicle's Δc.
+
+    The ray search's first sample on every ray (radius 0; the point differs from
+    this one only in the sign of its zeros, which changes no check), computed as
+    the search's :class:`PairChecker` computes it (:meth:`PairChecker.point_ok`,
+    plain floats, in ``"safe"`` mode), without building the checker."""
+    other = l if mover == k else k
+    new = base[other] + 0.0
+    if not prob.point_in_corridor(mover, new):
+        return False
+    if prob.mode is CheckMode.SAFE:
+        return _point_ok(prob.targets, base, prob.q, prob.c, prob.params, mover, prob.fixed_fraction(base, mover),
+                         new, (k, l))
+    return bool(prob.checker(base, mover)(new[None], (k, l))[0])
 
 
 def _candidates_default(prob: _Problem, base, k, l, mover) -> list[np.ndarray]:
     """Best δ on each side (right/left of the pair's approach), cheapest first."""
     p = prob.params
     if p.lateral_only:
-        units = np.stack([p.lateral_unit, -p.lateral_unit])
-        r = _first_safe_on_rays(prob, base, k, l, mover, units)
-        cands = [units[i] * r[i] for i in range(2) if np.isfinite(r[i])]
-    else:
-        n_r = prob.options.free_rays
-        ang = np.arange(n_r) * (2.0 * math.pi / n_r)
-        units = np.stack([np.cos(ang), np.sin(ang)], axis=1)
-        r = _first_safe_on_rays(prob, base, k, l, mover, units)
-        costs = np.full(n_r, np.inf)
-        fin = np.isfinite(r)
-        if fin.any():
-            costs[fin] = _pair_costs(prob, base, k, l, mover, units[fin] * r[fin, None])
-        # The approach direction splits the plane into two sides; keep each side's best ray.
-        e = prob.c[k, l] - prob.q[k, l]
-        side = np.sign(units @ np.array([-e[1], e[0]]))
-        cands = []
-        for s in (1.0, -1.0):
-            m = (side == s) & np.isfinite(costs)
-            if not m.any():
-                continue
-            best = int(np.argmin(np.where(m, costs, np.inf)))
-            cands.append(_refine_angle(prob, base, k, l, mover, ang[best], 2 * math.pi / n_r))
-        cands = [cd for cd in cands if cd is not None]
+        return _lateral_candidates(prob, base, k, l, mover,
+                                   _first_safe_on_rays(prob, base, k, l, mover, prob.lateral_rays))
+    n_r = prob.options.free_rays
+    ang = np.arange(n_r) * (2.0 * math.pi / n_r)
+    units = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    r = _first_safe_on_rays(prob, base, k, l, mover, units)
+    costs = np.full(n_r, np.inf)
+    fin = np.isfinite(r)
+    if fin.any():
+        costs[fin] = _pair_costs(prob, base, k, l, mover, units[fin] * r[fin, None])
+    # The approach direction splits the plane into two sides; keep each side's best ray.
+    e = prob.c[k, l] - prob.q[k, l]
+    side = np.sign(units @ np.array([-e[1], e[0]]))
+    cands = []
+    for s in (1.0, -1.0):
+        m = (side == s) & np.isfinite(costs)
+        if not m.any():
+            continue
+        best = int(np.argmin(np.where(m, costs, np.inf)))
+        cands.append(_refine_angle(prob, base, k, l, mover, ang[best], 2 * math.pi / n_r))
+    cands = [cd for cd in cands if cd is not None]
     if not cands:
         return []
-    costs = [float(_pair_costs(prob, base, k, l, mover, cd[None])[0]) for cd in cands]
+    costs = [_pair_cost1(prob, base, k, l, mover, cd) for cd in cands]
+    order = sorted(range(len(cands)), key=lambda i: (costs[i], i))
+    return [cands[i] for i in order]
+
+
+def _lateral_candidates(prob: _Problem, base, k, l, mover, r: np.ndarray) -> list[np.ndarray]:
+    """The lateral rays' candidates from their first safe radii ``r``, cheapest first."""
+    units = prob.lateral_rays
+    cands = [units[i] * r[i] for i in range(2) if np.isfinite(r[i])]
+    if not cands:
+        return []
+    if len(cands) == 2 and r[0] == 0.0 and r[1] == 0.0:
+        return cands        # δ = ±0 on both sides: the same cost to the bit, the enumeration order
+    costs = [_pair_cost1(prob, base, k, l, mover, cd) for cd in cands]
     order = sorted(range(len(cands)), key=lambda i: (costs[i], i))
     return [cands[i] for i in order]
 
@@ -358,7 +562,7 @@ def _refine_angle(prob, base, k, l, mover, ang0: float, width: float):
         if not np.isfinite(r):
             return math.inf, None
         d = u[0] * r
-        return float(_pair_costs(prob, base, k, l, mover, d[None])[0]), d
+        return _pair_cost1(prob, base, k, l, mover, d), d
 
     g = (math.sqrt(5.0) - 1.0) / 2.0
     lo, hi = ang0 - width, ang0 + width
@@ -443,10 +647,31 @@ class _BudgetSpent(Exception):
     """The cascade used up ``SolverOptions.max_pair_searches``."""
 
 
-def _candidates(prob, base, k, l, mover, solver: SolverKind, rng) -> list[np.ndarray]:
+_EPS = float(np.finfo(float).eps)
+
+
+def _charge_search(prob) -> None:
+    """Count one pair search against ``SolverOptions.max_pair_searches``."""
     prob.searches += 1
     if prob.searches > prob.options.max_pair_searches:
         raise _BudgetSpent()
+
+
+def _candidates_movers(prob, base, k, l, movers, solver: SolverKind, rng) -> list[list[np.ndarray]]:
+    """``[_candidates(... mover ...) for mover in movers]``; the default lateral search
+    of several movers as one (:func:`_first_safe_on_rays_movers`: the same radii).
+    Every search is charged before any is made, as the loop would have charged them
+    before it returned (a search has no effect the next one sees)."""
+    if solver is SolverKind.DEFAULT and prob.params.lateral_only and len(movers) > 1:
+        for _ in movers:
+            _charge_search(prob)
+        rs = _first_safe_on_rays_movers(prob, base, k, l, list(movers), prob.lateral_rays)
+        return [_lateral_candidates(prob, base, k, l, m, r) for m, r in zip(movers, rs)]
+    return [_candidates(prob, base, k, l, m, solver, rng) for m in movers]
+
+
+def _candidates(prob, base, k, l, mover, solver: SolverKind, rng) -> list[np.ndarray]:
+    _charge_search(prob)
     if solver is SolverKind.GA:
         return _candidates_ga(prob, base, k, l, mover, rng)
     if solver is SolverKind.GRID:
@@ -454,35 +679,13 @@ def _candidates(prob, base, k, l, mover, solver: SolverKind, rng) -> list[np.nda
     return _candidates_default(prob, base, k, l, mover)
 
 
-_TRIU: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-
-
-def _triu(n: int):
-    iu = _TRIU.get(n)
-    if iu is None:
-        iu = _TRIU[n] = np.triu_indices(n, k=1)
-    return iu
-
-
-def _worst_failing(ev: Evaluation) -> tuple[int, int] | None:
-    n = ev.ok.shape[0]
-    iu = _triu(n)
-    bad = ~ev.ok[iu]
-    if not bad.any():
-        return None
-    clear = ev.clearance_m[iu]
-    order = np.lexsort((iu[1][bad], iu[0][bad], clear[bad]))
-    sel = order[0]
-    return int(iu[0][bad][sel]), int(iu[1][bad][sel])
-
-
 def _mover_order(prob: _Problem, pair: tuple[int, int]) -> list[int]:
     """The vehicles of a pair that may move, the one to try first first: the one
     farther from its new slot (the vehicle that is reconfiguring, as UAV1 in the
     paper's outfield swap), then the lower index. Only breaks ties between equally
     cheap plans. An immovable vehicle (:func:`plan`'s ``immovable``) is never listed."""
-    err = np.linalg.norm(prob.targets - prob.positions, axis=1)
-    return sorted((v for v in pair if v not in prob.immovable), key=lambda v: (-round(float(err[v]), 9), v))
+    key = prob.err_key
+    return sorted((v for v in pair if v not in prob.immovable), key=lambda v: (key[v], v))
 
 
 def _both_immovable(prob: _Problem, pair: tuple[int, int], clearance_m: float) -> str:
@@ -497,27 +700,42 @@ def _cascade(prob, deltas, fixed, coordinated, solver, rng, bound: float = math.
     ``bound``: the cost of the cheapest complete plan found so far. A vehicle once
     coordinated never moves again here, so the pair costs of the coordinations made
     are final and their sum only grows: a branch whose sum reaches the bound
-    cannot win and stops (the plan returned is the same as without the bound)."""
+    cannot win and stops (the plan returned is the same as without the bound).
+
+    The pair about to be coordinated adds at least ‖c_kl − q_kl‖ (the triangle
+    inequality: g = ‖c'_kl − q_kl‖ + ‖c_kl − c'_kl‖ ≥ ‖c_kl − q_kl‖ whatever δ is),
+    so when the sum with that floor reaches the bound (with room for the rounding
+    of the sums, 32 ulp of it, far below the bound's 1e-9 m) the branch would be
+    pruned at the next step whatever the search finds: it stops before searching.
+    The searches it skips are charged to ``max_pair_searches`` all the same (one per
+    mover, as the step would have made them), so the budget runs out where it did.
+    Not for the GA, whose searches draw from the shared random generator."""
     n = prob.params.n
     partial = _total_cost(prob, deltas, coordinated)[0] if coordinated else 0.0
     for _ in range(n + 1):
         if partial >= bound - 1e-9:
             return None, "pruned: a cheaper plan is known"
-        ev = prob.evaluate(deltas)
-        pair = _worst_failing(ev)
+        ev = prob.checked(deltas)
+        pair = ev.worst
         if pair is None:
             return deltas, coordinated
         k, l = pair
         if all(v in prob.immovable for v in pair):
-            return None, _both_immovable(prob, pair, float(ev.clearance_m[k, l]))
+            return None, _both_immovable(prob, pair, ev.clearance(k, l))
         movers = [v for v in _mover_order(prob, (k, l)) if v not in fixed]
         if not movers:
             return None, (f"pair ({k}, {l}) is forecast to collide and both vehicles are "
-                          f"already coordinated (clearance {ev.clearance_m[k, l]:.1f} m)")
+                          f"already coordinated (clearance {ev.clearance(k, l):.1f} m)")
+        if bound < math.inf and solver is not SolverKind.GA:
+            floor = partial + prob.pair_floor(k, l)
+            if floor >= bound - 1e-9 + 32.0 * _EPS * floor:
+                for _ in movers:
+                    _charge_search(prob)
+                return None, "pruned: a cheaper plan is known"
         best = None
-        for mover in movers:
-            for cand in _candidates(prob, deltas, k, l, mover, solver, rng):
-                cost = float(_pair_costs(prob, deltas, k, l, mover, cand[None])[0])
+        for mover, cands in zip(movers, _candidates_movers(prob, deltas, k, l, movers, solver, rng)):
+            for cand in cands:
+                cost = _pair_cost1(prob, deltas, k, l, mover, cand)
                 if best is None or cost < best[0]:
                     best = (cost, mover, cand)
                 break  # candidates are cheapest first: one per mover
@@ -594,16 +812,17 @@ def plan(positions_m, targets_m, params: FormationParams, *,
             cols[mov] = mov[c]
         slots = tuple(int(c) for c in cols)
         tgt = tgt[cols]
-    base = _plan_single(pos, tgt, params, mode, solver, seed, options, imm)
+    # one problem for every search below: its tables and evaluations are made once
+    prob = _Problem(pos, tgt, params, mode, options or SolverOptions(), imm)
+    base = _plan_single(pos, tgt, params, mode, solver, seed, options, imm, prob)
     if base.ok and base.needs_transition:
-        base = _snapped(base, pos, tgt, params, mode)
+        base = _snapped(base, pos, tgt, params, mode, prob)
     if base.ok:
         stages = (tgt + base.transition_m,) if base.needs_transition else ()
         return _finish(base, tgt, slots, stages, base.strategy, speed_mps, pos, params, imm)
     if mode is not CheckMode.SAFE:
         return replace(base, targets_m=tgt, slots=slots, strategy=Strategy.NONE)
     # 3a. the cascade with backtracking
-    prob = _Problem(pos, tgt, params, mode, options or SolverOptions(), imm)
     if len(base.forecast.collisions) <= (options or SolverOptions()).backtrack_max_collisions:
         found = _backtrack(prob, solver, np.random.default_rng(seed), (options or SolverOptions()).backtrack_nodes)
         if found is not None:
@@ -612,7 +831,7 @@ def plan(positions_m, targets_m, params: FormationParams, *,
             if bool(ev.all_ok):
                 total, records = _total_cost(prob, out, coord)
                 p = Plan(PlanStatus.OK, out, base.forecast, tuple(records), total, ev, mode=mode, solver=solver)
-                p = _snapped(p, pos, tgt, params, mode)
+                p = _snapped(p, pos, tgt, params, mode, prob)
                 return _finish(p, tgt, slots, (tgt + out,), Strategy.BACKTRACKING, speed_mps, pos, params, imm)
     # 4. (checked first) a reason that no plan can exist
     c = pairwise(tgt)
@@ -658,7 +877,11 @@ def plan(positions_m, targets_m, params: FormationParams, *,
     return _finish(p, tgt, slots, tuple(stages), kind, speed_mps, pos, params, imm)
 
 
-def _snapped(p: Plan, pos, tgt, params: FormationParams, mode: CheckMode) -> Plan:
+#: Roundings :func:`_snapped` checks one by one before it checks the rest as a batch.
+_SNAP_ONE_BY_ONE = 4
+
+
+def _snapped(p: Plan, pos, tgt, params: FormationParams, mode: CheckMode, prob: "_Problem | None" = None) -> Plan:
     """The plan with its transition vectors on the millimetre grid, when that still
     passes the exact check (and the corridor).
 
@@ -688,16 +911,32 @@ def _snapped(p: Plan, pos, tgt, params: FormationParams, mode: CheckMode) -> Pla
     cands = np.repeat(flat[None], len(vals), axis=0)
     cands[:, comp] = vals
     cands = cands[order].reshape(len(vals), *d.shape) + 0.0         # no negative zeros
-    prob = _Problem(pos, tgt, params, mode, SolverOptions())
-    ok = np.asarray(prob.evaluate(cands).all_ok)
-    for v in range(d.shape[0]):
-        if np.any(d[v]):
+    if prob is None:
+        prob = _Problem(pos, tgt, params, mode, SolverOptions())
+    moving = [v for v in range(d.shape[0]) if np.any(d[v])]
+    ev = None
+    if prob.tables.scalar and mode is CheckMode.SAFE:
+        # one by one in order: the first that passes is the batch's first (usually the
+        # nearest rounding, the first tried); the rest as one batch
+        head = min(len(cands), _SNAP_ONE_BY_ONE)
+        for i in range(head):
+            chk = prob.checked(cands[i])
+            if chk.all_ok and all(prob.point_in_corridor(v, cands[i, v]) for v in moving):
+                cand, ev = cands[i], chk.evaluation
+                break
+        else:
+            cands = cands[head:]
+    if ev is None:
+        if not len(cands):
+            return p
+        ok = np.asarray(prob.evaluate(cands).all_ok)
+        for v in moving:
             ok &= prob.in_corridor_of(v, cands[:, v])
-    idx = np.flatnonzero(ok)
-    if idx.size == 0:
-        return p
-    cand = cands[idx[0]]
-    ev = prob.evaluate(cand)
+        idx = np.flatnonzero(ok)
+        if idx.size == 0:
+            return p
+        cand = cands[idx[0]]
+        ev = prob.evaluate(cand)
     total, records = _total_cost(prob, cand, [(c.pair, c.mover) for c in p.coordinated])
     return replace(p, transition_m=cand, evaluation=ev, coordinated=tuple(records),
                    group_cost_m=total if p.coordinated else p.group_cost_m)
@@ -763,8 +1002,7 @@ def _backtrack(prob: _Problem, solver, rng, budget: int):
         if count[0] >= budget or depth > n + 1:
             return
         count[0] += 1
-        ev = prob.evaluate(deltas)
-        pair = _worst_failing(ev)
+        pair = prob.checked(deltas).worst
         if pair is None:
             total, _ = _total_cost(prob, deltas, coord)
             if not best or total < best[0] - 1e-9:
@@ -775,9 +1013,9 @@ def _backtrack(prob: _Problem, solver, rng, budget: int):
         if not movers:
             return                      # both immovable: a dead branch
         kids = []
-        for mover in movers:
-            for cand in _candidates(prob, deltas, k, l, mover, solver, rng):
-                cost = float(_pair_costs(prob, deltas, k, l, mover, cand[None])[0])
+        for mover, cands in zip(movers, _candidates_movers(prob, deltas, k, l, movers, solver, rng)):
+            for cand in cands:
+                cost = _pair_cost1(prob, deltas, k, l, mover, cand)
                 kids.append((cost, len(kids), mover, cand))
         kids.sort(key=lambda t: (t[0], t[1]))
         for _, _, mover, cand in kids:
@@ -797,7 +1035,8 @@ def _backtrack(prob: _Problem, solver, rng, budget: int):
 
 
 def _plan_single(pos, tgt, params: FormationParams, mode: CheckMode, solver: SolverKind,
-                 seed: int, options: SolverOptions | None, immovable: frozenset = frozenset()) -> Plan:
+                 seed: int, options: SolverOptions | None, immovable: frozenset = frozenset(),
+                 prob: _Problem | None = None) -> Plan:
     """Forecast, coordinate and cascade: the paper's single-transition FCFCA plan.
 
     ``positions_m`` (current q_i) and ``targets_m`` (new c_i) are (n, 2) arrays,
@@ -807,16 +1046,17 @@ def _plan_single(pos, tgt, params: FormationParams, mode: CheckMode, solver: Sol
     ``immovable``: indices never chosen as a mover (their Δc stays zero).
     """
     n = params.n
-    prob = _Problem(pos, tgt, params, mode, options or SolverOptions(), immovable)
+    if prob is None:
+        prob = _Problem(pos, tgt, params, mode, options or SolverOptions(), immovable)
     fc = forecast(pos, tgt, params, ForecastMode(mode.value))
     zero = np.zeros((n, 2))
-    ev0 = prob.evaluate(zero)
-    if bool(ev0.all_ok):
-        return Plan(PlanStatus.OK, zero, fc, (), 0.0, ev0, mode=mode, solver=solver,
+    chk0 = prob.checked(zero)
+    first = chk0.worst
+    if chk0.all_ok:
+        return Plan(PlanStatus.OK, zero, fc, (), 0.0, chk0.evaluation, mode=mode, solver=solver,
                     strategy=Strategy.DIRECT)
 
     rng = np.random.default_rng(seed)
-    first = _worst_failing(ev0)
     reasons: list[str] = []
     try:
         best = _branch_and_cascade(prob, first, solver, rng, reasons)
@@ -826,12 +1066,12 @@ def _plan_single(pos, tgt, params: FormationParams, mode: CheckMode, solver: Sol
                           f"({len(fc.collisions)} collisions forecast)")
     if best is None:
         why = reasons[0] if reasons else f"no safe transition vector for pair {first} within the bounds"
-        return Plan(PlanStatus.INFEASIBLE, zero, fc, (), math.inf, ev0, reason=why,
+        return Plan(PlanStatus.INFEASIBLE, zero, fc, (), math.inf, chk0.evaluation, reason=why,
                     mode=mode, solver=solver)
     total, out, records = best
     ev = prob.evaluate(out)
     if not bool(ev.all_ok):  # the exact check is the last word; this cannot be skipped
-        return Plan(PlanStatus.INFEASIBLE, zero, fc, (), math.inf, ev0,
+        return Plan(PlanStatus.INFEASIBLE, zero, fc, (), math.inf, chk0.evaluation,
                     reason="final exact check failed", mode=mode, solver=solver)
     return Plan(PlanStatus.OK, out, fc, tuple(records), total, ev, mode=mode, solver=solver)
 
@@ -846,8 +1086,9 @@ def _branch_and_cascade(prob: _Problem, first, solver, rng, reasons: list[str]):
         reasons.append(_both_immovable(prob, first, float(prob.evaluate(zero).clearance_m[k, l])))
         return None
     branches = []
-    for mover in _mover_order(prob, (k, l)):
-        for cand in _candidates(prob, zero, k, l, mover, solver, rng):
+    movers = _mover_order(prob, (k, l))
+    for mover, cands in zip(movers, _candidates_movers(prob, zero, k, l, movers, solver, rng)):
+        for cand in cands:
             other = l if mover == k else k
             d = zero.copy()
             d[mover] = d[other] + cand
@@ -866,11 +1107,21 @@ def _branch_and_cascade(prob: _Problem, first, solver, rng, reasons: list[str]):
 
 
 def _total_cost(prob: _Problem, deltas: np.ndarray, coordinated) -> tuple[float, list[Coordination]]:
-    cp = pairwise(prob.targets + deltas)
+    """The plan's group cost: the sum over the coordinated pairs of ``pair_cost`` with
+    c'_kl = (c_l + Δc_l) − (c_k + Δc_k) (plain floats: the operations of
+    ``pairwise`` and ``np.linalg.norm``, in their order)."""
     records = []
     total = 0.0
+    sqrt = math.sqrt
     for (k, l), mover in coordinated:
-        g = float(pair_cost(prob.q[k, l], prob.c[k, l], cp[k, l]))
+        ax = float(prob.targets[k, 0]) + float(deltas[k, 0])
+        ay = float(prob.targets[k, 1]) + float(deltas[k, 1])
+        bx = float(prob.targets[l, 0]) + float(deltas[l, 0])
+        by = float(prob.targets[l, 1]) + float(deltas[l, 1])
+        cpx, cpy = bx - ax, by - ay
+        e1x, e1y = cpx - float(prob.q[k, l, 0]), cpy - float(prob.q[k, l, 1])
+        e2x, e2y = float(prob.c[k, l, 0]) - cpx, float(prob.c[k, l, 1]) - cpy
+        g = sqrt(e1x * e1x + e1y * e1y) + sqrt(e2x * e2x + e2y * e2y)
         records.append(Coordination((k, l), mover, g))
         total += g
     return total, records
