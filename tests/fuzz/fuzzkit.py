@@ -43,16 +43,49 @@ def examples(default: int) -> int:
     return n
 
 
+#: hypothesis's per-example deadline is wall time: on a loaded machine (a CPU hog, other
+#: test jobs) one example took 5.3 s that takes 13 ms idle. The wall deadline is only a
+#: net against a hang; how long an input may take is bounded in CPU time
+#: (:func:`cpu_bounded`), which other processes' load does not stretch.
+HANG_NET_S = 60.0
+
+
 def fuzz_settings(default_examples: int, deadline_ms: float = 2000.0) -> settings:
-    """Bounded by example count and a per-example deadline (generous: 2 shared cores).
+    """Bounded by example count and a per-example deadline of ``deadline_ms`` or
+    :data:`HANG_NET_S`, whichever is longer (wall time: a net against a hang, not a
+    measurement; see :func:`cpu_bounded`).
 
     The database is off: a long local run must not leave examples behind that change
     what the quick run in CI tries; a failure prints its reproducing @example.
     """
-    return settings(max_examples=examples(default_examples), deadline=timedelta(milliseconds=deadline_ms),
+    return settings(max_examples=examples(default_examples),
+                    deadline=timedelta(milliseconds=max(deadline_ms, HANG_NET_S * 1e3)),
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much,
                                            HealthCheck.data_too_large],
                     database=None, derandomize=False)
+
+
+class cpu_bounded:
+    """``with cpu_bounded(limit_s, what):`` -- the block used at most ``limit_s`` of this
+    process's CPU time (``time.process_time``), else AssertionError naming ``what``.
+    Each input's bounded handling is a property of the code; CPU time measures it on a
+    loaded machine, where wall time measures the machine."""
+
+    def __init__(self, limit_s: float, what: str) -> None:
+        self.limit_s, self.what = float(limit_s), what
+
+    def __enter__(self):
+        import time
+
+        self._t0 = time.process_time()
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        import time
+
+        used = time.process_time() - self._t0
+        if exc_type is None:
+            assert used <= self.limit_s, f"{self.what} took {used:.2f} s of CPU (bound {self.limit_s:g} s)"
 
 
 # ---------------------------------------------------------------------- loaders

@@ -14,8 +14,10 @@ content reaches the plan check and not only the digest compare.
 
 Properties, per input:
 
-* no exception escapes ``receive`` or ``tick``, and each input is handled within a
-  bounded time (hypothesis ``deadline``);
+* no exception escapes ``receive`` or ``tick``, and each input (its ``receive`` and
+  the two ``tick``\\ s after it) is handled within :data:`RX_CPU_BOUND_S` of CPU time
+  (:func:`fuzzkit.cpu_bounded`: a plan's exact check included; wall time would measure
+  the machine's load);
 * a rejected input changes no state: the guidance state (epoch, phase, targets,
   transition vectors), the held and pending plan, the command table, the acks, the
   peer table, the own track and the autopilot view are compared before/after
@@ -53,10 +55,12 @@ from fcfca_uav.mavlink import modes
 from fcfca_uav.mavlink.codec import Encoder, Parser, build, mav
 from fcfca_uav.mavlink.frames import GeoPoint, ned_to_geodetic
 
-from fuzzkit import ROOT, float_field, fuzz_settings, int_field, message_fields, mutate_packet
+from fuzzkit import ROOT, cpu_bounded, float_field, fuzz_settings, int_field, message_fields, mutate_packet
 
 CONFIG = ROOT / "scenarios" / "formations" / "companion_outfield.toml"
 T0 = 1000.0
+#: CPU time one input may take (receive, or the two ticks after it); idle it takes milliseconds
+RX_CPU_BOUND_S = 2.0
 SLOTS = {0: (0.0, 0.0), 1: (-60.0, 0.0)}
 CRUISE = 27.5
 AP_SYSID = {0: 1, 1: 2}
@@ -172,13 +176,15 @@ class Rig:
         """The companion receives one datagram; returns (state before, after)."""
         self.restore()
         before = self.snapshot()
-        if link == "net":
-            self.comp.receive(Link.NETWORK, data, self.t, addr)
-        else:
-            self.comp.receive(Link.AUTOPILOT, data, self.t)
+        with cpu_bounded(RX_CPU_BOUND_S, f"receive of {len(data)} bytes on the {link} link"):
+            if link == "net":
+                self.comp.receive(Link.NETWORK, data, self.t, addr)
+            else:
+                self.comp.receive(Link.AUTOPILOT, data, self.t)
         after = self.snapshot()
-        for k in range(2):
-            self.comp.tick(self.t + k * self.comp.period_s)
+        with cpu_bounded(RX_CPU_BOUND_S, "two ticks after an input"):
+            for k in range(2):
+                self.comp.tick(self.t + k * self.comp.period_s)
         check_outputs(self.drain())
         return before, after
 
@@ -597,3 +603,15 @@ def test_garbage_on_a_stream_autopilot_link_never_wedges_it(tcp_rig, garbage, cu
     assert comp.ap_parser.stats.packets_ok > ok, f"the stream never resynchronised after {garbage!r}"
     comp.take_outgoing()
     comp.take_events()
+
+
+def test_the_cpu_bound_counts_this_process_cpu_not_the_wall():
+    import pytest
+
+    with pytest.raises(AssertionError, match="busy loop took .* s of CPU"):
+        with cpu_bounded(0.01, "busy loop"):
+            t = time.process_time()
+            while time.process_time() - t < 0.05:
+                pass
+    with cpu_bounded(0.01, "a sleep"):         # waiting costs no CPU: a loaded machine's wait is not counted
+        time.sleep(0.05)
