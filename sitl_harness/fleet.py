@@ -76,6 +76,17 @@ LINKS: tuple[str, ...] = ("gcs", "api")
 #: At most this many datagrams are read from one socket per tick (a flood waits in
 #: the kernel buffer, which drops the excess, instead of starving the loop).
 MAX_DATAGRAMS_PER_TICK = 512
+
+#: Real time: the most simulated time (s) :meth:`Fleet.run` flies flat out to catch up
+#: with its schedule; further behind, it re-anchors its pace instead (falls back). While
+#: it catches up the vehicles fly faster than real time and their companions, on the
+#: wall clock, cannot answer: with a catch-up of a wall second (2 simulated s at 2x, as
+#: before) every vehicle of a starved fleet went without a setpoint for longer than
+#: PX4's ``COM_OF_LOSS_T`` (1 s) at once, and left OFFBOARD (docs/faults.md). A quarter
+#: of a second is well inside it.
+MAX_CATCHUP_S = 0.25
+#: A fall-back is logged at most once in this many wall seconds (with the count since).
+BEHIND_LOG_EVERY_S = 5.0
 #: PX4 SITL's default home (Zurich, Irchel park).
 DEFAULT_HOME = GeoPoint(47.397742, 8.545594, 488.0)
 
@@ -534,7 +545,9 @@ class Fleet:
 
         ``duration_s`` is in simulated seconds. Falls back to slower than real time
         (and logs it) rather than building an unbounded backlog when the CPU is short:
-        no simulated time is skipped, the run only re-anchors its pace. The vehicles'
+        no simulated time is skipped, the run only re-anchors its pace. It catches up
+        flat out at most :data:`MAX_CATCHUP_S` of simulated time (the vehicles' companions
+        cannot answer faster than the wall clock). The vehicles'
         simulated Unix time (SYSTEM_TIME) is anchored here to the wall clock and runs
         ``1 / speedup`` Unix seconds per simulated second from then on, continuous with
         simulated time across a fall-back: the companions follow it.
@@ -544,6 +557,7 @@ class Fleet:
         stop = stop or self._stop
         wall0 = time.monotonic()
         sim0 = self.t_s
+        warned = -math.inf
         self._run_wall0, self._run_sim0 = wall0, sim0
         with self._lock:
             self._set_unix(time.time() - self.t_s / speedup, 1.0 / speedup)
@@ -551,13 +565,15 @@ class Fleet:
         while not stop.is_set() and (end is None or self.t_s < end - 1e-9):
             now = time.monotonic()
             target = sim0 + (now - wall0) * speedup
-            if target - self.t_s > max(1.0, 20 * self.tick_s) * speedup:
+            if target - self.t_s > max(MAX_CATCHUP_S, 2 * self.tick_s):
                 self.behind_resets += 1
                 self.behind_s += target - self.t_s
                 self.behind_log.append((self.t_s, target - self.t_s))
-                log.warning("fleet falling behind real time x%g by %.2f s of sim time; running on from here "
-                            "(simulated and Unix time stay continuous)",
-                            speedup, target - self.t_s)
+                if now - warned >= BEHIND_LOG_EVERY_S:
+                    log.warning("fleet falling behind real time x%g by %.2f s of sim time (%d times in all); running "
+                                "on from here (simulated and Unix time stay continuous)",
+                                speedup, target - self.t_s, self.behind_resets)
+                    warned = now
                 wall0, sim0 = now, self.t_s
                 target = self.t_s
             while self.t_s + self.tick_s <= target + 1e-9:
