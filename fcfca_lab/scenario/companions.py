@@ -228,12 +228,15 @@ def fly(cfg: CompanionConfig, specs: Sequence[VehicleSpec], *, duration_s: float
         commands: Sequence[Command] = (), kills: Sequence[Kill] = (),
         net_faults: LinkFaults | Sequence[NetFault] = NO_FAULTS,
         seed: int = 0, t0_s: float = 1000.0,
-        control: Callable[[Flight], Iterable[object]] | None = None) -> FlightResult:
+        control: Callable[[Flight], Iterable[object]] | None = None,
+        start_s: dict[int, float] | None = None) -> FlightResult:
     """Fly the formation of ``cfg`` (one companion per vehicle, ``specs[k]`` its
     autopilot) for ``duration_s`` simulated seconds (or until ``control`` returns
     :class:`Stop`). ``control`` returns actions: a :class:`Command` (sent now, its
     ``t_s`` ignored), a :class:`Kill` (now), :class:`Stop`. ``net_faults``: one
-    :class:`LinkFaults` for every formation-network pipe, or :class:`NetFault` windows."""
+    :class:`LinkFaults` for every formation-network pipe, or :class:`NetFault` windows.
+    ``start_s``: vehicle id -> the simulated second its companion starts (hears and
+    ticks; default 0): companions engaged at different moments."""
     if len(specs) != len(cfg.ids):
         raise ValueError(f"specs: one per vehicle of {cfg.source} ({len(cfg.ids)}), got {len(specs)}")
     if cfg.companion.time_scale != 1.0:
@@ -322,19 +325,20 @@ def fly(cfg: CompanionConfig, specs: Sequence[VehicleSpec], *, duration_s: float
                 data = gcs_enc.encode(msg)
                 for vid in ids:
                     pipes[("gcs", vid)].push(data, now)
+        asleep = {vid for vid, t in (start_s or {}).items() if sim < t - 1e-9}
         for k, vid in enumerate(ids):
             core = cores[vid]
             for data in fleet.received(k, "api"):
-                if vid not in killed:
+                if vid not in killed and vid not in asleep:
                     core.receive(Link.AUTOPILOT, data, now)
             for src in list(ids) + ["gcs"]:
                 if src == vid:
                     continue
                 for _, _, data in pipes[(src, vid)].pop_due_keyed(now):
-                    if vid not in killed:
+                    if vid not in killed and vid not in asleep:
                         core.receive(Link.NETWORK, data, now, GCS_ADDR if src == "gcs" else addr_of[src])
         for k, vid in enumerate(ids):
-            if vid in killed:
+            if vid in killed or vid in asleep:
                 continue
             core = cores[vid]
             core.tick(now)

@@ -59,6 +59,7 @@ from . import readiness as rd
 from . import failsafe
 from . import offloop
 from . import steady
+from . import turning
 from . import provisioning as prov
 from . import rates
 from .clock import SampleTimer
@@ -309,6 +310,8 @@ class CompanionCore:
         self._plan_wait: tuple[int, float] | None = None   # (epoch, since) a command waits (steady.py)
         self._tick_no = 0
         self._holding = False                     # a peer is stale during a transition: hold
+        self._turning = False                     # the reference turns with the formation (turning.py)
+        self._mean_vel = np.zeros(2)
         self._hold_why: tuple[int, frozenset] | None = None     # (health, stale) of the hold said
         self._own_stale = False                   # our autopilot's position stopped updating
         # lateness and input age (failsafe.decide): health flags, the hold's entry point
@@ -1338,6 +1341,17 @@ class CompanionCore:
     def _guide(self, q: np.ndarray, now: float, link_ok: bool, t_in: float, still_fresh=None) -> None:
         q = self.lost.virtualize(q, self.state.active_targets_m)     # a cruising re-formation: see lost.py
         cfg = self.anchored_config(q, now)
+        v_ref = self._reference_velocity()
+        cruise = np.asarray(self.gcfg.ref_velocity_mps, float)
+        if not np.array_equal(v_ref, cruise):
+            # far from cruise (the turn back from the autopilots' loiter): the formation
+            # turns together at one pace (turning.py)
+            cfg = replace(cfg, ref_velocity_mps=(float(v_ref[0]), float(v_ref[1])))
+            if not self._turning:
+                self._event(now, "formation_turning", mean_off_mps=round(float(np.hypot(*(self._mean_vel - cruise))), 1))
+        elif self._turning:
+            self._event(now, "formation_turned")
+        self._turning = not np.array_equal(v_ref, cruise)
         out = step(self.state, cfg, q, now, self.period_s)
         self.state = out.state
         for name, det in out.events:
@@ -1351,7 +1365,9 @@ class CompanionCore:
         d = np.linalg.norm(q[:, None, :] - q[None, :, :], axis=-1)
         d[np.eye(self.n, dtype=bool)] = np.inf
         self.min_distance_m = min(self.min_distance_m, float(d.min()))
-        self._cmd_mps = np.array(out.velocity_cmd_mps, float)
+        # the command as the cruise reference would give it: the steady-formation wait
+        # (steady.py) judges the vehicles against the cruise, not against a turn
+        self._cmd_mps = np.array(out.velocity_cmd_mps, float) + (cruise - v_ref)
         v = out.velocity_cmd_mps[self.index]
         streaming = self.engage in STREAMING
         dec = failsafe.decide(
@@ -1384,12 +1400,30 @@ class CompanionCore:
             # reference velocity (no motion relative to the formation; a multirotor with
             # zero reference velocity holds the point), so the setpoint is safe even if it
             # is the last one the vehicle ever gets
-            v = np.asarray(self.gcfg.ref_velocity_mps, float)
+            v = v_ref
             self.hold_periods += 1
         pos = self.path.advance(now, self.own.predict_ne(now), v)
         if self.emit_setpoint(now, pos, v):
             self.loop_dt_ms = (self.cpu_clock() - t_in) * 1e3
             self.latencies_ms.append(self.loop_dt_ms)
+
+    def _reference_velocity(self) -> np.ndarray:
+        """The formation law's reference velocity this period (:mod:`turning`): the
+        cruise velocity, or in the formed phase, while the mean velocity of the vehicles
+        known and not lost is far from it, that mean moved towards it by one step."""
+        cruise = np.asarray(self.gcfg.ref_velocity_mps, float)
+        if self.state.phase is not Phase.FORMED or self.gcfg.algorithm is not Algorithm.FCFCA:
+            return cruise
+        vel = [tr.vel_ned_mps[:2] for vid in self.ids
+               if (tr := self.own if vid == self.id else self.peers.get(vid)) is not None
+               and vid not in self.lost.lost]
+        if len(vel) < self.n - len(self.lost.lost) or not vel:
+            return cruise
+        self._mean_vel = np.mean(np.asarray(vel, float), axis=0)
+        tol = min(steady.tolerance_mps(v.max_accel_mps2, self.s.plan_margin_m) for v in self.cfg.vehicles)
+        return turning.reference_velocity_ne(
+            self._mean_vel, cruise, accel_mps2=min(self.gcfg.max_accel_mps2), tol_mps=tol,
+            min_speed_mps=max(self.gcfg.min_speed_mps), max_speed_mps=min(self.gcfg.max_speed_mps))
 
     def _adopt_sysid(self, sysid: int, now: float) -> None:
         """Send under the vehicle's sysid from now on (compid 191 stays)."""
