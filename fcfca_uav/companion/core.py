@@ -1369,14 +1369,17 @@ class CompanionCore:
         # (steady.py) judges the vehicles against the cruise, not against a turn
         self._cmd_mps = np.array(out.velocity_cmd_mps, float) + (cruise - v_ref)
         v = out.velocity_cmd_mps[self.index]
-        streaming = self.engage in STREAMING
+        # the link is back and the mode not heard yet (failsafe.py): hold on the path
+        link_back = (self.engage is Engage.LOST and link_ok and self._before_loss is Engage.ENGAGED
+                     and self.ap_mode is modes.FlightMode.OFFBOARD)
+        streaming = self.engage in STREAMING or link_back
         dec = failsafe.decide(
             streaming=streaming, link_ok=link_ok, own_position_fresh=True, formation_known=True,
             altitude_known=self.local_z_m is not None, phase=self.state.phase,
             stale_peers=bool(self.lost.holds_for(self.stale_ids, self.peers, now)),
             command_finite=bool(np.all(np.isfinite(v))),
             inputs_fresh=still_fresh is None or not (streaming and link_ok and self.local_z_m is not None)
-            or bool(still_fresh()), **self._timing(now))
+            or bool(still_fresh()), link_back_unconfirmed=link_back, **self._timing(now))
         self.decision = dec
         # said at every change, and again when a hold goes on for another reason (a peer
         # that was holding is now stale): the log says why the formation holds

@@ -19,6 +19,16 @@ companion knows this period and answers with a :class:`Decision`:
     over ``max_late_s``): health LATE;
   - an **input is old** (``input_age_s``, the oldest of its own position and the
     states of its fresh peers, is over ``max_input_age_s``): health INPUT_STALE;
+  - the autopilot's **link is back** after a loss, the vehicle was engaged and its
+    last HEARTBEAT said OFFBOARD, and no HEARTBEAT has come since (1 Hz): the
+    autopilot may still fly OFFBOARD and then leaves it after ``COM_OF_LOSS_T`` (1 s)
+    without a setpoint. Measured (docs/faults.md): the simulator's thread starved for
+    1.2 wall s, every companion declared its link lost, and when the simulator ran on
+    every vehicle fell to its offboard-loss loiter at once while the companions waited
+    for the mode -- in mid-swap the loiter circles, begun on different headings, crossed
+    (164.4 m against d_s 650 m). The hold keeps the vehicle on its path until the mode
+    is heard (OFFBOARD: engaged again; another: released, and PX4 ignores the setpoints
+    outside OFFBOARD);
   - mid-plan (transition or restoration), a peer is stale, or a peer says it holds
     (its FCFCA_STATUS health): a peer that goes stale or holds has stopped somewhere on
     its path, where the others' remaining legs were checked against a vehicle that
@@ -77,17 +87,21 @@ def decide(*, streaming: bool, link_ok: bool, own_position_fresh: bool, formatio
            altitude_known: bool, stale_peers: bool, phase: Phase, command_finite: bool,
            inputs_fresh: bool, late_s: float = 0.0, input_age_s: float = 0.0,
            max_late_s: float = math.inf, max_input_age_s: float = math.inf,
-           peer_holding: bool = False, recent_health: HealthFlag = HealthFlag(0)) -> Decision:
+           peer_holding: bool = False, recent_health: HealthFlag = HealthFlag(0),
+           link_back_unconfirmed: bool = False) -> Decision:
     """This period's setpoint decision (see the module docstring for the rules).
     ``recent_health``: the health flags raised within the last :data:`RESUME_S`; they
     still hold (a starved loop flaps between late and on time several times a second,
     and holds that start and end at different moments on different vehicles bend the
-    relative paths the plan checked)."""
+    relative paths the plan checked). ``link_back_unconfirmed``: the autopilot's link is
+    back after a loss, the vehicle was engaged and last said OFFBOARD, and no HEARTBEAT
+    has told its mode since: the companion streams the hold (``streaming`` counts as
+    true) until the mode decides (module docstring)."""
     if not own_position_fresh:
         return Decision(Action.SILENT, "own position stale or unknown")
     if not formation_known:
         return Decision(Action.SILENT, "a formation vehicle never heard of")
-    if not streaming:
+    if not streaming and not link_back_unconfirmed:
         return Decision(Action.SILENT, "not streaming")
     if not link_ok:
         return Decision(Action.SILENT, "autopilot link lost")
@@ -112,6 +126,8 @@ def decide(*, streaming: bool, link_ok: bool, own_position_fresh: bool, formatio
         why.append("peer stale mid-plan")
     if peer_holding and mid_plan:
         why.append("peer holding mid-plan")
+    if link_back_unconfirmed:
+        why.append("autopilot link back, its mode not heard yet")
     hold = bool(why)
     if hold:
         return Decision(Action.HOLD, "; ".join(why), hold, health)
