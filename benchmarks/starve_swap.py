@@ -146,11 +146,21 @@ def main() -> int:
     for r in range(args.runs):
         d = base / f"run{r}"
         d.mkdir(parents=True, exist_ok=True)
-        if args.no_hog:
-            res = six_missile_swap(d)
-        else:
-            with CpuHog():
+        try:
+            if args.no_hog:
                 res = six_missile_swap(d)
+            else:
+                with CpuHog():
+                    res = six_missile_swap(d)
+        except AssertionError as exc:
+            # a run that did not form (a plan refused five times, the wait ran out): what
+            # it flew is still measured
+            print(f"run {r}: did not complete: {exc}", flush=True)
+            try:
+                print("   ", json.dumps(analyze(d), default=str), flush=True)
+            except (OSError, KeyError, IndexError, ValueError) as why:
+                print(f"    (no analysis: {why!r})", flush=True)
+            continue
         a = analyze(d)
         print(f"run {r}: min true distance {res['min_distance_m']:.1f} m (d_s 650), breaches {res['breaches']} ticks, "
               f"fleet {res['pace']:.2f}x of 2x, fell behind {res['behind_resets']}x, holds {res['holds']}, "

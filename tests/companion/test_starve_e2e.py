@@ -17,13 +17,14 @@ from harness import CpuHog, six_missile_swap
 pytestmark = pytest.mark.e2e
 
 
-@pytest.mark.xfail(strict=False, reason="open (issue 13, item 1): the breaches at load 10-30 (389.9, 424.7, 551.0 m "
-                   "against d_s 650 m) came from a swap commanded while the formation still turned back from its "
-                   "loiter (fixed: the plan waits for a steady formation, docs/faults.md); at load 28-45 the "
-                   "transition then held most of its time, and in one run every companion lost its autopilot's "
-                   "telemetry at once and the missiles' offboard-loss loiter closed a pair to 164.4 m, and in another "
-                   "holds begun up to 1.28 s apart bent the swapping pair's paths to 351.0 m; the test "
-                   "prints its MEASURED line and reports XPASS when it keeps d_s")
+@pytest.mark.xfail(strict=False, reason="open (issue 13, item 1), docs/faults.md 'Starved machine': fixed since the "
+                   "earlier breaches: the plan waits for a steady formation; the formation turns back from its loiter "
+                   "together (118.0 m when the missiles engaged 0.39 s apart and turned alone); the fleet catches up "
+                   "at most 0.25 simulated s and a companion whose link comes back holds until the mode is heard "
+                   "(a whole-fleet offboard loss after the simulator starved 1.2 wall s). Still breaching at load "
+                   "10-12 beside the hog: two starved companions' vehicles fell to PX4's offboard-loss loiter beside "
+                   "the others (30.2 m); holds begun apart on different vehicles (351.0 m) not measured again; the "
+                   "test prints its MEASURED line and reports XPASS when it keeps d_s")
 def test_six_missile_swap_under_a_cpu_hog_never_breaches_d_s(tmp_path):
     with CpuHog() as hog:
         r = six_missile_swap(tmp_path, k=2.0)
