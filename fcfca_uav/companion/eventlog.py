@@ -13,8 +13,12 @@ so a killed companion leaves at most its last line cut short (counted as bad).
 
 from __future__ import annotations
 
+import copy
 import json
 import logging
+import threading
+from collections import OrderedDict
+from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
 from typing import TextIO
@@ -70,24 +74,69 @@ class EventLog:
             self._f.close()
 
 
+#: How many event logs :func:`read_events` remembers what it parsed of (least recently read out).
+READ_CACHE_FILES = 64
+
+
+@dataclass
+class _Parsed:
+    """What :func:`read_events` parsed of one file: its complete lines up to ``offset``."""
+    dev: int
+    ino: int
+    offset: int = 0
+    last_line: bytes = b""             # the last complete line parsed (to see a rewrite)
+    events: list = field(default_factory=list)
+    bad: int = 0
+
+
+_parsed: OrderedDict[str, _Parsed] = OrderedDict()
+_parsed_lock = threading.Lock()
+
+
 def read_events(path: str | Path, name: str | None = None) -> tuple[list[EventTuple], int]:
     """Every event of an event log (only ``name``'s when given), and the number of lines
     that do not parse (a line cut short by a crash, or garbage). A last line without
-    its newline counts as bad. A missing file has no events."""
+    its newline counts as bad. A missing file has no events.
+
+    An event log only grows (one writer appends lines), and tests poll it while the
+    companions fly: each call parses only the complete lines added since the last call
+    for the same file (the rest is remembered, for :data:`READ_CACHE_FILES` files; a file
+    replaced, cut or rewritten is read again from its start). Measured: six logs of
+    50-125 kB parsed in full twice per poll took 357 ms of the interpreter, and a thread
+    beside it (the simulator's, in the test process) saw gaps of up to 0.73 s between
+    5 ms sleeps (docs/faults.md). The events returned are copies."""
     path = Path(path)
-    if not path.exists():
+    try:
+        st = path.stat()
+    except FileNotFoundError:
         return [], 0
-    text = path.read_text(encoding="utf-8", errors="replace")
-    out, bad = [], 0
-    lines = text.split("\n")
-    if lines.pop():                       # "" when the file ends with a newline
-        bad += 1
-    for line in lines:
-        try:
-            ev = parse_event(line)
-        except (ValueError, KeyError, TypeError):
-            bad += 1
-            continue
-        if name is None or ev[1] == name:
-            out.append(ev)
-    return out, bad
+    key = str(path.absolute())
+    with _parsed_lock:
+        c = _parsed.get(key)
+        with path.open("rb") as f:
+            if c is not None and (c.dev, c.ino) == (st.st_dev, st.st_ino) and st.st_size >= c.offset:
+                f.seek(c.offset - len(c.last_line))
+                if f.read(len(c.last_line)) != c.last_line:
+                    c = None                                # rewritten in place
+            else:
+                c = None
+            if c is None:
+                c = _Parsed(st.st_dev, st.st_ino)
+                f.seek(0)
+            data = f.read()
+        cut = data.rfind(b"\n") + 1
+        complete, tail = data[:cut], data[cut:]
+        if complete:
+            for line in complete[:-1].decode("utf-8", errors="replace").split("\n"):
+                try:
+                    c.events.append(parse_event(line))
+                except (ValueError, KeyError, TypeError):
+                    c.bad += 1
+            c.offset += len(complete)
+            c.last_line = complete[complete.rfind(b"\n", 0, len(complete) - 1) + 1:]
+        _parsed[key] = c
+        _parsed.move_to_end(key)
+        while len(_parsed) > READ_CACHE_FILES:
+            _parsed.popitem(last=False)
+        out = c.events if name is None else [e for e in c.events if e[1] == name]
+        return copy.deepcopy(out), c.bad + (1 if tail else 0)
