@@ -15,8 +15,9 @@ autopilot's heartbeat and telemetry say:
 * ENGAGED -> RELEASED when the autopilot leaves it (pilot, failsafe: MODE_LEFT); a
   released companion never takes the vehicle back by itself;
 * any state -> LOST when the autopilot's telemetry stops (LINK_LOST); when it comes
-  back: WAITING if it was lost before anything started, ENGAGED if the autopilot is
-  still in OFFBOARD / GUIDED, RELEASED otherwise.
+  back: WAITING if it was lost before anything started or during the warm-up (OFFBOARD
+  not yet asked for), ENGAGED if the autopilot is still in OFFBOARD / GUIDED, RELEASED
+  otherwise.
 """
 
 from __future__ import annotations
@@ -80,7 +81,11 @@ def transition(state: Engage, trigger: Trigger) -> Engage:
 
 
 def link_back_trigger(before_loss: Engage, offboard: bool) -> Trigger:
-    """Which LINK_BACK_* fires when the autopilot's telemetry returns."""
-    if before_loss is Engage.WAITING:
+    """Which LINK_BACK_* fires when the autopilot's telemetry returns. A loss during the
+    warm-up (the stream running, OFFBOARD not yet asked for) took nothing from the
+    autopilot: unless it flies OFFBOARD after all, the procedure starts again (before,
+    it released: on a starved machine a companion whose link dropped during its 1.5 s
+    warm-up never engaged, docs/faults.md)."""
+    if before_loss is Engage.WAITING or (before_loss is Engage.WARMUP and not offboard):
         return Trigger.LINK_BACK_IDLE
     return Trigger.LINK_BACK_OFFBOARD if offboard else Trigger.LINK_BACK_NOT_OFFBOARD

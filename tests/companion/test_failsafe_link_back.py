@@ -101,3 +101,35 @@ def test_no_hold_while_the_link_is_still_lost(rig):
     # lost and nothing comes back: the stream stays stopped (the autopilot's failsafe)
     assert not _setpoints(rig.ap_received())
     assert not [e for e in rig.events("hold") if "autopilot link back" in e["reason"]]
+
+
+def test_a_link_lost_during_the_warm_up_starts_the_procedure_again():
+    """The stream warmed up, OFFBOARD not yet asked for: the autopilot flew its own mode
+    all along, so the link's return starts the procedure again instead of releasing."""
+    from fcfca_uav.companion.engage import Trigger, link_back_trigger, transition
+    assert link_back_trigger(Engage.WARMUP, offboard=False) is Trigger.LINK_BACK_IDLE
+    assert transition(Engage.LOST, link_back_trigger(Engage.WARMUP, False)) is Engage.WAITING
+    assert link_back_trigger(Engage.WARMUP, offboard=True) is Trigger.LINK_BACK_OFFBOARD
+    # once OFFBOARD was asked for, or flown, another mode after the loss releases
+    for before in (Engage.REQUESTING, Engage.ENGAGED):
+        assert transition(Engage.LOST, link_back_trigger(before, False)) is Engage.RELEASED
+    r = Rig()
+    t = T0
+    for _ in range(80):                                  # ready, then warming up
+        r.step(t, positions_at(t))
+        t += 0.05
+        if r.comp.engage is Engage.WARMUP:
+            break
+    assert r.comp.engage is Engage.WARMUP
+    for _ in range(40):                                  # 2 s of autopilot silence
+        for v, p in positions_at(t).items():
+            if v != r.vid:
+                r.peer_state(v, t, p)
+        r.tick(t)
+        t += 0.05
+    assert r.comp.engage is Engage.LOST
+    for _ in range(5):                                   # back, its HEARTBEAT says HOLD
+        r.step(t, positions_at(t))
+        t += 0.05
+    assert r.comp.engage in (Engage.WAITING, Engage.WARMUP)
+    assert r.events("engage")[-1]["frm"] in ("lost", "waiting")
