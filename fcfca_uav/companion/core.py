@@ -1424,6 +1424,8 @@ class CompanionCore:
             return cruise
         self._mean_vel = np.mean(np.asarray(vel, float), axis=0)
         tol = min(steady.tolerance_mps(v.max_accel_mps2, self.s.plan_margin_m) for v in self.cfg.vehicles)
+        if not self._turning:
+            tol *= turning.START_FACTOR          # begins far off cruise, ends within the tolerance
         return turning.reference_velocity_ne(
             self._mean_vel, cruise, accel_mps2=min(self.gcfg.max_accel_mps2), tol_mps=tol,
             min_speed_mps=max(self.gcfg.min_speed_mps), max_speed_mps=min(self.gcfg.max_speed_mps))

@@ -25,7 +25,8 @@ velocity, the turn goes at about ``accel_mps2`` (the acceleration every plan ass
 flyable, below the airframe's limit: the corrections keep authority) and every
 companion computes about the same reference (the same states, a latency apart).
 Within ``tol_mps`` (the steady-formation tolerance, :mod:`steady`) the reference is
-the cruise velocity, as before. The price: the turn back is slower (measured in
+the cruise velocity, as before; the turn begins only beyond :data:`START_FACTOR`
+tolerances (the caller passes ``tol_mps`` x that while not turning). The price: the turn back is slower (measured in
 docs/faults.md).
 """
 
@@ -35,10 +36,14 @@ import math
 
 import numpy as np
 
-__all__ = ["LEAD_S", "reference_velocity_ne"]
+__all__ = ["LEAD_S", "START_FACTOR", "reference_velocity_ne"]
 
 #: How far ahead of the mean the reference leads, in seconds of ``accel_mps2``.
 LEAD_S = 2.0
+#: The turn starts only when the mean is this many tolerances off cruise, and ends within
+#: one (hysteresis): a formation cruising a few m/s off its reference (a fixed-wing pair
+#: 3 m/s off at 27.5 m/s, measured) keeps the plain law, which removes that at once.
+START_FACTOR = 10.0
 
 
 def reference_velocity_ne(mean_vel_ne_mps, cruise_ne_mps, *, accel_mps2: float, tol_mps: float,
