@@ -53,7 +53,8 @@ from .forecast import pairwise
 from .params import FormationParams
 from .solver import Assignment, Plan, PlanStatus, SolverKind, plan as make_plan
 from .coordination import CheckMode, SAME_TARGET_TOL_M, evaluate_stages, restoration_ratio
-from .reforecast import CLOSING_TOL_M, DeviationEstimate, corrected_plan, leg_deviation, remaining_legs
+from .reforecast import (CLOSING_TOL_M, DeviationEstimate, corrected_plan, hold_point, hold_slack, leg_deviation,
+                         remaining_legs)
 
 
 class Phase(str, Enum):
@@ -240,6 +241,7 @@ class GuidanceState:
     hold_m: np.ndarray | None = field(default=None, compare=False)   # re-forecast: (n, 2) where the hold keeps x
     hold_replan_s: float = -math.inf     # re-forecast: while held, no planner call before then
     deviation: DeviationEstimate | None = field(default=None, compare=False)  # re-forecast: measured deviation
+    immovable: tuple[int, ...] = ()      # vehicles the plan may not move (new_configuration's immovable)
 
     @property
     def active_targets_m(self) -> np.ndarray:
@@ -317,7 +319,8 @@ def new_configuration(state: GuidanceState, config: GuidanceConfig, positions_m,
     nxt = Phase.TRANSITION if p.needs_transition else Phase.RESTORATION
     st = flying_state(config, _advance(phase, nxt), x, tgt, p.transition_m, epoch, p,
                       stages_m=p.stages_m if p.multi_stage else ())
-    st = replace(st, deviation=state.deviation)       # the re-forecast's measured deviation goes on
+    # the re-forecast's measured deviation goes on; a corrected plan keeps the immovable ones
+    st = replace(st, deviation=state.deviation, immovable=tuple(sorted({int(i) for i in immovable})))
     return StepOutput(st, None, tuple(events))
 
 
@@ -442,7 +445,7 @@ def step(state: GuidanceState, config: GuidanceConfig, positions_m, t_s: float,
                                          state.stages_m[nxt] - state.targets_m, state.epoch, state.plan,
                                          state.stages_m, nxt), scale=0.0, deviation=state.deviation,
                             extra_margin_m=state.extra_margin_m, corrections=state.corrections,
-                            holds=state.holds)
+                            holds=state.holds, immovable=state.immovable)
             events.append(("stage", {"epoch": state.epoch, "stage": nxt, "t_s": t_s}))
             rho = transition_progress(state, config, x)
     elif state.phase is Phase.TRANSITION and rho <= state.restore_ratio:
@@ -608,7 +611,7 @@ def reforecast_step(state: GuidanceState, config: GuidanceConfig, x: np.ndarray,
     if covered:
         for extra in tries:
             pl = corrected_plan(x, state.targets_m, p, extra, mode=config.mode, solver=config.solver,
-                                speed_mps=_relative_speed(config))
+                                speed_mps=_relative_speed(config), immovable=state.immovable)
             if pl.ok:
                 break
     if pl is None or not pl.ok:
@@ -618,16 +621,30 @@ def reforecast_step(state: GuidanceState, config: GuidanceConfig, x: np.ndarray,
                           "held; the planner is asked again after reforecast_hold_replan_s")
         retry = t_s + config.reforecast_retry_s
         if nom.triggered:
-            # No plan covers what the vehicles do: hold at the points on the legs (a held
-            # pair keeps its present distance, which is more than the rest of the legs
-            # would leave it: the pair closes). ``safe``: every pair keeps d_s + its tail there.
-            d = np.linalg.norm(pairwise(on_leg), axis=-1)
-            info["safe"] = bool(np.all((d >= p.d_s_ij_m + tail)[off]))
+            # No plan covers what the vehicles do: hold, at the point of the leg already
+            # flown where every pair keeps the most room above d_s + its tail
+            # (reforecast.hold_point; ``safe``: every pair keeps d_s + its tail there and
+            # on the way there). While held, the hold point is looked for again with the
+            # planner (every hold_replan_s) when the tail has grown past it.
+            req = p.d_s_ij_m + tail
             held = state.hold_m is not None
+            hold = state.hold_m
+            if held:
+                slack, pair = hold_slack(hold, req)
+                if t_s >= state.hold_replan_s and slack < 0.0:
+                    cand = hold_point(state.active_targets_m, state.leg_origin_m, x, req)
+                    if cand.slack_m > slack + CLOSING_TOL_M:
+                        hold, slack, pair = cand.point_m, cand.slack_m, cand.worst_pair
+                        info["hold_moved"] = True
+            else:
+                hp = hold_point(state.active_targets_m, state.leg_origin_m, x, req)
+                hold, slack, pair = hp.point_m, hp.slack_m, hp.worst_pair
+                info["hold_fraction"] = hp.fraction
+            info.update({"safe": bool(slack >= 0.0), "hold_slack_m": slack, "hold_pair": list(pair)})
             again = (state.hold_replan_s if held and t_s < state.hold_replan_s
                      else t_s + config.reforecast_hold_replan_s)
             return (replace(state, brake_until_s=retry, replan_after_s=retry, scale=state.scale if held else 0.0,
-                            holds=state.holds + (0 if held else 1), hold_m=state.hold_m if held else on_leg,
+                            holds=state.holds + (0 if held else 1), hold_m=hold,
                             hold_replan_s=again), [("hold", info)])
         # the present deviation only, and no corrected plan: the agreed plan goes on
         # (holding was measured worse there: the trigger comes near the closest approach)
@@ -640,7 +657,7 @@ def reforecast_step(state: GuidanceState, config: GuidanceConfig, x: np.ndarray,
                       stages_m=pl.stages_m if pl.multi_stage else ())
     st = replace(st, extra_margin_m=float(extra), corrections=state.corrections + 1,
                  replan_after_s=t_s + config.reforecast_retry_s, deviation=state.deviation,
-                 holds=state.holds)
+                 holds=state.holds, immovable=state.immovable)
     info.update({"extra_margin_m": float(extra), "strategy": pl.strategy.value,
                  "transition_m": pl.transition_m.tolist()})
     return st, [("replan", info)]

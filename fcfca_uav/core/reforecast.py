@@ -192,13 +192,104 @@ class DeviationEstimate:
         return np.sqrt(0.5 * (m[:, None] + m[None, :]))
 
 
+#: Points of the leg already flown that :func:`hold_point` compares (both ends included).
+HOLD_SEARCH_POINTS = 33
+
+
+@dataclass(frozen=True)
+class HoldPoint:
+    """Where a re-forecast hold keeps the formation (:func:`hold_point`).
+
+    ``point_m`` (n, 2) the hold targets (relative positions, the mean of the measured
+    positions kept: holding translates nothing); ``fraction`` the leg's remaining
+    fraction there (1: the leg's origin; the present progress or more);
+    ``slack_m`` min over pairs of d_ij − (d_s_ij + tail_ij) there (≥ 0: every pair keeps
+    d_s plus its measured tail); ``worst_pair`` the pair that sets it."""
+
+    point_m: np.ndarray
+    fraction: float
+    slack_m: float
+    worst_pair: tuple[int, int]
+
+    @property
+    def safe(self) -> bool:
+        return self.slack_m >= 0.0
+
+
+def hold_slack(point_m: np.ndarray, required_m: np.ndarray) -> tuple[float, tuple[int, int]]:
+    """min over pairs i < j of ‖p_i − p_j‖ − required_ij, and the pair that sets it."""
+    d = np.linalg.norm(pairwise(np.asarray(point_m, float)), axis=-1) - np.asarray(required_m, float)
+    iu = np.triu_indices(len(d), 1)
+    if not len(iu[0]):
+        return math.inf, (0, 0)
+    k = int(np.argmin(d[iu]))
+    return float(d[iu][k]), (int(iu[0][k]), int(iu[1][k]))
+
+
+def hold_point(active_m: np.ndarray, leg_origin_m: np.ndarray | None, x: np.ndarray,
+               required_m: np.ndarray) -> HoldPoint:
+    """The hold point on the leg already flown that leaves every pair the most room
+    above ``required_m`` ((n, n): d_s_ij + the measured tail), on the way there and at it.
+
+    The leg is the straight relative path the check covered, x0 → a at the formation's
+    common progress (:func:`leg_deviation`): the points p(f) = a − f (a − x0), f from the
+    present progress f0 back to 1 (the origin), every one a relative configuration the
+    formation has flown through under the plan's check. Holding at the present point
+    ("stop where you are") leaves a pair that the present leg has brought close at that
+    distance for as long as the hold lasts, with the deviation working on it (measured,
+    six-missile swap at 3x deviation, seed 150: held at 887 m with a 246 m tail,
+    d_s + tail 896 m; v2-v5 came to 643.9 m in the hold).
+
+    A candidate p(f) is worth min over pairs of (its distance there, and on the way
+    there the exact minimum distance of the relative segment p(f0) → p(f),
+    :func:`geometry.segment_min_distance`, for the pairs that segment brings closer) −
+    required: under the common scale the way back is that straight segment, and a pair
+    that has already passed its closest approach on this leg passes it again on the way
+    back (a pair the way back only opens is where it is now, and gains).
+    The point chosen has the largest worth on :data:`HOLD_SEARCH_POINTS` points (the
+    nearest to the present one where worths tie within 1 m); ``slack_m`` is its worth.
+    Without a leg (``leg_origin_m`` None) the present point is the only candidate."""
+    a = np.asarray(active_m, float)
+    x = np.asarray(x, float)
+    req = np.asarray(required_m, float)
+    xm = x.mean(axis=0, keepdims=True)
+    ac = a - a.mean(axis=0, keepdims=True)
+    err = ac - (x - xm)
+    span = np.zeros_like(a)
+    f0 = 0.0
+    if leg_origin_m is not None:
+        span = a - np.asarray(leg_origin_m, float)
+        span = span - span.mean(axis=0, keepdims=True)
+        den = float(np.einsum("ij,ij->", span, span))
+        f0 = min(max(float(np.einsum("ij,ij->", err, span)) / den, 0.0), 1.0) if den > 0 else 0.0
+    fracs = np.linspace(f0, 1.0, HOLD_SEARCH_POINTS) if np.any(span) and f0 < 1.0 else np.array([f0])
+    here = pairwise(xm + ac - f0 * span)
+    iu = np.triu_indices(len(a), 1)
+    best = None
+    worths = []
+    for f in fracs:                      # ascending f: from the present point back to the origin
+        pt = xm + ac - f * span
+        end = pairwise(pt)
+        way = np.where(opening(here, end), np.inf, segment_min_distance(here, end))
+        gap = (np.minimum(way, np.linalg.norm(end, axis=-1)) - req)[iu]
+        k = int(np.argmin(gap)) if gap.size else 0
+        worths.append((float(gap[k]) if gap.size else math.inf, pt, float(f),
+                       (int(iu[0][k]), int(iu[1][k])) if gap.size else (0, 0)))
+    top = max(w for w, *_ in worths)
+    best = next(w for w in worths if w[0] >= top - CLOSING_TOL_M)
+    return HoldPoint(best[1], best[2], best[0], best[3])
+
+
 def corrected_plan(x: np.ndarray, targets_m: np.ndarray, params: FormationParams, extra_margin_m: float,
-                   *, mode: CheckMode, solver: SolverKind, speed_mps: float | None) -> Plan:
+                   *, mode: CheckMode, solver: SolverKind, speed_mps: float | None,
+                   immovable=()) -> Plan:
     """A new plan from relative positions ``x`` to the same final slots, with the
     planning margin raised by ``extra_margin_m`` (slots kept: the assignment was made
     at the event). The planner and its exact check are the ones every plan goes
-    through; an infeasible result is returned, not flown."""
+    through; an infeasible result is returned, not flown. ``immovable``: the vehicles
+    the plan at the event was told may not move (lost, or not under formation
+    control); the corrected plan keeps them where they are, as that plan did."""
     p = replace(params, margin_m=params.margin_m + max(0.0, float(extra_margin_m)))
     return make_plan(x, targets_m, p, mode=mode, solver=solver, assignment=Assignment.FIXED,
-                     speed_mps=speed_mps)
+                     speed_mps=speed_mps, immovable=tuple(immovable))
 
