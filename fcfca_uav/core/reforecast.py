@@ -255,14 +255,12 @@ def hold_point(active_m: np.ndarray, leg_origin_m: np.ndarray | None, x: np.ndar
     xm = x.mean(axis=0, keepdims=True)
     ac = a - a.mean(axis=0, keepdims=True)
     err = ac - (x - xm)
-    span = np.zeros_like(a)
-    f0 = 0.0
-    if leg_origin_m is not None:
-        span = a - np.asarray(leg_origin_m, float)
-        span = span - span.mean(axis=0, keepdims=True)
-        den = float(np.einsum("ij,ij->", span, span))
-        f0 = min(max(float(np.einsum("ij,ij->", err, span)) / den, 0.0), 1.0) if den > 0 else 0.0
-    fracs = np.linspace(f0, 1.0, HOLD_SEARCH_POINTS) if np.any(span) and f0 < 1.0 else np.array([f0])
+    # without a leg, the leg x → a: its present progress is its origin, the only candidate
+    span = a - np.asarray(x if leg_origin_m is None else leg_origin_m, float)
+    span = span - span.mean(axis=0, keepdims=True)
+    den = float(np.einsum("ij,ij->", span, span))
+    f0 = min(max(float(np.einsum("ij,ij->", err, span)) / den, 0.0), 1.0) if den > 0 else 0.0
+    fracs = np.linspace(f0, 1.0, HOLD_SEARCH_POINTS) if den > 0 and f0 < 1.0 else np.array([f0])
     here = pairwise(xm + ac - f0 * span)
     iu = np.triu_indices(len(a), 1)
     best = None
