@@ -551,13 +551,15 @@ def reforecast_step(state: GuidanceState, config: GuidanceConfig, x: np.ndarray,
     (event ``brake``), then, from rest, a corrected plan to the same slots (event
     ``replan``) with the margin raised to cover the tail (and twice what the present
     deviation took), at most ``max_extra_margin_m`` above the configured margin. When
-    the tail is not covered by any plan, the formation **holds** (event ``hold``: β
-    stays 0, each vehicle keeps its point on the checked leg) if every pair's points
-    on the legs are farther apart than d_s + its tail, and tries again after ``reforecast_retry_s``;
-    the hold ends when the verdict clears (event ``resume``) or a corrected plan is
-    found. Only when holding is not safe either does the agreed plan go on (event
-    ``reforecast``). Pure and deterministic; returns the (possibly new) state and its
-    events."""
+    the tail is not covered by any plan, the formation **holds** (event ``hold``, with
+    the formed law) at the point of the leg already flown where every pair has the most
+    room above d_s + its tail, on the way there and at it (:func:`reforecast.hold_point`;
+    ``info["safe"]``: every pair keeps d_s + its tail there), and tries again after
+    ``reforecast_retry_s``; the hold ends when the verdict clears (event ``resume``) or
+    a corrected plan is found. Only for the *present* verdict alone does the agreed
+    plan go on without a corrected plan (event ``reforecast``). A corrected plan keeps
+    the vehicles the plan at the event could not move (``GuidanceState.immovable``).
+    Pure and deterministic; returns the (possibly new) state and its events."""
     if t_s < state.replan_after_s or t_s < state.brake_until_s:
         return state, []
     stopped = math.isfinite(state.brake_until_s)    # the braking (or hold) ordered earlier is over
