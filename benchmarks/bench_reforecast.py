@@ -52,7 +52,8 @@ def one(job: tuple) -> dict:
             first_breach_t_s, breach_pair = float(res.t_s[k]), [ids[int(bad[0][0])], ids[int(bad[0][1])]]
             break
     reactions = [[round(t, 1), kind, {k: v for k, v in info.items() if k in ("pairs", "clearance_m",
-                  "clearance_on_leg_m", "tail_m", "extra_margin_m", "reason")}]
+                  "clearance_on_leg_m", "tail_m", "extra_margin_m", "reason", "safe", "hold_slack_m",
+                                                "hold_pair", "hold_fraction")}]
                  for t, kind, info in res.guidance_events if kind in ("brake", "replan", "hold", "reforecast",
                                                                       "resume")]
     return {"factor": factor, "seed": seed, "swap": list(swap), "reforecast": reforecast,
