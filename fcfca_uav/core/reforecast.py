@@ -20,8 +20,9 @@ guidance (:func:`fcfca_uav.core.guidance.reforecast_step`) asks the rest of the 
 from the points on the checked legs, to keep d_s plus the measured tail (4σ) of
 every pair's relative deviation, and, from the measured positions, to keep d_s + the
 margin − a trigger. The reaction is a corrected plan (:func:`corrected_plan`: the
-same planner and exact check as any plan, the margin raised to cover the tail) or a
-formation-wide hold. Everything here is pure and deterministic: the same measured
+same planner and exact check as any plan, the margin raised to cover the tail, the
+immovable vehicles kept) or a formation-wide hold at the point of the leg already flown
+where every pair has the most room above d_s + its tail (:func:`hold_point`). Everything here is pure and deterministic: the same measured
 positions give the same verdict and the same plan.
 
 Docs: docs/core.md "Re-forecast in flight" (including why a companion may not apply
