@@ -9,7 +9,11 @@ ground truth (:class:`GroundTruth`, every tick's true positions).
 Waits are in simulated time: :meth:`Scenario.sleep_sim` and :meth:`Scenario.wait_sim`
 read the fleet's clock, and their wall-clock timeouts are scaled to the speed the fleet
 achieves (a starved machine runs slower than ``speedup``), so a busy machine slows a
-test down instead of failing it. :class:`CpuHog` starves the machine on purpose.
+test down instead of failing it. A process start is waited for by its own line
+(``FCFCA_COMPANION_READY``, ``..._ENGAGED``: :meth:`Proc.wait_line`) with a generous
+ceiling, :data:`START_CEILING_S`, that is a safety net against a hung process, not a
+measurement: a companion took 20 wall seconds to say READY at load 30. Nothing in an e2e
+test judges a wall-clock interval. :class:`CpuHog` starves the machine on purpose.
 """
 
 from __future__ import annotations
@@ -39,6 +43,9 @@ from sitl_harness.profiles import ARDUPILOT
 ROOT = Path(__file__).resolve().parents[2]
 PY = sys.executable
 HOME = GeoPoint(30.0, 120.0, 0.0)
+#: Wall seconds a process start (interpreter, imports, sockets, the autopilot's first
+#: messages) may take before the test gives up on it: a safety net, not a measurement.
+START_CEILING_S = 240.0
 
 
 class GroundTruth:
@@ -52,12 +59,35 @@ class GroundTruth:
         self.t: list[float] = []
         self.pos: list[np.ndarray] = []
         self.setpoints: list[list[int]] = []      # per tick: each vehicle's setpoints accepted so far
+        self.modes: list[list] = []               # per tick: each vehicle's flight mode (FlightMode)
         fleet.on_tick = self._on_tick
 
     def _on_tick(self, t_s: float, vehicles) -> None:
         self.pos.append(self.offsets + np.array([ap.state.pos_ned_m[:2] for ap in vehicles]))
         self.setpoints.append([ap.stats["setpoints_accepted"] for ap in vehicles])
+        self.modes.append([ap.mode for ap in vehicles])
         self.t.append(t_s)
+
+    def first_in_mode(self, instance: int, mode, since_sim: float = -math.inf) -> float | None:
+        """The first simulated time (since ``since_sim``) at which the vehicle flew in
+        ``mode``, by the simulator's own state (not its telemetry), or None."""
+        n = len(self.t)
+        for k in range(n):
+            if self.t[k] >= since_sim and self.modes[k][instance] is mode:
+                return self.t[k]
+        return None
+
+    def last_setpoint_s(self, instance: int, until_sim: float = math.inf) -> float | None:
+        """The simulated time of the last tick (up to ``until_sim``) at which the vehicle
+        accepted a setpoint, or None."""
+        n = len(self.t)
+        last = None
+        for k in range(1, n):
+            if self.t[k] > until_sim:
+                break
+            if self.setpoints[k][instance] > self.setpoints[k - 1][instance]:
+                last = self.t[k]
+        return last
 
     def setpoint_window(self, instance: int, t0_sim: float, t1_sim: float) -> tuple[float, float]:
         """(setpoints the vehicle accepted per simulated second, largest simulated gap
@@ -175,7 +205,10 @@ class Proc:
         for line in self.popen.stdout:
             self.out.append(line.rstrip("\n"))
 
-    def wait_line(self, prefix: str, timeout: float) -> str:
+    def wait_line(self, prefix: str, timeout: float = START_CEILING_S) -> str:
+        """The first output line starting with ``prefix``; ``timeout`` (wall s) is a ceiling
+        against a hung process, not a measurement (a process start on a starved machine
+        takes what it takes)."""
         end = time.monotonic() + timeout
         while time.monotonic() < end:
             for line in list(self.out):
@@ -354,6 +387,9 @@ class Scenario:
         return out
 
     def wait_until(self, pred, timeout_wall: float, what: str, poll: float = 0.05):
+        """``pred()`` true within ``timeout_wall`` wall seconds. Only for what runs on no
+        simulated clock; anything the fleet or a companion does is waited for with
+        :meth:`wait_sim`."""
         end = time.monotonic() + timeout_wall
         while time.monotonic() < end:
             v = pred()

@@ -3,7 +3,10 @@ processes, a ground station socket. Faster than real time: the fleet runs at
 ``--speedup K`` and every companion at ``--time-scale K``.
 
 Distances come from the vehicles' own telemetry (GLOBAL_POSITION_INT on their gcs
-links); modes from their HEARTBEATs.
+links); modes from their HEARTBEATs. Every wait is in simulated time (the harness's
+``wait_sim``/``sleep_sim``, guarded by the speed the fleet achieves) and every interval
+judged is simulated, so a starved machine slows a test down instead of failing it; a
+process start is waited for by its own READY/ENGAGED line under a generous ceiling.
 """
 
 from __future__ import annotations
@@ -42,9 +45,9 @@ def _engage(sc: Scenario, *extra: str, ids=(0, 1)) -> None:
     for k, vid in enumerate(ids):
         sc.start(vid, k, *extra)
     for vid in ids:
-        ready = sc.procs[vid].wait_line("FCFCA_COMPANION_READY", 20)
+        ready = sc.procs[vid].wait_line("FCFCA_COMPANION_READY")
         assert f"id={vid} " in ready
-        sc.procs[vid].wait_line("FCFCA_COMPANION_ENGAGED", 30)
+        sc.procs[vid].wait_line("FCFCA_COMPANION_ENGAGED")
 
 
 def _pair_errors(sc: Scenario, slots_m) -> float:
@@ -71,17 +74,16 @@ def test_outfield_swap_fcfca(tmp_path):
         # PX4 procedure: setpoints streamed for > 1 s before OFFBOARD was asked for
         warm = [e for e in p0.events("engage") if e[2]["frm"] == "warmup"][0][2]
         assert warm["streamed_s"] > 1.0 and warm["setpoints"] >= 20
-        # formed: UAV1 60 m behind, within k_c sigma (7 m); waited for, bounded, since the
-        # simulated time a wall-clock sleep covers shrinks on a loaded machine
+        # formed: UAV1 60 m behind, within k_c sigma (7 m)
         def formed_behind():
             rel = _relative(sc, 1, 2)
             return abs(rel[0] + 60.0) < 7.0 and abs(rel[1]) < 7.0
         sc.sleep_sim(10.0)
-        sc.wait_until(formed_behind, 30.0 / K * 1.5, "UAV1 60 m behind UAV0 within 7 m")
-        t_cmd = time.monotonic()
+        sc.wait_sim(formed_behind, 45.0, "UAV1 60 m behind UAV0 within 7 m")
+        t_cmd, s_cmd = time.monotonic(), sc.sim_now()
         sc.send_command(1, ids=[0, 1], targets=[(0.0, 0.0), (100.0, 0.0)])
-        sc.wait_until(lambda: p0.events("formed") and p1.events("formed"), 120 / K * 1.5, "formed")
-        t_formed = time.monotonic()
+        sc.wait_sim(lambda: p0.events("formed") and p1.events("formed"), 180.0, "formed")
+        s_formed = sc.sim_now()
         # the collision was forecast, one plan (same digest) started on both, transition flown
         assert p0.events("forecast")[0][2]["collisions"] == [[0, 1]]
         ann = p0.events("plan_announced")[0][2]
@@ -98,7 +100,7 @@ def test_outfield_swap_fcfca(tmp_path):
         rel = _relative(sc, 1, 2)
         assert abs(rel[0] - 100.0) < 7.1 and abs(rel[1]) < 7.1, rel          # UAV1 100 m ahead
         dmin = sc.min_distance(t_cmd - 1.0)
-        forming_s = (t_formed - t_cmd) * K
+        forming_s = s_formed - s_cmd
         print(f"\noutfield FCFCA: min distance {dmin:.2f} m, formed {forming_s:.1f} s after the command")
         assert dmin > D_S
         assert sc.min_distance() > D_S
@@ -136,7 +138,7 @@ def test_outfield_swap_baseline_breaches(tmp_path):
         t_cmd = time.monotonic()
         sc.send_command(1, ids=[0, 1], targets=[(0.0, 0.0), (100.0, 0.0)])
         p0 = sc.procs[0]
-        sc.wait_until(lambda: sc.min_distance(t_cmd) <= D_S, 60 / K * 1.5, "UAV1 inside d_s (baseline)")
+        sc.wait_sim(lambda: sc.min_distance(t_cmd) <= D_S, 90.0, "UAV1 inside d_s (baseline)")
         sc.sleep_sim(3.0)
         assert not p0.events("forecast") and not p0.events("plan")   # baseline never forecasts
         dmin = sc.min_distance(t_cmd)
@@ -157,11 +159,11 @@ def test_six_vehicle_swap_with_20pct_loss(tmp_path):
         _engage(sc, "--net-loss", "0.2", ids=cfg.ids)
         assert all("autopilot=ardupilot vehicle=multirotor" in sc.procs[v].out[0] for v in cfg.ids)
         sc.sleep_sim(6.0)
-        t_cmd = time.monotonic()
+        t_cmd, s_cmd = time.monotonic(), sc.sim_now()
         sc.send_command(1, swap=(2, 5), loss=0.2, rng=random.Random(7))
         procs = [sc.procs[v] for v in cfg.ids]
-        sc.wait_until(lambda: all(p.events("formed") for p in procs), 120 / K * 1.5, "six formed")
-        forming_s = (time.monotonic() - t_cmd) * K
+        sc.wait_sim(lambda: all(p.events("formed") for p in procs), 180.0, "six formed")
+        forming_s = sc.sim_now() - s_cmd
         digests = set()
         for p in procs:
             got = p.events("plan_received") or p.events("plan_announced")
@@ -199,19 +201,23 @@ def test_kill_companion_mid_transition_then_stale_peer_blocks(tmp_path):
         p0, p1 = sc.procs[0], sc.procs[1]
         sc.sleep_sim(6.0)
         sc.send_command(1, ids=[0, 1], targets=[(0.0, 0.0), (100.0, 0.0)])
-        sc.wait_until(lambda: p1.events("plan_started"), 10, "plan started")
+        sc.wait_sim(lambda: p1.events("plan_started"), 30.0, "plan started")
         sc.sleep_sim(5.0)                                   # mid-transition
         assert not p1.events("restore")
-        t_kill = time.monotonic()
+        t_kill, s_kill = time.monotonic(), sc.sim_now()
         wall_kill_us = time.time() * 1e6
         p1.popen.send_signal(signal.SIGKILL)
         p1.popen.wait(5)
-        # the vehicle leaves OFFBOARD on its own failsafe within COM_OF_LOSS_T (1 s) + a tick
-        def held():
-            ms = sc.modes(2, t_kill)
-            return [t for t, m in ms if m is modes.FlightMode.HOLD]
-        t_hold = sc.wait_until(held, 3.0 / K + 2.0, "vehicle 1 failsafe to HOLD")[0]
-        assert (t_hold - t_kill) * K < 2.5
+        # the vehicle leaves OFFBOARD on its own failsafe COM_OF_LOSS_T (1 s) after its last
+        # setpoint, plus a tick, by the simulator's clock and state ...
+        s_hold = sc.wait_sim(lambda: sc.truth.first_in_mode(1, modes.FlightMode.HOLD, s_kill), 6.0,
+                             "vehicle 1 failsafe to HOLD")
+        s_last = sc.truth.last_setpoint_s(1, s_hold)
+        assert s_last is not None and 0.9 < s_hold - s_last < 1.5, (s_last, s_hold)
+        assert s_hold - s_kill < 2.5
+        # ... and says so in its HEARTBEAT
+        sc.wait_sim(lambda: [t for t, m in sc.modes(2, t_kill) if m is modes.FlightMode.HOLD], 6.0,
+                    "vehicle 1's HEARTBEAT in HOLD")
         texts = [bytes(m.text, "latin1") if isinstance(m.text, str) else bytes(m.text)
                  for _, m in sc.telemetry.of("STATUSTEXT", t_kill)]
         assert any(b"offboard lost" in t.lower() for t in texts), texts
@@ -219,12 +225,14 @@ def test_kill_companion_mid_transition_then_stale_peer_blocks(tmp_path):
         sp = [t for t, m in read_messages(p1.tlog_path.read_bytes()) if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
         assert sp and sp[-1] * 1e6 <= wall_kill_us
         # companion 0: peer 1 stale, reported to the ground station
-        sc.wait_until(lambda: p0.events("peer_stale"), 3.0, "peer stale")
-        sc.wait_until(lambda: [m for _, m in sc.gcs.of("FCFCA_STATUS", t_kill) if m.vehicle_id == 0 and m.stale_mask == 2],
-                      3.0, "FCFCA_STATUS with vehicle 1 stale")
-        # a new configuration that moves the stale vehicle is refused; vehicle 0 keeps its slot
-        sc.send_command(2, swap=(0, 1))
-        sc.wait_until(lambda: [e for e in p0.events("plan_announced") if e[2]["epoch"] == 2], 5.0, "epoch 2 decision")
+        sc.wait_sim(lambda: p0.events("peer_stale"), 9.0, "peer stale")
+        sc.wait_sim(lambda: [m for _, m in sc.gcs.of("FCFCA_STATUS", t_kill) if m.vehicle_id == 0 and m.stale_mask == 2],
+                    9.0, "FCFCA_STATUS with vehicle 1 stale")
+        # a new configuration that moves the stale vehicle (only it: on a starved machine vehicle
+        # 0's own inputs may look old for a moment too, and a swap would be refused for it) is
+        # refused; vehicle 0 keeps its slot
+        sc.send_command(2, ids=[0, 1], targets=[(0.0, 0.0), (140.0, 0.0)])
+        sc.wait_sim(lambda: [e for e in p0.events("plan_announced") if e[2]["epoch"] == 2], 15.0, "epoch 2 decision")
         dec = [e for e in p0.events("plan_announced") if e[2]["epoch"] == 2][0][2]
         assert dec["status"] == "refused" and "vehicle 1 is stale or uncontrolled" in dec["reason"]
         sc.sleep_sim(2.0)
@@ -288,7 +296,7 @@ def test_stalled_companion_stops_streaming_and_never_resumes_stale(tmp_path):
         sc.sleep_sim(3.0)
         wall_cont = time.time()
         os.kill(p1.popen.pid, signal.SIGCONT)
-        sc.wait_until(lambda: p1.events("loop_stall"), 5.0, "stall logged")
+        sc.wait_sim(lambda: p1.events("loop_stall"), 15.0, "stall logged")
         assert p1.events("loop_stall")[0][2]["late_ms"] > 0.5 * 3000 / K
         sc.sleep_sim(2.0)
         assert any(m is modes.FlightMode.HOLD for _, m in sc.modes(2, t_stop))
@@ -315,8 +323,8 @@ def test_autopilot_over_udpin_and_tcp(tmp_path):
         sc.start(0, 0, url=f"udpin:127.0.0.1:{listen}")
         sc.start(1, 1, url=f"tcp:127.0.0.1:{relay.port}")
         for vid in (0, 1):
-            assert "autopilot=px4" in sc.procs[vid].wait_line("FCFCA_COMPANION_READY", 20)
-            sc.procs[vid].wait_line("FCFCA_COMPANION_ENGAGED", 30)
+            assert "autopilot=px4" in sc.procs[vid].wait_line("FCFCA_COMPANION_READY")
+            sc.procs[vid].wait_line("FCFCA_COMPANION_ENGAGED")
         t0 = time.monotonic()
         sc.sleep_sim(8.0)
         assert relay.packets_up > 50

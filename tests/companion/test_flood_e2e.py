@@ -32,14 +32,16 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import socket
 import subprocess
+import threading
 import time
 from pathlib import Path
 
 import pytest
 
-from harness import PY, ROOT, Scenario, fixed_wing_spec
+from harness import PY, ROOT, START_CEILING_S, Scenario, fixed_wing_spec
 from fcfca_uav.mavlink import codec
 from fcfca_uav.mavlink.codec import Encoder, mav
 from fcfca_uav.mavlink.signing import Verdict, Verifier
@@ -67,6 +69,7 @@ for s in socks:
 kinds = {"random": 0, "bitflip": 0, "unsigned": 0}
 signed = [p for p in samples if p[0] == 0xFD and p[2] & 1]
 unsigned = [p for p in samples if not (p[0] == 0xFD and p[2] & 1)]
+print("FLOODING", flush=True)          # started: the test times the flood from here
 t0 = time.monotonic(); sent = 0; errors = 0
 while True:
     now = time.monotonic()
@@ -98,6 +101,29 @@ def _rejections(proc) -> dict:
     return ev[-1][2] if ev else {"total": 0, "unsigned": 0, "bad_signature": 0, "replayed": 0, "malformed": 0}
 
 
+class _Lines:
+    """A process's stdout lines, read by a thread as they come."""
+
+    def __init__(self, popen: subprocess.Popen) -> None:
+        self.popen = popen
+        self.lines: list[str] = []
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        for line in self.popen.stdout:
+            self.lines.append(line.rstrip("\n"))
+
+    def wait_count(self, n: int, what: str, ceiling_s: float = START_CEILING_S) -> None:
+        """At least ``n`` lines; the wall ceiling is a safety net against a hung process
+        (a start on a starved machine takes what it takes), not a measurement."""
+        end = time.monotonic() + ceiling_s
+        while len(self.lines) < n:
+            assert self.popen.poll() is None or len(self.lines) >= n, \
+                f"{what}: exited {self.popen.returncode}: {self.popen.stderr.read()[-2000:]}"
+            assert time.monotonic() < end, f"{what}: fewer than {n} lines within {ceiling_s} s"
+            time.sleep(0.02)
+
+
 def _swap(epoch: int, a: int, b: int) -> dict:
     return dict(epoch=epoch, target_n=[0.0] * 8, target_e=[0.0] * 8, command=mav.FCFCA_COMMAND_SWAP, count=0,
                 vehicle_ids=[0] * 8, swap_a=a, swap_b=b)
@@ -111,12 +137,13 @@ def test_garbage_flood_and_replayed_plan_change_nothing(tmp_path):
     specs = [fixed_wing_spec("px4", 0.0), fixed_wing_spec("px4", -60.0)]
     sc = Scenario(tmp_path, specs, OUTFIELD.read_text(), speedup=K)
     g2 = free_udp_port_range(1)                            # a real fcfca-gcs watch --key listens here
+    others: list[subprocess.Popen] = []                     # the station and the flooder, always stopped
     try:
         sc.start(0, 0, "--key", str(kf), "--gcs", f"udp:127.0.0.1:{g2}")
         sc.start(1, 1, "--key", str(kf), "--gcs", f"udp:127.0.0.1:{g2}")
         for k in (0, 1):
-            sc.procs[k].wait_line("FCFCA_COMPANION_READY", 90)       # a process start on a starved machine
-            sc.procs[k].wait_line("FCFCA_COMPANION_ENGAGED", 120)
+            sc.procs[k].wait_line("FCFCA_COMPANION_READY")
+            sc.procs[k].wait_line("FCFCA_COMPANION_ENGAGED")
         p0, p1 = sc.procs[0], sc.procs[1]
         sc.sleep_sim(3.0)
 
@@ -161,25 +188,30 @@ def test_garbage_flood_and_replayed_plan_change_nothing(tmp_path):
         sc.sleep_sim(FLOOD_WALL_S * K)
         base_rate, base_gap = sc.truth.setpoint_window(0, s_base0, sc.sim_now())
 
+        # the station runs until stopped (Ctrl-C) after the flood; the flood starts once the
+        # station prints its first view, and is timed from the flooder's own start line
+        # (each process takes seconds to start on a starved machine)
         watch = subprocess.Popen([str(Path(PY).parent / "fcfca-gcs"), "watch", "--json", "--key", str(kf), "--link",
-                                  f"udpin:127.0.0.1:{g2}", "--duration", str(FLOOD_WALL_S + 4.0), "--interval", "0.5"],
+                                  f"udpin:127.0.0.1:{g2}", "--interval", "0.5"],
                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        time.sleep(1.0)
+        others.append(watch)
+        w_lines = _Lines(watch)
+        w_lines.wait_count(1, "fcfca-gcs watch")
         targets = [list(sc.net_addr(0)), ["127.0.0.1", g2]]     # the companion's one socket, the station
         fl = subprocess.Popen([PY, str(script), json.dumps(targets), str(FLOOD_RATE), str(FLOOD_WALL_S), "7",
                                str(samples)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        others.append(fl)
+        fl_lines = _Lines(fl)
+        fl_lines.wait_count(1, "the flooder")
         t_fl0, s_fl0 = time.monotonic(), sc.sim_now()
-        time.sleep(FLOOD_WALL_S / 2)
+        time.sleep(FLOOD_WALL_S / 2)                            # the flooder's own duration is wall time
         for pkt in plans[:3]:                                   # the old plan, replayed mid-flood
             for k in (0, 1):
                 sc.gcs.sock.sendto(pkt, sc.net_addr(k))
-        out, err = fl.communicate(timeout=FLOOD_WALL_S + 20)
+        fl_lines.wait_count(2, "the flooder's figures")
         t_fl1, s_fl1 = time.monotonic(), sc.sim_now()
-        assert fl.returncode == 0, err
-        flood = json.loads(out)
-        w_out, w_err = watch.communicate(timeout=30)
-        assert watch.returncode == 0, w_err
-        snaps = [json.loads(line) for line in w_out.strip().splitlines()]
+        assert fl.wait(START_CEILING_S) == 0, fl.stderr.read()
+        flood = json.loads(fl_lines.lines[1])
         edge = 0.2 * K                                          # simulated seconds off each end
         rate, gap = sc.truth.setpoint_window(0, s_fl0 + edge, s_fl1 - edge)
         c_rate, c_gap = sc.truth.setpoint_window(1, s_fl0 + edge, s_fl1 - edge)
@@ -197,6 +229,11 @@ def test_garbage_flood_and_replayed_plan_change_nothing(tmp_path):
 
         # the rejections were counted (the event log writes at most one line a second)
         sc.sleep_sim(1.5)
+        # the station's view after the flood: two more of its (0.5 s) views, then Ctrl-C
+        w_lines.wait_count(len(w_lines.lines) + 2, "fcfca-gcs watch after the flood")
+        watch.send_signal(signal.SIGINT)
+        assert watch.wait(START_CEILING_S) == 0, watch.stderr.read()
+        snaps = [json.loads(line) for line in w_lines.lines]
         r0, r1 = _rejections(p0), _rejections(p1)
         got = r0["total"] - before[0]["total"]
         print(f"companion 0 rejected {got} packets: {r0}; companion 1: {r1}")
@@ -228,4 +265,8 @@ def test_garbage_flood_and_replayed_plan_change_nothing(tmp_path):
         assert sorted(c["id"] for c in last["companions"]) == [0, 1]
         assert all(not c["stale"] for c in last["companions"]), last["companions"]
     finally:
+        for p in others:
+            if p.poll() is None:
+                p.kill()
+                p.wait(10)
         sc.close()

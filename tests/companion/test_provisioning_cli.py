@@ -88,17 +88,24 @@ def test_gcs_provision_options_and_what_it_sends(tmp_path, capsys):
     import socket
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
-    sock.settimeout(3.0)
+    sock.settimeout(0.2)
     try:
         p = subprocess.Popen([str(BIN / "fcfca-gcs"), "provision", "--key", str(key), "--current-key", str(cur),
                               "--companion", f"127.0.0.1:{sock.getsockname()[1]}", "--listen", "0", "--timeout",
                               "1", "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        # listened for until the process has ended (it takes ~5 s to start on a starved
+        # machine); the ceiling is a safety net, not a measurement
         got = []
-        end = time.monotonic() + 3
+        end = time.monotonic() + 120.0
         while time.monotonic() < end and not got:
-            data, _ = sock.recvfrom(65536)
+            try:
+                data, _ = sock.recvfrom(65536)
+            except socket.timeout:
+                if p.poll() is not None:
+                    break                    # ended, and nothing is left in the socket
+                continue
             got = [m for m in Parser().feed_datagram(data) if m.get_type() == "SETUP_SIGNING"]
-        out, _ = p.communicate(timeout=10)
+        out, _ = p.communicate(timeout=120)
         assert p.returncode == 1
         res = json.loads(out)
         assert res["action"] == "rotate" and res["companions"][0]["result"] == "no answer"
