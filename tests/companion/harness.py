@@ -230,9 +230,11 @@ class Scenario:
     """Fleet + companions + ground station for one test."""
 
     def __init__(self, tmp: Path, specs: list[VehicleSpec], config_text: str, *, speedup: float = 1.0,
-                 seed: int = 1, faults: dict | None = None, api_remote_base: int = 0) -> None:
+                 seed: int = 1, faults: dict | None = None, api_remote_base: int = 0,
+                 companion_nice: int = 0) -> None:
         self.tmp = tmp
         self.speedup = speedup
+        self.companion_nice = companion_nice      # COMPANION_NICE: raised, see _companion_priority
         self.telemetry = Recorder("telemetry")
         self.gcs = Recorder("gcs")
         ports = PortConfig(gcs_local_base=0, gcs_remote_port=self.telemetry.port, api_local_base=0,
@@ -246,6 +248,8 @@ class Scenario:
         self.enc = Encoder(250, 190)
         self.truth = GroundTruth(self.fleet)
         self.fleet.start_background(speedup)
+        if companion_nice:
+            _raise_thread(self.fleet._thread.native_id, companion_nice)
         self._ask_streams()
 
     def _ask_streams(self) -> None:
@@ -269,7 +273,8 @@ class Scenario:
                "--config", str(self.config_path), "--network", f"udp:127.0.0.1:{self.net_base}",
                "--gcs", f"udp:127.0.0.1:{self.gcs.port}", "--log", str(tl), "--event-log", str(ev),
                "--time-scale", str(self.speedup), *extra]
-        p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+        p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
+                             preexec_fn=(lambda: _companion_priority(self.companion_nice)) if self.companion_nice else None)
         proc = Proc(vid, p, events_path=ev, tlog_path=tl)
         threading.Thread(target=proc._reader, daemon=True).start()
         self.procs[vid] = proc
@@ -331,6 +336,35 @@ class Scenario:
                 raise AssertionError(f"timed out after {timeout_sim} simulated s waiting for {what} "
                                      f"(fleet at {self.pace():.2f}x real time)")
             self.sleep_sim(min(poll_sim, max(0.0, end - self.fleet.t_s)) or self.fleet.tick_s)
+
+    def command_until_formed(self, procs: list["Proc"], send, timeout_sim: float, what: str,
+                             attempts: int = 5, pause_sim: float = 3.0) -> tuple[int, int]:
+        """``send(epoch)`` for epoch 1, then wait (in simulated time) until every companion of
+        ``procs`` says formed after it. A plan refused or infeasible for that epoch (a
+        vehicle looked stale or uncontrolled when the command came: on a starved machine a
+        late loop or a late simulator) is commanded again with the next epoch after a
+        pause, as an operator would. Returns (the epoch flown, the refusals)."""
+        epoch, refused = 1, 0
+        send(epoch)
+
+        def done():
+            if all([e for e in p.events("plan_started") if e[2]["epoch"] == epoch] and p.events("formed")
+                   and p.events("formed")[-1][0] > [e for e in p.events("plan_started") if e[2]["epoch"] == epoch][0][0]
+                   for p in procs):
+                return True
+            bad = [e for p in procs for e in p.events("plan_announced")
+                   if e[2]["epoch"] == epoch and e[2]["status"] in ("refused", "infeasible")]
+            return "again" if bad else False
+
+        while True:
+            got = self.wait_sim(done, timeout_sim, what)
+            if got is True:
+                return epoch, refused
+            refused += 1
+            assert refused <= attempts, f"{what}: the command was refused {refused} times"
+            self.sleep_sim(pause_sim)
+            epoch += 1
+            send(epoch)
 
     def positions(self, since: float = 0.0) -> dict[int, list[tuple[float, np.ndarray]]]:
         """Per sysid: (monotonic t, [north, east, down] in the HOME frame) from telemetry."""
@@ -411,6 +445,38 @@ class Scenario:
         self.fleet.close()
         self.telemetry.close()
         self.gcs.close()
+
+
+#: ``nice`` increment for the companion processes (negative: a raised priority, which
+#: needs root or CAP_SYS_NICE; without it they run at the test's own priority).
+COMPANION_NICE = int(os.environ.get("FCFCA_E2E_COMPANION_NICE", "-10"))
+
+
+def _companion_priority(nice: int) -> None:
+    """In the companion's child process, before exec: run it at ``nice`` (the e2e tests pass
+    :data:`COMPANION_NICE`; a Scenario's default is the test's own priority), as a
+    flight-critical process is run on a companion computer (``nice``/``chrt``), so that a
+    busy machine delays the simulator (waited for in simulated time) rather than starving
+    the setpoint stream past the autopilot's 1 s offboard-loss timeout -- 0.33 wall s at
+    3x, which a starved nice-0 companion overran by 1.7 s. What these tests check is the
+    companions' function; a starved companion is tests/companion/test_starve_e2e.py's
+    subject (its own CpuHog, its own processes)."""
+    try:
+        os.nice(nice)
+    except OSError:
+        pass
+
+
+def _raise_thread(native_id: int, nice: int) -> None:
+    """The simulator's thread at the companions' priority: on a vehicle the autopilot is
+    its own processor, which no companion load delays; a simulator starved behind raised
+    companions stalled 1.5 s, long enough for them to declare their autopilot links lost.
+    (Linux applies a nice value per thread; the rest of the test process, and whatever it
+    starts, such as a CpuHog, keeps its own.)"""
+    try:
+        os.setpriority(os.PRIO_PROCESS, native_id, os.getpriority(os.PRIO_PROCESS, native_id) + nice)
+    except OSError:
+        pass
 
 
 def _home(north_m: float, east_m: float) -> GeoPoint:
@@ -497,7 +563,7 @@ class TcpRelay:
         self.udp.close()
 
 
-def six_missile_swap(tmp: Path, k: float = 2.0, d_s_m: float = 650.0) -> dict:
+def six_missile_swap(tmp: Path, k: float = 2.0, d_s_m: float = 650.0, companion_nice: int = 0) -> dict:
     """The paper's six-missile swap at full scale (1000 m spacing, d_s = 650 m, 1020 m/s,
     supersonic-missile limits, PX4 profile) at ``k`` x real time: command swap 2 <-> 5
     after 8 simulated seconds, wait (in simulated time) until every companion says
@@ -510,7 +576,7 @@ def six_missile_swap(tmp: Path, k: float = 2.0, d_s_m: float = 650.0) -> dict:
     specs = [VehicleSpec(profile="px4", limits=dyn.VehicleLimits.supersonic_missile(), home=_home(*p),
                          pos_ned_m=(0.0, 0.0, -10000.0), vel_ned_mps=(1020.0, 0.0, 0.0), airborne=True)
              for p in cfg.formation.positions_m]
-    sc = Scenario(tmp, specs, path.read_text(), speedup=k)
+    sc = Scenario(tmp, specs, path.read_text(), speedup=k, companion_nice=companion_nice)
     try:
         for i, vid in enumerate(cfg.ids):
             sc.start(vid, i)

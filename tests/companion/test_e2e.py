@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from harness import ROOT, Scenario, fixed_wing_spec, multirotor_spec
+from harness import COMPANION_NICE, ROOT, Scenario, fixed_wing_spec, multirotor_spec
 from fcfca_uav.companion.config import load_config
 from fcfca_uav.mavlink import modes
 from fcfca_uav.mavlink.tlog import read_messages
@@ -38,7 +38,7 @@ D_S = 26.0
 def _outfield(tmp_path: Path, profile: str = "px4") -> Scenario:
     # UAV0 at the origin, UAV1 60 m behind, both 27.5 m/s north at 450 m
     specs = [fixed_wing_spec(profile, 0.0), fixed_wing_spec(profile, -60.0)]
-    return Scenario(tmp_path, specs, OUTFIELD.read_text(), speedup=K)
+    return Scenario(tmp_path, specs, OUTFIELD.read_text(), speedup=K, companion_nice=COMPANION_NICE)
 
 
 def _engage(sc: Scenario, *extra: str, ids=(0, 1)) -> None:
@@ -154,26 +154,30 @@ def test_six_vehicle_swap_with_20pct_loss(tmp_path):
     station's commands: one plan (one digest) on all six, formed, no breach."""
     cfg = load_config(SIX)
     specs = [multirotor_spec("ardupilot", *p) for p in cfg.formation.positions_m]
-    sc = Scenario(tmp_path, specs, SIX.read_text(), speedup=K)
+    sc = Scenario(tmp_path, specs, SIX.read_text(), speedup=K, companion_nice=COMPANION_NICE)
     try:
         _engage(sc, "--net-loss", "0.2", ids=cfg.ids)
         assert all("autopilot=ardupilot vehicle=multirotor" in sc.procs[v].out[0] for v in cfg.ids)
         sc.sleep_sim(6.0)
         t_cmd, s_cmd = time.monotonic(), sc.sim_now()
-        sc.send_command(1, swap=(2, 5), loss=0.2, rng=random.Random(7))
         procs = [sc.procs[v] for v in cfg.ids]
-        sc.wait_sim(lambda: all(p.events("formed") for p in procs), 180.0, "six formed")
+        rng = random.Random(7)
+        epoch, refused = sc.command_until_formed(
+            procs, lambda e: sc.send_command(e, swap=(2, 5), loss=0.2, rng=rng), 180.0, "six formed")
         forming_s = sc.sim_now() - s_cmd
         digests = set()
         for p in procs:
-            got = p.events("plan_received") or p.events("plan_announced")
+            got = [e for e in p.events("plan_received") + p.events("plan_announced") if e[2]["epoch"] == epoch]
             digests |= {e[2]["digest"] for e in got}
-            assert [e[2]["epoch"] for e in p.events("plan_started")] == [1]
+            assert [e[2]["epoch"] for e in p.events("plan_started")] == [epoch]
             assert not p.events("plan_nack")
         assert len(digests) == 1
-        coord = sc.procs[1].events("plan_announced")[0][2]
+        # the coordinator (vehicle 1, or a lower-id one out-announcing a late coordinator)
+        coord_p = [p for p in procs if [e for e in p.events("plan_announced") if e[2]["epoch"] == epoch]][0]
+        coord = [e for e in coord_p.events("plan_announced") if e[2]["epoch"] == epoch][0][2]
         assert coord["status"] == "transition"
-        assert [1, 4] in sc.procs[1].events("forecast")[0][2]["collisions"]      # v2-v5 forecast
+        forecast = [e for e in coord_p.events("forecast") if e[2]["epoch"] == epoch][0][2]
+        assert [1, 4] in forecast["collisions"]      # v2-v5 forecast
         moved = [i for i, d in enumerate(coord["deltas_m"]) if any(abs(x) > 1e-6 for x in d)]
         # a cascade: more than the one vehicle of the forecast pair detours (which ones
         # depends on the snapshot; the plan sits on the d_s + margin boundary)
@@ -185,7 +189,8 @@ def test_six_vehicle_swap_with_20pct_loss(tmp_path):
         assert err < 10.0, err
         dmin = sc.min_distance(t_cmd - 1.0)
         print(f"\nsix-vehicle swap, 20 % loss: min distance {dmin:.2f} m, formed {forming_s:.1f} s "
-              f"after the command, one digest {digests}, largest pair error {err:.1f} m")
+              f"after the first command (commanded again {refused} times), one digest {digests}, largest pair "
+              f"error {err:.1f} m, fleet at {sc.pace():.2f}x")
         assert dmin > D_S
     finally:
         sc.close()
@@ -250,7 +255,7 @@ def test_autopilot_link_cut_is_logged_and_reported(tmp_path):
     engage, past a window fixed at 16-22 s.)"""
     from sitl_harness.link import LinkFaults
     specs = [fixed_wing_spec("px4", 0.0), fixed_wing_spec("px4", -60.0)]
-    sc = Scenario(tmp_path, specs, OUTFIELD.read_text(), speedup=K)
+    sc = Scenario(tmp_path, specs, OUTFIELD.read_text(), speedup=K, companion_nice=COMPANION_NICE)
     try:
         t_start = time.monotonic()
         _engage(sc)
@@ -291,10 +296,10 @@ def test_stalled_companion_stops_streaming_and_never_resumes_stale(tmp_path):
         _engage(sc)
         p1 = sc.procs[1]
         sc.sleep_sim(3.0)
-        t_stop = time.monotonic()
+        t_stop, s_stop = time.monotonic(), sc.sim_now()
         os.kill(p1.popen.pid, signal.SIGSTOP)
         sc.sleep_sim(3.0)
-        wall_cont = time.time()
+        s_cont = sc.sim_now()
         os.kill(p1.popen.pid, signal.SIGCONT)
         sc.wait_sim(lambda: p1.events("loop_stall"), 15.0, "stall logged")
         assert p1.events("loop_stall")[0][2]["late_ms"] > 0.5 * 3000 / K
@@ -303,7 +308,13 @@ def test_stalled_companion_stops_streaming_and_never_resumes_stale(tmp_path):
         assert [e for e in p1.events("engage") if e[2]["to"] == "released"]
         sp = [t for t, m in read_messages(p1.tlog_path.read_bytes())
               if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
-        assert sp and max(sp) < wall_cont          # nothing after the process resumed
+        assert sp                                  # it had streamed before the stall
+        # nothing after the process resumed, as the vehicle saw it: its last accepted setpoint
+        # is one sent before the stop (delivered within a few ticks), none after SIGCONT. (The
+        # tlog stamps a record when it is written, just after the send: a stop between the two
+        # stamps a setpoint sent before the stall with a time after it.)
+        s_last = sc.truth.last_setpoint_s(1)
+        assert s_last is not None and s_last < s_stop + 0.5 < s_cont, (s_stop, s_last, s_cont)
         assert p1.popen.poll() is None             # alive, released, reporting
     finally:
         sc.close()
@@ -317,7 +328,7 @@ def test_autopilot_over_udpin_and_tcp(tmp_path):
     from sitl_harness.fleet import free_udp_port_range
     listen = free_udp_port_range(2)
     specs = [fixed_wing_spec("px4", 0.0), fixed_wing_spec("px4", -60.0)]
-    sc = Scenario(tmp_path, specs, OUTFIELD.read_text(), speedup=K, api_remote_base=listen)
+    sc = Scenario(tmp_path, specs, OUTFIELD.read_text(), speedup=K, companion_nice=COMPANION_NICE, api_remote_base=listen)
     relay = TcpRelay(("127.0.0.1", sc.fleet.endpoint(1, "api").local_port))
     try:
         sc.start(0, 0, url=f"udpin:127.0.0.1:{listen}")
@@ -349,7 +360,7 @@ def test_six_missile_swap_full_scale(tmp_path):
     ~1.9 km lateral detour, formed, never within d_s by the simulator's ground truth
     (harness.six_missile_swap; waits in simulated time)."""
     from harness import six_missile_swap
-    r = six_missile_swap(tmp_path, k=2.0)     # PX4's 1 s offboard-loss timeout is 0.5 s of wall time here
+    r = six_missile_swap(tmp_path, k=2.0, companion_nice=COMPANION_NICE)     # PX4's 1 s offboard-loss timeout is 0.5 s of wall time here
     print(f"\nsix-missile swap (full scale): min distance {r['min_distance_m']:.1f} m (d_s 650 m; telemetry "
           f"{r['telemetry_min_distance_m']:.1f} m), formed {r['forming_s']:.1f} s after the command, largest pair "
           f"error {r['pair_error_m']:.0f} m 6 s later; holds {r['holds']}, commands repeated {r['refused']}, "

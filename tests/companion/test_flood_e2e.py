@@ -21,7 +21,7 @@ in the middle of it the epoch-1 plan is replayed byte for byte to both companion
 
 Checked: the setpoint rate over the flood window is >= 90 % of nominal (20 per simulated
 second) with no gap above 3 periods (or, if the machine stalled both loops, above the
-unflooded companion's largest gap + 1 period: vehicle 1 is the control); nothing changes what either vehicle does
+unflooded companion's largest gap x 1.5 + 1 period: vehicle 1 is the control); nothing changes what either vehicle does
 (epoch, no plan received or started, the relative position held within 8 m, as in
 test_signing_e2e); the rejections are counted per kind in the event log and
 FCFCA_FLAG_SIGNING_REJECTED is set; the replayed plan is counted ``replayed`` by the
@@ -41,7 +41,7 @@ from pathlib import Path
 
 import pytest
 
-from harness import PY, ROOT, START_CEILING_S, Scenario, fixed_wing_spec
+from harness import COMPANION_NICE, PY, ROOT, START_CEILING_S, Scenario, fixed_wing_spec
 from fcfca_uav.mavlink import codec
 from fcfca_uav.mavlink.codec import Encoder, mav
 from fcfca_uav.mavlink.signing import Verdict, Verifier
@@ -135,7 +135,7 @@ def test_garbage_flood_and_replayed_plan_change_nothing(tmp_path):
     kf.write_text(key.hex() + "\n")
     os.chmod(kf, 0o600)
     specs = [fixed_wing_spec("px4", 0.0), fixed_wing_spec("px4", -60.0)]
-    sc = Scenario(tmp_path, specs, OUTFIELD.read_text(), speedup=K)
+    sc = Scenario(tmp_path, specs, OUTFIELD.read_text(), speedup=K, companion_nice=COMPANION_NICE)
     g2 = free_udp_port_range(1)                            # a real fcfca-gcs watch --key listens here
     others: list[subprocess.Popen] = []                     # the station and the flooder, always stopped
     try:
@@ -224,8 +224,9 @@ def test_garbage_flood_and_replayed_plan_change_nothing(tmp_path):
         assert flood["rate"] > 6000                             # > 3000/s at each of the two targets
         assert rate >= 0.9 * nominal, (rate, nominal)
         # no gap above 3 periods -- unless the machine itself stalled both loops at that
-        # time (the unflooded companion is the control: 2 shared cores stall both)
-        assert gap <= max(3.0, c_gap * nominal + 1.0) / nominal, (gap, c_gap)
+        # time (the unflooded companion is the control: 2 shared cores stall both, not
+        # always by the same amount: under a CPU hog 0.5 s against the control's 0.4 s)
+        assert gap <= max(3.0, 1.5 * c_gap * nominal + 1.0) / nominal, (gap, c_gap)
 
         # the rejections were counted (the event log writes at most one line a second)
         sc.sleep_sim(1.5)

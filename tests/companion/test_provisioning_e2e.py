@@ -25,7 +25,7 @@ from pathlib import Path
 
 import pytest
 
-from harness import PY, ROOT, Scenario, fixed_wing_spec
+from harness import COMPANION_NICE, PY, ROOT, Scenario, fixed_wing_spec
 from fcfca_uav.mavlink.codec import Encoder, mav
 from fcfca_uav.mavlink.signing import signing_timestamp
 from sitl_harness.fleet import free_udp_port_range
@@ -42,7 +42,7 @@ def _key_file(path: Path, key: bytes) -> Path:
     return path
 
 
-def _gcs(*args, timeout=40):
+def _gcs(*args, timeout=120):    # a ceiling: a process start takes seconds on a starved machine
     return subprocess.run([str(BIN / "fcfca-gcs"), *args], capture_output=True, text=True, timeout=timeout)
 
 
@@ -56,7 +56,7 @@ def test_provisioned_by_fcfca_gcs_then_unsigned_refused_signed_flown(tmp_path):
     specs = [replace(fixed_wing_spec("px4", 0.0), signing_key=ap_key,
                      signing_timestamp=signing_timestamp(time.time())),
              fixed_wing_spec("px4", -60.0)]
-    sc = Scenario(tmp_path, specs, OUTFIELD.read_text(), speedup=K)
+    sc = Scenario(tmp_path, specs, OUTFIELD.read_text(), speedup=K, companion_nice=COMPANION_NICE)
     kf = [tmp_path / f"c{k}" / "formation.key" for k in (0, 1)]
     try:
         for k in (0, 1):
@@ -66,7 +66,7 @@ def test_provisioned_by_fcfca_gcs_then_unsigned_refused_signed_flown(tmp_path):
                 extra += ["--autopilot-key", str(ap_file)]
             sc.start(k, k, *extra)
         for k in (0, 1):
-            sc.procs[k].wait_line("FCFCA_COMPANION_ENGAGED", 30)
+            sc.procs[k].wait_line("FCFCA_COMPANION_ENGAGED")
         p0, p1 = sc.procs[0], sc.procs[1]
         assert all(not f.exists() for f in kf)
         sc.sleep_sim(2.0)
@@ -88,16 +88,16 @@ def test_provisioned_by_fcfca_gcs_then_unsigned_refused_signed_flown(tmp_path):
         rel0 = sc.latest_positions()
         north0 = rel0[2][0] - rel0[1][0]
         sc.send_command(7, swap=(0, 1))
-        sc.wait_until(lambda: all(p.events("signing_rejected") and
+        sc.wait_sim(lambda: all(p.events("signing_rejected") and
                                   p.events("signing_rejected")[-1][2]["unsigned"] >= 3 for p in (p0, p1)),
-                      5.0, "unsigned swap counted")
+                    15.0, "unsigned swap counted")
         assert not p0.events("command") and not p1.events("command")
         out = _gcs("command", "swap", "0", "1", "--key", str(new), "--link", f"udpin:127.0.0.1:{g2}",
                    "--listen", "1.0", "--timeout", "8", "--json")
         assert out.returncode == 0, (out.stdout, out.stderr)
         epoch = json.loads(out.stdout)["epoch"]
-        sc.wait_until(lambda: all([e for e in p.events("plan_started") if e[2]["epoch"] == epoch] for p in (p0, p1)),
-                      10, "plan started on both")
+        sc.wait_sim(lambda: all([e for e in p.events("plan_started") if e[2]["epoch"] == epoch] for p in (p0, p1)),
+                    30.0, "plan started on both")
 
         # vehicle 0's autopilot link is signed: a forged unsigned setpoint there is dropped
         ap0 = sc.fleet.vehicle(0)
@@ -108,12 +108,12 @@ def test_provisioned_by_fcfca_gcs_then_unsigned_refused_signed_flown(tmp_path):
             vz=0.0, afx=0.0, afy=0.0, afz=0.0, yaw=0.0, yaw_rate=0.0)
         for _ in range(5):
             sc.gcs.sock.sendto(forged, ("127.0.0.1", sc.fleet.endpoint(0, "api").local_port))
-        sc.wait_until(lambda: ap0.stats["rx_signing_unsigned"] >= before + 5, 5.0, "forged setpoint counted")
+        sc.wait_sim(lambda: ap0.stats["rx_signing_unsigned"] >= before + 5, 15.0, "forged setpoint counted")
 
         def swapped():
             r = sc.latest_positions()
             return r[2][0] - r[1][0] > 0.8 * abs(north0)
-        sc.wait_until(swapped, 30.0, "swap flown")
+        sc.wait_sim(swapped, 90.0, "swap flown")
         assert sc.min_distance() > D_S
         # every packet vehicle 0's autopilot heard from its companion passed the signature check
         assert ap0.stats["setpoints_accepted"] > 100
@@ -122,8 +122,8 @@ def test_provisioned_by_fcfca_gcs_then_unsigned_refused_signed_flown(tmp_path):
 
         # 3. rotate companion 0 only (once formed again: never mid-manoeuvre)
         t_plan = max(e[0] for e in p0.events("plan_started"))
-        sc.wait_until(lambda: all([e for e in p.events("formed") if e[0] > t_plan] for p in (p0, p1)),
-                      20.0, "formed after the swap")
+        sc.wait_sim(lambda: all([e for e in p.events("formed") if e[0] > t_plan] for p in (p0, p1)),
+                    60.0, "formed after the swap")
         newer = _key_file(tmp_path / "newer.key", os.urandom(32))
         out = _gcs("provision", "--key", str(newer), "--current-key", str(new),
                    "--companion", f"127.0.0.1:{sc.net_base}", "--listen", "0.3", "--timeout", "6", "--json")

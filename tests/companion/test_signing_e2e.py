@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from harness import PY, ROOT, Scenario, fixed_wing_spec
+from harness import COMPANION_NICE, PY, ROOT, Scenario, fixed_wing_spec
 from fcfca_uav.mavlink import codec
 from fcfca_uav.mavlink.codec import Encoder, mav
 from fcfca_uav.mavlink.signing import Verdict, Verifier
@@ -59,13 +59,13 @@ def test_forged_and_replayed_are_dropped_genuine_swap_flown(tmp_path):
     kf = _key_file(tmp_path / "formation.key", key)
     g2 = free_udp_port_range(1)                          # the fcfca-gcs terminal's port
     specs = [fixed_wing_spec("px4", 0.0), fixed_wing_spec("px4", -60.0)]
-    sc = Scenario(tmp_path, specs, OUTFIELD.read_text(), speedup=K)
+    sc = Scenario(tmp_path, specs, OUTFIELD.read_text(), speedup=K, companion_nice=COMPANION_NICE)
     try:
         for k in (0, 1):
             sc.start(k, k, "--key", str(kf), "--gcs", f"udp:127.0.0.1:{g2}")
         for k in (0, 1):
-            sc.procs[k].wait_line("FCFCA_COMPANION_READY", 90)       # a process start on a starved machine
-            sc.procs[k].wait_line("FCFCA_COMPANION_ENGAGED", 120)
+            sc.procs[k].wait_line("FCFCA_COMPANION_READY")
+            sc.procs[k].wait_line("FCFCA_COMPANION_ENGAGED")
         p0, p1 = sc.procs[0], sc.procs[1]
         sc.sleep_sim(3.0)
         st = [m for _, m in sc.gcs.of("FCFCA_STATUS") if m.vehicle_id == 0]

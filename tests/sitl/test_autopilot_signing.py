@@ -200,12 +200,12 @@ def test_pymavlink_provisions_a_vehicle_over_udp_unsigned_setpoint_dropped_signe
                                      dialect="ardupilotmega")
     ap = fleet.vehicle(0)
     try:
-        assert gcs.wait_heartbeat(timeout=5) is not None and api.wait_heartbeat(timeout=5) is not None
+        assert gcs.wait_heartbeat(timeout=30) is not None and api.wait_heartbeat(timeout=30) is not None
         key = os.urandom(32)
         ts = signing_timestamp(time.time())
         gcs.mav.setup_signing_send(1, 1, list(key), ts)
         gcs.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=None, initial_timestamp=ts)
-        deadline = time.monotonic() + 5
+        deadline = time.monotonic() + 30.0     # a ceiling: the loop ends when it holds
         while not ap.signing_active and time.monotonic() < deadline:
             time.sleep(0.05)
         assert ap.signing_active and ap.stats["signing_setup_accepted"] == 1
@@ -217,14 +217,14 @@ def test_pymavlink_provisions_a_vehicle_over_udp_unsigned_setpoint_dropped_signe
         for _ in range(5):                                  # the unsigned client: dropped, counted
             setpoint(api)
             time.sleep(0.05)
-        deadline = time.monotonic() + 3
+        deadline = time.monotonic() + 30.0
         while ap.stats["rx_signing_unsigned"] < 5 and time.monotonic() < deadline:
             time.sleep(0.05)
         assert ap.stats["rx_signing_unsigned"] >= 5 and ap.stats["setpoints_accepted"] == 0
         for _ in range(5):                                  # the signed one: taken
             setpoint(gcs)
             time.sleep(0.05)
-        deadline = time.monotonic() + 3
+        deadline = time.monotonic() + 30.0
         while ap.stats["setpoints_accepted"] < 5 and time.monotonic() < deadline:
             time.sleep(0.05)
         assert ap.stats["setpoints_accepted"] == 5
@@ -279,7 +279,7 @@ def test_fcfca_sitl_key_boots_a_signing_vehicle_and_refuses_an_open_key_file(tmp
                                      dialect="ardupilotmega")
     try:
         out = Lines(sitl)
-        out.wait_for(r"^SITL_READY count=1", 15.0)
+        out.wait_for(r"^SITL_READY count=1", 120.0)      # a ceiling: a process start on a starved machine
         gcs.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=None,
                           initial_timestamp=signing_timestamp(time.time()))
         m = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=5)
@@ -292,8 +292,8 @@ def test_fcfca_sitl_key_boots_a_signing_vehicle_and_refuses_an_open_key_file(tmp
                 time.sleep(0.05)
         time.sleep(0.5)
         sitl.send_signal(signal.SIGINT)
-        stats = out.wait_for(r"^SITL_STATS sysid=1 .*", 10.0).group(0)
-        assert sitl.wait(timeout=10) == 0
+        stats = out.wait_for(r"^SITL_STATS sysid=1 .*", 60.0).group(0)
+        assert sitl.wait(timeout=60) == 0
         counts = dict(kv.split("=") for kv in stats.split()[1:])
         assert int(counts["rx_signing_unsigned"]) >= 5
         assert int(counts["setpoints_accepted"]) == 5

@@ -23,6 +23,11 @@ MAVPROXY = BIN / "mavproxy.py"
 MAVLOGDUMP = BIN / "mavlogdump.py"
 
 
+#: Wall seconds a process start may take (the interpreter, MAVProxy's modules) on a starved
+#: machine; every timeout here is a ceiling against a hung process, not a measurement.
+START_CEILING_S = 120.0
+
+
 @pytest.mark.parametrize("profile,mode_name", [("ardupilot", "LOITER"), ("px4", "LOITER")])
 def test_mavproxy_connects_shows_mode_arms_and_logs(tmp_path, profile, mode_name):
     gport, api_remote = free_udp_ports(2)
@@ -35,10 +40,10 @@ def test_mavproxy_connects_shows_mode_arms_and_logs(tmp_path, profile, mode_name
     try:
         out = Lines(sitl)
         ep = out.wait_for(r"^SITL_ENDPOINT instance=0 sysid=1 link=gcs listen=127\.0\.0\.1:(\d+) "
-                          r"send_to=127\.0\.0\.1:(\d+)$", 10.0)
+                          r"send_to=127\.0\.0\.1:(\d+)$", START_CEILING_S)
         assert int(ep.group(2)) == gport and int(ep.group(1)) > 0
-        out.wait_for(r"^SITL_ENDPOINT instance=0 sysid=1 link=api .* send_to=127\.0\.0\.1:%d$" % api_remote, 2.0)
-        out.wait_for(r"^SITL_READY count=1 profile=%s" % profile, 2.0)
+        out.wait_for(r"^SITL_ENDPOINT instance=0 sysid=1 link=api .* send_to=127\.0\.0\.1:%d$" % api_remote, 30.0)
+        out.wait_for(r"^SITL_READY count=1 profile=%s" % profile, 30.0)
 
         tlog = tmp_path / "flight.tlog"
         mp = subprocess.Popen(
@@ -48,22 +53,22 @@ def test_mavproxy_connects_shows_mode_arms_and_logs(tmp_path, profile, mode_name
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
             env=_env(), cwd=tmp_path)
         mpo = Lines(mp)
-        mpo.wait_for(r"online system 1", 15.0)
-        mpo.wait_for(r"Mode %s" % mode_name, 10.0)
-        mpo.wait_for(r"Received \d+ parameters", 10.0)
+        mpo.wait_for(r"online system 1", START_CEILING_S)
+        mpo.wait_for(r"Mode %s" % mode_name, 60.0)
+        mpo.wait_for(r"Received \d+ parameters", 60.0)
         mp.stdin.write("arm throttle\n")
         mp.stdin.flush()
-        mpo.wait_for(r"^ARMED", 10.0)
-        mpo.wait_for(r"COMPONENT_ARM_DISARM: ACCEPTED", 5.0)
+        mpo.wait_for(r"^ARMED", 60.0)
+        mpo.wait_for(r"COMPONENT_ARM_DISARM: ACCEPTED", 60.0)
         time.sleep(1.5)  # let MAVProxy log a few armed heartbeats before it shuts down
         mp.stdin.close()  # end of input: MAVProxy's input loop stops, it unloads and exits
-        mp.wait(timeout=15)
+        mp.wait(timeout=60)
         mp = None
 
         # Ctrl-C stops the simulator cleanly
         sitl.send_signal(signal.SIGINT)
-        out.wait_for(r"^SITL_STOPPED$", 10.0)
-        assert sitl.wait(timeout=10) == 0
+        out.wait_for(r"^SITL_STOPPED$", 60.0)
+        assert sitl.wait(timeout=60) == 0
         err = sitl.stderr.read()
         assert "Traceback" not in err
 

@@ -18,13 +18,15 @@ from pymavlink import mavutil  # noqa: E402
 
 pytestmark = pytest.mark.e2e
 
+SPEEDUP = 3.0
+
 
 @pytest.fixture(params=["px4", "ardupilot"])
 def gcs(request):
     (gport,) = free_udp_ports(1)
     fleet = Fleet(FleetConfig.uniform(1, request.param, ports=PortConfig(
         gcs_local_base=0, api_local_base=0, gcs_remote_port=gport, api_remote_base=0)))
-    fleet.start_background(3.0)  # rates are measured in simulated time
+    fleet.start_background(SPEEDUP)  # rates are measured in simulated time
     master = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gport}", source_system=255,
                                         source_component=190, dialect="ardupilotmega")
     hb = master.wait_heartbeat(timeout=5)
@@ -39,10 +41,14 @@ def gcs(request):
     fleet.close()
 
 
-def _collect(master, types, until, timeout_s):
+def _collect(master, fleet, types, until, timeout_sim_s):
+    """Messages of ``types`` until ``until(them)`` or ``timeout_sim_s`` simulated seconds
+    (on the fleet's clock: a starved machine flies slower; the wall ceiling is a safety
+    net against a stopped fleet)."""
     out = []
-    t_end = time.monotonic() + timeout_s
-    while time.monotonic() < t_end and not until(out):
+    t_end = fleet.t_s + timeout_sim_s
+    ceiling = time.monotonic() + 10.0 * timeout_sim_s / SPEEDUP + 10.0
+    while fleet.t_s < t_end and time.monotonic() < ceiling and not until(out):
         m = master.recv_match(type=types, blocking=True, timeout=0.2)
         if m is not None:
             out.append(m)
@@ -59,7 +65,7 @@ def test_whole_parameter_list_arrives_with_correct_count(gcs):
         for m in msgs:
             got[m.param_index] = m
         return len(got) >= n
-    _collect(master, "PARAM_VALUE", done, 5.0)
+    _collect(master, fleet, "PARAM_VALUE", done, 15.0)
     assert sorted(got) == list(range(n))
     assert {m.param_count for m in got.values()} == {n}
     names = {m.param_id for m in got.values()}
@@ -69,13 +75,13 @@ def test_whole_parameter_list_arrives_with_correct_count(gcs):
 def test_mission_count_is_zero(gcs):
     master, fleet = gcs
     master.waypoint_request_list_send()
-    msgs = _collect(master, "MISSION_COUNT", lambda m: bool(m), 3.0)
+    msgs = _collect(master, fleet, "MISSION_COUNT", lambda m: bool(m), 9.0)
     assert msgs and msgs[0].count == 0
 
 
-def _rate_hz(master, msg_type: str, window_s: float) -> float:
-    """Rate from the vehicle's own time stamps (simulated time) over a wall-clock window."""
-    msgs = _collect(master, msg_type, lambda m: False, window_s)
+def _rate_hz(master, fleet, msg_type: str, window_sim_s: float) -> float:
+    """Rate from the vehicle's own time stamps over a window of simulated time."""
+    msgs = _collect(master, fleet, msg_type, lambda m: False, window_sim_s)
     stamps = sorted(m.time_boot_ms if hasattr(m, "time_boot_ms") else m.time_usec // 1000 for m in msgs)
     assert len(stamps) >= 3, f"too few {msg_type}"
     return (len(stamps) - 1) / ((stamps[-1] - stamps[0]) / 1000.0)
@@ -83,15 +89,15 @@ def _rate_hz(master, msg_type: str, window_s: float) -> float:
 
 def test_set_message_interval_changes_the_rate(gcs):
     master, fleet = gcs
-    assert _rate_hz(master, "ATTITUDE", 0.8) == pytest.approx(10.0, rel=0.1)
+    assert _rate_hz(master, fleet, "ATTITUDE", 2.4) == pytest.approx(10.0, rel=0.1)
     master.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                                  mavutil.mavlink.MAVLINK_MSG_ID_ATTITUDE, 500_000, 0, 0, 0, 0, 0)
     ack = master.recv_match(type="COMMAND_ACK", blocking=True, timeout=2)
     assert ack is not None and ack.result == mavutil.mavlink.MAV_RESULT_ACCEPTED
     assert ack.command == mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
     time.sleep(0.2)
-    assert _rate_hz(master, "ATTITUDE", 1.5) == pytest.approx(2.0, rel=0.1)
+    assert _rate_hz(master, fleet, "ATTITUDE", 4.5) == pytest.approx(2.0, rel=0.1)
     master.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                                  mavutil.mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, 50_000, 0, 0, 0, 0, 0)
     time.sleep(0.2)
-    assert _rate_hz(master, "GPS_RAW_INT", 0.8) == pytest.approx(20.0, rel=0.1)
+    assert _rate_hz(master, fleet, "GPS_RAW_INT", 2.4) == pytest.approx(20.0, rel=0.1)
