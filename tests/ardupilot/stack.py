@@ -185,6 +185,20 @@ class ApStack:
                 raise AssertionError(f"not {what} within {timeout_wall_s:g} s wall; companions said: {tails}")
             time.sleep(0.2)
 
+    def sim_s(self) -> float:
+        """ArduPilot's own clock (s): the newest ``time_boot_ms`` of vehicle 0's
+        GLOBAL_POSITION_INT on its ground-station link (a starved SITL runs slower than its
+        speedup; this is the time it flies)."""
+        rows = self.gcs.of("GLOBAL_POSITION_INT", self.vehicles[0].sysid)
+        return rows[-1][1].time_boot_ms / 1000.0 if rows else 0.0
+
+    def sleep_sim(self, sim_s: float) -> None:
+        """Wait until ArduPilot has flown ``sim_s`` more seconds of its own time; the wall
+        ceiling (ten times the nominal wall time, plus 30 s) guards against a stopped SITL."""
+        end = self.sim_s() + sim_s
+        self.wait(lambda: self.sim_s() >= end, 10.0 * sim_s / self.speedup + 30.0,
+                  f"{sim_s:g} s of ArduPilot's time flown")
+
     def wait_engaged(self, timeout_wall_s: float) -> None:
         self.wait(lambda: all(v.companion.line("FCFCA_COMPANION_ENGAGED") for v in self.vehicles),
                   timeout_wall_s, "engaged")

@@ -59,13 +59,13 @@ def test_two_arduplanes_fly_the_outfield_swap_formed_without_a_breach_recorded_a
             (strategy,) = [d["strategy"] for _, d in st.events(v.vid, "setpoint_strategy")]
             assert strategy.startswith("ArduPlane GUIDED")
         # formed: UAV1 60 m behind UAV0 within k_c sigma + 5 m, held for 5 s
-        since = [time.monotonic()]
+        since = [st.sim_s()]
 
-        def formed_behind():                                # held for 5 s of flight
+        def formed_behind():                                # held for 5 s of flight (ArduPilot's time)
             rel = _relative_ne(st)
             if not (rel is not None and abs(rel[0] + 60.0) < 10.0 and abs(rel[1]) < 10.0):
-                since[0] = time.monotonic()
-            return time.monotonic() - since[0] > 5.0 / k
+                since[0] = st.sim_s()
+            return st.sim_s() - since[0] > 5.0
         st.wait(formed_behind, 300, "UAV1 60 m behind UAV0")
         t_formed_behind = time.monotonic() - t0
         t_cmd_unix = time.time()
@@ -75,7 +75,7 @@ def test_two_arduplanes_fly_the_outfield_swap_formed_without_a_breach_recorded_a
         assert c.returncode == 0, c.stderr
         st.wait(lambda: _formed(st, 0, 1) and _formed(st, 1, 1), 400, "formed after the command")
         t_formed_wall = time.monotonic()
-        time.sleep(15.0 / k)
+        st.sleep_sim(15.0)
         # the relative position after "formed" (the companions' view), from ArduPilot's own
         # telemetry: both tracks on vehicle 0's fix times
         a, b = st.track(st.vehicles[0], t_formed_wall), st.track(st.vehicles[1], t_formed_wall)

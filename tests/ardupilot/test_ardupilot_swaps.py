@@ -69,13 +69,13 @@ def test_two_arducopters_take_off_themselves_and_swap_without_a_breach(copters):
         assert ids == {(v.sysid, 191)}
     st.wait(lambda: len(st.gcs.of("GLOBAL_POSITION_INT", 1)) > 20 and len(st.gcs.of("GLOBAL_POSITION_INT", 2)) > 20,
             30, "telemetry on the ground-station links")
-    time.sleep(4.0 / k)
+    st.sleep_sim(4.0)
     t_cmd = time.monotonic()
     c = st.command("swap", "0", "1", epoch=1)
     assert c.returncode == 0, c.stderr
     answers = json.loads(c.stdout)
     st.wait(lambda: _formed_after(st, 0, 1) and _formed_after(st, 1, 1), 120, "formed after the swap")
-    time.sleep(3.0 / k)
+    st.sleep_sim(3.0)
     t_end = time.monotonic()
     ann = st.events(0, "plan_announced")[0][1]
     assert ann["status"] == "transition", ann
@@ -106,10 +106,10 @@ def test_a_companion_killed_mid_transition_leaves_its_arducopter_on_the_checked_
     assert c.returncode == 0, c.stderr
     st.wait(lambda: any(d.get("epoch") == 2 and d.get("phase") == "transition" for _, d in st.events(1, "plan_started")),
             60, "vehicle 1's transition started")
-    time.sleep(2.0 / k)                                    # well into the transition
+    st.sleep_sim(2.0)                                      # well into the transition
     t_kill = time.monotonic()
     v1.companion.stop(signal.SIGKILL)
-    time.sleep(14.0 / k)                                   # GUID_TIMEOUT (3 s) and more
+    st.sleep_sim(14.0)                                     # GUID_TIMEOUT (3 s) and more
     # the last setpoint its companion sent (its tlog holds it: flushed per record)
     data = (st.tmp / "v1.tlog").read_bytes()
     sps = [m for _, m in read_messages(data) if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]

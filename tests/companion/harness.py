@@ -234,7 +234,9 @@ class Scenario:
                  companion_nice: int = 0) -> None:
         self.tmp = tmp
         self.speedup = speedup
-        self.companion_nice = companion_nice      # COMPANION_NICE: raised, see _companion_priority
+        # raised (COMPANION_NICE): this thread now, so that what it starts inherits it -- the
+        # recorders, the simulator's thread, the companions (see _raise_priority)
+        self._nice_before = _raise_priority(companion_nice)
         self.telemetry = Recorder("telemetry")
         self.gcs = Recorder("gcs")
         ports = PortConfig(gcs_local_base=0, gcs_remote_port=self.telemetry.port, api_local_base=0,
@@ -248,8 +250,6 @@ class Scenario:
         self.enc = Encoder(250, 190)
         self.truth = GroundTruth(self.fleet)
         self.fleet.start_background(speedup)
-        if companion_nice:
-            _raise_thread(self.fleet._thread.native_id, companion_nice)
         self._ask_streams()
 
     def _ask_streams(self) -> None:
@@ -273,8 +273,7 @@ class Scenario:
                "--config", str(self.config_path), "--network", f"udp:127.0.0.1:{self.net_base}",
                "--gcs", f"udp:127.0.0.1:{self.gcs.port}", "--log", str(tl), "--event-log", str(ev),
                "--time-scale", str(self.speedup), *extra]
-        p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
-                             preexec_fn=(lambda: _companion_priority(self.companion_nice)) if self.companion_nice else None)
+        p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
         proc = Proc(vid, p, events_path=ev, tlog_path=tl)
         threading.Thread(target=proc._reader, daemon=True).start()
         self.procs[vid] = proc
@@ -445,38 +444,39 @@ class Scenario:
         self.fleet.close()
         self.telemetry.close()
         self.gcs.close()
+        if self._nice_before is not None:               # back to the test's own priority
+            os.setpriority(os.PRIO_PROCESS, 0, self._nice_before)
 
 
-#: ``nice`` increment for the companion processes (negative: a raised priority, which
-#: needs root or CAP_SYS_NICE; without it they run at the test's own priority).
+#: ``nice`` increment for an e2e Scenario: its thread, recorders, simulator and companions
+#: (negative: a raised priority, which needs root or CAP_SYS_NICE; without it they run at
+#: the test's own priority). See :func:`_raise_priority`.
 COMPANION_NICE = int(os.environ.get("FCFCA_E2E_COMPANION_NICE", "-10"))
 
 
-def _companion_priority(nice: int) -> None:
-    """In the companion's child process, before exec: run it at ``nice`` (the e2e tests pass
-    :data:`COMPANION_NICE`; a Scenario's default is the test's own priority), as a
-    flight-critical process is run on a companion computer (``nice``/``chrt``), so that a
-    busy machine delays the simulator (waited for in simulated time) rather than starving
-    the setpoint stream past the autopilot's 1 s offboard-loss timeout -- 0.33 wall s at
-    3x, which a starved nice-0 companion overran by 1.7 s. What these tests check is the
-    companions' function; a starved companion is tests/companion/test_starve_e2e.py's
-    subject (its own CpuHog, its own processes)."""
-    try:
-        os.nice(nice)
-    except OSError:
-        pass
+def _raise_priority(nice: int) -> int | None:
+    """Raise the calling thread by ``nice`` (Linux keeps a nice value per thread, and a
+    thread or process inherits its creator's): the previous value to restore, or None
+    when ``nice`` is 0 or the test may not raise (no root or CAP_SYS_NICE).
 
-
-def _raise_thread(native_id: int, nice: int) -> None:
-    """The simulator's thread at the companions' priority: on a vehicle the autopilot is
-    its own processor, which no companion load delays; a simulator starved behind raised
-    companions stalled 1.5 s, long enough for them to declare their autopilot links lost.
-    (Linux applies a nice value per thread; the rest of the test process, and whatever it
-    starts, such as a CpuHog, keeps its own.)"""
+    The e2e tests pass :data:`COMPANION_NICE`, so the Scenario's recorders, its
+    simulator's thread and its companions all run raised, as a flight-critical process
+    runs raised on a companion computer (``nice``, ``chrt``) and an autopilot on its own
+    processor. At 3x, PX4's 1 s offboard-loss timeout is 0.33 wall s, which a starved
+    nice-0 companion overran by 1.7 s under a CPU hog; a simulator thread raised alone
+    still waited for the test's main thread, descheduled while it held the interpreter
+    lock, and caught up in a burst its companions could not follow (PX4 left OFFBOARD).
+    What these tests check is the companions' function; a starved companion is
+    tests/companion/test_starve_e2e.py's subject (its Scenario keeps the test's
+    priority). The thread is restored by :meth:`Scenario.close`."""
+    if not nice:
+        return None
+    before = os.getpriority(os.PRIO_PROCESS, 0)
     try:
-        os.setpriority(os.PRIO_PROCESS, native_id, os.getpriority(os.PRIO_PROCESS, native_id) + nice)
+        os.setpriority(os.PRIO_PROCESS, 0, before + nice)
     except OSError:
-        pass
+        return None
+    return before
 
 
 def _home(north_m: float, east_m: float) -> GeoPoint:

@@ -301,8 +301,10 @@ def test_stalled_companion_stops_streaming_and_never_resumes_stale(tmp_path):
         sc.sleep_sim(3.0)
         s_cont = sc.sim_now()
         os.kill(p1.popen.pid, signal.SIGCONT)
-        sc.wait_sim(lambda: p1.events("loop_stall"), 15.0, "stall logged")
-        assert p1.events("loop_stall")[0][2]["late_ms"] > 0.5 * 3000 / K
+        # the stall logged: the largest of its loop stalls (a starved machine adds small ones
+        # before and after) at least half the 3 simulated s in wall ms
+        sc.wait_sim(lambda: [e for e in p1.events("loop_stall") if e[2]["late_ms"] > 0.5 * 3000 / K], 15.0,
+                    "the stall logged")
         sc.sleep_sim(2.0)
         assert any(m is modes.FlightMode.HOLD for _, m in sc.modes(2, t_stop))
         assert [e for e in p1.events("engage") if e[2]["to"] == "released"]
