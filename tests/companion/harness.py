@@ -262,6 +262,12 @@ class Scenario:
                                         req_stream_id=0, req_message_rate=10, start_stop=1)
                 self.telemetry.sock.sendto(data, ("127.0.0.1", self.fleet.endpoint(k, "gcs").local_port))
 
+    def unraised(self) -> None:
+        """``preexec_fn`` for a process that is no part of the vehicles (an attacker, another
+        machine's station): back to the test's own priority."""
+        if self._nice_before is not None:
+            os.setpriority(os.PRIO_PROCESS, 0, self._nice_before)
+
     def api_url(self, instance: int) -> str:
         ep = self.fleet.endpoint(instance, "api")
         return f"udpout:127.0.0.1:{ep.local_port}"

@@ -111,7 +111,7 @@ def test_outfield_swap_fcfca(tmp_path):
         sc.close()
     # clean stop on SIGTERM
     for p in (p0, p1):
-        assert p.popen.returncode == 0
+        assert p.popen.returncode == 0, (p.vid, p.popen.returncode, p.popen.stderr.read()[-3000:])
         assert any(line.startswith("FCFCA_COMPANION_STOPPED") for line in p.out)
     # the tlog has every packet in and out, readable by our reader and by mavlogdump
     data = p0.tlog_path.read_bytes()

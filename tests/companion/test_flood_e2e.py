@@ -193,13 +193,14 @@ def test_garbage_flood_and_replayed_plan_change_nothing(tmp_path):
         # (each process takes seconds to start on a starved machine)
         watch = subprocess.Popen([str(Path(PY).parent / "fcfca-gcs"), "watch", "--json", "--key", str(kf), "--link",
                                   f"udpin:127.0.0.1:{g2}", "--interval", "0.5"],
-                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=sc.unraised)
         others.append(watch)
         w_lines = _Lines(watch)
         w_lines.wait_count(1, "fcfca-gcs watch")
         targets = [list(sc.net_addr(0)), ["127.0.0.1", g2]]     # the companion's one socket, the station
         fl = subprocess.Popen([PY, str(script), json.dumps(targets), str(FLOOD_RATE), str(FLOOD_WALL_S), "7",
-                               str(samples)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                               str(samples)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                              preexec_fn=sc.unraised)             # the attacker keeps the test's own priority
         others.append(fl)
         fl_lines = _Lines(fl)
         fl_lines.wait_count(1, "the flooder")
