@@ -12,7 +12,10 @@ station's links and waits for the companions' answers:
    is not newer than the one they hold);
 3. send the command every ``repeat_s`` until every expected vehicle has answered
    FCFCA_PLAN_ACK for that epoch, or ``timeout_s`` (companions relay a new epoch once
-   and ignore repeats, so repeating is safe on a lossy link).
+   and ignore repeats, so repeating is safe on a lossy link). A send that reached no one
+   (a ``udpin`` link that has heard no companion yet) is not counted and is tried again at
+   the next poll, not ``repeat_s`` later: the command goes out as soon as the first
+   companion is heard, also when the listen window ended before it was.
 
 Expected vehicles: the formation file's ids (new configuration), the formation ids
 heard from companions (swap; at least A and B), or those heard but K (reform-without K:
@@ -155,10 +158,15 @@ def run_command(station: Station, *, formation: Formation | None = None, swap: t
     next_send = 0.0
     while time.monotonic() < end:
         if time.monotonic() >= next_send:
-            next_send = time.monotonic() + repeat_s
+            reached = 0
             for fields in parts:
-                station.send("FCFCA_FORMATION_COMMAND", **fields)
-            result.sent += 1
+                reached += station.send("FCFCA_FORMATION_COMMAND", **fields)
+            if reached:
+                next_send = time.monotonic() + repeat_s
+                result.sent += 1
+            # else: nobody to send to yet (a udpin link hears of its companions only from
+            # what they send; on a busy machine the listen window may end before the first
+            # arrives): sent again at the next poll, as soon as one is heard
         station.step(0.05)
         if on_tick is not None:
             on_tick(station.clock())

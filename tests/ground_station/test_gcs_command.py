@@ -133,6 +133,43 @@ def test_command_is_encoded_and_sent_over_udp(tmp_path):
         sink.close()
 
 
+def test_a_listen_only_link_sends_once_a_companion_is_heard_and_counts_what_went_out(tmp_path):
+    """On a ``udpin`` link the station learns where its companions are only from what they
+    send. Nobody heard: nothing goes out and nothing is counted sent. A companion heard
+    only after the listen window (its first packet waits in the socket): the command goes
+    to it at the next poll, and ``sent`` counts exactly the commands it received."""
+    from ground_station.command import run_command
+
+    path = _formation_file(tmp_path)
+    formation = load_formation(path.read_text(), str(path))
+    g = free_port()
+    st = station(g)
+    try:
+        res = run_command(st, formation=formation, listen_s=0.0, timeout_s=0.6, repeat_s=0.2)
+        assert res.sent == 0 and not res.all_accepted and res.as_dict()["missing"] == [0, 1]
+    finally:
+        st.close()
+    g = free_port()
+    st = station(g)
+    sink = Sink()
+    try:
+        from fcfca_uav.mavlink.codec import Encoder
+        hb = Encoder(201, 191).message("HEARTBEAT", type=mav.MAV_TYPE_ONBOARD_CONTROLLER,
+                                       autopilot=mav.MAV_AUTOPILOT_INVALID, base_mode=0, custom_mode=0,
+                                       system_status=mav.MAV_STATE_ACTIVE, mavlink_version=3)
+        sink.sock.sendto(hb, ("127.0.0.1", g))     # heard by the station at its first poll, not before
+        res = run_command(st, formation=formation, listen_s=0.0, timeout_s=1.0, repeat_s=0.2)
+        end = time.monotonic() + 30.0                # a ceiling: the sink's thread reads what is there
+        while len(sink.commands()) < res.sent and time.monotonic() < end:
+            time.sleep(0.02)
+        got = sink.commands()
+        assert res.sent >= 1 and len(got) == res.sent, (res.sent, len(got))
+        assert {m.epoch for m in got} == {res.epoch} and got[0].count == 2
+    finally:
+        sink.close()
+        st.close()
+
+
 def test_command_errors_name_the_problem(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text(_formation_file(tmp_path).read_text().replace("target_m = [100.0, 0.0]", "target_m = [5.0, 0.0]"))
