@@ -18,6 +18,7 @@ test judges a wall-clock interval. :class:`CpuHog` starves the machine on purpos
 
 from __future__ import annotations
 
+import bisect
 import math
 import os
 import signal
@@ -31,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fcfca_uav.companion.eventlog import read_events
+from fcfca_uav.companion.eventlog import parse_event
 from fcfca_uav.mavlink import modes
 from fcfca_uav.mavlink.codec import Encoder, Parser
 from fcfca_uav.mavlink.frames import GeoPoint, geodetic_to_ned_m, ned_to_geodetic
@@ -167,6 +168,10 @@ class Recorder:
         self.port = self.sock.getsockname()[1]
         self.parser = Parser()
         self.msgs: list[tuple[float, object, tuple]] = []
+        # per message type: arrival times and messages, in order (a look is a bisection, not a
+        # scan of everything heard: a test polls them while the simulator shares the
+        # interpreter, and a scan of minutes of telemetry per poll starved it)
+        self._by_type: dict[str, tuple[list[float], list]] = {}
         self.lock = threading.Lock()
         self._stop = threading.Event()
         self._t = threading.Thread(target=self._run, name=name, daemon=True)
@@ -182,10 +187,15 @@ class Recorder:
             for m in self.parser.feed_datagram(data):
                 with self.lock:
                     self.msgs.append((now, m, addr))
+                    ts, ms = self._by_type.setdefault(m.get_type(), ([], []))
+                    ts.append(now)
+                    ms.append(m)
 
     def of(self, name: str, since: float = 0.0) -> list:
         with self.lock:
-            return [(t, m) for t, m, _ in self.msgs if t >= since and m.get_type() == name]
+            ts, ms = self._by_type.get(name, ((), ()))
+            k = bisect.bisect_left(ts, since)
+            return list(zip(ts[k:], ms[k:]))
 
     def close(self) -> None:
         self._stop.set()
@@ -200,6 +210,8 @@ class Proc:
     out: list[str] = field(default_factory=list)
     events_path: Path | None = None
     tlog_path: Path | None = None
+    _ev_offset: int = 0
+    _ev_cache: list = field(default_factory=list)
 
     def _reader(self) -> None:
         for line in self.popen.stdout:
@@ -221,9 +233,24 @@ class Proc:
         raise AssertionError(f"companion {self.vid}: no {prefix} line within {timeout} s; out={self.out}")
 
     def events(self, name: str | None = None) -> list[tuple[float, str, dict]]:
-        if self.events_path is None:
+        """The companion's events so far (only ``name``'s when given), read incrementally:
+        each call parses only the lines written since the last (with the event log's own
+        parser); a last line not yet ended waits for the next call."""
+        if self.events_path is None or not self.events_path.exists():
             return []
-        return read_events(self.events_path, name)[0]
+        with open(self.events_path, "rb") as f:
+            f.seek(self._ev_offset)
+            data = f.read()
+        end = data.rfind(b"\n") + 1
+        for line in data[:end].decode("utf-8", errors="replace").split("\n")[:-1]:
+            try:
+                self._ev_cache.append(parse_event(line))
+            except (ValueError, KeyError, TypeError):
+                continue                 # a damaged line (read_events counts them as bad)
+        self._ev_offset += end
+        if name is None:
+            return list(self._ev_cache)
+        return [e for e in self._ev_cache if e[1] == name]
 
 
 class Scenario:
