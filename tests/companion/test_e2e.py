@@ -174,9 +174,11 @@ def test_six_vehicle_swap_with_20pct_loss(tmp_path):
         assert len(digests) == 1
         # the coordinator (vehicle 1, or a lower-id one out-announcing a late coordinator)
         coord_p = [p for p in procs if [e for e in p.events("plan_announced") if e[2]["epoch"] == epoch]][0]
-        coord = [e for e in coord_p.events("plan_announced") if e[2]["epoch"] == epoch][0][2]
+        t_ann, _, coord = [e for e in coord_p.events("plan_announced") if e[2]["epoch"] == epoch][0]
         assert coord["status"] == "transition"
-        forecast = [e for e in coord_p.events("forecast") if e[2]["epoch"] == epoch][0][2]
+        # the forecast behind that plan: the coordinator's last before the announcement (its
+        # "epoch" is the guidance's own plan count, which a refused command does not advance)
+        forecast = [e for e in coord_p.events("forecast") if e[0] <= t_ann][-1][2]
         assert [1, 4] in forecast["collisions"]      # v2-v5 forecast
         moved = [i for i, d in enumerate(coord["deltas_m"]) if any(abs(x) > 1e-6 for x in d)]
         # a cascade: more than the one vehicle of the forecast pair detours (which ones

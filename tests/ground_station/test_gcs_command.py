@@ -194,8 +194,14 @@ def test_companions_plan_acknowledge_and_fly_the_command(tmp_path):
     try:
         fleet.start_background(speed)
         procs = start_companions(fleet, 2, path, (g, g_cli), speed, tmp_path)
-        end = time.monotonic() + 15
-        while time.monotonic() < end:
+        # waits on the fleet's clock (a busy machine flies slower than ``speed``), each under a
+        # wall ceiling against a stopped fleet
+        def until_sim(sim_s):
+            end_sim, ceiling = fleet.t_s + sim_s, time.monotonic() + 10.0 * sim_s / speed + 30.0
+            return lambda: fleet.t_s < end_sim and time.monotonic() < ceiling
+
+        more = until_sim(45.0)
+        while more():
             st.step(0.05)
             s = st.model.snapshot(st.clock())
             if len(s.companions) == 2 and all(v["fcfca_state"] == "formed" and v["mode"] == "OFFBOARD"
@@ -215,8 +221,8 @@ def test_companions_plan_acknowledge_and_fly_the_command(tmp_path):
         assert log_plan["target_m"] == [[0.0, 0.0], [100.0, 0.0]]
         phases = {1: set(), 2: set()}
         min_d = math.inf
-        end = time.monotonic() + 30
-        while time.monotonic() < end:
+        more = until_sim(90.0)
+        while more():
             st.step(0.05)
             s = st.model.snapshot(st.clock())
             for v in s.vehicles:
@@ -230,8 +236,8 @@ def test_companions_plan_acknowledge_and_fly_the_command(tmp_path):
         # formed is eq. (5): within k_c sigma_ij = 7.07 m of the slot (plus telemetry timing) ...
         assert s.pair(1, 2).horizontal_m == pytest.approx(100.0, abs=7.07 + 1.0)
         # ... and the formation then settles on it
-        end = time.monotonic() + 4.0
-        while time.monotonic() < end:
+        more = until_sim(12.0)
+        while more():
             st.step(0.05)
             s = st.model.snapshot(st.clock())
             min_d = min(min_d, s.pair(1, 2).horizontal_m)
@@ -239,6 +245,7 @@ def test_companions_plan_acknowledge_and_fly_the_command(tmp_path):
         assert min_d > 26.0
         assert not [a for a in s.alerts]
         assert s.vehicle(2)["plan_ack"] == f"epoch {res.epoch} accepted"
+        t_settled_unix = time.time()     # the first command flown and settled; the swap back follows
 
         # a person's second command, from another terminal: swap them back
         out = subprocess.run([str(BIN / "fcfca-gcs"), "command", "swap", "0", "1", "--link",
@@ -290,7 +297,9 @@ def test_companions_plan_acknowledge_and_fly_the_command(tmp_path):
     assert clog.sysids == [0, 1]  # formation ids, from the peer states
     ts, dc = pair_distance_series(clog, 0, 1)
     assert float(np.min(dc)) == pytest.approx(float(np.min(d)), abs=1.0)
-    assert float(dc[-1]) == pytest.approx(100.0, abs=3.0)
+    # settled on the slot before the swap back (on a busy machine that one's transition has
+    # begun by the time the station's process returns, so the log's last pair is mid-flight)
+    assert float(dc[ts <= t_settled_unix][-1]) == pytest.approx(100.0, abs=3.0)
     cruns = [r for r in forecast_rerun(clog, params) if r["source"] == "FCFCA_PLAN"]
     assert cruns and cruns[0]["epoch"] == res.epoch and cruns[0]["plan_matches_log"]
 
