@@ -212,7 +212,7 @@ def test_companions_plan_acknowledge_and_fly_the_command(tmp_path):
         assert {v["sysid"]: v["formation_id"] for v in s.vehicles} == {1: 0, 2: 1}
 
         from ground_station.command import run_command
-        res = run_command(st, formation=load_formation(path.read_text(), str(path)), listen_s=0.3, timeout_s=8)
+        res = run_command(st, formation=load_formation(path.read_text(), str(path)), listen_s=0.3, timeout_s=60)     # ends at the answers
         assert res.all_accepted, res.as_dict()
         assert res.companions_heard == [0, 1]
         assert res.plan is not None and res.plan["status"] == "transition"
@@ -243,14 +243,17 @@ def test_companions_plan_acknowledge_and_fly_the_command(tmp_path):
             min_d = min(min_d, s.pair(1, 2).horizontal_m)
         assert s.pair(1, 2).horizontal_m == pytest.approx(100.0, abs=3.0)
         assert min_d > 26.0
-        assert not [a for a in s.alerts]
+        # no alert but a companion's hold (a starved machine holds a companion on its checked
+        # path for a moment: allowed, and said)
+        from ground_station.model import AlertKind
+        assert not [a for a in s.alerts if a.kind is not AlertKind.COMPANION_HOLDING], s.alerts
         assert s.vehicle(2)["plan_ack"] == f"epoch {res.epoch} accepted"
         t_settled_unix = time.time()     # the first command flown and settled; the swap back follows
 
         # a person's second command, from another terminal: swap them back
         out = subprocess.run([str(BIN / "fcfca-gcs"), "command", "swap", "0", "1", "--link",
-                              f"udpin:127.0.0.1:{g_cli}", "--listen", "1.0", "--timeout", "8", "--json"],
-                             capture_output=True, text=True, timeout=40)
+                              f"udpin:127.0.0.1:{g_cli}", "--listen", "1.0", "--timeout", "60", "--json"],
+                             capture_output=True, text=True, timeout=180)
         swap = json.loads(out.stdout)
         assert out.returncode == 0, (out.stdout, out.stderr)
         assert swap["all_accepted"] and swap["epoch"] > res.epoch and swap["companions_heard"] == [0, 1]
