@@ -200,6 +200,11 @@ def test_companions_plan_acknowledge_and_fly_the_command(tmp_path):
             end_sim, ceiling = fleet.t_s + sim_s, time.monotonic() + 10.0 * sim_s / speed + 30.0
             return lambda: fleet.t_s < end_sim and time.monotonic() < ceiling
 
+        # the processes' start first (heard by the station: a start takes what it takes on a
+        # starved machine; the ceiling guards against a hung one), then the engagement
+        end = time.monotonic() + 240.0
+        while len(st.model.snapshot(st.clock()).companions) < 2 and time.monotonic() < end:
+            st.step(0.05)
         more = until_sim(45.0)
         while more():
             st.step(0.05)
