@@ -9,11 +9,16 @@ ground truth (:class:`GroundTruth`, every tick's true positions).
 Waits are in simulated time: :meth:`Scenario.sleep_sim` and :meth:`Scenario.wait_sim`
 read the fleet's clock, and their wall-clock timeouts are scaled to the speed the fleet
 achieves (a starved machine runs slower than ``speedup``), so a busy machine slows a
-test down instead of failing it. :class:`CpuHog` starves the machine on purpose.
+test down instead of failing it. A process start is waited for by its own line
+(``FCFCA_COMPANION_READY``, ``..._ENGAGED``: :meth:`Proc.wait_line`) with a generous
+ceiling, :data:`START_CEILING_S`, that is a safety net against a hung process, not a
+measurement: a companion took 20 wall seconds to say READY at load 30. Nothing in an e2e
+test judges a wall-clock interval. :class:`CpuHog` starves the machine on purpose.
 """
 
 from __future__ import annotations
 
+import bisect
 import math
 import os
 import signal
@@ -27,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fcfca_uav.companion.eventlog import read_events
+from fcfca_uav.companion.eventlog import parse_event
 from fcfca_uav.mavlink import modes
 from fcfca_uav.mavlink.codec import Encoder, Parser
 from fcfca_uav.mavlink.frames import GeoPoint, geodetic_to_ned_m, ned_to_geodetic
@@ -39,6 +44,9 @@ from sitl_harness.profiles import ARDUPILOT
 ROOT = Path(__file__).resolve().parents[2]
 PY = sys.executable
 HOME = GeoPoint(30.0, 120.0, 0.0)
+#: Wall seconds a process start (interpreter, imports, sockets, the autopilot's first
+#: messages) may take before the test gives up on it: a safety net, not a measurement.
+START_CEILING_S = 240.0
 
 
 class GroundTruth:
@@ -52,12 +60,35 @@ class GroundTruth:
         self.t: list[float] = []
         self.pos: list[np.ndarray] = []
         self.setpoints: list[list[int]] = []      # per tick: each vehicle's setpoints accepted so far
+        self.modes: list[list] = []               # per tick: each vehicle's flight mode (FlightMode)
         fleet.on_tick = self._on_tick
 
     def _on_tick(self, t_s: float, vehicles) -> None:
         self.pos.append(self.offsets + np.array([ap.state.pos_ned_m[:2] for ap in vehicles]))
         self.setpoints.append([ap.stats["setpoints_accepted"] for ap in vehicles])
+        self.modes.append([ap.mode for ap in vehicles])
         self.t.append(t_s)
+
+    def first_in_mode(self, instance: int, mode, since_sim: float = -math.inf) -> float | None:
+        """The first simulated time (since ``since_sim``) at which the vehicle flew in
+        ``mode``, by the simulator's own state (not its telemetry), or None."""
+        n = len(self.t)
+        for k in range(n):
+            if self.t[k] >= since_sim and self.modes[k][instance] is mode:
+                return self.t[k]
+        return None
+
+    def last_setpoint_s(self, instance: int, until_sim: float = math.inf) -> float | None:
+        """The simulated time of the last tick (up to ``until_sim``) at which the vehicle
+        accepted a setpoint, or None."""
+        n = len(self.t)
+        last = None
+        for k in range(1, n):
+            if self.t[k] > until_sim:
+                break
+            if self.setpoints[k][instance] > self.setpoints[k - 1][instance]:
+                last = self.t[k]
+        return last
 
     def setpoint_window(self, instance: int, t0_sim: float, t1_sim: float) -> tuple[float, float]:
         """(setpoints the vehicle accepted per simulated second, largest simulated gap
@@ -137,6 +168,10 @@ class Recorder:
         self.port = self.sock.getsockname()[1]
         self.parser = Parser()
         self.msgs: list[tuple[float, object, tuple]] = []
+        # per message type: arrival times and messages, in order (a look is a bisection, not a
+        # scan of everything heard: a test polls them while the simulator shares the
+        # interpreter, and a scan of minutes of telemetry per poll starved it)
+        self._by_type: dict[str, tuple[list[float], list]] = {}
         self.lock = threading.Lock()
         self._stop = threading.Event()
         self._t = threading.Thread(target=self._run, name=name, daemon=True)
@@ -152,10 +187,15 @@ class Recorder:
             for m in self.parser.feed_datagram(data):
                 with self.lock:
                     self.msgs.append((now, m, addr))
+                    ts, ms = self._by_type.setdefault(m.get_type(), ([], []))
+                    ts.append(now)
+                    ms.append(m)
 
     def of(self, name: str, since: float = 0.0) -> list:
         with self.lock:
-            return [(t, m) for t, m, _ in self.msgs if t >= since and m.get_type() == name]
+            ts, ms = self._by_type.get(name, ((), ()))
+            k = bisect.bisect_left(ts, since)
+            return list(zip(ts[k:], ms[k:]))
 
     def close(self) -> None:
         self._stop.set()
@@ -170,12 +210,17 @@ class Proc:
     out: list[str] = field(default_factory=list)
     events_path: Path | None = None
     tlog_path: Path | None = None
+    _ev_offset: int = 0
+    _ev_cache: list = field(default_factory=list)
 
     def _reader(self) -> None:
         for line in self.popen.stdout:
             self.out.append(line.rstrip("\n"))
 
-    def wait_line(self, prefix: str, timeout: float) -> str:
+    def wait_line(self, prefix: str, timeout: float = START_CEILING_S) -> str:
+        """The first output line starting with ``prefix``; ``timeout`` (wall s) is a ceiling
+        against a hung process, not a measurement (a process start on a starved machine
+        takes what it takes)."""
         end = time.monotonic() + timeout
         while time.monotonic() < end:
             for line in list(self.out):
@@ -188,18 +233,37 @@ class Proc:
         raise AssertionError(f"companion {self.vid}: no {prefix} line within {timeout} s; out={self.out}")
 
     def events(self, name: str | None = None) -> list[tuple[float, str, dict]]:
-        if self.events_path is None:
+        """The companion's events so far (only ``name``'s when given), read incrementally:
+        each call parses only the lines written since the last (with the event log's own
+        parser); a last line not yet ended waits for the next call."""
+        if self.events_path is None or not self.events_path.exists():
             return []
-        return read_events(self.events_path, name)[0]
+        with open(self.events_path, "rb") as f:
+            f.seek(self._ev_offset)
+            data = f.read()
+        end = data.rfind(b"\n") + 1
+        for line in data[:end].decode("utf-8", errors="replace").split("\n")[:-1]:
+            try:
+                self._ev_cache.append(parse_event(line))
+            except (ValueError, KeyError, TypeError):
+                continue                 # a damaged line (read_events counts them as bad)
+        self._ev_offset += end
+        if name is None:
+            return list(self._ev_cache)
+        return [e for e in self._ev_cache if e[1] == name]
 
 
 class Scenario:
     """Fleet + companions + ground station for one test."""
 
     def __init__(self, tmp: Path, specs: list[VehicleSpec], config_text: str, *, speedup: float = 1.0,
-                 seed: int = 1, faults: dict | None = None, api_remote_base: int = 0) -> None:
+                 seed: int = 1, faults: dict | None = None, api_remote_base: int = 0,
+                 companion_nice: int = 0) -> None:
         self.tmp = tmp
         self.speedup = speedup
+        # raised (COMPANION_NICE): this thread now, so that what it starts inherits it -- the
+        # recorders, the simulator's thread, the companions (see _raise_priority)
+        self._nice_before = _raise_priority(companion_nice)
         self.telemetry = Recorder("telemetry")
         self.gcs = Recorder("gcs")
         ports = PortConfig(gcs_local_base=0, gcs_remote_port=self.telemetry.port, api_local_base=0,
@@ -224,6 +288,12 @@ class Scenario:
                 data = self.enc.message("REQUEST_DATA_STREAM", target_system=ap.sysid, target_component=1,
                                         req_stream_id=0, req_message_rate=10, start_stop=1)
                 self.telemetry.sock.sendto(data, ("127.0.0.1", self.fleet.endpoint(k, "gcs").local_port))
+
+    def unraised(self) -> None:
+        """``preexec_fn`` for a process that is no part of the vehicles (an attacker, another
+        machine's station): back to the test's own priority."""
+        if self._nice_before is not None:
+            os.setpriority(os.PRIO_PROCESS, 0, self._nice_before)
 
     def api_url(self, instance: int) -> str:
         ep = self.fleet.endpoint(instance, "api")
@@ -299,6 +369,35 @@ class Scenario:
                                      f"(fleet at {self.pace():.2f}x real time)")
             self.sleep_sim(min(poll_sim, max(0.0, end - self.fleet.t_s)) or self.fleet.tick_s)
 
+    def command_until_formed(self, procs: list["Proc"], send, timeout_sim: float, what: str,
+                             attempts: int = 5, pause_sim: float = 3.0) -> tuple[int, int]:
+        """``send(epoch)`` for epoch 1, then wait (in simulated time) until every companion of
+        ``procs`` says formed after it. A plan refused or infeasible for that epoch (a
+        vehicle looked stale or uncontrolled when the command came: on a starved machine a
+        late loop or a late simulator) is commanded again with the next epoch after a
+        pause, as an operator would. Returns (the epoch flown, the refusals)."""
+        epoch, refused = 1, 0
+        send(epoch)
+
+        def done():
+            if all([e for e in p.events("plan_started") if e[2]["epoch"] == epoch] and p.events("formed")
+                   and p.events("formed")[-1][0] > [e for e in p.events("plan_started") if e[2]["epoch"] == epoch][0][0]
+                   for p in procs):
+                return True
+            bad = [e for p in procs for e in p.events("plan_announced")
+                   if e[2]["epoch"] == epoch and e[2]["status"] in ("refused", "infeasible")]
+            return "again" if bad else False
+
+        while True:
+            got = self.wait_sim(done, timeout_sim, what)
+            if got is True:
+                return epoch, refused
+            refused += 1
+            assert refused <= attempts, f"{what}: the command was refused {refused} times"
+            self.sleep_sim(pause_sim)
+            epoch += 1
+            send(epoch)
+
     def positions(self, since: float = 0.0) -> dict[int, list[tuple[float, np.ndarray]]]:
         """Per sysid: (monotonic t, [north, east, down] in the HOME frame) from telemetry."""
         out: dict[int, list] = {}
@@ -354,6 +453,9 @@ class Scenario:
         return out
 
     def wait_until(self, pred, timeout_wall: float, what: str, poll: float = 0.05):
+        """``pred()`` true within ``timeout_wall`` wall seconds. Only for what runs on no
+        simulated clock; anything the fleet or a companion does is waited for with
+        :meth:`wait_sim`."""
         end = time.monotonic() + timeout_wall
         while time.monotonic() < end:
             v = pred()
@@ -375,6 +477,39 @@ class Scenario:
         self.fleet.close()
         self.telemetry.close()
         self.gcs.close()
+        if self._nice_before is not None:               # back to the test's own priority
+            os.setpriority(os.PRIO_PROCESS, 0, self._nice_before)
+
+
+#: ``nice`` increment for an e2e Scenario: its thread, recorders, simulator and companions
+#: (negative: a raised priority, which needs root or CAP_SYS_NICE; without it they run at
+#: the test's own priority). See :func:`_raise_priority`.
+COMPANION_NICE = int(os.environ.get("FCFCA_E2E_COMPANION_NICE", "-10"))
+
+
+def _raise_priority(nice: int) -> int | None:
+    """Raise the calling thread by ``nice`` (Linux keeps a nice value per thread, and a
+    thread or process inherits its creator's): the previous value to restore, or None
+    when ``nice`` is 0 or the test may not raise (no root or CAP_SYS_NICE).
+
+    The e2e tests pass :data:`COMPANION_NICE`, so the Scenario's recorders, its
+    simulator's thread and its companions all run raised, as a flight-critical process
+    runs raised on a companion computer (``nice``, ``chrt``) and an autopilot on its own
+    processor. At 3x, PX4's 1 s offboard-loss timeout is 0.33 wall s, which a starved
+    nice-0 companion overran by 1.7 s under a CPU hog; a simulator thread raised alone
+    still waited for the test's main thread, descheduled while it held the interpreter
+    lock, and caught up in a burst its companions could not follow (PX4 left OFFBOARD).
+    What these tests check is the companions' function; a starved companion is
+    tests/companion/test_starve_e2e.py's subject (its Scenario keeps the test's
+    priority). The thread is restored by :meth:`Scenario.close`."""
+    if not nice:
+        return None
+    before = os.getpriority(os.PRIO_PROCESS, 0)
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, before + nice)
+    except OSError:
+        return None
+    return before
 
 
 def _home(north_m: float, east_m: float) -> GeoPoint:
@@ -461,7 +596,7 @@ class TcpRelay:
         self.udp.close()
 
 
-def six_missile_swap(tmp: Path, k: float = 2.0, d_s_m: float = 650.0) -> dict:
+def six_missile_swap(tmp: Path, k: float = 2.0, d_s_m: float = 650.0, companion_nice: int = 0) -> dict:
     """The paper's six-missile swap at full scale (1000 m spacing, d_s = 650 m, 1020 m/s,
     supersonic-missile limits, PX4 profile) at ``k`` x real time: command swap 2 <-> 5
     after 8 simulated seconds, wait (in simulated time) until every companion says
@@ -474,7 +609,7 @@ def six_missile_swap(tmp: Path, k: float = 2.0, d_s_m: float = 650.0) -> dict:
     specs = [VehicleSpec(profile="px4", limits=dyn.VehicleLimits.supersonic_missile(), home=_home(*p),
                          pos_ned_m=(0.0, 0.0, -10000.0), vel_ned_mps=(1020.0, 0.0, 0.0), airborne=True)
              for p in cfg.formation.positions_m]
-    sc = Scenario(tmp, specs, path.read_text(), speedup=k)
+    sc = Scenario(tmp, specs, path.read_text(), speedup=k, companion_nice=companion_nice)
     try:
         for i, vid in enumerate(cfg.ids):
             sc.start(vid, i)

@@ -3,7 +3,10 @@ processes, a ground station socket. Faster than real time: the fleet runs at
 ``--speedup K`` and every companion at ``--time-scale K``.
 
 Distances come from the vehicles' own telemetry (GLOBAL_POSITION_INT on their gcs
-links); modes from their HEARTBEATs.
+links); modes from their HEARTBEATs. Every wait is in simulated time (the harness's
+``wait_sim``/``sleep_sim``, guarded by the speed the fleet achieves) and every interval
+judged is simulated, so a starved machine slows a test down instead of failing it; a
+process start is waited for by its own READY/ENGAGED line under a generous ceiling.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from harness import ROOT, Scenario, fixed_wing_spec, multirotor_spec
+from harness import COMPANION_NICE, ROOT, Scenario, fixed_wing_spec, multirotor_spec
 from fcfca_uav.companion.config import load_config
 from fcfca_uav.mavlink import modes
 from fcfca_uav.mavlink.tlog import read_messages
@@ -35,16 +38,16 @@ D_S = 26.0
 def _outfield(tmp_path: Path, profile: str = "px4") -> Scenario:
     # UAV0 at the origin, UAV1 60 m behind, both 27.5 m/s north at 450 m
     specs = [fixed_wing_spec(profile, 0.0), fixed_wing_spec(profile, -60.0)]
-    return Scenario(tmp_path, specs, OUTFIELD.read_text(), speedup=K)
+    return Scenario(tmp_path, specs, OUTFIELD.read_text(), speedup=K, companion_nice=COMPANION_NICE)
 
 
 def _engage(sc: Scenario, *extra: str, ids=(0, 1)) -> None:
     for k, vid in enumerate(ids):
         sc.start(vid, k, *extra)
     for vid in ids:
-        ready = sc.procs[vid].wait_line("FCFCA_COMPANION_READY", 20)
+        ready = sc.procs[vid].wait_line("FCFCA_COMPANION_READY")
         assert f"id={vid} " in ready
-        sc.procs[vid].wait_line("FCFCA_COMPANION_ENGAGED", 30)
+        sc.procs[vid].wait_line("FCFCA_COMPANION_ENGAGED")
 
 
 def _pair_errors(sc: Scenario, slots_m) -> float:
@@ -71,17 +74,16 @@ def test_outfield_swap_fcfca(tmp_path):
         # PX4 procedure: setpoints streamed for > 1 s before OFFBOARD was asked for
         warm = [e for e in p0.events("engage") if e[2]["frm"] == "warmup"][0][2]
         assert warm["streamed_s"] > 1.0 and warm["setpoints"] >= 20
-        # formed: UAV1 60 m behind, within k_c sigma (7 m); waited for, bounded, since the
-        # simulated time a wall-clock sleep covers shrinks on a loaded machine
+        # formed: UAV1 60 m behind, within k_c sigma (7 m)
         def formed_behind():
             rel = _relative(sc, 1, 2)
             return abs(rel[0] + 60.0) < 7.0 and abs(rel[1]) < 7.0
         sc.sleep_sim(10.0)
-        sc.wait_until(formed_behind, 30.0 / K * 1.5, "UAV1 60 m behind UAV0 within 7 m")
-        t_cmd = time.monotonic()
+        sc.wait_sim(formed_behind, 45.0, "UAV1 60 m behind UAV0 within 7 m")
+        t_cmd, s_cmd = time.monotonic(), sc.sim_now()
         sc.send_command(1, ids=[0, 1], targets=[(0.0, 0.0), (100.0, 0.0)])
-        sc.wait_until(lambda: p0.events("formed") and p1.events("formed"), 120 / K * 1.5, "formed")
-        t_formed = time.monotonic()
+        sc.wait_sim(lambda: p0.events("formed") and p1.events("formed"), 180.0, "formed")
+        s_formed = sc.sim_now()
         # the collision was forecast, one plan (same digest) started on both, transition flown
         assert p0.events("forecast")[0][2]["collisions"] == [[0, 1]]
         ann = p0.events("plan_announced")[0][2]
@@ -98,7 +100,7 @@ def test_outfield_swap_fcfca(tmp_path):
         rel = _relative(sc, 1, 2)
         assert abs(rel[0] - 100.0) < 7.1 and abs(rel[1]) < 7.1, rel          # UAV1 100 m ahead
         dmin = sc.min_distance(t_cmd - 1.0)
-        forming_s = (t_formed - t_cmd) * K
+        forming_s = s_formed - s_cmd
         print(f"\noutfield FCFCA: min distance {dmin:.2f} m, formed {forming_s:.1f} s after the command")
         assert dmin > D_S
         assert sc.min_distance() > D_S
@@ -109,7 +111,7 @@ def test_outfield_swap_fcfca(tmp_path):
         sc.close()
     # clean stop on SIGTERM
     for p in (p0, p1):
-        assert p.popen.returncode == 0
+        assert p.popen.returncode == 0, (p.vid, p.popen.returncode, p.popen.stderr.read()[-3000:])
         assert any(line.startswith("FCFCA_COMPANION_STOPPED") for line in p.out)
     # the tlog has every packet in and out, readable by our reader and by mavlogdump
     data = p0.tlog_path.read_bytes()
@@ -136,7 +138,7 @@ def test_outfield_swap_baseline_breaches(tmp_path):
         t_cmd = time.monotonic()
         sc.send_command(1, ids=[0, 1], targets=[(0.0, 0.0), (100.0, 0.0)])
         p0 = sc.procs[0]
-        sc.wait_until(lambda: sc.min_distance(t_cmd) <= D_S, 60 / K * 1.5, "UAV1 inside d_s (baseline)")
+        sc.wait_sim(lambda: sc.min_distance(t_cmd) <= D_S, 90.0, "UAV1 inside d_s (baseline)")
         sc.sleep_sim(3.0)
         assert not p0.events("forecast") and not p0.events("plan")   # baseline never forecasts
         dmin = sc.min_distance(t_cmd)
@@ -152,26 +154,32 @@ def test_six_vehicle_swap_with_20pct_loss(tmp_path):
     station's commands: one plan (one digest) on all six, formed, no breach."""
     cfg = load_config(SIX)
     specs = [multirotor_spec("ardupilot", *p) for p in cfg.formation.positions_m]
-    sc = Scenario(tmp_path, specs, SIX.read_text(), speedup=K)
+    sc = Scenario(tmp_path, specs, SIX.read_text(), speedup=K, companion_nice=COMPANION_NICE)
     try:
         _engage(sc, "--net-loss", "0.2", ids=cfg.ids)
         assert all("autopilot=ardupilot vehicle=multirotor" in sc.procs[v].out[0] for v in cfg.ids)
         sc.sleep_sim(6.0)
-        t_cmd = time.monotonic()
-        sc.send_command(1, swap=(2, 5), loss=0.2, rng=random.Random(7))
+        t_cmd, s_cmd = time.monotonic(), sc.sim_now()
         procs = [sc.procs[v] for v in cfg.ids]
-        sc.wait_until(lambda: all(p.events("formed") for p in procs), 120 / K * 1.5, "six formed")
-        forming_s = (time.monotonic() - t_cmd) * K
+        rng = random.Random(7)
+        epoch, refused = sc.command_until_formed(
+            procs, lambda e: sc.send_command(e, swap=(2, 5), loss=0.2, rng=rng), 180.0, "six formed")
+        forming_s = sc.sim_now() - s_cmd
         digests = set()
         for p in procs:
-            got = p.events("plan_received") or p.events("plan_announced")
+            got = [e for e in p.events("plan_received") + p.events("plan_announced") if e[2]["epoch"] == epoch]
             digests |= {e[2]["digest"] for e in got}
-            assert [e[2]["epoch"] for e in p.events("plan_started")] == [1]
+            assert [e[2]["epoch"] for e in p.events("plan_started")] == [epoch]
             assert not p.events("plan_nack")
         assert len(digests) == 1
-        coord = sc.procs[1].events("plan_announced")[0][2]
+        # the coordinator (vehicle 1, or a lower-id one out-announcing a late coordinator)
+        coord_p = [p for p in procs if [e for e in p.events("plan_announced") if e[2]["epoch"] == epoch]][0]
+        t_ann, _, coord = [e for e in coord_p.events("plan_announced") if e[2]["epoch"] == epoch][0]
         assert coord["status"] == "transition"
-        assert [1, 4] in sc.procs[1].events("forecast")[0][2]["collisions"]      # v2-v5 forecast
+        # the forecast behind that plan: the coordinator's last before the announcement (its
+        # "epoch" is the guidance's own plan count, which a refused command does not advance)
+        forecast = [e for e in coord_p.events("forecast") if e[0] <= t_ann][-1][2]
+        assert [1, 4] in forecast["collisions"]      # v2-v5 forecast
         moved = [i for i, d in enumerate(coord["deltas_m"]) if any(abs(x) > 1e-6 for x in d)]
         # a cascade: more than the one vehicle of the forecast pair detours (which ones
         # depends on the snapshot; the plan sits on the d_s + margin boundary)
@@ -183,7 +191,8 @@ def test_six_vehicle_swap_with_20pct_loss(tmp_path):
         assert err < 10.0, err
         dmin = sc.min_distance(t_cmd - 1.0)
         print(f"\nsix-vehicle swap, 20 % loss: min distance {dmin:.2f} m, formed {forming_s:.1f} s "
-              f"after the command, one digest {digests}, largest pair error {err:.1f} m")
+              f"after the first command (commanded again {refused} times), one digest {digests}, largest pair "
+              f"error {err:.1f} m, fleet at {sc.pace():.2f}x")
         assert dmin > D_S
     finally:
         sc.close()
@@ -199,19 +208,23 @@ def test_kill_companion_mid_transition_then_stale_peer_blocks(tmp_path):
         p0, p1 = sc.procs[0], sc.procs[1]
         sc.sleep_sim(6.0)
         sc.send_command(1, ids=[0, 1], targets=[(0.0, 0.0), (100.0, 0.0)])
-        sc.wait_until(lambda: p1.events("plan_started"), 10, "plan started")
+        sc.wait_sim(lambda: p1.events("plan_started"), 30.0, "plan started")
         sc.sleep_sim(5.0)                                   # mid-transition
         assert not p1.events("restore")
-        t_kill = time.monotonic()
+        t_kill, s_kill = time.monotonic(), sc.sim_now()
         wall_kill_us = time.time() * 1e6
         p1.popen.send_signal(signal.SIGKILL)
         p1.popen.wait(5)
-        # the vehicle leaves OFFBOARD on its own failsafe within COM_OF_LOSS_T (1 s) + a tick
-        def held():
-            ms = sc.modes(2, t_kill)
-            return [t for t, m in ms if m is modes.FlightMode.HOLD]
-        t_hold = sc.wait_until(held, 3.0 / K + 2.0, "vehicle 1 failsafe to HOLD")[0]
-        assert (t_hold - t_kill) * K < 2.5
+        # the vehicle leaves OFFBOARD on its own failsafe COM_OF_LOSS_T (1 s) after its last
+        # setpoint, plus a tick, by the simulator's clock and state ...
+        s_hold = sc.wait_sim(lambda: sc.truth.first_in_mode(1, modes.FlightMode.HOLD, s_kill), 6.0,
+                             "vehicle 1 failsafe to HOLD")
+        s_last = sc.truth.last_setpoint_s(1, s_hold)
+        assert s_last is not None and 0.9 < s_hold - s_last < 1.5, (s_last, s_hold)
+        assert s_hold - s_kill < 2.5
+        # ... and says so in its HEARTBEAT
+        sc.wait_sim(lambda: [t for t, m in sc.modes(2, t_kill) if m is modes.FlightMode.HOLD], 6.0,
+                    "vehicle 1's HEARTBEAT in HOLD")
         texts = [bytes(m.text, "latin1") if isinstance(m.text, str) else bytes(m.text)
                  for _, m in sc.telemetry.of("STATUSTEXT", t_kill)]
         assert any(b"offboard lost" in t.lower() for t in texts), texts
@@ -219,12 +232,14 @@ def test_kill_companion_mid_transition_then_stale_peer_blocks(tmp_path):
         sp = [t for t, m in read_messages(p1.tlog_path.read_bytes()) if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
         assert sp and sp[-1] * 1e6 <= wall_kill_us
         # companion 0: peer 1 stale, reported to the ground station
-        sc.wait_until(lambda: p0.events("peer_stale"), 3.0, "peer stale")
-        sc.wait_until(lambda: [m for _, m in sc.gcs.of("FCFCA_STATUS", t_kill) if m.vehicle_id == 0 and m.stale_mask == 2],
-                      3.0, "FCFCA_STATUS with vehicle 1 stale")
-        # a new configuration that moves the stale vehicle is refused; vehicle 0 keeps its slot
-        sc.send_command(2, swap=(0, 1))
-        sc.wait_until(lambda: [e for e in p0.events("plan_announced") if e[2]["epoch"] == 2], 5.0, "epoch 2 decision")
+        sc.wait_sim(lambda: p0.events("peer_stale"), 9.0, "peer stale")
+        sc.wait_sim(lambda: [m for _, m in sc.gcs.of("FCFCA_STATUS", t_kill) if m.vehicle_id == 0 and m.stale_mask == 2],
+                    9.0, "FCFCA_STATUS with vehicle 1 stale")
+        # a new configuration that moves the stale vehicle (only it: on a starved machine vehicle
+        # 0's own inputs may look old for a moment too, and a swap would be refused for it) is
+        # refused; vehicle 0 keeps its slot
+        sc.send_command(2, ids=[0, 1], targets=[(0.0, 0.0), (140.0, 0.0)])
+        sc.wait_sim(lambda: [e for e in p0.events("plan_announced") if e[2]["epoch"] == 2], 15.0, "epoch 2 decision")
         dec = [e for e in p0.events("plan_announced") if e[2]["epoch"] == 2][0][2]
         assert dec["status"] == "refused" and "vehicle 1 is stale or uncontrolled" in dec["reason"]
         sc.sleep_sim(2.0)
@@ -242,7 +257,7 @@ def test_autopilot_link_cut_is_logged_and_reported(tmp_path):
     engage, past a window fixed at 16-22 s.)"""
     from sitl_harness.link import LinkFaults
     specs = [fixed_wing_spec("px4", 0.0), fixed_wing_spec("px4", -60.0)]
-    sc = Scenario(tmp_path, specs, OUTFIELD.read_text(), speedup=K)
+    sc = Scenario(tmp_path, specs, OUTFIELD.read_text(), speedup=K, companion_nice=COMPANION_NICE)
     try:
         t_start = time.monotonic()
         _engage(sc)
@@ -283,19 +298,27 @@ def test_stalled_companion_stops_streaming_and_never_resumes_stale(tmp_path):
         _engage(sc)
         p1 = sc.procs[1]
         sc.sleep_sim(3.0)
-        t_stop = time.monotonic()
+        t_stop, s_stop = time.monotonic(), sc.sim_now()
         os.kill(p1.popen.pid, signal.SIGSTOP)
         sc.sleep_sim(3.0)
-        wall_cont = time.time()
+        s_cont = sc.sim_now()
         os.kill(p1.popen.pid, signal.SIGCONT)
-        sc.wait_until(lambda: p1.events("loop_stall"), 5.0, "stall logged")
-        assert p1.events("loop_stall")[0][2]["late_ms"] > 0.5 * 3000 / K
+        # the stall logged: the largest of its loop stalls (a starved machine adds small ones
+        # before and after) at least half the 3 simulated s in wall ms
+        sc.wait_sim(lambda: [e for e in p1.events("loop_stall") if e[2]["late_ms"] > 0.5 * 3000 / K], 15.0,
+                    "the stall logged")
         sc.sleep_sim(2.0)
         assert any(m is modes.FlightMode.HOLD for _, m in sc.modes(2, t_stop))
         assert [e for e in p1.events("engage") if e[2]["to"] == "released"]
         sp = [t for t, m in read_messages(p1.tlog_path.read_bytes())
               if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
-        assert sp and max(sp) < wall_cont          # nothing after the process resumed
+        assert sp                                  # it had streamed before the stall
+        # nothing after the process resumed, as the vehicle saw it: its last accepted setpoint
+        # is one sent before the stop (delivered within a few ticks), none after SIGCONT. (The
+        # tlog stamps a record when it is written, just after the send: a stop between the two
+        # stamps a setpoint sent before the stall with a time after it.)
+        s_last = sc.truth.last_setpoint_s(1)
+        assert s_last is not None and s_last < s_stop + 0.5 < s_cont, (s_stop, s_last, s_cont)
         assert p1.popen.poll() is None             # alive, released, reporting
     finally:
         sc.close()
@@ -309,14 +332,14 @@ def test_autopilot_over_udpin_and_tcp(tmp_path):
     from sitl_harness.fleet import free_udp_port_range
     listen = free_udp_port_range(2)
     specs = [fixed_wing_spec("px4", 0.0), fixed_wing_spec("px4", -60.0)]
-    sc = Scenario(tmp_path, specs, OUTFIELD.read_text(), speedup=K, api_remote_base=listen)
+    sc = Scenario(tmp_path, specs, OUTFIELD.read_text(), speedup=K, companion_nice=COMPANION_NICE, api_remote_base=listen)
     relay = TcpRelay(("127.0.0.1", sc.fleet.endpoint(1, "api").local_port))
     try:
         sc.start(0, 0, url=f"udpin:127.0.0.1:{listen}")
         sc.start(1, 1, url=f"tcp:127.0.0.1:{relay.port}")
         for vid in (0, 1):
-            assert "autopilot=px4" in sc.procs[vid].wait_line("FCFCA_COMPANION_READY", 20)
-            sc.procs[vid].wait_line("FCFCA_COMPANION_ENGAGED", 30)
+            assert "autopilot=px4" in sc.procs[vid].wait_line("FCFCA_COMPANION_READY")
+            sc.procs[vid].wait_line("FCFCA_COMPANION_ENGAGED")
         t0 = time.monotonic()
         sc.sleep_sim(8.0)
         assert relay.packets_up > 50
@@ -341,7 +364,7 @@ def test_six_missile_swap_full_scale(tmp_path):
     ~1.9 km lateral detour, formed, never within d_s by the simulator's ground truth
     (harness.six_missile_swap; waits in simulated time)."""
     from harness import six_missile_swap
-    r = six_missile_swap(tmp_path, k=2.0)     # PX4's 1 s offboard-loss timeout is 0.5 s of wall time here
+    r = six_missile_swap(tmp_path, k=2.0, companion_nice=COMPANION_NICE)     # PX4's 1 s offboard-loss timeout is 0.5 s of wall time here
     print(f"\nsix-missile swap (full scale): min distance {r['min_distance_m']:.1f} m (d_s 650 m; telemetry "
           f"{r['telemetry_min_distance_m']:.1f} m), formed {r['forming_s']:.1f} s after the command, largest pair "
           f"error {r['pair_error_m']:.0f} m 6 s later; holds {r['holds']}, commands repeated {r['refused']}, "

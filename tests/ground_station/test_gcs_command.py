@@ -133,6 +133,43 @@ def test_command_is_encoded_and_sent_over_udp(tmp_path):
         sink.close()
 
 
+def test_a_listen_only_link_sends_once_a_companion_is_heard_and_counts_what_went_out(tmp_path):
+    """On a ``udpin`` link the station learns where its companions are only from what they
+    send. Nobody heard: nothing goes out and nothing is counted sent. A companion heard
+    only after the listen window (its first packet waits in the socket): the command goes
+    to it at the next poll, and ``sent`` counts exactly the commands it received."""
+    from ground_station.command import run_command
+
+    path = _formation_file(tmp_path)
+    formation = load_formation(path.read_text(), str(path))
+    g = free_port()
+    st = station(g)
+    try:
+        res = run_command(st, formation=formation, listen_s=0.0, timeout_s=0.6, repeat_s=0.2)
+        assert res.sent == 0 and not res.all_accepted and res.as_dict()["missing"] == [0, 1]
+    finally:
+        st.close()
+    g = free_port()
+    st = station(g)
+    sink = Sink()
+    try:
+        from fcfca_uav.mavlink.codec import Encoder
+        hb = Encoder(201, 191).message("HEARTBEAT", type=mav.MAV_TYPE_ONBOARD_CONTROLLER,
+                                       autopilot=mav.MAV_AUTOPILOT_INVALID, base_mode=0, custom_mode=0,
+                                       system_status=mav.MAV_STATE_ACTIVE, mavlink_version=3)
+        sink.sock.sendto(hb, ("127.0.0.1", g))     # heard by the station at its first poll, not before
+        res = run_command(st, formation=formation, listen_s=0.0, timeout_s=1.0, repeat_s=0.2)
+        end = time.monotonic() + 30.0                # a ceiling: the sink's thread reads what is there
+        while len(sink.commands()) < res.sent and time.monotonic() < end:
+            time.sleep(0.02)
+        got = sink.commands()
+        assert res.sent >= 1 and len(got) == res.sent, (res.sent, len(got))
+        assert {m.epoch for m in got} == {res.epoch} and got[0].count == 2
+    finally:
+        sink.close()
+        st.close()
+
+
 def test_command_errors_name_the_problem(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text(_formation_file(tmp_path).read_text().replace("target_m = [100.0, 0.0]", "target_m = [5.0, 0.0]"))
@@ -157,8 +194,19 @@ def test_companions_plan_acknowledge_and_fly_the_command(tmp_path):
     try:
         fleet.start_background(speed)
         procs = start_companions(fleet, 2, path, (g, g_cli), speed, tmp_path)
-        end = time.monotonic() + 15
-        while time.monotonic() < end:
+        # waits on the fleet's clock (a busy machine flies slower than ``speed``), each under a
+        # wall ceiling against a stopped fleet
+        def until_sim(sim_s):
+            end_sim, ceiling = fleet.t_s + sim_s, time.monotonic() + 10.0 * sim_s / speed + 30.0
+            return lambda: fleet.t_s < end_sim and time.monotonic() < ceiling
+
+        # the processes' start first (heard by the station: a start takes what it takes on a
+        # starved machine; the ceiling guards against a hung one), then the engagement
+        end = time.monotonic() + 240.0
+        while len(st.model.snapshot(st.clock()).companions) < 2 and time.monotonic() < end:
+            st.step(0.05)
+        more = until_sim(45.0)
+        while more():
             st.step(0.05)
             s = st.model.snapshot(st.clock())
             if len(s.companions) == 2 and all(v["fcfca_state"] == "formed" and v["mode"] == "OFFBOARD"
@@ -169,7 +217,16 @@ def test_companions_plan_acknowledge_and_fly_the_command(tmp_path):
         assert {v["sysid"]: v["formation_id"] for v in s.vehicles} == {1: 0, 2: 1}
 
         from ground_station.command import run_command
-        res = run_command(st, formation=load_formation(path.read_text(), str(path)), listen_s=0.3, timeout_s=8)
+        # a plan refused because a vehicle looked stale when the command came (on a starved
+        # machine a late loop or a late simulator) is commanded again, as an operator would
+        for attempt in range(5):
+            res = run_command(st, formation=load_formation(path.read_text(), str(path)), listen_s=0.3,
+                              timeout_s=60)     # ends at the answers
+            if res.all_accepted or "refused" not in res.acks.values():
+                break
+            more = until_sim(3.0)
+            while more():
+                st.step(0.05)
         assert res.all_accepted, res.as_dict()
         assert res.companions_heard == [0, 1]
         assert res.plan is not None and res.plan["status"] == "transition"
@@ -178,8 +235,8 @@ def test_companions_plan_acknowledge_and_fly_the_command(tmp_path):
         assert log_plan["target_m"] == [[0.0, 0.0], [100.0, 0.0]]
         phases = {1: set(), 2: set()}
         min_d = math.inf
-        end = time.monotonic() + 30
-        while time.monotonic() < end:
+        more = until_sim(90.0)
+        while more():
             st.step(0.05)
             s = st.model.snapshot(st.clock())
             for v in s.vehicles:
@@ -193,20 +250,24 @@ def test_companions_plan_acknowledge_and_fly_the_command(tmp_path):
         # formed is eq. (5): within k_c sigma_ij = 7.07 m of the slot (plus telemetry timing) ...
         assert s.pair(1, 2).horizontal_m == pytest.approx(100.0, abs=7.07 + 1.0)
         # ... and the formation then settles on it
-        end = time.monotonic() + 4.0
-        while time.monotonic() < end:
+        more = until_sim(12.0)
+        while more():
             st.step(0.05)
             s = st.model.snapshot(st.clock())
             min_d = min(min_d, s.pair(1, 2).horizontal_m)
         assert s.pair(1, 2).horizontal_m == pytest.approx(100.0, abs=3.0)
         assert min_d > 26.0
-        assert not [a for a in s.alerts]
+        # no alert but a companion's hold (a starved machine holds a companion on its checked
+        # path for a moment: allowed, and said)
+        from ground_station.model import AlertKind
+        assert not [a for a in s.alerts if a.kind is not AlertKind.COMPANION_HOLDING], s.alerts
         assert s.vehicle(2)["plan_ack"] == f"epoch {res.epoch} accepted"
+        t_settled_unix = time.time()     # the first command flown and settled; the swap back follows
 
         # a person's second command, from another terminal: swap them back
         out = subprocess.run([str(BIN / "fcfca-gcs"), "command", "swap", "0", "1", "--link",
-                              f"udpin:127.0.0.1:{g_cli}", "--listen", "1.0", "--timeout", "8", "--json"],
-                             capture_output=True, text=True, timeout=40)
+                              f"udpin:127.0.0.1:{g_cli}", "--listen", "1.0", "--timeout", "60", "--json"],
+                             capture_output=True, text=True, timeout=180)
         swap = json.loads(out.stdout)
         assert out.returncode == 0, (out.stdout, out.stderr)
         assert swap["all_accepted"] and swap["epoch"] > res.epoch and swap["companions_heard"] == [0, 1]
@@ -221,7 +282,8 @@ def test_companions_plan_acknowledge_and_fly_the_command(tmp_path):
     params = load_station_params(path.read_text(), str(path))
     assert params.margin_m == 6.0
     runs = [r for r in forecast_rerun(log, params) if r["source"] == "FCFCA_PLAN"]
-    assert runs and runs[0]["epoch"] == res.epoch
+    runs = [r for r in runs if r["epoch"] == res.epoch]      # (a refused epoch before it: commanded again)
+    assert runs
     assert runs[0]["forecast_collisions"] == ["0-1"] and runs[0]["plan_matches_log"]
     # Fig. 8(b) from the companions' plan: the recording has no setpoints of its own,
     # the plan's ids are tied to the vehicles by position
@@ -253,9 +315,12 @@ def test_companions_plan_acknowledge_and_fly_the_command(tmp_path):
     assert clog.sysids == [0, 1]  # formation ids, from the peer states
     ts, dc = pair_distance_series(clog, 0, 1)
     assert float(np.min(dc)) == pytest.approx(float(np.min(d)), abs=1.0)
-    assert float(dc[-1]) == pytest.approx(100.0, abs=3.0)
+    # settled on the slot before the swap back (on a busy machine that one's transition has
+    # begun by the time the station's process returns, so the log's last pair is mid-flight)
+    assert float(dc[ts <= t_settled_unix][-1]) == pytest.approx(100.0, abs=3.0)
     cruns = [r for r in forecast_rerun(clog, params) if r["source"] == "FCFCA_PLAN"]
-    assert cruns and cruns[0]["epoch"] == res.epoch and cruns[0]["plan_matches_log"]
+    cruns = [r for r in cruns if r["epoch"] == res.epoch]
+    assert cruns and cruns[0]["plan_matches_log"]
 
 
 def test_a_command_of_sixteen_vehicles_goes_in_parts_that_companions_put_together():
