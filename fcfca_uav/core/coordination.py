@@ -518,24 +518,7 @@ class PairChecker:
             ok, _, _, _ = check_legs(self.q[k, l][None], self.c[k, l][None], np.stack([cx, cy], axis=-1), lam_r,
                                      p.formed_radius_m[k, l], p.clearance_required_m[k, l], self.mode)
             return ok
-        qx, qy = float(self.q[k, l, 0]), float(self.q[k, l, 1])
-        fx, fy = float(self.c[k, l, 0]), float(self.c[k, l, 1])
-        # both legs as the two rows of one array: row 0 [q, R], row 1 [R, c]
-        ax, ay, bx, by = np.empty((2, b)), np.empty((2, b)), np.empty((2, b)), np.empty((2, b))
-        rx, ry = bx[0], by[0]
-        np.subtract(cx, qx, out=rx)                                   # R = c' − λ_r (c' − q)
-        rx *= lam_r
-        np.subtract(cx, rx, out=rx)
-        np.subtract(cy, qy, out=ry)
-        ry *= lam_r
-        np.subtract(cy, ry, out=ry)
-        ax[0] = qx
-        ax[1] = rx
-        ay[0] = qy
-        ay[1] = ry
-        bx[1] = fx
-        by[1] = fy
-        return _legs_ok_rows(ax, ay, bx, by, p.clearance_required_m[k, l])
+        return _two_legs_ok(self.q[k, l], self.c[k, l], cx, cy, lam_r, p.clearance_required_m[k, l])
 
     def point_ok(self, new_m, pair: tuple[int, int]) -> bool:
         """``self(new_m[None], pair)[0]`` in ``"safe"`` mode for one Δc (plain floats, the
@@ -668,24 +651,7 @@ class PairCheckers:
             cy = tmy - ay_
             cy -= by_
             cy *= sg
-        q, c = ch0.q, ch0.c
-        qx, qy = float(q[k, l, 0]), float(q[k, l, 1])
-        fx, fy = float(c[k, l, 0]), float(c[k, l, 1])
-        ax, ay, bx, by = np.empty((2, b)), np.empty((2, b)), np.empty((2, b)), np.empty((2, b))
-        rx, ry = bx[0], by[0]
-        np.subtract(cx, qx, out=rx)                                   # R = c' − λ_r (c' − q)
-        rx *= lam_r
-        np.subtract(cx, rx, out=rx)
-        np.subtract(cy, qy, out=ry)
-        ry *= lam_r
-        np.subtract(cy, ry, out=ry)
-        ax[0] = qx
-        ax[1] = rx
-        ay[0] = qy
-        ay[1] = ry
-        bx[1] = fx
-        by[1] = fy
-        return _legs_ok_rows(ax, ay, bx, by, ch0.params.clearance_required_m[k, l])
+        return _two_legs_ok(ch0.q[k, l], ch0.c[k, l], cx, cy, lam_r, ch0.params.clearance_required_m[k, l])
 
 
 def _point_ok(tgt, base, q, c, params: FormationParams, m: int, lam_fixed: float, new_m, pair) -> bool:
@@ -749,6 +715,32 @@ def _point_ok(tgt, base, q, c, params: FormationParams, m: int, lam_fixed: float
     px = rx + u * dx
     py = ry + u * dy
     return sqrt(px * px + py * py) > d_s or s2 >= 0.0
+
+
+def _two_legs_ok(q_kl, c_kl, cx: np.ndarray, cy: np.ndarray, lam_r, clearance_m: float) -> np.ndarray:
+    """For ``b`` candidate transition points ``(cx, cy)`` of one pair's relative motion
+    from ``q_kl`` to ``c_kl``: both legs, [q, R] and [R, c] with the restoration point
+    R = c' − λ_r (c' − q), as the two rows of one array, through :func:`_legs_ok_rows`
+    (the checker's batched path and the pair batch of two movers share it: the same
+    operations in the same order, the same bits)."""
+    b = cx.shape[0]
+    qx, qy = float(q_kl[0]), float(q_kl[1])
+    fx, fy = float(c_kl[0]), float(c_kl[1])
+    ax, ay, bx, by = np.empty((2, b)), np.empty((2, b)), np.empty((2, b)), np.empty((2, b))
+    rx, ry = bx[0], by[0]
+    np.subtract(cx, qx, out=rx)                                   # R = c' − λ_r (c' − q)
+    rx *= lam_r
+    np.subtract(cx, rx, out=rx)
+    np.subtract(cy, qy, out=ry)
+    ry *= lam_r
+    np.subtract(cy, ry, out=ry)
+    ax[0] = qx
+    ax[1] = rx
+    ay[0] = qy
+    ay[1] = ry
+    bx[1] = fx
+    by[1] = fy
+    return _legs_ok_rows(ax, ay, bx, by, clearance_m)
 
 
 def _legs_ok_rows(ax, ay, bx, by, d_s) -> np.ndarray:
