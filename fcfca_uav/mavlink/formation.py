@@ -296,6 +296,14 @@ def _rows(north, east, n: int) -> np.ndarray:
     return np.stack([np.asarray(north[:n], float), np.asarray(east[:n], float)], axis=1).reshape(n, 2)
 
 
+def _finite_rows(what: str, ids, rows: np.ndarray) -> np.ndarray:
+    """``rows`` if every value is finite, else the rejection naming the vehicles."""
+    if not np.all(np.isfinite(rows)):
+        bad = [v for v, row in zip(ids, rows) if not np.all(np.isfinite(row))]
+        raise _Bad(f"non-finite {what} for vehicles {bad}")
+    return rows
+
+
 def _ids(m, n: int) -> tuple[int, ...]:
     ids = tuple(int(v) for v in m.vehicle_ids[:n])
     if len(set(ids)) != n:
@@ -338,10 +346,7 @@ def _command(m) -> FormationCommand | CommandPart:
         return FormationCommand(int(m.epoch), cmd, swap=(int(m.swap_a), int(m.swap_a)))
     offset, n, total = _span(m, ROWS)
     ids = _ids(m, n)
-    tgt = _rows(m.target_n, m.target_e, n)
-    if not np.all(np.isfinite(tgt)):
-        bad = [v for v, row in zip(ids, tgt) if not np.all(np.isfinite(row))]
-        raise _Bad(f"non-finite targets for vehicles {bad}")
+    tgt = _finite_rows("targets", ids, _rows(m.target_n, m.target_e, n))
     if total == n:
         return FormationCommand(int(m.epoch), cmd, ids, tgt)
     return CommandPart(int(m.epoch), cmd, offset, total, ids, tgt)
@@ -363,9 +368,13 @@ def _plan(m) -> Plan | PlanPart:
         bad = [v for v in slots if v >= total]
         if bad:
             raise _Bad(f"slots {bad} beyond the total of {total} rows")
+    # a plan is shown by every ground station and checked by every companion: a NaN in
+    # it is no plan (the station's strict JSON view failed on one, found by the fuzzer)
     part = PlanPart(int(m.epoch), int(m.coordinator), m.t_snap_usec * 1e-6, m.t_start_usec * 1e-6, status,
-                    int(m.digest), offset, total, legs, ids, _rows(m.pos_n, m.pos_e, n),
-                    _rows(m.target_n, m.target_e, n), _rows(m.delta_n, m.delta_e, n), slots)
+                    int(m.digest), offset, total, legs, ids,
+                    _finite_rows("snapshot positions", ids, _rows(m.pos_n, m.pos_e, n)),
+                    _finite_rows("targets", ids, _rows(m.target_n, m.target_e, n)),
+                    _finite_rows("transition deltas", ids, _rows(m.delta_n, m.delta_e, n)), slots)
     if total == n and legs <= 1:
         return _whole_plan(part, slots, ())
     return part
@@ -384,7 +393,8 @@ def _plan_stage(m) -> StagePart:
     if int(m.leg) < 2:
         raise _Bad(f"leg {m.leg}: FCFCA_PLAN_STAGE carries legs 2 and later")
     return StagePart(int(m.epoch), int(m.coordinator), int(m.digest), int(m.leg), offset, total,
-                     _rows(m.delta_n, m.delta_e, n))
+                     _finite_rows(f"leg {int(m.leg)} deltas", [f"row {offset + j}" for j in range(n)],
+                                  _rows(m.delta_n, m.delta_e, n)))
 
 
 def _plan_ack(m) -> PlanAck:

@@ -123,6 +123,10 @@ def _msg(value, **over):
     (SWAP, {"swap_b": 0}, "not two vehicles"),
     (PLAN, {"status": 4}, "status 4 is not a PlanStatus"),
     (PLAN, {"count": 200}, "count 200 exceeds"),
+    # a NaN in a plan is no plan (the station's strict JSON view failed on one)
+    (PLAN, {"pos_n": [math.nan] + [0.0] * 7}, "non-finite snapshot positions for vehicles [0]"),
+    (PLAN, {"target_e": [0.0, math.inf] + [0.0] * 6}, "non-finite targets for vehicles [1]"),
+    (PLAN, {"delta_n": [0.0, -math.inf] + [0.0] * 6}, "non-finite transition deltas for vehicles [1]"),
     (ACK, {"result": 7}, "result 7 is not a AckResult"),
     (STATUS, {"min_distance_m": math.nan}, "non-finite min_distance_m"),
 ])

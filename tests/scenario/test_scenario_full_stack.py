@@ -36,8 +36,10 @@ def test_outfield_full_stack_agrees_with_in_process(tmp_path):
     # metre of along-track gap at the snapshot (105.7 m from the nominal -60 m gap, 132.3 m
     # from -50 m), and the full stack's fixed-wings are 4 m off their slots in a gust.
     # So each transition is judged against the planner's answer for its own snapshot:
-    # the full stack's, exactly (to the millimetre of the announcement), from its
-    # coordinator's event log; and both near the nominal one.
+    # the full stack's, from its coordinator's event log (which keeps the snapshot and the
+    # deltas to the millimetre: a 0.5 mm rounding of the gap moves the detour up to 1.4 mm,
+    # two such roundings and the deltas' own: 5 mm; CI once saw 2.000000000009 mm against
+    # a 2 mm bound); and both near the nominal one.
     assert full.transition_m[1][0] == 0.0
     ann = [d for _, _, d in read_events(tmp_path / "v0.events", "plan_announced")[0]]
     ann += [d for _, _, d in read_events(tmp_path / "v1.events", "plan_announced")[0]]
@@ -45,8 +47,8 @@ def test_outfield_full_stack_agrees_with_in_process(tmp_path):
     snap = np.asarray(ann[0]["snapshot_m"], float)
     replan = plan(snap, np.asarray(sc.events[0].targets_m, float), sc.params)
     assert replan.ok
-    assert np.allclose(replan.transition_m, np.asarray(ann[0]["deltas_m"], float), atol=2e-3), (replan, ann[0])
-    assert abs(abs(full.transition_m[1][1]) - abs(replan.transition_m[1][1])) < 2e-3
+    assert np.allclose(replan.transition_m, np.asarray(ann[0]["deltas_m"], float), atol=5e-3), (replan, ann[0])
+    assert abs(abs(full.transition_m[1][1]) - abs(replan.transition_m[1][1])) < 5e-3
     nominal = plan(np.array([[0.0, 0.0], [-60.0, 0.0]]), np.asarray(sc.events[0].targets_m, float), sc.params)
     for m in (fast, full):
         assert abs(abs(m.transition_m[1][1]) - abs(nominal.transition_m[1][1])) < 30.0, (m.transition_m, nominal)
