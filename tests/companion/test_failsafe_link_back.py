@@ -11,7 +11,7 @@ from fcfca_uav.companion.engage import Engage
 from fcfca_uav.mavlink import modes
 from fcfca_uav.mavlink.frames import ned_to_geodetic
 
-from test_component import ORIGIN, T0, Rig, engage, positions_at
+from test_component import ORIGIN, T0, Rig, _lose_link, engage, positions_at
 
 
 def _positions_only(rig: Rig, now: float, pos_ne, vel_ne=(27.5, 0.0), alt=450.0) -> None:
@@ -121,13 +121,7 @@ def test_a_link_lost_during_the_warm_up_starts_the_procedure_again():
         if r.comp.engage is Engage.WARMUP:
             break
     assert r.comp.engage is Engage.WARMUP
-    for _ in range(40):                                  # 2 s of autopilot silence
-        for v, p in positions_at(t).items():
-            if v != r.vid:
-                r.peer_state(v, t, p)
-        r.tick(t)
-        t += 0.05
-    assert r.comp.engage is Engage.LOST
+    t = _lose_link(r, t)                                 # 2 s of autopilot silence
     for _ in range(5):                                   # back, its HEARTBEAT says HOLD
         r.step(t, positions_at(t))
         t += 0.05
